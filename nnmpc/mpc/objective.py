@@ -1,0 +1,128 @@
+"""The NMPC objective as the solvers see it, and what every solver returns.
+
+:class:`MPCObjective` = :class:`~nnmpc.mpc.rollout.HorizonRollout` + :class:`~nnmpc.mpc.costs.MPCCost`:
+a plan of voltages (B, N_C, n) → cost J (B,) of eq. [4] plus penalties (SPEC §8). Solvers only
+call it; they never look at the model, the kinematics or the cost terms.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from nnmpc.mpc.costs import MPCCost
+from nnmpc.mpc.rollout import HorizonRollout, MPCProblem, Prediction
+from nnmpc.predictors.base import JointPredictionModel
+from nnmpc.robot.kinematics import SerialChainKinematics
+
+__all__ = ["Evaluation", "MPCObjective", "SolveResult", "fallback_plan", "shift_plan"]
+
+
+@dataclass
+class Evaluation:
+    """Objective at a batch of plans: ``total`` (B,), ``terms`` {name: (B, N_P)}, ``prediction``."""
+
+    total: torch.Tensor
+    terms: dict[str, torch.Tensor]
+    prediction: Prediction
+
+
+class MPCObjective(nn.Module):
+    """J(plan) for B independent NMPC problems.
+
+    Args:
+        model: joint prediction model (:class:`JointPredictionModel`).
+        kinematics: the arm's kinematics.
+        cost: the cost (:func:`nnmpc.mpc.costs.build_cost`).
+        horizon: N_P (SPEC §8: 5).
+        control_horizon: N_C (SPEC §8: 2), 1 ≤ N_C ≤ N_P.
+    """
+
+    def __init__(self, model: JointPredictionModel, kinematics: SerialChainKinematics, cost: MPCCost,
+                 horizon: int = 5, control_horizon: int = 2):
+        super().__init__()
+        self.rollout = HorizonRollout(model, kinematics, horizon, control_horizon)
+        self.cost = cost
+
+    @property
+    def horizon(self) -> int:
+        return self.rollout.horizon
+
+    @property
+    def control_horizon(self) -> int:
+        return self.rollout.control_horizon
+
+    @property
+    def n_joints(self) -> int:
+        return self.rollout.n_joints
+
+    @property
+    def model(self) -> JointPredictionModel:
+        return self.rollout.model
+
+    def forward(self, problem: MPCProblem, plan: torch.Tensor) -> Evaluation:
+        """Evaluate ``plan`` (B, N_C, n) V for ``problem`` (B problems)."""
+        prediction = self.rollout(problem, plan)
+        total, terms = self.cost(prediction)
+        return Evaluation(total, terms, prediction)
+
+
+@dataclass
+class SolveResult:
+    """What a solver returns for B problems (shooting and SLSQP alike).
+
+    Attributes:
+        voltage: u_0 (B, n) V, the voltage to apply now; always finite and within ±V_max.
+        plan: (B, N_C, n) V, the whole solved plan (pass it back as ``previous_plan``).
+        prediction: the predicted horizon of ``plan`` (detached :class:`Prediction`).
+        cost: J (B,) at ``plan``.
+        terms: per-term cost {name: (B, N_P)} at ``plan`` (weighted, unreduced).
+        iterations: (B,) optimizer iterations spent on each problem.
+        evaluations: number of (batched) objective evaluations with gradient.
+        solve_time: wall-clock seconds of the whole call.
+        converged: (B,) the tolerance was met before the iteration cap.
+        fallback: (B,) the solve failed (non-finite cost or plan) and ``plan`` is the shifted
+            previous plan (sanitised), or zero volts without one.
+        status: ``"ok"`` (all converged), ``"max_iter"`` (some hit the cap), ``"fallback"``
+            (some fell back).
+        method: solver name.
+    """
+
+    voltage: torch.Tensor
+    plan: torch.Tensor
+    prediction: Prediction
+    cost: torch.Tensor
+    terms: dict[str, torch.Tensor]
+    iterations: torch.Tensor
+    evaluations: int
+    solve_time: float
+    converged: torch.Tensor
+    fallback: torch.Tensor
+    status: str
+    method: str
+
+    @property
+    def breakdown(self) -> dict[str, torch.Tensor]:
+        """Per-term cost summed over the horizon {name: (B,)}, for logging."""
+        return {k: v.sum(-1) for k, v in self.terms.items()}
+
+
+def shift_plan(plan: torch.Tensor) -> torch.Tensor:
+    """Warm start: the previous plan shifted by one sample, last voltage repeated (B, N_C, n)."""
+    if plan.shape[1] == 1:
+        return plan.clone()
+    return torch.cat([plan[:, 1:], plan[:, -1:]], 1)
+
+
+def fallback_plan(previous_plan: torch.Tensor | None, shape: tuple[int, int, int], v_max: float,
+                  dtype: torch.dtype, device: torch.device | None = None) -> torch.Tensor:
+    """The shifted previous plan made safe: NaN → 0 V, ±inf and anything beyond → ±V_max.
+
+    Zero volts when there is no previous plan (or its shape does not match ``shape``)."""
+    if previous_plan is None or tuple(previous_plan.shape) != tuple(shape):
+        return torch.zeros(shape, dtype=dtype, device=device)
+    p = shift_plan(previous_plan.detach().to(dtype=dtype, device=device))
+    return torch.nan_to_num(p, nan=0.0, posinf=v_max, neginf=-v_max).clamp(-v_max, v_max)
+

@@ -1,0 +1,327 @@
+"""Autograd single-shooting NMPC solver (SPEC §8).
+
+Decision variables are unconstrained z (B, N_C, n); the voltages are u = V_max · tanh(z), so
+|u| < V_max by construction (constraint [5]); the other constraints are penalties in the cost.
+Gradients come from backpropagating through the differentiable rollout. B problems are solved in
+one batched call: the objective handed to autograd is the sum of the B independent costs, so each
+problem's gradient is its own.
+
+Optimizers (``optimizer=``):
+
+- ``"bfgs"`` (default): batched dense BFGS written here. Every problem has its own inverse-Hessian
+  estimate (B, d, d), d = N_C·n, its own backtracking Armijo line search (all trial points are
+  evaluated in one batched call) and its **own convergence test**: a problem stops (is frozen)
+  when its z-gradient ∞-norm is below ``gtol`` or its accepted step lowered its cost by less than
+  ``tol``·(1 + |J|), or when its line search fails (no decrease possible at float precision).
+  The loop ends when every problem has stopped or after ``max_iter`` iterations.
+- ``"lbfgs"``: ``torch.optim.LBFGS`` (strong-Wolfe line search) on the summed cost. Its line
+  search and curvature pairs are shared by the batch, so convergence is **global** (the sum).
+- ``"adam"``: ``torch.optim.Adam``. Adam is element-wise, so its iterates are exactly those of B
+  separate runs; it stops **globally** when every problem's gradient ∞-norm is below ``gtol``
+  or after ``max_iter`` iterations.
+
+In every case the best iterate seen per problem is returned (so J never exceeds the warm start's
+J), and a problem whose result is non-finite falls back to the shifted previous plan.
+
+Warm start: the previous solution shifted by one sample (:func:`~nnmpc.mpc.objective.shift_plan`),
+with NaN → 0 V, anything beyond ±V_max clipped, and |z| ≤ ``z_max`` so tanh is not saturated.
+Multi-start (``multi_start`` = S ≥ 2): start 0 is the warm start, start 1 zero volts, starts ≥ 2
+random (seeded); all B·S problems are solved as one batch (rows b·S + s) and each problem keeps
+its best. The model must then accept a batch of B·S rows (the oracle does; a per-instance
+adapted model with B output layers does not).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+
+import torch
+from torch import nn
+
+from nnmpc.mpc.objective import Evaluation, MPCObjective, SolveResult, fallback_plan
+from nnmpc.mpc.rollout import MPCProblem
+
+__all__ = ["ShootingSolver", "finalize_result"]
+
+log = logging.getLogger(__name__)
+
+_OPTIMIZERS = ("bfgs", "lbfgs", "adam")
+
+
+def _finite_rows(x: torch.Tensor) -> torch.Tensor:
+    """(B, ...) → (B,) bool, all entries finite."""
+    return torch.isfinite(x).flatten(1).all(-1)
+
+
+def finalize_result(objective: MPCObjective, problem: MPCProblem, plan: torch.Tensor,
+                    previous_plan: torch.Tensor | None, v_max: float, iterations: torch.Tensor,
+                    converged: torch.Tensor, evaluations: int, start: float,
+                    method: str) -> SolveResult:
+    """Evaluate the solved plan once more (no grad), apply the fallback where it is not finite
+    or not within ±V_max, and pack a :class:`SolveResult`. Shared by all solvers."""
+    fb = fallback_plan(previous_plan, tuple(plan.shape), v_max, plan.dtype, plan.device)
+    with torch.no_grad():
+        bad = ~_finite_rows(plan) | (plan.abs() > v_max).flatten(1).any(-1)
+        plan = torch.where(bad[:, None, None], fb, plan)
+        ev = objective(problem, plan)
+        bad_cost = ~torch.isfinite(ev.total)
+        if bool(bad_cost.any()):
+            plan = torch.where(bad_cost[:, None, None], fb, plan)
+            ev = objective(problem, plan)
+        fallback = bad | bad_cost
+    n_fb = int(fallback.sum())
+    if n_fb:
+        log.warning("%s: %d of %d problems fell back to the shifted previous plan", method, n_fb,
+                    plan.shape[0])
+        status = "fallback"
+    else:
+        status = "ok" if bool(converged.all()) else "max_iter"
+    return SolveResult(
+        voltage=plan[:, 0].clone(), plan=plan, prediction=ev.prediction.detach(),
+        cost=ev.total.detach(), terms={k: v.detach() for k, v in ev.terms.items()},
+        iterations=iterations, evaluations=evaluations, solve_time=time.perf_counter() - start,
+        converged=converged & ~fallback, fallback=fallback, status=status, method=method)
+
+
+class ShootingSolver(nn.Module):
+    """Batched autograd shooting on u = V_max·tanh(z) (see the module docstring).
+
+    Args:
+        objective: the NMPC objective (model + kinematics + cost, N_P, N_C).
+        v_max: voltage bound in V (SPEC §3: 24).
+        optimizer: ``"bfgs"`` | ``"lbfgs"`` | ``"adam"``.
+        max_iter: iteration cap (for ``lbfgs``: iterations of ``torch.optim.LBFGS``).
+        tol: relative cost-decrease tolerance (bfgs per problem, lbfgs ``tolerance_change``).
+        gtol: tolerance on the ∞-norm of ∂J/∂z.
+        lr: Adam learning rate (in z units); L-BFGS ``lr``.
+        initial_step: bfgs first step length in z (∞-norm) before curvature is known.
+        max_line_search: bfgs backtracking halvings per iteration.
+        history_size: L-BFGS memory.
+        multi_start: number of starts S (1 = warm start only).
+        z_max: |z| cap of the warm start (tanh(3) = 0.995).
+        seed: RNG seed of the random starts.
+        dtype: dtype of the decision variables and of the problem tensors (the model and the
+            kinematics must accept it).
+    """
+
+    def __init__(self, objective: MPCObjective, v_max: float = 24.0, optimizer: str = "bfgs",
+                 max_iter: int = 15, tol: float = 1e-7, gtol: float = 1e-6, lr: float = 0.3,
+                 initial_step: float = 0.5, max_line_search: int = 8, history_size: int = 10,
+                 multi_start: int = 1, z_max: float = 3.0, seed: int = 0,
+                 dtype: torch.dtype = torch.float64):
+        super().__init__()
+        if optimizer not in _OPTIMIZERS:
+            raise ValueError(f"solver.optimizer: must be one of {_OPTIMIZERS}, got {optimizer!r}")
+        if not (math.isfinite(v_max) and v_max > 0):
+            raise ValueError(f"solver.v_max: must be > 0, got {v_max}")
+        if int(max_iter) != max_iter or max_iter < 0:
+            raise ValueError(f"solver.max_iter: must be an integer >= 0, got {max_iter}")
+        if int(multi_start) != multi_start or multi_start < 1:
+            raise ValueError(f"solver.multi_start: must be an integer >= 1, got {multi_start}")
+        if not z_max > 0:
+            raise ValueError(f"solver.z_max: must be > 0, got {z_max}")
+        self.objective = objective
+        self.v_max = float(v_max)
+        self.optimizer = optimizer
+        self.max_iter = int(max_iter)
+        self.tol, self.gtol, self.lr = float(tol), float(gtol), float(lr)
+        self.initial_step = float(initial_step)
+        self.max_line_search = int(max_line_search)
+        self.history_size = int(history_size)
+        self.multi_start = int(multi_start)
+        self.z_max = float(z_max)
+        self.seed = int(seed)
+        self.dtype = dtype
+
+    # ------------------------------------------------------------------ helpers
+    def _plan_shape(self, batch: int) -> tuple[int, int, int]:
+        return batch, self.objective.control_horizon, self.objective.n_joints
+
+    def _initial_z(self, start_plan: torch.Tensor, batch: int) -> torch.Tensor:
+        """z (B·S, d) of every start; start_plan (B, N_C, n) already sanitised."""
+        ratio = (start_plan / self.v_max).clamp(-1.0, 1.0)
+        z0 = torch.atanh(ratio.clamp(-0.999999, 0.999999)).clamp(-self.z_max, self.z_max).flatten(1)
+        s = self.multi_start
+        if s == 1:
+            return z0
+        d = z0.shape[1]
+        starts = [z0, torch.zeros_like(z0)]
+        if s > 2:
+            gen = torch.Generator().manual_seed(self.seed)
+            rnd = torch.randn(s - 2, batch, d, generator=gen, dtype=torch.float64)
+            starts += list(rnd.to(dtype=z0.dtype, device=z0.device).unbind(0))
+        return torch.stack(starts[:s], 1).reshape(batch * s, d)
+
+    def _make_fg(self, problem: MPCProblem, counter: list[int]) -> Callable:
+        shape = (problem.batch_size, self.objective.control_horizon, self.objective.n_joints)
+        v_max, objective = self.v_max, self.objective
+
+        def fg(z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            with torch.enable_grad():
+                z = z.detach().requires_grad_(True)
+                total = objective(problem, v_max * torch.tanh(z.view(shape))).total
+                (grad,) = torch.autograd.grad(total.sum(), z)
+            counter[0] += 1
+            return total.detach(), grad
+        return fg
+
+    # ------------------------------------------------------------------ optimizers
+    def _bfgs(self, fg, z: torch.Tensor):
+        """Batched BFGS with per-problem Armijo backtracking; returns z, f, iterations, converged."""
+        batch, d = z.shape
+        f, g = fg(z)
+        ok0 = torch.isfinite(f) & _finite_rows(g)
+        if not bool(ok0.all()):  # a start the model cannot evaluate: restart those at 0 V
+            z = torch.where(ok0[:, None], z, torch.zeros_like(z))
+            f2, g2 = fg(z)
+            f, g = torch.where(ok0, f, f2), torch.where(ok0[:, None], g, g2)
+        finite = torch.isfinite(f) & _finite_rows(g)
+        gnorm = g.abs().amax(-1)
+        converged = finite & (gnorm <= self.gtol)
+        active = finite & ~converged
+        iterations = torch.zeros(batch, dtype=torch.long, device=z.device)
+        eye = torch.eye(d, dtype=z.dtype, device=z.device)
+        H = eye * (self.initial_step / gnorm.clamp_min(1e-12))[:, None, None]
+        fresh = torch.ones(batch, dtype=torch.bool, device=z.device)  # H not yet scaled by curvature
+        c1 = 1e-4
+        for _ in range(self.max_iter):
+            if not bool(active.any()):
+                break
+            p = -(H @ g[:, :, None])[:, :, 0]
+            gp = (g * p).sum(-1)
+            descent = gp < 0
+            if not bool(descent.all()):  # safeguard: steepest descent where H lost definiteness
+                p = torch.where(descent[:, None], p, -g * (self.initial_step / gnorm.clamp_min(1e-12))[:, None])
+                gp = (g * p).sum(-1)
+            p = p * active[:, None]
+            alpha = torch.ones_like(f)
+            for _ls in range(self.max_line_search):
+                zt = z + alpha[:, None] * p
+                ft, gt = fg(zt)
+                acc = (ft <= f + c1 * alpha * gp) & torch.isfinite(ft) & _finite_rows(gt)
+                if bool((acc | ~active).all()):
+                    break
+                alpha = torch.where(acc, alpha, 0.5 * alpha)
+            acc = acc & active
+            s = torch.where(acc[:, None], zt - z, 0.0)
+            y = torch.where(acc[:, None], gt - g, 0.0)
+            sy = (s * y).sum(-1)
+            yy = (y * y).sum(-1)
+            upd = acc & (sy > 1e-12 * torch.sqrt(yy * (s * s).sum(-1)).clamp_min(1e-300))
+            # Nocedal & Wright (6.20): scale the first inverse Hessian by sᵀy / yᵀy.
+            first = upd & fresh
+            H = torch.where(first[:, None, None], eye * (sy / yy.clamp_min(1e-300))[:, None, None], H)
+            fresh = fresh & ~upd
+            rho = torch.where(upd, 1.0 / sy.where(upd, torch.ones_like(sy)), torch.zeros_like(sy))
+            Hy = (H @ y[:, :, None])[:, :, 0]
+            yHy = (y * Hy).sum(-1)
+            # BFGS inverse update (N&W 6.17), expanded: H − ρ(s Hyᵀ + Hy sᵀ) + (ρ² yᵀHy + ρ) s sᵀ
+            sHy = s[:, :, None] * Hy[:, None, :]
+            H = H - rho[:, None, None] * (sHy + sHy.transpose(1, 2)) + (
+                (rho * rho * yHy + rho)[:, None, None] * (s[:, :, None] * s[:, None, :]))
+            decrease = f - ft
+            z = torch.where(acc[:, None], zt, z)
+            f = torch.where(acc, ft, f)
+            g = torch.where(acc[:, None], gt, g)
+            gnorm = g.abs().amax(-1)
+            iterations += active.long()
+            done = acc & ((gnorm <= self.gtol) | (decrease <= self.tol * (1.0 + f.abs())))
+            converged = converged | done | (active & ~acc)  # failed line search: no descent left
+            active = active & ~converged
+        return z, f, iterations, converged
+
+    def _torch_optim(self, fg_loss, z0: torch.Tensor):
+        """Adam or L-BFGS from ``torch.optim`` with best-iterate tracking."""
+        batch = z0.shape[0]
+        z = z0.clone().requires_grad_(True)
+        best_z = z0.clone()
+        best_f = torch.full((batch,), math.inf, dtype=z0.dtype, device=z0.device)
+        gmax = [math.inf]
+
+        def evaluate():
+            total = fg_loss(z)
+            with torch.no_grad():
+                better = torch.isfinite(total) & (total < best_f)
+                best_f.copy_(torch.where(better, total, best_f))
+                best_z.copy_(torch.where(better[:, None], z, best_z))
+            return total
+
+        iterations = torch.zeros(batch, dtype=torch.long, device=z0.device)
+        if self.optimizer == "adam":
+            opt = torch.optim.Adam([z], lr=self.lr)
+            for _ in range(self.max_iter):
+                opt.zero_grad(set_to_none=False)
+                total = evaluate()
+                total.sum().backward()
+                if not _finite_rows(z.grad).all():
+                    z.grad.nan_to_num_(0.0, 0.0, 0.0)
+                gmax[0] = float(z.grad.abs().amax())
+                if gmax[0] <= self.gtol:
+                    break
+                opt.step()
+                iterations += 1
+            converged = torch.full((batch,), gmax[0] <= self.gtol, device=z0.device)
+        else:
+            opt = torch.optim.LBFGS([z], lr=self.lr, max_iter=max(self.max_iter, 1),
+                                    tolerance_grad=self.gtol, tolerance_change=self.tol,
+                                    history_size=self.history_size, line_search_fn="strong_wolfe")
+
+            def closure():
+                opt.zero_grad(set_to_none=False)
+                total = evaluate()
+                loss = total.sum()
+                loss.backward()
+                gmax[0] = float(z.grad.abs().amax())
+                return loss
+
+            if self.max_iter > 0:
+                opt.step(closure)
+            else:
+                with torch.no_grad():
+                    evaluate()
+            n_iter = int(opt.state[z].get("n_iter", 0)) if self.max_iter > 0 else 0
+            iterations += n_iter
+            converged = torch.full((batch,), n_iter < self.max_iter or gmax[0] <= self.gtol,
+                                   device=z0.device)
+        return best_z, best_f, iterations, converged
+
+    # ------------------------------------------------------------------ public API
+    def solve(self, problem: MPCProblem, previous_plan: torch.Tensor | None = None) -> SolveResult:
+        """Solve B problems; ``previous_plan`` (B, N_C, n) is the last call's ``result.plan``
+        (shifted here). Never returns a voltage outside ±V_max or a non-finite one."""
+        start = time.perf_counter()
+        problem = problem.to(dtype=self.dtype)
+        batch = problem.batch_size
+        shape = self._plan_shape(batch)
+        warm = fallback_plan(previous_plan, shape, self.v_max, self.dtype, problem.theta.device)
+        z0 = self._initial_z(warm, batch)
+        s = self.multi_start
+        big = problem.repeat_interleave(s) if s > 1 else problem
+        counter = [0]
+        if self.optimizer == "bfgs":
+            z, f, iters, conv = self._bfgs(self._make_fg(big, counter), z0)
+        else:
+            big_shape = self._plan_shape(big.batch_size)
+            v_max, objective = self.v_max, self.objective
+
+            def loss(zz: torch.Tensor) -> torch.Tensor:
+                counter[0] += 1
+                return objective(big, v_max * torch.tanh(zz.view(big_shape))).total
+
+            z, f, iters, conv = self._torch_optim(loss, z0)
+        if s > 1:
+            fs = torch.where(torch.isfinite(f), f, torch.full_like(f, math.inf)).view(batch, s)
+            best = fs.argmin(1) + torch.arange(batch, device=fs.device) * s
+            z, iters, conv = z[best], iters.view(batch, s).sum(1), conv[best]
+        with torch.no_grad():
+            plan = self.v_max * torch.tanh(z.view(shape))
+        return finalize_result(self.objective, problem, plan, previous_plan, self.v_max, iters, conv,
+                               counter[0], start, f"shooting-{self.optimizer}")
+
+    def evaluate(self, problem: MPCProblem, plan: torch.Tensor) -> Evaluation:
+        """The objective at ``plan`` (B, N_C, n) V, without gradient."""
+        with torch.no_grad():
+            return self.objective(problem.to(dtype=self.dtype), plan.to(self.dtype))

@@ -1,0 +1,301 @@
+"""Learned joint-space prediction model: one small MLP per joint (SPEC §5, paper eqs. [13]–[15]).
+
+Joint ``i``'s net maps z_i(k) = (θ(k), Δθ(k), V_i(k)) ∈ R^{2n+1} (9 inputs for n = 4), with
+Δθ(k) = θ(k) − θ(k−1), through ``hidden`` tanh units to one linear output
+
+    x̂_i(k+1) = w_i φ_i(k),     φ_i(k) = [tanh(W1_i s_i(z_i(k)) + b1_i), 1] ∈ R^{hidden+1}
+
+where s_i is the fixed input scaling z ↦ (z − offset_i) / scale_i (buffers). The output target
+x_i is either the next angle θ_i(k+1) (``target="angle"``, the paper's eq. [15]) or the
+increment θ_i(k+1) − θ_i(k) (``target="increment"``, allowed by SPEC §5); the Lyapunov law of
+SPEC §6 applies to w_i unchanged in both cases because the output is linear in w_i.
+
+All n joints are evaluated in one batched call. The hidden layer (W1 (n, h, 2n+1), b1 (n, h))
+is shared by every instance: it is pretrained offline and frozen online. The output layer is
+one row per joint *per instance*: ``w_out`` has shape (n_instances, n, h+1) with the bias last,
+so B robots can adapt their models independently (the shape a ``LyapunovOptimizer`` expects).
+An ``n_instances == 1`` model broadcasts over any batch size.
+
+Units: θ rad, V volt, Δθ rad per sample.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Literal
+
+import torch
+from torch import nn
+
+Target = Literal["angle", "increment"]
+_TARGETS = ("angle", "increment")
+
+
+class JointMLPPredictor(nn.Module):
+    """n per-joint MLPs (2n+1 → hidden tanh → 1) with per-instance output layers.
+
+    Args:
+        n_joints: number of joints n (4 for the paper arm).
+        hidden: hidden units per joint net (10 in the paper).
+        target: ``"angle"`` (predict θ_i(k+1)) or ``"increment"`` (predict θ_i(k+1) − θ_i(k)).
+        n_instances: number of independent output layers (B robots); 1 broadcasts.
+        in_offset, in_scale: input scaling, shape (n, 2n+1) or (2n+1,) (broadcast to every
+            joint); inputs enter the nets as (z − in_offset) / in_scale. Default 0 and 1.
+        generator: RNG for the initial weights (PyTorch ``nn.Linear`` style uniform init).
+        dtype: parameter dtype.
+
+    Parameters: ``W1`` (n, h, 2n+1), ``b1`` (n, h), ``w_out`` (n_instances, n, h+1).
+    Buffers: ``in_offset``, ``in_scale`` (n, 2n+1).
+    """
+
+    def __init__(
+        self,
+        n_joints: int = 4,
+        hidden: int = 10,
+        target: Target = "increment",
+        n_instances: int = 1,
+        in_offset: torch.Tensor | None = None,
+        in_scale: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        super().__init__()
+        if target not in _TARGETS:
+            raise ValueError(f"target must be one of {_TARGETS}, got {target!r}")
+        if n_joints < 1 or hidden < 1 or n_instances < 1:
+            raise ValueError(
+                f"n_joints, hidden and n_instances must be >= 1, got {n_joints}, {hidden}, "
+                f"{n_instances}"
+            )
+        self.n_joints = n_joints
+        self.hidden = hidden
+        self.target = target
+        n_in = 2 * n_joints + 1
+        self.n_inputs = n_in
+        bound1 = 1.0 / n_in**0.5
+        bound2 = 1.0 / hidden**0.5
+        w1 = (torch.rand(n_joints, hidden, n_in, generator=generator, dtype=torch.float64) * 2 - 1)
+        b1 = (torch.rand(n_joints, hidden, generator=generator, dtype=torch.float64) * 2 - 1)
+        wo = (torch.rand(1, n_joints, hidden + 1, generator=generator, dtype=torch.float64) * 2 - 1)
+        self.W1 = nn.Parameter((w1 * bound1).to(dtype))
+        self.b1 = nn.Parameter((b1 * bound1).to(dtype))
+        self.w_out = nn.Parameter((wo * bound2).to(dtype).repeat(n_instances, 1, 1))
+        self._cache: tuple | None = None
+        self.register_buffer("in_offset", self._scaling(in_offset, 0.0, dtype))
+        self.register_buffer("in_scale", self._scaling(in_scale, 1.0, dtype))
+        if not bool((self.in_scale > 0).all()):
+            raise ValueError("in_scale must be > 0 everywhere")
+
+    # ------------------------------------------------------------------ construction helpers
+    def _scaling(self, value: torch.Tensor | None, fill: float, dtype: torch.dtype) -> torch.Tensor:
+        shape = (self.n_joints, self.n_inputs)
+        if value is None:
+            return torch.full(shape, fill, dtype=dtype)
+        value = torch.as_tensor(value, dtype=dtype)
+        try:
+            return value.expand(shape).clone()
+        except RuntimeError as exc:
+            raise ValueError(f"input scaling must broadcast to {shape}, got {tuple(value.shape)}") from exc
+
+    @property
+    def n_instances(self) -> int:
+        """Number of independent output layers (first dim of ``w_out``)."""
+        return self.w_out.shape[0]
+
+    def expand(self, n_instances: int, freeze_hidden: bool = True) -> JointMLPPredictor:
+        """A copy with ``n_instances`` output layers, each a copy of this model's.
+
+        This model must have 1 instance (replicated) or already ``n_instances`` (copied).
+        The hidden layer is copied; with ``freeze_hidden`` it gets ``requires_grad=False``
+        (the online setting: only output layers adapt).
+        """
+        if self.n_instances not in (1, n_instances):
+            raise ValueError(
+                f"cannot expand a model with {self.n_instances} instances to {n_instances}"
+            )
+        new = copy.deepcopy(self)
+        with torch.no_grad():
+            new.w_out = nn.Parameter(self.w_out.detach().expand(n_instances, -1, -1).clone())
+        if freeze_hidden:
+            new.freeze_hidden()
+        return new
+
+    def freeze_hidden(self) -> JointMLPPredictor:
+        """Stop gradients into the shared hidden layer (W1, b1); returns self."""
+        self.W1.requires_grad_(False)
+        self.b1.requires_grad_(False)
+        return self
+
+    def output_parameters(self) -> list[nn.Parameter]:
+        """The adaptable output layers, ``[w_out]`` of shape (n_instances, n, h+1)."""
+        return [self.w_out]
+
+    def hidden_parameters(self) -> list[nn.Parameter]:
+        """The shared hidden layer, ``[W1, b1]``."""
+        return [self.W1, self.b1]
+
+    # ------------------------------------------------------------------ core maths
+    def _effective_hidden(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Input scaling folded into the hidden layer.
+
+        Returns A (2n, n·h) acting on the state (θ, Δθ) shared by every joint, Wv (n, h) acting
+        on each joint's own voltage and b (n, h), so that the hidden pre-activation of joint i is
+        (θ, Δθ) A[:, i] + V_i Wv_i + b_i.
+        """
+        n, h = self.n_joints, self.hidden
+        w_eff = self.W1 / self.in_scale.unsqueeze(1)  # (n, h, 2n+1)
+        b_eff = self.b1 - (w_eff * self.in_offset.unsqueeze(1)).sum(-1)  # (n, h)
+        a = w_eff[..., : 2 * n].reshape(n * h, 2 * n).t()  # (2n, n*h)
+        return a, w_eff[..., 2 * n], b_eff
+
+    def _rollout_weights(self) -> tuple[torch.Tensor, ...]:
+        """(M1, M2, Wv, b) with hidden pre-activation θ(k) M1 + θ(k−1) M2 + V_i Wv_i + b_i.
+
+        From pre_i = θ(k) A_θ + (θ(k) − θ(k−1)) A_Δ + …: M1 = A_θ + A_Δ, M2 = −A_Δ, both
+        (n, n·h). Cached while the hidden layer is frozen (no grad) and unchanged (tensor
+        version counters), since the NMPC calls ``rollout`` many times per sample.
+        """
+        frozen = not (self.W1.requires_grad or self.b1.requires_grad)
+        tensors = (self.W1, self.b1, self.in_scale, self.in_offset)
+        key = tuple((t._version, t.data_ptr(), t.dtype, t.device) for t in tensors)
+        if frozen and self._cache is not None and self._cache[0] == key:
+            return self._cache[1]
+        n = self.n_joints
+        a, wv, b = self._effective_hidden()
+        out = (a[:n] + a[n:], -a[n:], wv, b)
+        self._cache = (key, out) if frozen else None
+        return out
+
+    def _check_instances(self, batch: int) -> None:
+        if self.n_instances not in (1, batch):
+            raise ValueError(
+                f"batch size {batch} does not match n_instances={self.n_instances} "
+                "(use expand(B) or a single-instance model)"
+            )
+
+    def _hidden(
+        self,
+        state: torch.Tensor,
+        voltage: torch.Tensor,
+        eff: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+    ) -> torch.Tensor:
+        """tanh activations (B, n, h) from state (B, 2n) = (θ, Δθ) and voltage (B, n)."""
+        a, wv, b = eff
+        pre = (state @ a).view(state.shape[0], self.n_joints, self.hidden)
+        return torch.tanh(pre + voltage.unsqueeze(-1) * wv + b)
+
+    def _out(self, act: torch.Tensor) -> torch.Tensor:
+        """Linear output x̂ (B, n) = w φ from tanh activations (B, n, h)."""
+        w = self.w_out
+        return (act * w[..., : self.hidden]).sum(-1) + w[..., self.hidden]
+
+    def _check(
+        self,
+        theta: torch.Tensor,
+        theta_prev: torch.Tensor,
+        voltage: torch.Tensor,
+        instances: bool = True,
+    ) -> None:
+        n = self.n_joints
+        if theta.dim() != 2 or theta.shape[-1] != n:
+            raise ValueError(f"theta must be (B, {n}), got {tuple(theta.shape)}")
+        if theta_prev.shape != theta.shape:
+            raise ValueError(
+                f"theta_prev must match theta {tuple(theta.shape)}, got {tuple(theta_prev.shape)}"
+            )
+        if voltage.shape[0] != theta.shape[0] or voltage.shape[-1] != n:
+            raise ValueError(f"voltage batch/joints must match theta, got {tuple(voltage.shape)}")
+        if instances:
+            self._check_instances(theta.shape[0])
+
+    # ------------------------------------------------------------------ public API
+    def features(
+        self, theta: torch.Tensor, theta_prev: torch.Tensor, voltage: torch.Tensor
+    ) -> torch.Tensor:
+        """φ (B, n, h+1): hidden activations of every joint net with a 1 appended (bias).
+
+        theta, theta_prev: θ(k), θ(k−1) (B, n) rad; voltage: V(k) (B, n) volt. Independent of
+        the output layers, so B need not match ``n_instances``.
+        """
+        self._check(theta, theta_prev, voltage, instances=False)
+        state = torch.cat([theta, theta - theta_prev], dim=-1)
+        act = self._hidden(state, voltage, self._effective_hidden())
+        return torch.cat([act, torch.ones_like(act[..., :1])], dim=-1)
+
+    def output(
+        self, theta: torch.Tensor, theta_prev: torch.Tensor, voltage: torch.Tensor
+    ) -> torch.Tensor:
+        """Raw net output x̂ (B, n) = w φ, in target units (rad: angle or increment), eq. [15]."""
+        self._check(theta, theta_prev, voltage)
+        state = torch.cat([theta, theta - theta_prev], dim=-1)
+        return self._out(self._hidden(state, voltage, self._effective_hidden()))
+
+    def target_of(self, theta_next: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
+        """The output layer's target x (B, n): θ(k+1) (angle) or θ(k+1) − θ(k) (increment)."""
+        return theta_next if self.target == "angle" else theta_next - theta
+
+    def one_step_loss(
+        self,
+        theta_next: torch.Tensor,
+        theta: torch.Tensor,
+        theta_prev: torch.Tensor,
+        voltage: torch.Tensor,
+    ) -> torch.Tensor:
+        """½ Σ_{b,i} (x_{b,i} − w_{b,i} φ_{b,i})², summed over instances and joints (scalar).
+
+        Its gradient w.r.t. w_out[b, i] is −Γ_{b,i} φ_{b,i}, which is what
+        :class:`nnmpc.adaptation.lyapunov.LyapunovOptimizer` reads (SPEC §6).
+        theta_next = θ(k+1) measured, theta = θ(k), theta_prev = θ(k−1), voltage = V(k).
+        """
+        gamma = self.target_of(theta_next, theta) - self.output(theta, theta_prev, voltage)
+        return 0.5 * (gamma**2).sum()
+
+    def step(
+        self, theta: torch.Tensor, theta_prev: torch.Tensor, voltage: torch.Tensor
+    ) -> torch.Tensor:
+        """θ̂(k+1) (B, n) rad from θ(k), θ(k−1) (B, n) rad and V(k) (B, n) volt."""
+        x = self.output(theta, theta_prev, voltage)
+        return x if self.target == "angle" else theta + x
+
+    def rollout(
+        self, theta: torch.Tensor, theta_prev: torch.Tensor, voltages: torch.Tensor
+    ) -> torch.Tensor:
+        """θ̂(k+1..k+H) (B, H, n) rad, feeding predictions back; voltages (B, H, n) volt.
+
+        Differentiable in ``voltages`` (and in ``w_out``). This is the NMPC's hot path, so it is
+        written for few, fused ops (tensors are tiny and per-op overhead dominates): everything
+        that does not depend on the fed-back angles is formed once per call (the scaled hidden
+        weights, the voltage and bias part of every step's pre-activation, (B, H, n·h)), so each
+        of the H steps is two chained ``addmm`` (hidden pre-activation from θ(k+j), θ(k+j−1)),
+        one ``tanh``, one ``linalg.vecdot`` (per-instance output layers) and two adds. Measured
+        (1 thread, float64, H = 5, B = 1): forward ≈ 0.1 ms, forward + backward ≈ 0.35 ms,
+        about 1.5× faster than a cat/mul/sum formulation; einsum was slower still.
+        """
+        if voltages.dim() != 3:
+            raise ValueError(f"voltages must be (B, H, n), got {tuple(voltages.shape)}")
+        n, h, horizon = self.n_joints, self.hidden, voltages.shape[1]
+        batch = theta.shape[0]
+        self._check(theta, theta_prev, voltages[:, 0] if horizon else theta)
+        if horizon == 0:
+            return theta.new_zeros(batch, 0, n)
+        m1, m2, wv, b = self._rollout_weights()
+        c = (voltages.unsqueeze(-1) * wv + b).reshape(batch, horizon, n * h)  # (B, H, n*h)
+        w = self.w_out
+        w_h = w[..., :h]  # (I, n, h)
+        bias = w[..., h]  # (I, n)
+        increment = self.target == "increment"
+        cur, prev = theta, theta_prev
+        outs = []
+        for j in range(horizon):
+            act = torch.tanh(torch.addmm(torch.addmm(c[:, j], cur, m1), prev, m2))
+            x = torch.linalg.vecdot(act.view(batch, n, h), w_h)  # (B, n)
+            nxt = x + (cur + bias if increment else bias)
+            outs.append(nxt)
+            prev, cur = cur, nxt
+        return torch.stack(outs, dim=1)
+
+    def extra_repr(self) -> str:
+        return (
+            f"n_joints={self.n_joints}, hidden={self.hidden}, target={self.target!r}, "
+            f"n_instances={self.n_instances}"
+        )

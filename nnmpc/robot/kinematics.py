@@ -1,0 +1,107 @@
+"""Batched forward kinematics of a serial revolute chain built from its description.
+
+A fast path for the chains nnmpc uses: all joint rotations are formed at once (Rodrigues), then
+composed along the chain with ``n`` small batched matmuls. It is verified against
+pytorch-kinematics' generic ``forward_kinematics`` in ``tests/test_kinematics.py``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import nn
+
+from nnmpc.robot.description import SerialChainDescription
+
+
+class ChainFrames(NamedTuple):
+    """World-frame quantities of every joint of a chain at a batch of configurations.
+
+    rotations: (B, n, 3, 3) orientation of each joint frame (= its child link frame).
+    origins: (B, n, 3) joint origins in m.
+    axes: (B, n, 3) unit joint axes in world coordinates.
+    ee: (B, 3) end-effector position in m.
+    """
+
+    rotations: torch.Tensor
+    origins: torch.Tensor
+    axes: torch.Tensor
+    ee: torch.Tensor
+
+
+def _skew(v: torch.Tensor) -> torch.Tensor:
+    """(…, 3) → (…, 3, 3) cross-product matrix."""
+    z = torch.zeros_like(v[..., 0])
+    x, y, w = v[..., 0], v[..., 1], v[..., 2]
+    return torch.stack(
+        [torch.stack([z, -w, y], -1), torch.stack([w, z, -x], -1), torch.stack([-y, x, z], -1)], -2
+    )
+
+
+class SerialChainKinematics(nn.Module):
+    """Forward kinematics for joint angles ``q`` of shape (B, n) in rad.
+
+    Args:
+        description: the parsed chain (single source of the geometry).
+        capsule_radius: radius of every link capsule in m (SPEC §2: 0.03).
+
+    Buffers follow ``.to(device, dtype)``; inputs are cast to the buffers' dtype.
+    """
+
+    def __init__(self, description: SerialChainDescription, capsule_radius: float = 0.03):
+        super().__init__()
+        if capsule_radius < 0:
+            raise ValueError(f"robot.link_radius: must be >= 0, got {capsule_radius}")
+        self.description = description
+        self.n_joints = description.n_joints
+        self.capsule_radius = float(capsule_radius)
+        d = description
+        self.register_buffer("base_rot", d.base[:3, :3].clone())
+        self.register_buffer("base_pos", d.base[:3, 3].clone())
+        self.register_buffer("origin_rot", d.joint_origins[:, :3, :3].clone())
+        self.register_buffer("origin_pos", d.joint_origins[:, :3, 3].clone())
+        self.register_buffer("axes_local", d.axes.clone())
+        self.register_buffer("axis_skew", _skew(d.axes))
+        self.register_buffer("axis_outer", d.axes[:, :, None] * d.axes[:, None, :])
+        self.register_buffer("tool_pos", d.tool[:3, 3].clone())
+
+    def frames(self, q: torch.Tensor) -> ChainFrames:
+        """All joint frames at configurations ``q`` (B, n) rad → :class:`ChainFrames`."""
+        if q.dim() != 2 or q.shape[-1] != self.n_joints:
+            raise ValueError(f"q: expected shape (B, {self.n_joints}), got {tuple(q.shape)}")
+        q = q.to(self.origin_rot.dtype)
+        c = torch.cos(q)[..., None, None]
+        s = torch.sin(q)[..., None, None]
+        eye = torch.eye(3, dtype=q.dtype, device=q.device)
+        # Rodrigues: R = cos I + sin K + (1 - cos) a aᵀ, then the fixed joint offset.
+        joint_rot = c * eye + s * self.axis_skew + (1.0 - c) * self.axis_outer
+        local_rot = self.origin_rot @ joint_rot  # (B, n, 3, 3)
+        rot = self.base_rot
+        pos = self.base_pos
+        rots, poss = [], []
+        for j in range(self.n_joints):
+            pos = pos + (rot @ self.origin_pos[j, :, None])[..., 0]
+            rot = rot @ local_rot[:, j]
+            rots.append(rot)
+            poss.append(pos.expand(q.shape[0], 3) if pos.dim() == 1 else pos)
+        rotations = torch.stack(rots, 1)
+        origins = torch.stack(poss, 1)
+        axes = (rotations @ self.axes_local[:, :, None])[..., 0]
+        ee = origins[:, -1] + (rotations[:, -1] @ self.tool_pos[:, None])[..., 0]
+        return ChainFrames(rotations, origins, axes, ee)
+
+    def ee_position(self, q: torch.Tensor) -> torch.Tensor:
+        """End-effector position (B, 3) in m for joint angles (B, n) rad (eq. [1] for the paper arm)."""
+        return self.frames(q).ee
+
+    def capsule_segments(self, q: torch.Tensor, frames: ChainFrames | None = None) -> torch.Tensor:
+        """Link capsule end points (B, n, 2, 3) in m: link j spans joint j's origin to joint j+1's
+        origin (the last link ends at the end effector). Radius: ``capsule_radius``."""
+        f = self.frames(q) if frames is None else frames
+        starts = f.origins
+        ends = torch.cat([f.origins[:, 1:], f.ee[:, None]], 1)
+        return torch.stack([starts, ends], 2)
+
+    def forward(self, q: torch.Tensor) -> torch.Tensor:
+        return self.ee_position(q)

@@ -1,0 +1,29 @@
+"""Shared test set-up: one torch thread (small-tensor code is 10-250x slower under load with two)."""
+
+import pytest
+import torch
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _one_torch_thread():
+    torch.set_num_threads(1)
+    yield
+
+
+def planar_chain_urdf(lengths, masses, axis="0 -1 0", name="planar") -> str:
+    """A chain of uniform thin rods along local x, joints about `axis`, first joint at the origin."""
+    parts = ['<?xml version="1.0"?>', f'<robot name="{name}">', '  <link name="world"/>']
+    parent, offset = "world", "0 0 0"
+    for i, (l, m) in enumerate(zip(lengths, masses, strict=True), start=1):
+        inertia = m * l * l / 12
+        parts += [
+            f'  <link name="l{i}"><inertial><origin xyz="{l / 2} 0 0"/><mass value="{m}"/>',
+            f'    <inertia ixx="0" ixy="0" ixz="0" iyy="{inertia}" iyz="0" izz="{inertia}"/></inertial></link>',
+            f'  <joint name="j{i}" type="revolute"><parent link="{parent}"/><child link="l{i}"/>',
+            f'    <origin xyz="{offset}"/><axis xyz="{axis}"/>',
+            '    <limit lower="-3" upper="3" effort="10" velocity="10"/></joint>',
+        ]
+        parent, offset = f"l{i}", f"{l} 0 0"
+    parts += ['  <link name="tip"/>', f'  <joint name="tipj" type="fixed"><parent link="{parent}"/>',
+              f'    <child link="tip"/><origin xyz="{offset}"/></joint>', "</robot>"]
+    return "\n".join(parts)

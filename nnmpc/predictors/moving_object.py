@@ -179,10 +179,10 @@ class NNObjectPredictor(ObjectPredictor):
         self,
         window: int = 100,
         hidden: int = 10,
-        input_scale: float = 0.02,
+        input_scale: float = 0.3,
         weight_gain: float = 1.0,
-        bias_gain: float = 1.0,
-        ridge: float = 1e-6,
+        bias_gain: float = 0.0,
+        ridge: float = 1e-7,
         min_pairs: int = 20,
         seed: int = 0,
     ) -> None:

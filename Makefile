@@ -1,0 +1,35 @@
+# Two commands do all set-up: `make run` (the main job) and `make test` (the test suite).
+# Both create and fill the virtual environment in .venv when it is missing.
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.nnmpc-installed
+ARGS ?=
+PYTEST_ARGS ?=
+
+.PHONY: run test test-all lint bench clean-venv
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --upgrade pip
+	$(BIN)/python -m pip install -e '.[dev]'
+	touch $(STAMP)
+
+run: $(STAMP)  ## the default experiment; recording and metrics in outputs/DATE/TIME/
+	$(BIN)/nnmpc-run $(ARGS)
+
+test: $(STAMP)  ## the default test suite (slow tests deselected)
+	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
+
+test-all: $(STAMP)  ## every test, the slow ones too
+	$(BIN)/python -m pytest -q -m "" $(PYTEST_ARGS)
+
+lint: $(STAMP)
+	$(BIN)/ruff check nnmpc train tests benchmarks
+	$(BIN)/mypy
+
+bench: $(STAMP)  ## every benchmark; tables printed, JSON in benchmarks/results/
+	for b in benchmarks/*.py; do $(BIN)/python $$b || exit 1; done
+
+clean-venv:
+	rm -rf $(VENV)

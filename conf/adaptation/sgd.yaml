@@ -1,0 +1,5 @@
+# Baseline: plain SGD on the one-step loss ½ΣΓ², same loop as the Lyapunov law.
+_target_: nnmpc.adaptation.lyapunov.make_adaptation
+_partial_: true
+name: sgd
+lr: 0.05

@@ -1,0 +1,125 @@
+"""Oracle prediction model: a copy of the true plant dynamics, told the true state.
+
+It implements :class:`~nnmpc.predictors.base.JointPredictionModel` so it drops into the NMPC in
+place of the learned joint MLPs; with it, what remains of a tracking error is control error, not
+model error (issue 4). It integrates eq. [12] (``ActuatedArm.joint_acceleration``) with
+fixed-step RK4 under zero-order hold, in torch, so its rollout is differentiable in the voltages.
+It may use fewer RK4 substeps than the plant (the dynamics are not stiff: the motor time constant
+is about 3.3 s against T = 0.5 s), trading a small integration error for speed.
+
+The measured angles alone do not fix the state: θ̇(k) is needed. It is told the true θ̇, link
+masses and motor gains either once per sample (:meth:`OraclePredictor.observe`) or by reading an
+attached :class:`~nnmpc.robot.plant.Plant` at every call (:meth:`OraclePredictor.attach`).
+Without either it estimates θ̇(k) ≈ (θ(k) − θ(k−1)) / T (then it is no longer exact).
+A rollout batch that is a multiple m of the observed batch (e.g. multi-start) repeats each
+observed row m times (problem-major).
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from torch import nn
+
+from nnmpc.robot.motors import ActuatedArm
+from nnmpc.robot.plant import Plant
+
+__all__ = ["OraclePredictor"]
+
+
+class OraclePredictor(nn.Module):
+    """θ̂(k+1) = RK4 of the true dynamics from (θ(k), θ̇(k)) with V(k) held over T.
+
+    Args:
+        robot: the true robot (a deep copy is kept, so later changes to ``robot`` do not leak in).
+        sample_time: T in s.
+        substeps: RK4 steps per sample (the plant uses 10; 2 is accurate to about 1e-4 rad).
+        plant: optional plant to read the true θ̇, link masses and motor gains from.
+        dtype: dtype of the internal robot copy.
+    """
+
+    def __init__(self, robot: ActuatedArm, sample_time: float = 0.5, substeps: int = 2,
+                 plant: Plant | None = None, dtype: torch.dtype = torch.float64):
+        super().__init__()
+        if not sample_time > 0:
+            raise ValueError(f"oracle.sample_time: must be > 0, got {sample_time}")
+        if int(substeps) != substeps or substeps < 1:
+            raise ValueError(f"oracle.substeps: must be an integer >= 1, got {substeps}")
+        self.robot = copy.deepcopy(robot).to(dtype=dtype)
+        self.sample_time = float(sample_time)
+        self.substeps = int(substeps)
+        self.v_max = self.robot.v_max
+        self.plant = plant
+        self.theta_dot: torch.Tensor | None = None
+        self.link_masses: torch.Tensor | None = None
+        self.motor_gain: torch.Tensor | None = None
+
+    def attach(self, plant: Plant | None) -> OraclePredictor:
+        """Read the true state from ``plant`` at every call (None detaches); returns self."""
+        self.plant = plant
+        return self
+
+    def observe(self, theta_dot: torch.Tensor, link_masses: torch.Tensor | None = None,
+                motor_gain: torch.Tensor | None = None) -> None:
+        """Tell the true θ̇(k) (B, n) rad/s, and optionally link masses (B, n) kg and motor gains
+        (B, n) for the next calls."""
+        self.theta_dot = theta_dot.detach().clone()
+        self.link_masses = None if link_masses is None else link_masses.detach().clone()
+        self.motor_gain = None if motor_gain is None else motor_gain.detach().clone()
+
+    def _rows(self, x: torch.Tensor | None, batch: int, like: torch.Tensor) -> torch.Tensor | None:
+        if x is None:
+            return None
+        x = x.to(dtype=like.dtype, device=like.device)
+        if x.shape[0] == batch or x.shape[0] == 1:
+            return x.expand(batch, -1)
+        if batch % x.shape[0] == 0:
+            return x.repeat_interleave(batch // x.shape[0], 0)
+        raise ValueError(f"oracle: state has {x.shape[0]} rows, cannot serve a batch of {batch}")
+
+    def _state(self, theta: torch.Tensor, theta_prev: torch.Tensor):
+        batch = theta.shape[0]
+        if self.plant is not None:
+            qd, m, gain = self.plant.theta_dot, self.plant.link_masses, self.plant.motor_gain
+        elif self.theta_dot is not None:
+            qd, m, gain = self.theta_dot, self.link_masses, self.motor_gain
+        else:
+            qd, m, gain = (theta - theta_prev) / self.sample_time, None, None
+        return self._rows(qd, batch, theta), self._rows(m, batch, theta), self._rows(gain, batch, theta)
+
+    def _advance(self, q, qd, v, masses, gain):
+        """One sample period of RK4 from (q, qd) with voltage v held."""
+        acc = self.robot.joint_acceleration
+        h = self.sample_time / self.substeps
+        for _ in range(self.substeps):
+            k1v = acc(q, qd, v, masses, gain)
+            q2, qd2 = q + 0.5 * h * qd, qd + 0.5 * h * k1v
+            k2v = acc(q2, qd2, v, masses, gain)
+            q3, qd3 = q + 0.5 * h * qd2, qd + 0.5 * h * k2v
+            k3v = acc(q3, qd3, v, masses, gain)
+            q4, qd4 = q + h * qd3, qd + h * k3v
+            k4v = acc(q4, qd4, v, masses, gain)
+            q = q + (h / 6.0) * (qd + 2.0 * qd2 + 2.0 * qd3 + qd4)
+            qd = qd + (h / 6.0) * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+        return q, qd
+
+    def _clip(self, v: torch.Tensor) -> torch.Tensor:
+        return v.clamp(-self.v_max, self.v_max)  # what the plant applies
+
+    def step(self, theta: torch.Tensor, theta_prev: torch.Tensor, voltage: torch.Tensor) -> torch.Tensor:
+        """θ̂(k+1) (B, n) rad from θ(k), θ(k−1) (B, n) rad and V(k) (B, n) V."""
+        qd, m, gain = self._state(theta, theta_prev)
+        return self._advance(theta, qd, self._clip(voltage), m, gain)[0]
+
+    def rollout(self, theta: torch.Tensor, theta_prev: torch.Tensor, voltages: torch.Tensor) -> torch.Tensor:
+        """θ̂(k+1 … k+H) (B, H, n) rad for voltages (B, H, n) V; differentiable in the voltages."""
+        if voltages.dim() != 3:
+            raise ValueError(f"voltages must be (B, H, n), got {tuple(voltages.shape)}")
+        qd, m, gain = self._state(theta, theta_prev)
+        q = theta
+        out = []
+        for j in range(voltages.shape[1]):
+            q, qd = self._advance(q, qd, self._clip(voltages[:, j]), m, gain)
+            out.append(q)
+        return torch.stack(out, 1)

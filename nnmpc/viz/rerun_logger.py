@@ -1,0 +1,193 @@
+"""One class that owns the Rerun recording of a run.
+
+Entity layout (mirrors the scene; see the README's "Recording layout"):
+
+    world/robot/links          Capsules3D, the arm's link capsules at each sample
+    world/robot/ee             Points3D, the end effector at each sample
+    world/robot/ee_trace       LineStrips3D, the end-effector path so far
+    world/desired/path         LineStrips3D, static: the whole desired path
+    world/desired/point        Points3D, the desired point (or target) at each sample
+    world/obstacles/<name>     Boxes3D (static) or Ellipsoids3D (moving spheres)
+    world/prediction/ee        LineStrips3D, the NMPC's predicted EE path over the horizon
+    world/prediction/<name>    LineStrips3D, an object's forecast over the horizon
+    plots/<group>/<series>     Scalars, every time series
+
+Timelines: ``step`` (sample index k) and ``sim_time`` (k·T, seconds). Static data is logged once.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import deque
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+ArrayLike = np.ndarray | Sequence[float]
+
+
+def _np(x) -> np.ndarray:
+    if hasattr(x, "detach"):
+        x = x.detach().cpu().numpy()
+    return np.asarray(x, dtype=np.float64)
+
+
+def _capsule_poses(segments: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Segments (L, 2, 3) → lengths (L,), translations (L, 3), axis-angle rotations turning +z
+    onto each segment (axes (L, 3), angles (L,))."""
+    start, end = segments[:, 0], segments[:, 1]
+    d = end - start
+    length = np.linalg.norm(d, axis=-1)
+    u = d / np.maximum(length, 1e-12)[:, None]
+    z = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(np.broadcast_to(z, u.shape), u)
+    s = np.linalg.norm(axis, axis=-1)
+    angle = np.arctan2(s, u @ z)
+    axis = np.where(s[:, None] > 1e-9, axis / np.maximum(s, 1e-12)[:, None], np.array([1.0, 0.0, 0.0]))
+    return length, start, np.concatenate([axis, angle[:, None]], -1)
+
+
+class RerunLogger:
+    """Writes a run to a Rerun recording.
+
+    Args:
+        path: ``.rrd`` file to write (None: no file).
+        spawn: also open a local viewer.
+        connect: gRPC URL of a running viewer to stream to (e.g. ``rerun+http://127.0.0.1:9876/proxy``).
+        application_id, recording_id: Rerun identifiers.
+        enabled: False makes every call a no-op (benchmarks).
+        trace_length: samples of end-effector trace kept in ``world/robot/ee_trace`` (bounded so
+            that memory and file size stay linear in the run length).
+    """
+
+    def __init__(self, path: str | Path | None = "run.rrd", spawn: bool = False, connect: str | None = None,
+                 application_id: str = "nnmpc", recording_id: str | None = None, enabled: bool = True,
+                 trace_length: int = 400):
+        self.enabled = bool(enabled)
+        self.path = Path(path) if path else None
+        self._trace: deque[np.ndarray] = deque(maxlen=max(int(trace_length), 2))
+        self._rec = None
+        if not self.enabled:
+            return
+        import rerun as rr
+
+        self._rr = rr
+        self._rec = rr.RecordingStream(application_id, recording_id=recording_id, send_properties=False)
+        blueprint = self.default_blueprint()
+        if self.path is not None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._rec.save(str(self.path), default_blueprint=blueprint)
+        if spawn:
+            self._rec.spawn(default_blueprint=blueprint)
+        if connect:
+            self._rec.connect_grpc(connect, default_blueprint=blueprint)
+
+    def default_blueprint(self):
+        """3D scene beside time-series panels."""
+        import rerun.blueprint as rrb
+
+        series = [rrb.TimeSeriesView(origin=f"plots/{name}", name=title) for name, title in (
+            ("tracking", "tracking error (m)"), ("clearance", "clearance (m)"), ("voltage", "voltages (V)"),
+            ("joints", "joint angles (rad)"), ("joint_velocity", "joint velocities (rad/s)"),
+            ("solver", "solve time (ms)"), ("prediction", "prediction errors"), ("lyapunov", "EᵀE and V*"))]
+        return rrb.Blueprint(rrb.Horizontal(rrb.Spatial3DView(origin="world", name="scene"),
+                                            rrb.Grid(*series), column_shares=[3, 2]), collapse_panels=True)
+
+    # --- time -------------------------------------------------------------------------------
+    def set_step(self, step: int, sim_time: float) -> None:
+        if self._rec is None:
+            return
+        self._rec.set_time("step", sequence=int(step))
+        self._rec.set_time("sim_time", duration=float(sim_time))
+
+    # --- static scene -----------------------------------------------------------------------
+    def log_desired_path(self, points: ArrayLike) -> None:
+        """Static desired path, points (P, 3) m."""
+        if self._rec is None:
+            return
+        self._rec.log("world/desired/path", self._rr.LineStrips3D([_np(points)], colors=[[80, 200, 80]]),
+                      static=True)
+
+    def log_box(self, name: str, center: ArrayLike, half_extents: ArrayLike, static: bool = True) -> None:
+        """An axis-aligned box obstacle (centre (3,), half extents (3,), m)."""
+        if self._rec is None:
+            return
+        self._rec.log(f"world/obstacles/{name}",
+                      self._rr.Boxes3D(centers=[_np(center)], half_sizes=[_np(half_extents)],
+                                       colors=[[220, 80, 60]], fill_mode="solid"), static=static)
+
+    def log_sphere(self, name: str, center: ArrayLike, radius: float, static: bool = False) -> None:
+        """A sphere obstacle or target at the current time (centre (3,), radius m)."""
+        if self._rec is None:
+            return
+        self._rec.log(f"world/obstacles/{name}",
+                      self._rr.Ellipsoids3D(centers=[_np(center)], half_sizes=[[radius] * 3],
+                                            colors=[[230, 150, 40]], fill_mode="solid"), static=static)
+
+    # --- per sample -------------------------------------------------------------------------
+    def log_robot(self, segments: ArrayLike, radius: float, ee: ArrayLike | None = None) -> None:
+        """Link capsules (L, 2, 3) m, capsule radius m, and the end effector (3,)."""
+        if self._rec is None:
+            return
+        seg = _np(segments)
+        length, start, axis_angle = _capsule_poses(seg)
+        rotations = [self._rr.RotationAxisAngle(axis=a[:3], angle=float(a[3])) for a in axis_angle]
+        self._rec.log("world/robot/links", self._rr.Capsules3D(
+            lengths=length, radii=np.full(len(length), radius), translations=start,
+            rotation_axis_angles=rotations, colors=[[90, 140, 230]]))
+        p = seg[-1, 1] if ee is None else _np(ee)
+        self._rec.log("world/robot/ee", self._rr.Points3D([p], radii=[0.01], colors=[[255, 255, 255]]))
+        self._trace.append(p)
+        self._rec.log("world/robot/ee_trace", self._rr.LineStrips3D([np.stack(self._trace)]))
+
+    def log_point(self, entity: str, point: ArrayLike, radius: float = 0.015,
+                  color: Sequence[int] = (80, 200, 80)) -> None:
+        if self._rec is None:
+            return
+        self._rec.log(entity, self._rr.Points3D([_np(point)], radii=[radius], colors=[list(color)]))
+
+    def log_strip(self, entity: str, points: ArrayLike, color: Sequence[int] = (200, 200, 60)) -> None:
+        """A polyline (P, 3), e.g. a predicted path over the horizon."""
+        if self._rec is None:
+            return
+        self._rec.log(entity, self._rr.LineStrips3D([_np(points)], colors=[list(color)]))
+
+    def log_scalars(self, group: str, values: Mapping[str, float | ArrayLike]) -> None:
+        """Time series ``plots/<group>/<name>``; a vector value logs one series per entry."""
+        if self._rec is None:
+            return
+        for name, value in values.items():
+            v = _np(value).reshape(-1)
+            v = np.where(np.isfinite(v), v, np.nan)
+            self._rec.log(f"plots/{group}/{name}", self._rr.Scalars(v))
+
+    def log_event(self, text: str, level: str = "WARN") -> None:
+        """A text event on the timeline (``events``)."""
+        if self._rec is None:
+            return
+        self._rec.log("events", self._rr.TextLog(text, level=level))
+
+    def close(self) -> None:
+        """Flush and finish the recording (the file is valid after this)."""
+        if self._rec is None:
+            return
+        try:
+            self._rec.flush()
+        finally:
+            self._rec.disconnect()
+            self._rec = None
+
+    def __enter__(self) -> RerunLogger:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def finite_or_none(x: float) -> float | None:
+    """JSON-safe float."""
+    return float(x) if math.isfinite(x) else None

@@ -158,7 +158,9 @@ def test_instances_adapt_independently():
         alone = m2.expand(2)
         alone.w_out = torch.nn.Parameter(w0[b : b + 1].clone())
         o = LyapunovOptimizer(alone.output_parameters())
-        alone.one_step_loss(nxt[b : b + 1], th[b : b + 1], tp[b : b + 1], v[b : b + 1, 0]).backward()
+        alone.one_step_loss(
+            nxt[b : b + 1], th[b : b + 1], tp[b : b + 1], v[b : b + 1, 0]
+        ).backward()
         o.step()
         torch.testing.assert_close(alone.w_out.detach()[0], m2.w_out.detach()[b])
 
@@ -175,9 +177,12 @@ def test_expand_and_freeze():
     with pytest.raises(ValueError, match="expand"):
         e.expand(3)
     with pytest.raises(ValueError, match="n_instances"):
-        e.step(torch.zeros(3, 4, dtype=F64), torch.zeros(3, 4, dtype=F64), torch.zeros(3, 4, dtype=F64))
-    assert e.features(torch.zeros(3, 4, dtype=F64), torch.zeros(3, 4, dtype=F64),
-                      torch.zeros(3, 4, dtype=F64)).shape == (3, 4, 11)
+        e.step(
+            torch.zeros(3, 4, dtype=F64), torch.zeros(3, 4, dtype=F64), torch.zeros(3, 4, dtype=F64)
+        )
+    assert e.features(
+        torch.zeros(3, 4, dtype=F64), torch.zeros(3, 4, dtype=F64), torch.zeros(3, 4, dtype=F64)
+    ).shape == (3, 4, 11)
 
 
 def test_cached_hidden_weights_follow_in_place_changes():
@@ -219,3 +224,20 @@ def test_input_validation():
         JointMLPPredictor(in_scale=torch.zeros(9))
     with pytest.raises(ValueError, match="broadcast"):
         JointMLPPredictor(in_offset=torch.zeros(3, 9))
+
+
+def test_repeated_problems_use_their_instance():
+    """A batch of r·B rows (problem-major, as multi-start builds it) uses instance b for rows b·r…"""
+    m, g = _model(batch=2)
+    th, tp, v = _inputs(g, batch=2)
+    r = 3
+    with torch.no_grad():
+        ref = m.rollout(th, tp, v)
+        rep = m.rollout(
+            th.repeat_interleave(r, 0), tp.repeat_interleave(r, 0), v.repeat_interleave(r, 0)
+        )
+        step = m.step(
+            th.repeat_interleave(r, 0), tp.repeat_interleave(r, 0), v[:, 0].repeat_interleave(r, 0)
+        )
+    torch.testing.assert_close(rep, ref.repeat_interleave(r, 0))
+    torch.testing.assert_close(step, ref[:, 0].repeat_interleave(r, 0))

@@ -40,7 +40,9 @@ def test_a_posteriori_bound_random(with_prediction):
     e = gamma if pred is None else x - pred
     eps = x - (w_new * phi).sum(-1)
     # closed form of SPEC §6 and the strict bound |ε| < λ|e|
-    torch.testing.assert_close(eps, lam * e.abs() * gamma / (eta + gamma.abs()), rtol=1e-9, atol=1e-12)
+    torch.testing.assert_close(
+        eps, lam * e.abs() * gamma / (eta + gamma.abs()), rtol=1e-9, atol=1e-12
+    )
     assert bool((eps.abs() < lam * e.abs()).all())
     torch.testing.assert_close(info["eps"], eps)
     torch.testing.assert_close(info["gamma"], gamma)
@@ -209,7 +211,7 @@ def test_mean_loss_with_grad_scale():
 
 
 def _teacher_setup(seed=0, batch=2):
-    """Teacher and student nets sharing a well-conditioned hidden layer (orthonormal rows, gain 4)."""
+    """Teacher and student sharing a well-conditioned hidden layer (orthonormal rows, gain 4)."""
     g = torch.Generator().manual_seed(seed)
     teacher = JointMLPPredictor(target="angle", dtype=F64, generator=g)
     with torch.no_grad():
@@ -310,7 +312,9 @@ def test_per_joint_lambda_sequence():
     opt.step()
     eps = x - model.output(th, tp, v).detach()
     lam_t = torch.tensor(lam, dtype=F64)
-    torch.testing.assert_close(eps, lam_t * gamma.abs() * gamma / (0.01 + gamma.abs()), rtol=1e-8, atol=1e-12)
+    torch.testing.assert_close(
+        eps, lam_t * gamma.abs() * gamma / (0.01 + gamma.abs()), rtol=1e-8, atol=1e-12
+    )
 
 
 def test_state_dict_round_trip():

@@ -207,11 +207,15 @@ class LyapunovOptimizer(torch.optim.Optimizer):
         ctx = self._context.setdefault(id(param), {})
         if e is not None:
             if e.shape != param.shape[:-1]:
-                raise ValueError(f"e must have shape {tuple(param.shape[:-1])}, got {tuple(e.shape)}")
+                raise ValueError(
+                    f"e must have shape {tuple(param.shape[:-1])}, got {tuple(e.shape)}"
+                )
             ctx["e"] = e.detach()
         if phi is not None:
             if phi.shape != param.shape:
-                raise ValueError(f"phi must have shape {tuple(param.shape)}, got {tuple(phi.shape)}")
+                raise ValueError(
+                    f"phi must have shape {tuple(param.shape)}, got {tuple(phi.shape)}"
+                )
             ctx["phi"] = phi.detach()
 
     @torch.no_grad()
@@ -309,17 +313,17 @@ def make_adaptation(
     ``"none"``: :class:`FrozenOptimizer` (no kw). All plug into the same
     ``zero_grad(); loss.backward(); step()`` loop on the one-step loss ½ Σ Γ².
     """
-    params = list(params)
+    plist: list[Any] = list(params)
     if name == "lyapunov":
-        return LyapunovOptimizer(params, **kw)
+        return LyapunovOptimizer(plist, **kw)
     if name == "sgd":
         kw.setdefault("lr", 0.05)
-        return torch.optim.SGD(params, **kw)
+        return torch.optim.SGD(plist, **kw)
     if name == "adam":
         kw.setdefault("lr", 1e-3)
-        return torch.optim.Adam(params, **kw)
+        return torch.optim.Adam(plist, **kw)
     if name == "none":
         if kw:
             raise ValueError(f"adaptation 'none' takes no options, got {sorted(kw)}")
-        return FrozenOptimizer(params)
+        return FrozenOptimizer(plist)
     raise ValueError(f"unknown adaptation {name!r}; choose one of {ADAPTATIONS}")

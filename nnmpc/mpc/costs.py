@@ -95,17 +95,33 @@ class ObstacleCost(CostTerm):
         weight: R (SPEC §8: 0.9).
         d_min, d_max: D_Omin, D_Omax in m (0, 1.2); D_O is clamped to this range, so the term is
             0 beyond D_Omax (and without obstacles) and R at contact or penetration.
+        smoothing: τ in m. 0 (default): D_O is the exact minimum over all link–obstacle pairs.
+            τ > 0: the soft minimum −τ log Σ exp(−d/τ), which is smooth where two pairs tie (the
+            exact minimum has a kink there that stalls gradient solvers, like the kink of D_P at
+            0) and lies below the exact minimum by at most τ log(L·M).
     """
 
-    def __init__(self, weight: float = 0.9, d_min: float = 0.0, d_max: float = 1.2):
+    def __init__(self, weight: float = 0.9, d_min: float = 0.0, d_max: float = 1.2,
+                 smoothing: float = 0.0):
         super().__init__()
         _check_range("d_o", d_min, d_max)
+        if not smoothing >= 0:
+            raise ValueError(f"cost.d_o_smoothing: must be >= 0, got {smoothing}")
         self.weight, self.d_min, self.d_max = float(weight), float(d_min), float(d_max)
+        self.smoothing = float(smoothing)
         self.scale = self.weight / (math.exp(-self.d_min) - math.exp(-self.d_max))
         self.offset = math.exp(-self.d_max)
 
+    def distance(self, prediction: Prediction) -> torch.Tensor:
+        """D_O (B, N_P) m, exact or soft minimum, not clamped (+inf without obstacles)."""
+        d = prediction.distances
+        if self.smoothing == 0.0 or d.shape[-1] == 0:
+            return prediction.clearance
+        tau = self.smoothing
+        return -tau * torch.logsumexp(d.flatten(2) * (-1.0 / tau), -1)
+
     def forward(self, prediction: Prediction) -> torch.Tensor:
-        d = prediction.clearance.clamp(self.d_min, self.d_max)
+        d = self.distance(prediction).clamp(self.d_min, self.d_max)
         return self.scale * ((-d).exp() - self.offset)
 
 
@@ -211,7 +227,7 @@ class MPCCost(nn.Module):
 
 def build_cost(sample_time: float = 0.5, Q: float = 10.0, R: float = 0.9, d_p_min: float = 0.0,
                d_p_max: float = 2.4, d_o_min: float = 0.0, d_o_max: float = 1.2,
-               epsilon: float = 1e-3, velocity_limit_deg: float | None = 400.0,
+               epsilon: float = 1e-3, d_o_smoothing: float = 0.0, velocity_limit_deg: float | None = 400.0,
                velocity_weight: float = 10.0, joint_limit_deg: float | None = 170.0,
                joint_limit_weight: float = 1000.0, n_joints: int = 4, clearance: bool = True,
                d_safe: float = 0.05, clearance_weight: float = 1.0e4) -> MPCCost:
@@ -223,7 +239,7 @@ def build_cost(sample_time: float = 0.5, Q: float = 10.0, R: float = 0.9, d_p_mi
     """
     terms: dict[str, CostTerm] = {
         "tracking": TrackingCost(Q, d_p_min, d_p_max, epsilon),
-        "obstacle": ObstacleCost(R, d_o_min, d_o_max),
+        "obstacle": ObstacleCost(R, d_o_min, d_o_max, d_o_smoothing),
     }
     if velocity_limit_deg is not None:
         terms["joint_velocity"] = JointVelocityPenalty(sample_time, velocity_limit_deg, velocity_weight)

@@ -101,7 +101,8 @@ class ShootingSolver(nn.Module):
         max_line_search: bfgs backtracking halvings per iteration.
         history_size: L-BFGS memory.
         multi_start: number of starts S (1 = warm start only).
-        z_max: |z| cap of the warm start (tanh(3) = 0.995).
+        squash: ``"tanh"`` (u = V_max tanh z) or ``"sin"`` (u = V_max sin z).
+        warm_limit: |u| / V_max cap of the warm start and of the starts (keeps dz/du finite).
         seed: RNG seed of the random starts.
         dtype: dtype of the decision variables and of the problem tensors (the model and the
             kinematics must accept it).
@@ -110,7 +111,8 @@ class ShootingSolver(nn.Module):
     def __init__(self, objective: MPCObjective, v_max: float = 24.0, optimizer: str = "bfgs",
                  max_iter: int = 15, tol: float = 1e-7, gtol: float = 1e-6, lr: float = 0.3,
                  initial_step: float = 0.5, max_line_search: int = 8, history_size: int = 10,
-                 multi_start: int = 1, z_max: float = 3.0, seed: int = 0,
+                 multi_start: int = 1, squash: str = "tanh", warm_limit: float = 0.99,
+                 seed: int = 0,
                  damping: float = 1e-6, max_step: float = 2.0, fd_step: float | None = None,
                  dtype: torch.dtype = torch.float64):
         super().__init__()
@@ -122,8 +124,10 @@ class ShootingSolver(nn.Module):
             raise ValueError(f"solver.max_iter: must be an integer >= 0, got {max_iter}")
         if int(multi_start) != multi_start or multi_start < 1:
             raise ValueError(f"solver.multi_start: must be an integer >= 1, got {multi_start}")
-        if not z_max > 0:
-            raise ValueError(f"solver.z_max: must be > 0, got {z_max}")
+        if squash not in ("tanh", "sin"):
+            raise ValueError(f"solver.squash: must be 'tanh' or 'sin', got {squash!r}")
+        if not 0 < warm_limit < 1:
+            raise ValueError(f"solver.warm_limit: must be in (0, 1), got {warm_limit}")
         self.objective = objective
         self.v_max = float(v_max)
         self.optimizer = optimizer
@@ -133,7 +137,7 @@ class ShootingSolver(nn.Module):
         self.max_line_search = int(max_line_search)
         self.history_size = int(history_size)
         self.multi_start = int(multi_start)
-        self.z_max = float(z_max)
+        self.squash, self.warm_limit = squash, float(warm_limit)
         self.seed = int(seed)
         self.damping, self.max_step = float(damping), float(max_step)
         self.fd_step = None if fd_step is None else float(fd_step)
@@ -143,10 +147,18 @@ class ShootingSolver(nn.Module):
     def _plan_shape(self, batch: int) -> tuple[int, int, int]:
         return batch, self.objective.control_horizon, self.objective.n_joints
 
+    def voltage(self, z: torch.Tensor) -> torch.Tensor:
+        """u = V_max·tanh(z) or V_max·sin(z): always within ±V_max."""
+        return self.v_max * (torch.tanh(z) if self.squash == "tanh" else torch.sin(z))
+
+    def decision(self, u: torch.Tensor) -> torch.Tensor:
+        """z of voltages u (inverse of :meth:`voltage`), with |u| capped at warm_limit·V_max."""
+        r = (u / self.v_max).clamp(-self.warm_limit, self.warm_limit)
+        return torch.atanh(r) if self.squash == "tanh" else torch.asin(r)
+
     def _initial_z(self, start_plan: torch.Tensor, batch: int) -> torch.Tensor:
         """z (B·S, d) of every start; start_plan (B, N_C, n) already sanitised."""
-        ratio = (start_plan / self.v_max).clamp(-1.0, 1.0)
-        z0 = torch.atanh(ratio.clamp(-0.999999, 0.999999)).clamp(-self.z_max, self.z_max).flatten(1)
+        z0 = self.decision(start_plan).flatten(1)
         s = self.multi_start
         if s == 1:
             return z0
@@ -154,18 +166,18 @@ class ShootingSolver(nn.Module):
         starts = [z0, torch.zeros_like(z0)]
         if s > 2:
             gen = torch.Generator().manual_seed(self.seed)
-            rnd = torch.randn(s - 2, batch, d, generator=gen, dtype=torch.float64)
-            starts += list(rnd.to(dtype=z0.dtype, device=z0.device).unbind(0))
+            rnd = (2 * torch.rand(s - 2, batch, d, generator=gen, dtype=torch.float64) - 1) * self.v_max
+            starts += list(self.decision(rnd.to(dtype=z0.dtype, device=z0.device)).unbind(0))
         return torch.stack(starts[:s], 1).reshape(batch * s, d)
 
     def _make_fg(self, problem: MPCProblem, counter: list[int]) -> Callable:
         shape = (problem.batch_size, self.objective.control_horizon, self.objective.n_joints)
-        v_max, objective = self.v_max, self.objective
+        voltage, objective = self.voltage, self.objective
 
         def fg(z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
             with torch.enable_grad():
                 z = z.detach().requires_grad_(True)
-                total = objective(problem, v_max * torch.tanh(z.view(shape))).total
+                total = objective(problem, voltage(z.view(shape))).total
                 (grad,) = torch.autograd.grad(total.sum(), z)
             counter[0] += 1
             return total.detach(), grad
@@ -249,13 +261,13 @@ class ShootingSolver(nn.Module):
         h = self.fd_step if self.fd_step is not None else (1e-6 if self.dtype == torch.float64 else 1e-2)
         stencil = torch.cat([torch.zeros(1, d, dtype=self.dtype, device=problem.theta.device),
                              h * torch.eye(d, dtype=self.dtype, device=problem.theta.device)])
-        v_max, objective = self.v_max, self.objective
+        voltage, objective = self.voltage, self.objective
 
         def fgh(z: torch.Tensor):
             b = z.shape[0]
             with torch.enable_grad():
                 zz = (z.detach()[:, None, :] + stencil).reshape(rows, d).requires_grad_(True)
-                total = objective(stencil_problem, v_max * torch.tanh(zz.view(rows, n_c, n))).total
+                total = objective(stencil_problem, voltage(zz.view(rows, n_c, n))).total
                 (grad,) = torch.autograd.grad(total.sum(), zz)
             counter[0] += 1
             grad = grad.view(b, d + 1, d)
@@ -385,11 +397,11 @@ class ShootingSolver(nn.Module):
             z, f, iters, conv = self._bfgs(self._make_fg(big, counter), z0)
         else:
             big_shape = self._plan_shape(big.batch_size)
-            v_max, objective = self.v_max, self.objective
+            voltage, objective = self.voltage, self.objective
 
             def loss(zz: torch.Tensor) -> torch.Tensor:
                 counter[0] += 1
-                return objective(big, v_max * torch.tanh(zz.view(big_shape))).total
+                return objective(big, voltage(zz.view(big_shape))).total
 
             z, f, iters, conv = self._torch_optim(loss, z0)
         if s > 1:
@@ -397,7 +409,7 @@ class ShootingSolver(nn.Module):
             best = fs.argmin(1) + torch.arange(batch, device=fs.device) * s
             z, iters, conv = z[best], iters.view(batch, s).sum(1), conv[best]
         with torch.no_grad():
-            plan = self.v_max * torch.tanh(z.view(shape))
+            plan = self.voltage(z.view(shape))
         return finalize_result(self.objective, problem, plan, previous_plan, self.v_max, iters, conv,
                                counter[0], start, f"shooting-{self.optimizer}")
 

@@ -14,7 +14,8 @@ All n joints are evaluated in one batched call. The hidden layer (W1 (n, h, 2n+1
 is shared by every instance: it is pretrained offline and frozen online. The output layer is
 one row per joint *per instance*: ``w_out`` has shape (n_instances, n, h+1) with the bias last,
 so B robots can adapt their models independently (the shape a ``LyapunovOptimizer`` expects).
-An ``n_instances == 1`` model broadcasts over any batch size.
+An ``n_instances == 1`` model broadcasts over any batch size; a batch of r·n_instances rows is
+read problem-major (rows b·r … b·r + r − 1 use instance b), as multi-start solvers repeat them.
 
 Units: θ rad, V volt, Δθ rad per sample.
 """
@@ -46,7 +47,14 @@ class JointMLPPredictor(nn.Module):
 
     Parameters: ``W1`` (n, h, 2n+1), ``b1`` (n, h), ``w_out`` (n_instances, n, h+1).
     Buffers: ``in_offset``, ``in_scale`` (n, 2n+1).
+
+    Change weights through the parameters (``with torch.no_grad(): m.W1.copy_(...)``,
+    ``load_state_dict``, an optimizer), not through ``.data``: the frozen hidden layer's scaled
+    copy used by :meth:`rollout` is cached on the tensors' version counters.
     """
+
+    in_offset: torch.Tensor
+    in_scale: torch.Tensor
 
     def __init__(
         self,
@@ -74,9 +82,9 @@ class JointMLPPredictor(nn.Module):
         self.n_inputs = n_in
         bound1 = 1.0 / n_in**0.5
         bound2 = 1.0 / hidden**0.5
-        w1 = (torch.rand(n_joints, hidden, n_in, generator=generator, dtype=torch.float64) * 2 - 1)
-        b1 = (torch.rand(n_joints, hidden, generator=generator, dtype=torch.float64) * 2 - 1)
-        wo = (torch.rand(1, n_joints, hidden + 1, generator=generator, dtype=torch.float64) * 2 - 1)
+        w1 = torch.rand(n_joints, hidden, n_in, generator=generator, dtype=torch.float64) * 2 - 1
+        b1 = torch.rand(n_joints, hidden, generator=generator, dtype=torch.float64) * 2 - 1
+        wo = torch.rand(1, n_joints, hidden + 1, generator=generator, dtype=torch.float64) * 2 - 1
         self.W1 = nn.Parameter((w1 * bound1).to(dtype))
         self.b1 = nn.Parameter((b1 * bound1).to(dtype))
         self.w_out = nn.Parameter((wo * bound2).to(dtype).repeat(n_instances, 1, 1))
@@ -95,7 +103,9 @@ class JointMLPPredictor(nn.Module):
         try:
             return value.expand(shape).clone()
         except RuntimeError as exc:
-            raise ValueError(f"input scaling must broadcast to {shape}, got {tuple(value.shape)}") from exc
+            raise ValueError(
+                f"input scaling must broadcast to {shape}, got {tuple(value.shape)}"
+            ) from exc
 
     @property
     def n_instances(self) -> int:
@@ -167,11 +177,24 @@ class JointMLPPredictor(nn.Module):
         return out
 
     def _check_instances(self, batch: int) -> None:
-        if self.n_instances not in (1, batch):
+        inst = self.n_instances
+        if inst != 1 and batch % inst != 0:
             raise ValueError(
-                f"batch size {batch} does not match n_instances={self.n_instances} "
+                f"batch size {batch} is not a multiple of n_instances={inst} "
                 "(use expand(B) or a single-instance model)"
             )
+
+    def _instance_weights(self, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Output weights (I', n, h) and biases (I', n) for a batch, I' ∈ {1, batch}.
+
+        A batch of r·I rows (I = n_instances) is problem-major: rows b·r … b·r + r − 1 use
+        instance b (``repeat_interleave``, as the shooting solver's multi-start builds it).
+        """
+        w = self.w_out
+        inst = self.n_instances
+        if inst not in (1, batch):
+            w = w.repeat_interleave(batch // inst, 0)
+        return w[..., : self.hidden], w[..., self.hidden]
 
     def _hidden(
         self,
@@ -186,8 +209,8 @@ class JointMLPPredictor(nn.Module):
 
     def _out(self, act: torch.Tensor) -> torch.Tensor:
         """Linear output x̂ (B, n) = w φ from tanh activations (B, n, h)."""
-        w = self.w_out
-        return (act * w[..., : self.hidden]).sum(-1) + w[..., self.hidden]
+        w_h, bias = self._instance_weights(act.shape[0])
+        return torch.linalg.vecdot(act, w_h) + bias
 
     def _check(
         self,
@@ -280,9 +303,7 @@ class JointMLPPredictor(nn.Module):
             return theta.new_zeros(batch, 0, n)
         m1, m2, wv, b = self._rollout_weights()
         c = (voltages.unsqueeze(-1) * wv + b).reshape(batch, horizon, n * h)  # (B, H, n*h)
-        w = self.w_out
-        w_h = w[..., :h]  # (I, n, h)
-        bias = w[..., h]  # (I, n)
+        w_h, bias = self._instance_weights(batch)  # (I', n, h), (I', n)
         increment = self.target == "increment"
         cur, prev = theta, theta_prev
         outs = []

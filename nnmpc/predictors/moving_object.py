@@ -68,7 +68,9 @@ class ObjectPredictor(ABC):
 
     def _init_state(self, b: int, n_obj: int, device: torch.device) -> None:
         f64 = torch.float64
-        self.history = torch.full((b, n_obj, self.history_len, 3), float("nan"), dtype=f64, device=device)
+        self.history = torch.full(
+            (b, n_obj, self.history_len, 3), float("nan"), dtype=f64, device=device
+        )
         self.count = torch.zeros(b, n_obj, dtype=torch.int64, device=device)
         self.measured = torch.zeros(b, n_obj, self.history_len, dtype=torch.bool, device=device)
 
@@ -284,7 +286,7 @@ class NNObjectPredictor(ObjectPredictor):
         chol, info = torch.linalg.cholesky_ex(gram)
         if bool((info == 0).all()):
             w = torch.cholesky_solve(rhs, chol)
-        else:  # singular (ρ = 0 and too few pairs): minimum-norm solution
-            w = torch.linalg.pinv(gram, hermitian=True) @ rhs
+        else:  # singular (ρ = 0, too few or unexciting pairs): minimum-norm LS via SVD of Φ
+            w = torch.linalg.pinv(phi) @ y
         self.weights = w.reshape(b, n_obj, s, 3)
         self.last_fit_rows = n

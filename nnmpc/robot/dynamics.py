@@ -20,6 +20,7 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
+from nnmpc.robot._linalg import mm, mv
 from nnmpc.robot.description import SerialChainDescription
 from nnmpc.robot.kinematics import ChainFrames, SerialChainKinematics
 
@@ -65,8 +66,8 @@ class RigidBodyDynamics(nn.Module):
 
     def _link_jacobians(self, f: ChainFrames):
         """COM positions (B, n, 3), world inertias (B, n, 3, 3) per kg, J_v (B, n_link, n_joint, 3)."""
-        com = f.origins + (f.rotations @ self.com_local[..., None])[..., 0]
-        inertia = f.rotations @ self.inertia_per_kg @ f.rotations.transpose(-1, -2)
+        com = f.origins + mv(f.rotations, self.com_local)
+        inertia = mm(mm(f.rotations, self.inertia_per_kg), f.rotations.transpose(-1, -2))
         mask = self.chain_mask[..., None]
         z = f.axes[:, None]  # (B, 1, n_joint, 3)
         jv = torch.linalg.cross(z.expand(-1, self.n_joints, -1, -1), com[:, :, None] - f.origins[:, None]) * mask
@@ -105,8 +106,8 @@ class RigidBodyDynamics(nn.Module):
             + torch.linalg.cross(zq[:, None].expand(-1, n, -1, -1), dv)
         ) * mask[..., None]
         a_bias = a_bias.sum(2)  # J̇_v θ̇ (B, n, 3)
-        I_omega = (inertia @ omega[..., None])[..., 0]
-        moment = (inertia @ alpha_bias[..., None])[..., 0] + torch.linalg.cross(omega, I_omega)
+        I_omega = mv(inertia, omega)
+        moment = mv(inertia, alpha_bias) + torch.linalg.cross(omega, I_omega)
         mass_w = m[..., None, None]
         # J_vᵢᵀ x_i summed over links: (jv * x[:, :, None]).sum((1, 3))
         coriolis = (jv * (mass_w * a_bias[:, :, None])).sum((1, 3)) + (
@@ -115,12 +116,12 @@ class RigidBodyDynamics(nn.Module):
         gravity = -(jv * (mass_w * self.gravity_vector)).sum((1, 3))
         jv_flat = jv.permute(0, 2, 1, 3).reshape(B, n, n * 3)
         jv_m_flat = (jv * m[..., None, None]).permute(0, 2, 1, 3).reshape(B, n, n * 3)
-        M_lin = jv_m_flat @ jv_flat.transpose(1, 2)
+        M_lin = mm(jv_m_flat, jv_flat.transpose(1, 2))
         jw = z[:, None] * mask[..., None]  # (B, n_link, n_joint, 3)
-        Ijw = inertia[:, :, None] @ jw[..., None]  # (B, n_link, n_joint, 3, 1)
+        Ijw = mv(inertia[:, :, None], jw)  # (B, n_link, n_joint, 3)
         jw_flat = jw.permute(0, 2, 1, 3).reshape(B, n, n * 3)
-        Ijw_flat = Ijw[..., 0].permute(0, 2, 1, 3).reshape(B, n, n * 3)
-        M = M_lin + jw_flat @ Ijw_flat.transpose(1, 2)
+        Ijw_flat = Ijw.permute(0, 2, 1, 3).reshape(B, n, n * 3)
+        M = M_lin + mm(jw_flat, Ijw_flat.transpose(1, 2))
         return DynamicsTerms(M, coriolis, gravity)
 
     def mass_matrix(self, q: torch.Tensor, masses: torch.Tensor | None = None) -> torch.Tensor:
@@ -138,7 +139,7 @@ class RigidBodyDynamics(nn.Module):
     def potential_energy(self, q: torch.Tensor, masses: torch.Tensor | None = None) -> torch.Tensor:
         """U(θ) = −Σ m_i gᵀ c_i (B,), J."""
         f = self.kinematics.frames(q)
-        com = f.origins + (f.rotations @ self.com_local[..., None])[..., 0]
+        com = f.origins + mv(f.rotations, self.com_local)
         m = self._masses(masses, q.shape[0])
         return -(m * (com * self.gravity_vector).sum(-1)).sum(-1)
 

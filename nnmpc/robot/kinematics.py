@@ -12,6 +12,7 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
+from nnmpc.robot._linalg import mm, mv
 from nnmpc.robot.description import SerialChainDescription
 
 
@@ -76,19 +77,19 @@ class SerialChainKinematics(nn.Module):
         eye = torch.eye(3, dtype=q.dtype, device=q.device)
         # Rodrigues: R = cos I + sin K + (1 - cos) a aᵀ, then the fixed joint offset.
         joint_rot = c * eye + s * self.axis_skew + (1.0 - c) * self.axis_outer
-        local_rot = self.origin_rot @ joint_rot  # (B, n, 3, 3)
+        local_rot = mm(self.origin_rot, joint_rot)  # (B, n, 3, 3)
         rot = self.base_rot
         pos = self.base_pos
         rots, poss = [], []
         for j in range(self.n_joints):
-            pos = pos + (rot @ self.origin_pos[j, :, None])[..., 0]
-            rot = rot @ local_rot[:, j]
+            pos = pos + mv(rot, self.origin_pos[j])
+            rot = mm(rot, local_rot[:, j])
             rots.append(rot)
             poss.append(pos.expand(q.shape[0], 3) if pos.dim() == 1 else pos)
         rotations = torch.stack(rots, 1)
         origins = torch.stack(poss, 1)
-        axes = (rotations @ self.axes_local[:, :, None])[..., 0]
-        ee = origins[:, -1] + (rotations[:, -1] @ self.tool_pos[:, None])[..., 0]
+        axes = mv(rotations, self.axes_local)
+        ee = origins[:, -1] + mv(rotations[:, -1], self.tool_pos)
         return ChainFrames(rotations, origins, axes, ee)
 
     def ee_position(self, q: torch.Tensor) -> torch.Tensor:

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from nnmpc.robot._linalg import spd_solve
 from nnmpc.robot.description import RobotConfigError, SerialChainDescription, load_description
 from nnmpc.robot.dynamics import RigidBodyDynamics
 from nnmpc.robot.kinematics import SerialChainKinematics
@@ -138,7 +139,7 @@ class ActuatedArm(nn.Module):
         lhs = lhs + r2[:, None] * terms.mass_matrix
         drive = self.voltage_gain * voltage if motor_gain is None else self.voltage_gain * motor_gain * voltage
         rhs = drive - self.motor_damping * qd - r2 * (terms.coriolis + terms.gravity + self.friction(qd))
-        return torch.linalg.solve(lhs, rhs)
+        return spd_solve(lhs, rhs)
 
     def total_energy(self, q: torch.Tensor, qd: torch.Tensor, masses: torch.Tensor | None = None) -> torch.Tensor:
         """Kinetic energy of links and rotors plus potential energy (B,), J.

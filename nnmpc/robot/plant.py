@@ -7,6 +7,8 @@ The plant owns the true state and parameters. The controller side only ever sees
 from __future__ import annotations
 
 import logging
+import os
+from pathlib import Path
 
 import torch
 
@@ -14,6 +16,8 @@ from nnmpc.robot.description import RobotConfigError
 from nnmpc.robot.motors import ActuatedArm
 
 log = logging.getLogger(__name__)
+
+COMPILE_CACHE = Path(__file__).resolve().parents[2] / ".torch_compile_cache"
 
 
 class Plant:
@@ -27,6 +31,9 @@ class Plant:
         dtype, device: of the state.
         theta0: default initial angles (n,) or (B, n) rad; SPEC §9's (0, 0.6, −1.2, 0.6) if None
             and the robot has 4 joints, else zeros.
+        compile: integrate with a ``torch.compile``-d RK4 substep (fused C++ loops). It pays off
+            for long runs and large B; the first step compiles (tens of seconds, cached in
+            ``.torch_compile_cache`` inside the project unless TORCHINDUCTOR_CACHE_DIR is set).
 
     State (read by the experiment side and tests, never by a controller): ``theta``, ``theta_dot``
     (B, n), ``time`` (s), ``link_masses`` and ``motor_gain`` (B, n), ``clip_count`` (B, n) —
@@ -36,7 +43,8 @@ class Plant:
 
     def __init__(self, robot: ActuatedArm, sample_time: float = 0.5, substeps: int = 10,
                  batch_size: int = 1, dtype: torch.dtype = torch.float64,
-                 device: torch.device | str | None = None, theta0: torch.Tensor | None = None):
+                 device: torch.device | str | None = None, theta0: torch.Tensor | None = None,
+                 compile: bool = False):
         if not sample_time > 0:
             raise RobotConfigError(f"plant.sample_time: must be > 0, got {sample_time}")
         if int(substeps) != substeps or substeps < 1:
@@ -54,6 +62,11 @@ class Plant:
             default = [0.0, 0.6, -1.2, 0.6] if n == 4 else [0.0] * n
             theta0 = torch.tensor(default, dtype=dtype)
         self._theta0 = self._batched(theta0, "theta0")
+        self.compiled = bool(compile)
+        self._substep = self._rk4_substep
+        if self.compiled:
+            os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", str(COMPILE_CACHE))
+            self._substep = torch.compile(self._rk4_substep, dynamic=False, fullgraph=True)
         self.reset()
 
     @property
@@ -109,8 +122,21 @@ class Plant:
             j = joint - 1
         self.motor_gain[self._instances(instances), j] = float(factor)
 
-    def _derivative(self, q, qd, v):
-        return qd, self.robot.joint_acceleration(q, qd, v, self.link_masses, self.motor_gain)
+    def _rk4_substep(self, q: torch.Tensor, qd: torch.Tensor, v: torch.Tensor, masses: torch.Tensor,
+                     gain: torch.Tensor, h: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """One classical RK4 step of length h (s) of eq. [12] with the voltage held."""
+        def acc(q_, qd_):
+            return self.robot.joint_acceleration(q_, qd_, v, masses, gain)
+
+        a1 = acc(q, qd)
+        v2 = qd + 0.5 * h * a1
+        a2 = acc(q + 0.5 * h * qd, v2)
+        v3 = qd + 0.5 * h * a2
+        a3 = acc(q + 0.5 * h * v2, v3)
+        v4 = qd + h * a3
+        a4 = acc(q + h * v3, v4)
+        return (q + (h / 6.0) * (qd + 2.0 * v2 + 2.0 * v3 + v4),
+                qd + (h / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4))
 
     @torch.no_grad()
     def step(self, voltage: torch.Tensor) -> torch.Tensor:
@@ -126,12 +152,7 @@ class Plant:
         q, qd = self.theta, self.theta_dot
         nodes = [q]
         for _ in range(self.substeps):
-            k1q, k1v = self._derivative(q, qd, v)
-            k2q, k2v = self._derivative(q + 0.5 * h * k1q, qd + 0.5 * h * k1v, v)
-            k3q, k3v = self._derivative(q + 0.5 * h * k2q, qd + 0.5 * h * k2v, v)
-            k4q, k4v = self._derivative(q + h * k3q, qd + h * k3v, v)
-            q = q + (h / 6.0) * (k1q + 2.0 * k2q + 2.0 * k3q + k4q)
-            qd = qd + (h / 6.0) * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+            q, qd = self._substep(q, qd, v, self.link_masses, self.motor_gain, h)
             nodes.append(q)
         self.theta, self.theta_dot = q, qd
         self.substep_theta = torch.stack(nodes, 1)

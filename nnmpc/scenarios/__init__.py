@@ -1,0 +1,5 @@
+"""Scenarios: reference paths, targets, obstacles, robot changes and faults (SPEC §9)."""
+
+from nnmpc.scenarios.scenario import MassChange, MovingSphere, Scenario, ScenarioConfigError
+
+__all__ = ["MassChange", "MovingSphere", "Scenario", "ScenarioConfigError"]

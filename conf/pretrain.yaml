@@ -1,0 +1,47 @@
+# Offline pretraining of the joint predictor (SPEC §5): `python -m train.pretrain` (nnmpc-pretrain).
+# Regenerate the packaged default checkpoint with
+#   python -m train.pretrain output.checkpoint=nnmpc/predictors/checkpoints/paper4dof.pt
+defaults:
+  - robot: paper4dof
+  - _self_
+
+seed: 0
+torch_threads: 1
+sample_time: 0.5          # T, s (SPEC §4); the checkpoint is only valid for this T
+plant:
+  substeps: 10            # RK4 steps per sample period
+
+model:
+  hidden: 10              # tanh units per joint net (paper: 10)
+  target: increment       # increment: θ(k+1) − θ(k); angle: θ(k+1) (the paper's eq. [15])
+  dtype: float64
+
+data:                     # random excitation of the nominal plant
+  n_train: 256            # trajectories used for fitting
+  n_val: 64               # held-out trajectories (validation metrics)
+  steps: 120              # samples per trajectory
+  hold: [1, 8]            # hold time of each voltage level, samples (per joint)
+  amplitude: [0.1, 1.0]   # per-trajectory voltage amplitude, fraction of v_max
+  init_fraction: 0.8      # θ(0) uniform in this fraction of the joint limits
+  init_speed: 0.3         # θ̇(0) uniform in ± this fraction of the no-load speed
+  limit_margin: 0.35      # rad: guard band inside the joint limits
+  lookahead: 4.0          # samples: guard acts on θ + lookahead·Δθ
+
+train:
+  iterations: 3000
+  lr: 0.01
+  lr_final: 1.0e-4        # cosine decay
+  batch_size: 4096        # pairs (and windows) per Adam step; null: full batch
+  multistep_horizon: 5
+  multistep_weight: 1.0   # weight of the 5-step rollout loss (0: one-step loss only)
+  log_every: 250
+
+eval:
+  horizon: 5              # N-step RMSE reported (N_P)
+
+output:
+  checkpoint: null        # null: <run dir>/joint_mlp.pt
+
+hydra:
+  job:
+    chdir: false

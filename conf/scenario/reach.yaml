@@ -1,0 +1,12 @@
+# S0: one static target point, no obstacles, 20 s (a smoke scenario).
+_target_: nnmpc.scenarios.Scenario
+name: reach
+duration: 20.0
+reference: {kind: point, point: [0.5, 0.3, 0.4]}
+boxes: {}
+spheres: {}
+theta0: [0.0, 0.6, -1.2, 0.6]
+mass_change: null
+mass_delta: null
+faults: {}
+seed: ${seed}

@@ -1,0 +1,233 @@
+"""Checkpoints of the pretrained joint predictor (SPEC §5): save, load, the packaged default.
+
+A checkpoint is a plain ``dict`` of tensors and Python values, loadable with
+``torch.load(weights_only=True)``:
+
+- ``format``: ``"nnmpc.joint_mlp/1"``;
+- ``model``: constructor arguments (``n_joints``, ``hidden``, ``target``);
+- ``state_dict``: ``W1``, ``b1``, ``w_out`` (one instance) and the input-scaling buffers;
+- ``robot``: the signature of the robot and sampling it was trained for (:func:`robot_signature`);
+- ``config``: the training config (plain containers); ``metrics``: validation errors;
+- ``versions``: library versions at training time.
+
+:func:`load_checkpoint` refuses a checkpoint whose robot signature or tensor shapes do not match
+what the caller has, with a :class:`CheckpointMismatchError` naming the differing fields.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import platform
+from dataclasses import asdict
+from importlib import metadata, resources
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from nnmpc.io import atomic_write_bytes
+from nnmpc.predictors.joint_mlp import JointMLPPredictor
+
+FORMAT = "nnmpc.joint_mlp/1"
+DEFAULT_NAME = "paper4dof.pt"
+
+
+class CheckpointMismatchError(ValueError):
+    """The checkpoint does not fit the robot, sampling or model shape asked for."""
+
+
+def default_checkpoint_path() -> Path:
+    """The packaged checkpoint for the paper robot at T = 0.5 s."""
+    return Path(str(resources.files("nnmpc.predictors") / "checkpoints" / DEFAULT_NAME))
+
+
+def _floats(x: Any) -> list[float]:
+    return [float(v) for v in torch.as_tensor(x, dtype=torch.float64).reshape(-1).tolist()]
+
+
+def robot_signature(robot: Any, sample_time: float) -> dict[str, Any]:
+    """What a joint predictor depends on: the nominal robot and the sample period.
+
+    ``robot`` is a :class:`nnmpc.robot.ActuatedArm`. Geometry and inertia enter through a digest
+    of the description's joint origins, axes, centres of mass and inertias (rounded to 1e-9).
+    """
+    d = robot.description
+    geo = torch.cat(
+        [
+            t.detach().to(torch.float64).reshape(-1)
+            for t in (d.base, d.joint_origins, d.axes, d.tool, d.coms, d.inertias)
+        ]
+    )
+    digest = hashlib.sha256(torch.round(geo * 1e9).to(torch.int64).numpy().tobytes()).hexdigest()
+    return {
+        "name": str(d.name),
+        "joint_names": list(d.joint_names),
+        "n_joints": int(d.n_joints),
+        "link_masses": _floats(robot.link_masses),
+        "gear_ratios": _floats(robot.gear_ratio),
+        "motors": {k: [float(v) for v in vals] for k, vals in asdict(robot.motors).items()},
+        "v_max": float(robot.v_max),
+        "viscous_friction": _floats(robot.viscous_friction),
+        "coulomb_friction": _floats(robot.coulomb_friction),
+        "joint_lower": _floats(d.lower),
+        "joint_upper": _floats(d.upper),
+        "geometry_sha256": digest,
+        "sample_time": float(sample_time),
+    }
+
+
+def _same(a: Any, b: Any, rtol: float = 1e-9) -> bool:
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k], rtol) for k in a)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y, rtol) for x, y in zip(a, b, strict=True))
+    if isinstance(a, float) or isinstance(b, float):
+        try:
+            fa, fb = float(a), float(b)
+        except (TypeError, ValueError):
+            return False
+        return abs(fa - fb) <= rtol * max(abs(fa), abs(fb), 1.0)
+    return bool(a == b)
+
+
+def signature_differences(expected: dict[str, Any], found: dict[str, Any]) -> list[str]:
+    """Human-readable list of the fields in which two robot signatures differ."""
+    out = []
+    for key in sorted(set(expected) | set(found)):
+        if key not in found:
+            out.append(f"{key}: missing in checkpoint")
+        elif key not in expected:
+            out.append(f"{key}: unexpected in checkpoint")
+        elif not _same(expected[key], found[key]):
+            out.append(f"{key}: checkpoint has {found[key]!r}, expected {expected[key]!r}")
+    return out
+
+
+def library_versions() -> dict[str, str]:
+    """Versions of Python and the libraries a checkpoint depends on."""
+    out = {"python": platform.python_version(), "torch": torch.__version__}
+    for pkg in ("nnmpc", "numpy", "pytorch-kinematics", "hydra-core"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "unknown"
+    return out
+
+
+def save_checkpoint(
+    path: str | Path,
+    model: JointMLPPredictor,
+    robot_sig: dict[str, Any],
+    config: dict[str, Any] | None = None,
+    metrics: dict[str, Any] | None = None,
+) -> Path:
+    """Write ``model`` (its first instance) atomically (temporary file + ``os.replace``)."""
+    sd = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+    sd["w_out"] = sd["w_out"][:1].clone()
+    ckpt = {
+        "format": FORMAT,
+        "model": {"n_joints": model.n_joints, "hidden": model.hidden, "target": model.target},
+        "state_dict": sd,
+        "robot": robot_sig,
+        "config": config or {},
+        "metrics": metrics or {},
+        "versions": library_versions(),
+    }
+    buf = io.BytesIO()
+    torch.save(ckpt, buf)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def load_checkpoint(
+    path: str | Path,
+    robot: Any | None = None,
+    sample_time: float | None = None,
+    *,
+    expected_signature: dict[str, Any] | None = None,
+    hidden: int | None = None,
+    target: str | None = None,
+    n_instances: int = 1,
+    dtype: torch.dtype = torch.float64,
+    device: torch.device | str | None = None,
+    freeze_hidden: bool = True,
+) -> tuple[JointMLPPredictor, dict[str, Any]]:
+    """Load a joint predictor; returns ``(model, checkpoint_dict)``.
+
+    Args:
+        path: the checkpoint file.
+        robot, sample_time: if given (both), the checkpoint's robot signature must match
+            :func:`robot_signature` of them; ``expected_signature`` gives it directly instead.
+        hidden, target: if given, the checkpoint's model must have them.
+        n_instances: output layers to replicate the pretrained one into (B robots).
+        dtype, device: of the returned model.
+        freeze_hidden: ``requires_grad=False`` on the hidden layer (online use).
+
+    Raises:
+        CheckpointMismatchError: wrong format, robot, sampling or shapes (the message says which).
+    """
+    path = Path(path)
+    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
+        fmt = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
+        raise CheckpointMismatchError(f"{path}: not a joint-predictor checkpoint ({FORMAT}): {fmt!r}")
+    if expected_signature is None and robot is not None:
+        if sample_time is None:
+            raise ValueError("load_checkpoint: give sample_time together with robot")
+        expected_signature = robot_signature(robot, sample_time)
+    if expected_signature is not None:
+        diffs = signature_differences(expected_signature, ckpt["robot"])
+        if diffs:
+            raise CheckpointMismatchError(
+                f"{path} was trained for a different robot or sampling: " + "; ".join(diffs)
+            )
+    cfg = dict(ckpt["model"])
+    for key, want in (("hidden", hidden), ("target", target)):
+        if want is not None and cfg.get(key) != want:
+            raise CheckpointMismatchError(f"{path}: checkpoint has {key}={cfg.get(key)!r}, expected {want!r}")
+    if expected_signature is not None and cfg["n_joints"] != expected_signature["n_joints"]:
+        raise CheckpointMismatchError(
+            f"{path}: checkpoint model has n_joints={cfg['n_joints']}, "
+            f"the robot has {expected_signature['n_joints']}"
+        )
+    model = JointMLPPredictor(n_joints=cfg["n_joints"], hidden=cfg["hidden"], target=cfg["target"], dtype=dtype)
+    sd = ckpt["state_dict"]
+    want_shapes = {k: tuple(v.shape) for k, v in model.state_dict().items()}
+    got_shapes = {k: tuple(v.shape) for k, v in sd.items()}
+    if want_shapes != got_shapes:
+        diffs = [
+            f"{k}: checkpoint {got_shapes.get(k)} vs model {want_shapes.get(k)}"
+            for k in sorted(set(want_shapes) | set(got_shapes))
+            if want_shapes.get(k) != got_shapes.get(k)
+        ]
+        raise CheckpointMismatchError(
+            f"{path}: tensor shapes do not match the model {cfg}: " + "; ".join(diffs)
+        )
+    model.load_state_dict({k: v.to(dtype) for k, v in sd.items()})
+    model = model.expand(n_instances, freeze_hidden=freeze_hidden)
+    if device is not None:
+        model = model.to(device)
+    return model, ckpt
+
+
+def load_default_predictor(
+    n_instances: int = 1,
+    dtype: torch.dtype = torch.float64,
+    robot: Any | None = None,
+    sample_time: float | None = None,
+    device: torch.device | str | None = None,
+) -> JointMLPPredictor:
+    """The packaged pretrained predictor for the paper arm (T = 0.5 s), hidden layer frozen.
+
+    Pass ``robot`` and ``sample_time`` to have the checkpoint checked against them.
+    """
+    path = default_checkpoint_path()
+    if not path.exists():
+        raise FileNotFoundError(
+            f"default checkpoint {path} is missing; regenerate it with "
+            "`python -m train.pretrain output.checkpoint=nnmpc/predictors/checkpoints/paper4dof.pt`"
+        )
+    model, _ = load_checkpoint(
+        path, robot, sample_time, n_instances=n_instances, dtype=dtype, device=device
+    )
+    return model

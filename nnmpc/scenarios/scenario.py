@@ -1,0 +1,258 @@
+"""Scenarios: what the world does during a run (SPEC §9).
+
+A :class:`Scenario` answers, for any time t: where the EE should be (a desired path known in
+advance, or a moving target the controller must forecast), where every obstacle is, and what
+happens to the robot (a link mass change). It also knows the measurement faults of the run
+(noise, dropouts). The five paper scenarios are ``conf/scenario/*.yaml``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from nnmpc.scenarios.trajectories import (
+    Box,
+    paper_sphere_center,
+    paper_target,
+    rectangle_duration,
+    rectangle_path,
+)
+
+REFERENCES = ("point", "rectangle", "paper_target")
+MOTIONS = ("paper_sphere", "static")
+
+
+class ScenarioConfigError(ValueError):
+    """A scenario value is out of range; the message names the key."""
+
+
+@dataclass(frozen=True)
+class MovingSphere:
+    """A sphere obstacle whose centre follows ``motion`` (``paper_sphere``: eqs. [50]-[51] with
+    its clock started at ``t0``; ``static``: fixed at ``center``). It exists from ``appear_at`` s."""
+
+    name: str
+    radius: float
+    motion: str = "paper_sphere"
+    t0: float = 10.0
+    center: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    appear_at: float = 0.0
+
+    def position(self, t: float) -> np.ndarray:
+        if self.motion == "paper_sphere":
+            return paper_sphere_center(float(t), t0=self.t0).numpy()
+        return np.asarray(self.center, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class MassChange:
+    """At ``time`` s the true mass of ``link`` (1-based) grows by ``delta`` kg."""
+
+    time: float
+    link: int
+    delta: float
+
+
+@dataclass(frozen=True)
+class Faults:
+    """Measurement and actuator faults (default: none).
+
+    joint_noise_std: σ of Gaussian noise on measured joint angles, rad.
+    joint_dropout: samples [start, end) s during which the joint measurement is NaN (list of pairs).
+    obstacle_dropout: samples [start, end) s during which moving objects are not measured.
+    motor_gain_loss: {time, joint, factor}: one motor's torque constant scaled from ``time`` on.
+    """
+
+    joint_noise_std: float = 0.0
+    joint_dropout: tuple[tuple[float, float], ...] = ()
+    obstacle_dropout: tuple[tuple[float, float], ...] = ()
+    motor_gain_loss: Mapping[str, float] | None = None
+
+
+def _in_windows(t: float, windows: Sequence[Sequence[float]]) -> bool:
+    return any(a <= t < b for a, b in windows)
+
+
+@dataclass
+class Scenario:
+    """One experiment's world.
+
+    Args:
+        name: scenario name (``reach``, ``rectangle_static``, ...).
+        duration: run length, s.
+        reference: ``{kind: point, point: [x, y, z]}``, ``{kind: rectangle, corners, hold, speed,
+            laps}`` or ``{kind: paper_target}`` (a moving target, forecast by the controller).
+        boxes: {name: {center: [3], side: float or [3]}} static axis-aligned boxes.
+        spheres: {name: {radius, motion, t0, center, appear_at}} moving (or static) spheres.
+        theta0: initial joint angles, rad.
+        mass_change: {time, link, delta} or None.
+        mass_delta: overrides ``mass_change.delta`` (``scenario.mass_delta=20``).
+        capture_radius, capture_hold: S3's catch criterion (D_P < radius for hold s).
+        faults: see :class:`Faults`.
+        seed: for measurement noise.
+    """
+
+    name: str
+    duration: float
+    reference: Mapping[str, object]
+    boxes: Mapping[str, Mapping[str, object]] = field(default_factory=dict)
+    spheres: Mapping[str, Mapping[str, object]] = field(default_factory=dict)
+    theta0: Sequence[float] = (0.0, 0.6, -1.2, 0.6)
+    mass_change: Mapping[str, float] | None = None
+    mass_delta: float | None = None
+    capture_radius: float = 0.03
+    capture_hold: float = 5.0
+    faults: Mapping[str, object] | None = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.duration, (int, float)) and math.isfinite(self.duration) and self.duration > 0):
+            raise ScenarioConfigError(f"scenario.duration={self.duration!r} is invalid: allowed > 0 s")
+        ref = dict(self.reference)
+        kind = ref.get("kind")
+        if kind not in REFERENCES:
+            raise ScenarioConfigError(f"scenario.reference.kind={kind!r} is invalid: allowed one of {list(REFERENCES)}")
+        self.reference_kind = str(kind)
+        if kind == "point":
+            self.point = np.asarray(ref.get("point"), dtype=np.float64)
+            if self.point.shape != (3,):
+                raise ScenarioConfigError(f"scenario.reference.point={ref.get('point')!r}: expected 3 numbers, m")
+        elif kind == "rectangle":
+            self.corners = np.asarray(ref["corners"], dtype=np.float64)
+            self.hold = float(ref.get("hold", 10.0))  # type: ignore[arg-type]
+            self.speed = float(ref.get("speed", 0.04))  # type: ignore[arg-type]
+            self.laps = float(ref.get("laps", 2))  # type: ignore[arg-type]
+            if self.corners.ndim != 2 or self.corners.shape[1] != 3 or self.corners.shape[0] < 2:
+                raise ScenarioConfigError("scenario.reference.corners: expected a list of >= 2 points [x, y, z]")
+            if not self.speed > 0:
+                raise ScenarioConfigError(f"scenario.reference.speed={self.speed!r} is invalid: allowed > 0 m/s")
+            if not self.hold >= 0:
+                raise ScenarioConfigError(f"scenario.reference.hold={self.hold!r} is invalid: allowed >= 0 s")
+            if not self.laps > 0:
+                raise ScenarioConfigError(f"scenario.reference.laps={self.laps!r} is invalid: allowed > 0")
+        self.box_list: list[tuple[str, Box]] = []
+        for name, b in dict(self.boxes).items():
+            try:
+                side = b["side"]
+                self.box_list.append((name, Box(center=tuple(b["center"]), side=side)))  # type: ignore[arg-type]
+            except (KeyError, ValueError, TypeError) as exc:
+                raise ScenarioConfigError(f"scenario.boxes.{name}: {exc}") from exc
+        self.sphere_list: list[MovingSphere] = []
+        for name, s in dict(self.spheres).items():
+            radius = float(s.get("radius", 0.1))  # type: ignore[arg-type]
+            if not radius > 0:
+                raise ScenarioConfigError(f"scenario.spheres.{name}.radius={radius!r} is invalid: allowed > 0 m")
+            motion = str(s.get("motion", "paper_sphere"))
+            if motion not in MOTIONS:
+                raise ScenarioConfigError(f"scenario.spheres.{name}.motion={motion!r}: allowed {list(MOTIONS)}")
+            appear = float(s.get("appear_at", 0.0))  # type: ignore[arg-type]
+            if not 0.0 <= appear < self.duration:
+                raise ScenarioConfigError(f"scenario.spheres.{name}.appear_at={appear!r} is invalid: allowed "
+                                          f"[0, duration={self.duration}) s")
+            center = tuple(float(c) for c in s.get("center", (0.0, 0.0, 0.0)))  # type: ignore[union-attr]
+            self.sphere_list.append(MovingSphere(name, radius, motion, float(s.get("t0", 10.0)),  # type: ignore[arg-type]
+                                                 center, appear))  # type: ignore[arg-type]
+        self.mass_event: MassChange | None = None
+        if self.mass_change is not None:
+            mc = dict(self.mass_change)
+            delta = float(mc.get("delta", 2.0) if self.mass_delta is None else self.mass_delta)
+            t_change = float(mc.get("time", 20.0))
+            if not 0.0 <= t_change < self.duration:
+                raise ScenarioConfigError(f"scenario.mass_change.time={t_change!r} is invalid: allowed "
+                                          f"[0, duration={self.duration}) s")
+            self.mass_event = MassChange(t_change, int(mc.get("link", 4)), delta)
+        f = dict(self.faults or {})
+        unknown = [k for k in f if k not in Faults.__dataclass_fields__]
+        if unknown:
+            raise ScenarioConfigError(f"scenario.faults: unknown key(s) {unknown}; known: "
+                                      f"{sorted(Faults.__dataclass_fields__)}")
+        self.fault = Faults(
+            joint_noise_std=float(f.get("joint_noise_std", 0.0) or 0.0),  # type: ignore[arg-type]
+            joint_dropout=tuple(tuple(w) for w in (f.get("joint_dropout") or ())),  # type: ignore[union-attr]
+            obstacle_dropout=tuple(tuple(w) for w in (f.get("obstacle_dropout") or ())),  # type: ignore[union-attr]
+            motor_gain_loss=f.get("motor_gain_loss"),  # type: ignore[arg-type]
+        )
+        if self.fault.joint_noise_std < 0:
+            raise ScenarioConfigError(f"scenario.faults.joint_noise_std={self.fault.joint_noise_std!r} is "
+                                      "invalid: allowed >= 0 rad")
+        if not self.capture_radius > 0:
+            raise ScenarioConfigError(f"scenario.capture_radius={self.capture_radius!r}: allowed > 0 m")
+        self._rng = np.random.default_rng(self.seed)
+
+    # --- the reference -------------------------------------------------------------------------
+    @property
+    def target_is_moving_object(self) -> bool:
+        """True when the reference is a target the controller must measure and forecast (S3)."""
+        return self.reference_kind == "paper_target"
+
+    @property
+    def hold_time(self) -> float:
+        """End of the initial hold (tracking metrics are taken after it)."""
+        return self.hold if self.reference_kind == "rectangle" else 0.0
+
+    def reference_at(self, t: np.ndarray | float) -> np.ndarray:
+        """Desired EE point or true target position at time(s) t: (..., 3) m."""
+        t = np.asarray(t, dtype=np.float64)
+        if self.reference_kind == "point":
+            return np.broadcast_to(self.point, (*t.shape, 3)).copy()
+        tt = torch.as_tensor(t, dtype=torch.float64)
+        if self.reference_kind == "rectangle":
+            return rectangle_path(tt, torch.as_tensor(self.corners), hold=self.hold, speed=self.speed,
+                                  laps=self.laps).numpy()
+        return paper_target(tt).numpy()
+
+    def desired_path_points(self, samples: int = 400) -> np.ndarray:
+        """The whole reference as a polyline (P, 3), for display."""
+        if self.reference_kind == "rectangle":
+            end = rectangle_duration(torch.as_tensor(self.corners), hold=self.hold, speed=self.speed,
+                                     laps=self.laps)
+            return self.reference_at(np.linspace(0.0, min(end, self.duration), samples))
+        return self.reference_at(np.linspace(0.0, self.duration, samples))
+
+    # --- obstacles -----------------------------------------------------------------------------
+    def box_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Static boxes: centres (K, 3) and half extents (K, 3), m."""
+        if not self.box_list:
+            return np.zeros((0, 3)), np.zeros((0, 3))
+        return (np.array([b.center for _, b in self.box_list], dtype=np.float64),
+                np.array([b.half_extents for _, b in self.box_list], dtype=np.float64))
+
+    def sphere_radii(self) -> np.ndarray:
+        return np.array([s.radius for s in self.sphere_list], dtype=np.float64)
+
+    def sphere_positions(self, t: float) -> np.ndarray:
+        """True sphere centres (S, 3) m at t; a sphere that has not appeared yet is NaN."""
+        out = np.full((len(self.sphere_list), 3), np.nan)
+        for i, s in enumerate(self.sphere_list):
+            if t >= s.appear_at:
+                out[i] = s.position(t)
+        return out
+
+    # --- measurements --------------------------------------------------------------------------
+    def measure_joints(self, theta: np.ndarray, t: float) -> np.ndarray:
+        """What the controller's joint sensors report (B, n): noisy, or NaN during a dropout."""
+        out = np.array(theta, dtype=np.float64, copy=True)
+        if self.fault.joint_noise_std > 0:
+            out = out + self._rng.normal(0.0, self.fault.joint_noise_std, size=out.shape)
+        if _in_windows(t, self.fault.joint_dropout):
+            out[:] = np.nan
+        return out
+
+    def measure_objects(self, t: float) -> np.ndarray:
+        """Measured positions of the objects the controller forecasts (n_obj, 3): the moving
+        spheres, then the target (S3). NaN during an obstacle dropout or before appearance."""
+        pos = self.sphere_positions(t)
+        if self.target_is_moving_object:
+            pos = np.vstack([pos, self.reference_at(t)[None]])
+        if _in_windows(t, self.fault.obstacle_dropout):
+            pos[:] = np.nan
+        return pos
+
+    @property
+    def n_objects(self) -> int:
+        return len(self.sphere_list) + int(self.target_is_moving_object)

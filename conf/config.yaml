@@ -1,19 +1,31 @@
 # nnmpc root config. Compose experiments with group choices and experiment=<name>.
 defaults:
   - robot: paper4dof
-  - profile: steps
+  - scenario: rectangle_dynamic
+  - model: learned
+  - adaptation: lyapunov
+  - object_predictor: nn
+  - solver: shooting
+  - cost: paper
   - logger: rerun
+  - profile: steps
   - _self_
+  - experiment: null
 
-job: open_loop          # open_loop: drive the plant with `profile` (no controller)
+job: closed_loop        # closed_loop: the NMPC against the scenario; open_loop: drive the plant with `profile`
 seed: 0
 torch_threads: 1        # small-tensor code is much slower with 2 threads under any other load
 sample_time: 0.5        # T, s (SPEC §4)
-duration: 20.0          # s
+duration: 20.0          # s, open_loop only (a scenario sets its own duration)
+mpc:
+  horizon: 5            # N_P
+  control_horizon: 2    # N_C, 1 <= N_C <= N_P
 plant:
   substeps: 10          # RK4 steps per sample period
+  compile: false        # torch.compile the plant's RK4 step (pays off for long runs)
   theta0: [0.0, 0.6, -1.2, 0.6]   # rad, at rest
 run_dir: null           # null: Hydra's run directory (outputs/DATE/TIME), or the cwd outside Hydra
+progress: true          # progress bar on stderr while the loop runs
 
 hydra:
   job:

@@ -20,20 +20,23 @@ data:                     # random excitation of the nominal plant
   n_train: 256            # trajectories used for fitting
   n_val: 64               # held-out trajectories (validation metrics)
   steps: 120              # samples per trajectory
-  hold: [1, 8]            # hold time of each voltage level, samples (per joint)
-  amplitude: [0.1, 1.0]   # per-trajectory voltage amplitude, fraction of v_max
+  hold: [2, 12]           # hold time of each voltage level, samples (per joint)
+  amplitude: [0.03, 1.0]  # voltage amplitude range, fraction of v_max (log-uniform per traj/joint)
   init_fraction: 0.8      # θ(0) uniform in this fraction of the joint limits
   init_speed: 0.3         # θ̇(0) uniform in ± this fraction of the no-load speed
   limit_margin: 0.35      # rad: guard band inside the joint limits
   lookahead: 4.0          # samples: guard acts on θ + lookahead·Δθ
 
 train:
-  iterations: 3000
+  iterations: 2000        # phase 1: Adam on the one-step loss
   lr: 0.01
   lr_final: 1.0e-4        # cosine decay
-  batch_size: 4096        # pairs (and windows) per Adam step; null: full batch
+  batch_size: null        # pairs (and windows) per Adam step; null: full batch
+  lbfgs_iterations: 300   # phase 2: full-batch L-BFGS on the one-step loss (0: skip)
+  multistep_iterations: 400  # phase 3: Adam on one-step + weighted rollout loss (0: skip)
+  multistep_lr: 3.0e-3
   multistep_horizon: 5
-  multistep_weight: 1.0   # weight of the 5-step rollout loss (0: one-step loss only)
+  multistep_weight: 0.2
   log_every: 250
 
 eval:

@@ -17,13 +17,13 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from nnmpc.io import write_json_atomic
+from nnmpc.io import atomic_write_bytes, write_json_atomic
 from nnmpc.robot import Plant, check_actuators
 
 log = logging.getLogger(__name__)
 
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
-JOBS = ("open_loop",)
+JOBS = ("closed_loop", "open_loop")
 
 
 class ConfigError(ValueError):
@@ -46,6 +46,11 @@ def validate(cfg: DictConfig) -> None:
            f">= sample_time ({cfg.sample_time} s)")
     _check(isinstance(cfg.plant.substeps, int) and cfg.plant.substeps >= 1, "plant.substeps",
            cfg.plant.substeps, "an integer >= 1")
+    if cfg.job == "closed_loop":
+        n_p, n_c = cfg.mpc.horizon, cfg.mpc.control_horizon
+        _check(isinstance(n_p, int) and n_p >= 1, "mpc.horizon", n_p, "an integer >= 1")
+        _check(isinstance(n_c, int) and 1 <= n_c <= n_p, "mpc.control_horizon", n_c,
+               f"an integer with 1 <= N_C <= N_P (mpc.horizon={n_p})")
 
 
 def resolve_run_dir(cfg: DictConfig) -> Path:
@@ -122,13 +127,39 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     torch.manual_seed(int(cfg.seed))
     run_dir = resolve_run_dir(cfg)
     run_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(run_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True).encode())
     t0 = time.perf_counter()
-    metrics = run_open_loop(cfg, run_dir)
+    if cfg.job == "open_loop":
+        metrics = run_open_loop(cfg, run_dir)
+    else:
+        from nnmpc.loop import run_closed_loop
+
+        metrics = run_closed_loop(cfg, run_dir, progress=bool(cfg.get("progress", True)))
     metrics["wall_time_s"] = time.perf_counter() - t0
     metrics["run_dir"] = str(run_dir)
     write_json_atomic(run_dir / "metrics.json", metrics)
     log.info("metrics written to %s", run_dir / "metrics.json")
     return metrics
+
+
+def summary_table(metrics: dict[str, Any]) -> str:
+    """The metrics as an aligned two-column table (nested values flattened with dots)."""
+    flat: list[tuple[str, str]] = []
+
+    def walk(prefix: str, v: Any) -> None:
+        if isinstance(v, dict):
+            for k, x in v.items():
+                walk(f"{prefix}.{k}" if prefix else str(k), x)
+        elif isinstance(v, float):
+            flat.append((prefix, f"{v:.6g}"))
+        elif isinstance(v, list) and v and isinstance(v[0], float):
+            flat.append((prefix, "[" + ", ".join(f"{x:.4g}" for x in v) + "]"))
+        elif not (isinstance(v, list) and v and isinstance(v[0], dict)):
+            flat.append((prefix, str(v)))
+
+    walk("", metrics)
+    width = max(len(k) for k, _ in flat)
+    return "\n".join(f"{k.ljust(width)}  {v}" for k, v in flat)
 
 
 def main() -> None:
@@ -138,7 +169,7 @@ def main() -> None:
     @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
     def _main(cfg: DictConfig) -> None:
         metrics = run(cfg)
-        log.info("%s", OmegaConf.to_yaml(OmegaConf.create({k: v for k, v in metrics.items()
-                                                           if not isinstance(v, list)})))
+        print(summary_table(metrics))  # noqa: T201 - the console script's report
+
 
     _main()

@@ -227,7 +227,7 @@ def test_input_validation():
 
 
 def test_repeated_problems_use_their_instance():
-    """A batch of r·B rows (problem-major, as multi-start builds it) uses instance b for rows b·r…"""
+    """r·B rows (problem-major, as multi-start builds them): rows b·r … use instance b."""
     m, g = _model(batch=2)
     th, tp, v = _inputs(g, batch=2)
     r = 3

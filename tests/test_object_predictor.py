@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import pytest
 import torch
 from torch.utils.flop_counter import FlopCounterMode
@@ -14,6 +12,7 @@ from nnmpc.predictors.moving_object import (
     NNObjectPredictor,
     ObjectPredictor,
 )
+from nnmpc.scenarios.trajectories import paper_sphere_center
 
 F64 = torch.float64
 
@@ -30,17 +29,7 @@ def _poly_motion(n_samples, order, seed=0, b=2, n_obj=3):
 
 def _sphere(t):
     """The paper's moving obstacle [50]–[51] with τ = t − 10 (SPEC §9)."""
-    tau = t - 10.0
-    r1 = 0.1 * torch.cos(0.06 * math.pi * tau) + 0.5
-    r2 = 0.2 * torch.cos(0.01 * math.pi * tau)
-    return torch.stack(
-        [
-            r1 * torch.cos(0.01 * math.pi * tau),
-            r1 * torch.sin(0.01 * math.pi * tau),
-            -0.1 + r2 * torch.sin(0.05 * math.pi * tau),
-        ],
-        -1,
-    )
+    return paper_sphere_center(t)
 
 
 @pytest.mark.parametrize(

@@ -7,9 +7,13 @@
 
 1. Data: B parallel trajectories of the nominal plant (seeded), random initial angles within
    the joint limits and random initial speeds, random piecewise-constant voltages within
-   ±V_max (log-uniform amplitude per trajectory and joint, random hold times), sampled at T. A guard keeps
-   the angles inside the limits: when θ_i(k) + lookahead·Δθ_i(k) leaves the band
-   [lower + margin, upper − margin], joint i gets a random voltage pushing it back.
+   ±V_max (log-uniform amplitude per trajectory and joint, random hold times), sampled at T.
+   A guard keeps the angles inside the limits: when θ_i(k) + lookahead·Δθ_i(k) leaves the band
+   [lower + margin, upper − margin], joint i gets a random voltage of 0.5–1 V_max pushing it
+   back (strong enough to beat gravity whatever the trajectory's amplitude); and a new level is
+   flipped in sign when, held at no-load speed for its whole hold, it would leave that band, so
+   the guard seldom has to act (each guard action is a voltage switch the nets cannot see
+   coming, see ``one_step_pairs``).
 2. Fit all weights (hidden and output layer) with Adam on the one-step squared error of the
    output target (angle or increment), plus optionally the N-step rollout error, with input
    scaling from the training data and a held-out validation split (whole trajectories).
@@ -24,7 +28,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import hydra
 import torch
@@ -34,7 +38,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from nnmpc.io import write_json_atomic
 from nnmpc.predictors.checkpoint import robot_signature, save_checkpoint
-from nnmpc.predictors.joint_mlp import JointMLPPredictor
+from nnmpc.predictors.joint_mlp import JointMLPPredictor, Target
 from nnmpc.robot import Plant
 
 log = logging.getLogger(__name__)
@@ -70,6 +74,7 @@ def collect_trajectories(
     limit_margin: float = 0.35,
     lookahead: float = 4.0,
     link_masses: dict[int, float] | None = None,
+    mass_change_at: int = 0,
 ) -> Trajectories:
     """Random-excitation trajectories of the plant, all B = n_traj simulated in one batch.
 
@@ -83,7 +88,8 @@ def collect_trajectories(
         init_fraction: θ(0) uniform in init_fraction × [lower, upper].
         init_speed: θ̇(0) uniform in ±init_speed × the joint's no-load speed.
         limit_margin, lookahead: the limit guard (rad, samples), see the module docstring.
-        link_masses: {link number: kg} changes to the plant (not the nominal robot).
+        link_masses: {link number: kg} changes to the plant (not the nominal robot), applied
+            from sample ``mass_change_at`` on (0: from the start).
     """
     g = torch.Generator().manual_seed(seed)
     f64 = torch.float64
@@ -97,24 +103,41 @@ def collect_trajectories(
     speed = robot.no_load_speed().to(f64)
     qd0 = init_speed * speed * (2 * torch.rand(n_traj, n, generator=g, dtype=f64) - 1)
     theta = plant.reset(theta0, qd0)
-    for link, mass in (link_masses or {}).items():
-        plant.set_link_mass(link, mass)
     lo, hi = amplitude
     amp = vmax * lo * (hi / lo) ** torch.rand(n_traj, n, generator=g, dtype=f64)
     level = amp * (2 * torch.rand(n_traj, n, generator=g, dtype=f64) - 1)
     left = torch.randint(hold[0], hold[1] + 1, (n_traj, n), generator=g)
+    band_lo, band_hi = lower + limit_margin, upper - limit_margin
+
+    def draw(theta: torch.Tensor, expired: torch.Tensor) -> None:
+        """New levels and holds for the expired joints, flipped when the level, held for the
+        whole hold at no-load speed, would leave the band (so the guard rarely has to act)."""
+        nonlocal level, left
+        hold_new = torch.randint(hold[0], hold[1] + 1, (n_traj, n), generator=g)
+        lvl = amp * (2 * torch.rand(n_traj, n, generator=g, dtype=f64) - 1)
+        travel = speed * (lvl / vmax) * hold_new.to(f64) * sample_time
+        out = (theta + travel > band_hi) | (theta + travel < band_lo)
+        lvl = torch.where(out, -lvl, lvl)
+        level = torch.where(expired, lvl, level)
+        left = torch.where(expired, hold_new, left)
+
+    level = torch.zeros(n_traj, n, dtype=f64)
+    left = torch.zeros(n_traj, n, dtype=torch.int64)
+    draw(theta, torch.ones(n_traj, n, dtype=torch.bool))
     thetas, volts = [theta], []
     prev = theta
-    for _ in range(n_steps):
-        expired = left <= 0
-        new_level = amp * (2 * torch.rand(n_traj, n, generator=g, dtype=f64) - 1)
-        level = torch.where(expired, new_level, level)
-        left = torch.where(expired, torch.randint(hold[0], hold[1] + 1, (n_traj, n), generator=g), left)
+    for k in range(n_steps):
+        if k == mass_change_at:
+            for link, mass in (link_masses or {}).items():
+                plant.set_link_mass(link, mass)
+        draw(theta, left <= 0)
         ahead = theta + lookahead * (theta - prev)
-        push = amp * (0.5 + 0.5 * torch.rand(n_traj, n, generator=g, dtype=f64))
-        v = torch.where(ahead > upper - limit_margin, -push, level)
-        v = torch.where(ahead < lower + limit_margin, push, v)
-        level = torch.where(v != level, v, level)  # a guard level is held like any other
+        push = vmax * (0.5 + 0.5 * torch.rand(n_traj, n, generator=g, dtype=f64))
+        guard_hi, guard_lo = ahead > band_hi, ahead < band_lo
+        v = torch.where(guard_hi, -push, torch.where(guard_lo, push, level))
+        # a guard voltage is held until the joint is back in the band
+        level = torch.where(guard_hi | guard_lo, v, level)
+        left = torch.where(guard_hi | guard_lo, torch.ones_like(left), left)
         prev = theta
         theta = plant.step(v)
         left = left - 1
@@ -124,7 +147,12 @@ def collect_trajectories(
 
 
 def one_step_pairs(data: Trajectories) -> tuple[torch.Tensor, ...]:
-    """(θ(k), θ(k−1), V(k), θ(k+1)) for k = 1 … K−1, flattened: each (N·(K−1), n)."""
+    """(θ(k), θ(k−1), V(k), θ(k+1)) for k = 1 … K−1, flattened: each (N·(K−1), n).
+
+    Note the information limit of the paper's inputs (θ(k), Δθ(k), V_i(k)): the joint velocity at
+    sample k depends on V(k−1) as well, which the nets do not see, so every voltage switch
+    V(k) ≠ V(k−1) leaves an error no fit removes (largest on the fast joints 3–4).
+    """
     th = data.theta
     n = th.shape[-1]
     return (
@@ -184,61 +212,117 @@ def fit(
     lr: float,
     lr_final: float,
     batch_size: int | None,
+    lbfgs_iterations: int,
+    multistep_iterations: int,
+    multistep_lr: float,
     multistep_horizon: int,
     multistep_weight: float,
     seed: int,
     log_every: int = 200,
 ) -> list[dict[str, float]]:
-    """Adam on ½·mean one-step squared target error (+ weight × mean squared N-step rollout
-    error), cosine learning-rate decay lr → lr_final. Returns the progress history."""
+    """Fit all weights in three phases; returns the progress history.
+
+    1. Adam on the one-step loss ½·mean Σ_i (x_i − x̂_i)², ``iterations`` steps, cosine decay
+       lr → lr_final, minibatches of ``batch_size`` pairs (None: full batch);
+    2. ``lbfgs_iterations`` of full-batch L-BFGS on the same loss (0: skip);
+    3. ``multistep_iterations`` of Adam (lr ``multistep_lr``, cosine to 1 %) on the one-step loss
+       plus ``multistep_weight`` × ½·mean squared ``multistep_horizon``-step rollout error.
+    """
     g = torch.Generator().manual_seed(seed)
     dt = model.W1.dtype
     th, tp, v, nxt = (t.to(dt) for t in one_step_pairs(train))
     x = model.target_of(nxt, th)
-    win = [t.to(dt) for t in horizon_windows(train, multistep_horizon)] if multistep_weight > 0 else []
     val_th, val_tp, val_v, val_nxt = (t.to(dt) for t in one_step_pairs(val))
-    opt = torch.optim.Adam(model.parameters(), lr=lr)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(iterations, 1), eta_min=lr_final)
     m = th.shape[0]
-    history = []
+    history: list[dict[str, float]] = []
     t0 = time.perf_counter()
+
+    def batch(size: int | None, total: int) -> torch.Tensor | slice:
+        if size is None or size >= total:
+            return slice(None)
+        return torch.randint(0, total, (size,), generator=g)
+
+    def one_step_loss(idx: torch.Tensor | slice) -> torch.Tensor:
+        return 0.5 * (x[idx] - model.output(th[idx], tp[idx], v[idx])).pow(2).sum(-1).mean()
+
+    def record(phase: str, it: int, total: int, loss: torch.Tensor, lr_now: float) -> None:
+        with torch.no_grad():
+            val_rmse = (model.step(val_th, val_tp, val_v) - val_nxt).pow(2).mean().sqrt()
+        rec = {
+            "phase": phase,
+            "iteration": it,
+            "loss": float(loss.detach()),
+            "val_one_step_rmse": float(val_rmse),
+            "lr": lr_now,
+            "seconds": time.perf_counter() - t0,
+        }
+        history.append(rec)  # type: ignore[arg-type]
+        log.info(
+            "%-9s %5d/%d  loss %.3e  val one-step RMSE %.3e rad  lr %.1e  %.0f s",
+            phase,
+            it,
+            total,
+            rec["loss"],
+            rec["val_one_step_rmse"],
+            lr_now,
+            rec["seconds"],
+        )
+
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(
+        opt, T_max=max(iterations, 1), eta_min=lr_final
+    )
     for it in range(1, iterations + 1):
-        if batch_size is None or batch_size >= m:
-            idx = slice(None)
-        else:
-            idx = torch.randint(0, m, (batch_size,), generator=g)
-        loss = 0.5 * (x[idx] - model.output(th[idx], tp[idx], v[idx])).pow(2).sum(-1).mean()
-        if win:
-            mw = win[0].shape[0]
-            widx = slice(None) if batch_size is None or batch_size >= mw else torch.randint(
-                0, mw, (batch_size,), generator=g
-            )
-            roll = model.rollout(win[0][widx], win[1][widx], win[2][widx])
-            loss = loss + multistep_weight * 0.5 * (roll - win[3][widx]).pow(2).sum(-1).mean()
+        loss = one_step_loss(batch(batch_size, m))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         sched.step()
         if it % log_every == 0 or it == iterations:
-            with torch.no_grad():
-                val_rmse = (model.step(val_th, val_tp, val_v) - val_nxt).pow(2).mean().sqrt()
-            rec = {
-                "iteration": it,
-                "loss": float(loss),
-                "val_one_step_rmse": float(val_rmse),
-                "lr": float(sched.get_last_lr()[0]),
-                "seconds": time.perf_counter() - t0,
-            }
-            history.append(rec)
-            log.info(
-                "iter %5d/%d  loss %.3e  val one-step RMSE %.3e rad  lr %.1e  %.0f s",
-                it,
-                iterations,
-                rec["loss"],
-                rec["val_one_step_rmse"],
-                rec["lr"],
-                rec["seconds"],
+            record("adam", it, iterations, loss, float(sched.get_last_lr()[0]))
+
+    if lbfgs_iterations > 0:
+        lbfgs = torch.optim.LBFGS(
+            model.parameters(),
+            lr=1.0,
+            max_iter=lbfgs_iterations,
+            history_size=50,
+            line_search_fn="strong_wolfe",
+            tolerance_grad=1e-12,
+            tolerance_change=1e-15,
+        )
+
+        def closure() -> torch.Tensor:
+            lbfgs.zero_grad(set_to_none=True)
+            loss = one_step_loss(slice(None))
+            loss.backward()
+            return loss
+
+        lbfgs.step(closure)
+        with torch.no_grad():
+            loss = one_step_loss(slice(None))
+        record("lbfgs", lbfgs_iterations, lbfgs_iterations, loss, 1.0)
+
+    if multistep_iterations > 0 and multistep_weight > 0:
+        win = [t.to(dt) for t in horizon_windows(train, multistep_horizon)]
+        mw = win[0].shape[0]
+        opt = torch.optim.Adam(model.parameters(), lr=multistep_lr)
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(
+            opt, T_max=multistep_iterations, eta_min=multistep_lr / 100
+        )
+        for it in range(1, multistep_iterations + 1):
+            widx = batch(batch_size, mw)
+            roll = model.rollout(win[0][widx], win[1][widx], win[2][widx])
+            loss = (
+                one_step_loss(batch(batch_size, m))
+                + multistep_weight * 0.5 * (roll - win[3][widx]).pow(2).sum(-1).mean()
             )
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            if it % log_every == 0 or it == multistep_iterations:
+                record("multistep", it, multistep_iterations, loss, float(sched.get_last_lr()[0]))
     return history
 
 
@@ -260,7 +344,7 @@ def pretrain(cfg: DictConfig, out_dir: str | Path | None = None) -> dict[str, An
     out = Path(out_dir) if out_dir is not None else Path.cwd()
     robot = instantiate(cfg.robot)
     dc = cfg.data
-    common = {
+    common: dict[str, Any] = {
         "sample_time": float(cfg.sample_time),
         "substeps": int(cfg.plant.substeps),
         "hold": (int(dc.hold[0]), int(dc.hold[1])),
@@ -288,7 +372,7 @@ def pretrain(cfg: DictConfig, out_dir: str | Path | None = None) -> dict[str, An
     model = JointMLPPredictor(
         n_joints=robot.n_joints,
         hidden=int(cfg.model.hidden),
-        target=str(cfg.model.target),
+        target=cast(Target, str(cfg.model.target)),
         in_offset=offset,
         in_scale=scale,
         generator=torch.Generator().manual_seed(int(cfg.seed) + 2),
@@ -303,6 +387,9 @@ def pretrain(cfg: DictConfig, out_dir: str | Path | None = None) -> dict[str, An
         lr=float(tc.lr),
         lr_final=float(tc.lr_final),
         batch_size=None if tc.batch_size is None else int(tc.batch_size),
+        lbfgs_iterations=int(tc.lbfgs_iterations),
+        multistep_iterations=int(tc.multistep_iterations),
+        multistep_lr=float(tc.multistep_lr),
         multistep_horizon=int(tc.multistep_horizon),
         multistep_weight=float(tc.multistep_weight),
         seed=int(cfg.seed) + 3,

@@ -85,7 +85,8 @@ class TrackingCost(CostTerm):
 
     def forward(self, prediction: Prediction) -> torch.Tensor:
         d = self.distance(prediction).clamp(self.d_min, self.d_max)
-        return self.scale * (d.exp() - self.offset)
+        # = scale (e^{D_P} − e^{D_Pmin}), written so that it is exactly 0 at D_Pmin
+        return (self.scale * self.offset) * torch.expm1(d - self.d_min)
 
 
 class ObstacleCost(CostTerm):
@@ -122,7 +123,8 @@ class ObstacleCost(CostTerm):
 
     def forward(self, prediction: Prediction) -> torch.Tensor:
         d = self.distance(prediction).clamp(self.d_min, self.d_max)
-        return self.scale * ((-d).exp() - self.offset)
+        # = scale (e^{−D_O} − e^{−D_Omax}), written so that it is exactly 0 at D_Omax
+        return (self.scale * self.offset) * torch.expm1(self.d_max - d)
 
 
 class JointVelocityPenalty(CostTerm):
@@ -227,7 +229,7 @@ class MPCCost(nn.Module):
 
 def build_cost(sample_time: float = 0.5, Q: float = 10.0, R: float = 0.9, d_p_min: float = 0.0,
                d_p_max: float = 2.4, d_o_min: float = 0.0, d_o_max: float = 1.2,
-               epsilon: float = 1e-3, d_o_smoothing: float = 0.0, velocity_limit_deg: float | None = 400.0,
+               epsilon: float = 1e-3, d_o_smoothing: float = 1e-3, velocity_limit_deg: float | None = 400.0,
                velocity_weight: float = 10.0, joint_limit_deg: float | None = 170.0,
                joint_limit_weight: float = 1000.0, n_joints: int = 4, clearance: bool = True,
                d_safe: float = 0.05, clearance_weight: float = 1.0e4) -> MPCCost:

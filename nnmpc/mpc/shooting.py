@@ -48,7 +48,7 @@ __all__ = ["ShootingSolver", "finalize_result"]
 
 log = logging.getLogger(__name__)
 
-_OPTIMIZERS = ("newton", "bfgs", "lbfgs", "adam")
+_OPTIMIZERS = ("pnewton", "newton", "bfgs", "lbfgs", "adam")
 
 
 def _finite_rows(x: torch.Tensor) -> torch.Tensor:
@@ -108,12 +108,14 @@ class ShootingSolver(nn.Module):
             kinematics must accept it).
     """
 
-    def __init__(self, objective: MPCObjective, v_max: float = 24.0, optimizer: str = "bfgs",
-                 max_iter: int = 15, tol: float = 1e-7, gtol: float = 1e-6, lr: float = 0.3,
+    def __init__(self, objective: MPCObjective, v_max: float = 24.0, optimizer: str = "pnewton",
+                 max_iter: int = 10, tol: float = 1e-7, gtol: float = 1e-6, lr: float = 0.3,
                  initial_step: float = 0.5, max_line_search: int = 8, history_size: int = 10,
                  multi_start: int = 1, squash: str = "tanh", warm_limit: float = 0.99,
                  seed: int = 0,
                  damping: float = 1e-6, max_step: float = 2.0, fd_step: float | None = None,
+                 radius_factors: tuple[float, ...] = (0.25, 1.0, 4.0),
+                 gradient_candidate: bool = True,
                  dtype: torch.dtype = torch.float64):
         super().__init__()
         if optimizer not in _OPTIMIZERS:
@@ -140,19 +142,31 @@ class ShootingSolver(nn.Module):
         self.squash, self.warm_limit = squash, float(warm_limit)
         self.seed = int(seed)
         self.damping, self.max_step = float(damping), float(max_step)
+        self.radius_factors = tuple(float(r) for r in radius_factors)
+        self.gradient_candidate = bool(gradient_candidate)
+        if not self.radius_factors or min(self.radius_factors) <= 0:
+            raise ValueError(f"solver.radius_factors: need positive factors, got {radius_factors}")
         self.fd_step = None if fd_step is None else float(fd_step)
         self.dtype = dtype
+        self.register_buffer("_radius_factors", torch.tensor(sorted(self.radius_factors), dtype=dtype),
+                             persistent=False)
 
     # ------------------------------------------------------------------ helpers
     def _plan_shape(self, batch: int) -> tuple[int, int, int]:
         return batch, self.objective.control_horizon, self.objective.n_joints
 
     def voltage(self, z: torch.Tensor) -> torch.Tensor:
-        """u = V_max·tanh(z) or V_max·sin(z): always within ±V_max."""
+        """u = V_max·tanh(z), V_max·sin(z), or V_max·clip(z, −1, 1) for ``pnewton``: always
+        within ±V_max."""
+        if self.optimizer == "pnewton":
+            return self.v_max * z.clamp(-1.0, 1.0)
         return self.v_max * (torch.tanh(z) if self.squash == "tanh" else torch.sin(z))
 
     def decision(self, u: torch.Tensor) -> torch.Tensor:
-        """z of voltages u (inverse of :meth:`voltage`), with |u| capped at warm_limit·V_max."""
+        """z of voltages u (inverse of :meth:`voltage`), with |u| capped at warm_limit·V_max
+        (not for ``pnewton``, which works on the box itself)."""
+        if self.optimizer == "pnewton":
+            return (u / self.v_max).clamp(-1.0, 1.0)
         r = (u / self.v_max).clamp(-self.warm_limit, self.warm_limit)
         return torch.atanh(r) if self.squash == "tanh" else torch.asin(r)
 
@@ -166,8 +180,10 @@ class ShootingSolver(nn.Module):
         starts = [z0, torch.zeros_like(z0)]
         if s > 2:
             gen = torch.Generator().manual_seed(self.seed)
-            rnd = (2 * torch.rand(s - 2, batch, d, generator=gen, dtype=torch.float64) - 1) * self.v_max
-            starts += list(self.decision(rnd.to(dtype=z0.dtype, device=z0.device)).unbind(0))
+            # the same random starts for every problem, so a batch solves like B single calls
+            rnd = (2 * torch.rand(s - 2, 1, d, generator=gen, dtype=torch.float64) - 1) * self.v_max
+            rnd = self.decision(rnd.to(dtype=z0.dtype, device=z0.device)).expand(-1, batch, -1)
+            starts += list(rnd.unbind(0))
         return torch.stack(starts[:s], 1).reshape(batch * s, d)
 
     def _make_fg(self, problem: MPCProblem, counter: list[int]) -> Callable:
@@ -277,11 +293,15 @@ class ShootingSolver(nn.Module):
         return fgh
 
     def _newton(self, fgh, z: torch.Tensor):
-        """Damped (saddle-free) Newton, per problem; returns z, f, iterations, converged.
+        """Trust-region saddle-free Newton, per problem; returns z, f, iterations, converged.
 
-        Step p = −V diag(1 / (|λ| + μ)) Vᵀ g from the eigen-decomposition of the FD Hessian,
-        capped at ``max_step`` (∞-norm, z units); accepted on Armijo decrease (μ /= 4), else
-        rejected and retried with μ *= 8. One batched evaluation per iteration."""
+        With H = V diag(λ) Vᵀ the FD Hessian, the model m(p) = gᵀp + ½ pᵀ V|λ|Vᵀ p is minimised
+        in the ball ‖p‖ ≤ Δ: p = −V (Vᵀg / (|λ| + μ)) with μ ≥ 0 from a few Newton steps on
+        the secular equation 1/‖p(μ)‖ = 1/Δ (Moré & Sorensen). Steps are accepted when the actual
+        decrease is at least 1e-4 of the predicted one; Δ shrinks (×¼) when the ratio is below ¼
+        and doubles when it is above ¾ at the boundary. A problem stops when ‖g‖∞ ≤ gtol, when
+        its Newton decrement ½ gᵀ|H|⁻¹g is below tol·(1 + |J|), or when Δ < 1e-9.
+        One batched evaluation per iteration."""
         batch = z.shape[0]
         f, g, hess = fgh(z)
         ok0 = torch.isfinite(f) & _finite_rows(g) & _finite_rows(hess)
@@ -292,36 +312,178 @@ class ShootingSolver(nn.Module):
             hess = torch.where(ok0[:, None, None], hess, h2)
         finite = torch.isfinite(f) & _finite_rows(g) & _finite_rows(hess)
         hess = torch.where(finite[:, None, None], hess, torch.zeros_like(hess))
+        g = torch.where(finite[:, None], g, torch.zeros_like(g))
         converged = finite & (g.abs().amax(-1) <= self.gtol)
         active = finite & ~converged
         iterations = torch.zeros(batch, dtype=torch.long, device=z.device)
-        mu = torch.full_like(f, self.damping)
-        c1 = 1e-4
-        for _ in range(self.max_iter):
-            if not bool(active.any()):
-                break
+        radius = torch.full_like(f, self.max_step)
+        for _ in range(self.max_iter + 1):
             lam, vec = torch.linalg.eigh(hess)
-            scale = lam.abs().amax(-1, keepdim=True)
-            inv = 1.0 / (lam.abs() + (mu[:, None] * (1.0 + scale)))
-            p = -(vec @ ((vec.transpose(1, 2) @ g[:, :, None])[:, :, 0] * inv)[:, :, None])[:, :, 0]
-            p = p * (self.max_step / p.abs().amax(-1).clamp_min(self.max_step))[:, None]
-            p = p * active[:, None]
-            gp = (g * p).sum(-1)
+            gt = (vec.transpose(1, 2) @ g[:, :, None])[:, :, 0]  # g in the eigenbasis
+            curv = lam.abs() + self.damping * (1.0 + lam.abs().amax(-1, keepdim=True))
+            gt2 = gt * gt
+            decrement = 0.5 * (gt2 / curv).sum(-1)
+            converged = converged | (active & (decrement <= self.tol * (1.0 + f.abs())))
+            active = active & ~converged
+            if not bool(active.any()) or int(iterations.max()) >= self.max_iter:
+                break
+            mu = torch.zeros_like(f)
+            for _sec in range(6):  # secular equation; stays at μ = 0 inside the ball
+                c = curv + mu[:, None]
+                norm2 = (gt2 / (c * c)).sum(-1)
+                s3 = (gt2 / (c * c * c)).sum(-1).clamp_min(1e-300)
+                norm = norm2.sqrt()
+                mu = (mu + (norm / radius - 1.0).clamp_min(0.0) * norm2 / s3).clamp_min(0.0)
+            c = curv + mu[:, None]
+            pt = -gt / c
+            p = (vec @ pt[:, :, None])[:, :, 0] * active[:, None]
+            pred = -((gt * pt).sum(-1) + 0.5 * (curv * pt * pt).sum(-1))  # > 0
             zt = z + p
-            ft, gt, ht = fgh(zt)
-            acc = active & (ft <= f + c1 * gp) & torch.isfinite(ft) & _finite_rows(gt) & _finite_rows(ht)
-            decrease = f - ft
+            ft, gt_new, ht = fgh(zt)
+            actual = f - ft
+            ratio = actual / pred.clamp_min(1e-300)
+            ok = torch.isfinite(ft) & _finite_rows(gt_new) & _finite_rows(ht)
+            acc = active & ok & (ratio > 1e-4)
+            step = p.norm(dim=-1)
+            grow = acc & (ratio > 0.75) & (step >= 0.99 * radius)
+            radius = torch.where(acc | ~active, radius, 0.25 * step)
+            radius = torch.where(grow, (2.0 * radius).clamp_max(4.0 * self.max_step), radius)
             z = torch.where(acc[:, None], zt, z)
             f = torch.where(acc, ft, f)
-            g = torch.where(acc[:, None], gt, g)
+            g = torch.where(acc[:, None], gt_new, g)
             hess = torch.where(acc[:, None, None], ht, hess)
-            mu = torch.where(acc, (mu * 0.25).clamp_min(self.damping), mu * 8.0)
             iterations += active.long()
-            done = acc & ((g.abs().amax(-1) <= self.gtol) | (decrease <= self.tol * (1.0 + f.abs())))
-            stalled = active & ~acc & (mu > 1e6)
-            converged = converged | done | stalled
+            converged = converged | (acc & (g.abs().amax(-1) <= self.gtol)) | (active & (radius < 1e-9))
             active = active & ~converged
         return z, f, iterations, converged
+
+    def _make_fgh_box(self, problem: MPCProblem, counter: list[int], n_cand: int) -> Callable:
+        """Like :meth:`_make_fgh` in x = u / V_max ∈ [−1, 1]^d, for ``n_cand`` candidate points
+        per problem: x (B, C, d) → f (B, C), g (B, C, d), H (B, C, d, d). The FD step points into
+        the box (backward difference where x_i > 0), so every evaluated voltage is within ±V_max."""
+        n_c, n = self.objective.control_horizon, self.objective.n_joints
+        d = n_c * n
+        problems = {c: problem.repeat_interleave(c * (d + 1)) for c in (1, n_cand)}
+        h = self.fd_step if self.fd_step is not None else (1e-6 if self.dtype == torch.float64 else 1e-2)
+        eye = torch.eye(d, dtype=self.dtype, device=problem.theta.device)
+        zero = torch.zeros(1, d, dtype=self.dtype, device=problem.theta.device)
+        v_max, objective = self.v_max, self.objective
+
+        def fgh(x: torch.Tensor):
+            b, c = x.shape[0], x.shape[1]
+            x = x.detach()
+            step = torch.where(x > 0, -h, h)  # (B, C, d), into the box
+            offsets = torch.cat([zero.expand(b, c, d)[:, :, None],
+                                 eye * step[:, :, None, :]], 2)  # (B, C, d+1, d)
+            rows = b * c * (d + 1)
+            with torch.enable_grad():
+                xx = (x[:, :, None, :] + offsets).reshape(rows, d).requires_grad_(True)
+                total = objective(problems[c], v_max * xx.view(rows, n_c, n)).total
+                (grad,) = torch.autograd.grad(total.sum(), xx)
+            counter[0] += 1
+            grad = grad.view(b, c, d + 1, d)
+            g = grad[:, :, 0]
+            hess = (grad[:, :, 1:] - g[:, :, None]) / step[..., None]
+            return (total.detach().view(b, c, d + 1)[:, :, 0], g,
+                    0.5 * (hess + hess.transpose(-1, -2)))
+        return fgh
+
+    def _pnewton(self, fgh, x: torch.Tensor):
+        """Projected trust-region Newton on the box x ∈ [−1, 1]^d (x = u / V_max), per problem.
+
+        Bertsekas-style active set: coordinates at a bound whose gradient points outward are
+        fixed; on the free ones the saddle-free trust-region Newton step of :meth:`_newton` is
+        taken and projected onto the box. A second candidate, the long projected-gradient step
+        clip(x − 2 g / ‖g‖∞), is evaluated in the same batched call (it jumps straight to the
+        bang-bang corner that weak, saturating motors often want); the better candidate wins.
+        Stops on a Newton decrement ≤ tol·(1 + |J|) (approximate KKT point), a projected gradient
+        ≤ gtol, or a collapsed trust region. One batched evaluation per iteration."""
+        batch, d = x.shape
+        x = x.clamp(-1.0, 1.0)
+        f, g, hess = (t[:, 0] for t in fgh(x[:, None]))
+        ok0 = torch.isfinite(f) & _finite_rows(g) & _finite_rows(hess)
+        if not bool(ok0.all()):  # a start the model cannot evaluate: restart those at 0 V
+            x = torch.where(ok0[:, None], x, torch.zeros_like(x))
+            f2, g2, h2 = (t[:, 0] for t in fgh(x[:, None]))
+            f, g = torch.where(ok0, f, f2), torch.where(ok0[:, None], g, g2)
+            hess = torch.where(ok0[:, None, None], hess, h2)
+        finite = torch.isfinite(f) & _finite_rows(g) & _finite_rows(hess)
+        hess = torch.where(finite[:, None, None], hess, torch.zeros_like(hess))
+        g = torch.where(finite[:, None], g, torch.zeros_like(g))
+        converged = ~finite
+        active = finite.clone()
+        iterations = torch.zeros(batch, dtype=torch.long, device=x.device)
+        radius = torch.full_like(f, self.initial_step)
+        eye = torch.eye(d, dtype=x.dtype, device=x.device)
+        edge = 1.0 - 1e-12
+        for _ in range(self.max_iter + 1):
+            fixed = ((x >= edge) & (g < 0)) | ((x <= -edge) & (g > 0))
+            free = (~fixed).to(x.dtype)
+            gf = g * free
+            hf = hess * (free[:, :, None] * free[:, None, :]) + eye * (1.0 - free)[:, None, :]
+            lam, vec = torch.linalg.eigh(hf)
+            gt = (vec.transpose(1, 2) @ gf[:, :, None])[:, :, 0]
+            curv = lam.abs() + self.damping * (1.0 + lam.abs().amax(-1, keepdim=True))
+            gt2 = gt * gt
+            decrement = 0.5 * (gt2 / curv).sum(-1)
+            pgrad = (x - (x - g).clamp(-1.0, 1.0)).abs().amax(-1)
+            done = (decrement <= self.tol * (1.0 + f.abs())) | (pgrad <= self.gtol)
+            converged = converged | (active & done)
+            active = active & ~converged
+            if not bool(active.any()) or int(iterations.max()) >= self.max_iter:
+                break
+            # Newton steps for K trust radii at once (B, K, d), all evaluated in one call.
+            radii = radius[:, None] * self._radius_factors
+            mu = torch.zeros_like(radii)
+            gk2 = gt2[:, None, :]
+            ck = curv[:, None, :]
+            for _sec in range(6):  # secular equation for ‖p‖ = Δ (μ stays 0 inside the ball)
+                c = ck + mu[..., None]
+                norm2 = (gk2 / (c * c)).sum(-1)
+                s3 = (gk2 / (c * c * c)).sum(-1).clamp_min(1e-300)
+                mu = (mu + (norm2.sqrt() / radii - 1.0).clamp_min(0.0) * norm2 / s3).clamp_min(0.0)
+            pt = -gt[:, None, :] / (ck + mu[..., None])  # (B, K, d) in the eigenbasis
+            p = pt @ vec.transpose(1, 2)  # (B, K, d)
+            cand = (x[:, None] + p).clamp(-1.0, 1.0)
+            if self.gradient_candidate:  # the long projected-gradient step, last
+                x_grad = x - 2.0 * g / g.abs().amax(-1, keepdim=True).clamp_min(1e-300)
+                cand = torch.cat([cand, x_grad.clamp(-1.0, 1.0)[:, None]], 1)
+            cand = torch.where(active[:, None, None], cand, x[:, None])
+            fc, gc, hc = fgh(cand)
+            ok = torch.isfinite(fc) & torch.isfinite(gc).all(-1) & torch.isfinite(hc).flatten(2).all(-1)
+            s_n = cand - x[:, None]
+            st = s_n @ vec  # (B, K, d)
+            pred = -((gf[:, None] * s_n).sum(-1) + 0.5 * (ck * st * st).sum(-1))
+            ratio = (f[:, None] - fc) / pred.clamp_min(1e-300)
+            good = ok & (ratio > 1e-4) & (fc < f[:, None])
+            score = torch.where(good, fc, torch.full_like(fc, math.inf))
+            best = score.argmin(1)  # (B,)
+            acc = active & good.gather(1, best[:, None])[:, 0]
+            r_best = ratio.gather(1, best[:, None])[:, 0]
+            step = s_n.norm(dim=-1).gather(1, best[:, None])[:, 0]
+            n_r = radii.shape[1]
+            newton_pick = best < n_r
+            rad_best = torch.where(newton_pick, radii.gather(1, best.clamp_max(n_r - 1)[:, None])[:, 0],
+                                   radius)
+            new_radius = torch.where(r_best > 0.75, torch.where(step >= 0.99 * rad_best,
+                                                                  2.0 * rad_best, rad_best),
+                                     torch.where(r_best < 0.25, 0.5 * rad_best, rad_best))
+            new_radius = torch.where(newton_pick, new_radius, radius)
+            new_radius = torch.where(acc, new_radius, 0.25 * radii[:, 0])
+            radius = torch.where(active, new_radius.clamp_max(4.0 * self.max_step), radius)
+            sel = best[:, None, None]
+            x_new = cand.gather(1, sel.expand(-1, 1, d))[:, 0]
+            f_new = fc.gather(1, best[:, None])[:, 0]
+            g_new = gc.gather(1, sel.expand(-1, 1, d))[:, 0]
+            h_new = hc.gather(1, sel[..., None].expand(-1, 1, d, d))[:, 0]
+            x = torch.where(acc[:, None], x_new, x)
+            f = torch.where(acc, f_new, f)
+            g = torch.where(acc[:, None], g_new, g)
+            hess = torch.where(acc[:, None, None], h_new, hess)
+            iterations += active.long()
+            converged = converged | (active & ~acc & (radius < 1e-9))
+            active = active & ~converged
+        return x, f, iterations, converged
 
     def _torch_optim(self, fg_loss, z0: torch.Tensor):
         """Adam or L-BFGS from ``torch.optim`` with best-iterate tracking."""
@@ -368,7 +530,10 @@ class ShootingSolver(nn.Module):
                 return loss
 
             if self.max_iter > 0:
-                opt.step(closure)
+                try:
+                    opt.step(closure)
+                except (IndexError, RuntimeError) as exc:  # torch's strong-Wolfe search on NaN
+                    log.debug("lbfgs stopped early: %s", exc)
             else:
                 with torch.no_grad():
                     evaluate()
@@ -391,7 +556,11 @@ class ShootingSolver(nn.Module):
         s = self.multi_start
         big = problem.repeat_interleave(s) if s > 1 else problem
         counter = [0]
-        if self.optimizer == "newton":
+        if self.optimizer == "pnewton":
+            z, f, iters, conv = self._pnewton(
+                self._make_fgh_box(big, counter,
+                                   len(self.radius_factors) + int(self.gradient_candidate)), z0)
+        elif self.optimizer == "newton":
             z, f, iters, conv = self._newton(self._make_fgh(big, counter), z0)
         elif self.optimizer == "bfgs":
             z, f, iters, conv = self._bfgs(self._make_fg(big, counter), z0)

@@ -59,13 +59,15 @@ class SLSQPSolver(nn.Module):
                 xt = torch.tensor(x, dtype=dtype).requires_grad_(True)
                 total = objective(problem, v_max * xt.view(shape)).total.sum()
                 (grad,) = torch.autograd.grad(total, xt)
-            f = float(total)
+            f = float(total.detach())
             if not math.isfinite(f):  # let SLSQP see a large value instead of NaN
                 return 1e30, np.zeros_like(x)
             return f, grad.numpy().astype(np.float64)
 
         from scipy.optimize import minimize
 
+        if fun(x0)[0] >= 1e30:  # a start the model cannot evaluate: start at 0 V (as shooting)
+            x0 = np.zeros_like(x0)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             res = minimize(fun, x0, jac=True, method="SLSQP", bounds=[(-1.0, 1.0)] * x0.size,

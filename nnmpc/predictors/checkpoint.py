@@ -106,7 +106,7 @@ def signature_differences(expected: dict[str, Any], found: dict[str, Any]) -> li
 
 def library_versions() -> dict[str, str]:
     """Versions of Python and the libraries a checkpoint depends on."""
-    out = {"python": platform.python_version(), "torch": torch.__version__}
+    out = {"python": platform.python_version(), "torch": str(torch.__version__)}
     for pkg in ("nnmpc", "numpy", "pytorch-kinematics", "hydra-core"):
         try:
             out[pkg] = metadata.version(pkg)
@@ -170,7 +170,9 @@ def load_checkpoint(
     ckpt = torch.load(path, map_location="cpu", weights_only=True)
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         fmt = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
-        raise CheckpointMismatchError(f"{path}: not a joint-predictor checkpoint ({FORMAT}): {fmt!r}")
+        raise CheckpointMismatchError(
+            f"{path}: not a joint-predictor checkpoint ({FORMAT}): {fmt!r}"
+        )
     if expected_signature is None and robot is not None:
         if sample_time is None:
             raise ValueError("load_checkpoint: give sample_time together with robot")
@@ -184,13 +186,17 @@ def load_checkpoint(
     cfg = dict(ckpt["model"])
     for key, want in (("hidden", hidden), ("target", target)):
         if want is not None and cfg.get(key) != want:
-            raise CheckpointMismatchError(f"{path}: checkpoint has {key}={cfg.get(key)!r}, expected {want!r}")
+            raise CheckpointMismatchError(
+                f"{path}: checkpoint has {key}={cfg.get(key)!r}, expected {want!r}"
+            )
     if expected_signature is not None and cfg["n_joints"] != expected_signature["n_joints"]:
         raise CheckpointMismatchError(
             f"{path}: checkpoint model has n_joints={cfg['n_joints']}, "
             f"the robot has {expected_signature['n_joints']}"
         )
-    model = JointMLPPredictor(n_joints=cfg["n_joints"], hidden=cfg["hidden"], target=cfg["target"], dtype=dtype)
+    model = JointMLPPredictor(
+        n_joints=cfg["n_joints"], hidden=cfg["hidden"], target=cfg["target"], dtype=dtype
+    )
     sd = ckpt["state_dict"]
     want_shapes = {k: tuple(v.shape) for k, v in model.state_dict().items()}
     got_shapes = {k: tuple(v.shape) for k, v in sd.items()}

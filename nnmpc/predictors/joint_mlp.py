@@ -190,7 +190,7 @@ class JointMLPPredictor(nn.Module):
         A batch of r·I rows (I = n_instances) is problem-major: rows b·r … b·r + r − 1 use
         instance b (``repeat_interleave``, as the shooting solver's multi-start builds it).
         """
-        w = self.w_out
+        w: torch.Tensor = self.w_out
         inst = self.n_instances
         if inst not in (1, batch):
             w = w.repeat_interleave(batch // inst, 0)

@@ -1,0 +1,224 @@
+"""The adaptive neuro-predictive controller: everything on the controller side of the loop.
+
+At each sample k it receives a :class:`Measurement` (joint angles and object positions, nothing
+else), and in order (SPEC §1, §6–§8):
+
+1. adapts the joint predictor's output layers on the new measurement (Lyapunov law or a
+   baseline optimizer, in a plain ``loss.backward(); opt.step()`` loop);
+2. updates the moving-object forecasters and forecasts N_P samples ahead;
+3. builds the NMPC problem (desired points over the horizon, forecast obstacles, static boxes)
+   and solves it, warm-started from its previous plan;
+4. returns the first voltage.
+
+It is built from the arm's *kinematics* (geometry is known to the controller), a prediction
+model, and the task (reference path, obstacle shapes); it holds no reference to the plant or to
+the robot's dynamic parameters. B independent robots are controlled at once (batch rows).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from nnmpc.adaptation.lyapunov import LyapunovOptimizer
+from nnmpc.mpc.objective import MPCObjective, SolveResult
+from nnmpc.mpc.rollout import MPCProblem, Obstacles
+from nnmpc.predictors.base import JointPredictionModel
+from nnmpc.predictors.moving_object import ObjectPredictor
+from nnmpc.robot.kinematics import SerialChainKinematics
+
+log = logging.getLogger(__name__)
+
+FAR_AWAY = 1.0e3  # m: where an object that has not been seen yet is assumed to be
+
+
+@dataclass
+class Measurement:
+    """What the sensors report at sample k.
+
+    t: time, s. theta: joint angles (B, n) rad (NaN: not measured this sample).
+    objects: positions of the forecast objects (B, n_obj, 3) m (NaN rows: not measured), or None.
+    """
+
+    t: float
+    theta: torch.Tensor
+    objects: torch.Tensor | None = None
+
+
+@dataclass
+class ControlStep:
+    """The controller's output and diagnostics for one sample (batch rows = robots)."""
+
+    voltage: torch.Tensor
+    solve: SolveResult
+    desired: torch.Tensor
+    object_forecast: torch.Tensor | None
+    theta_estimate: torch.Tensor
+    measurement_held: bool
+    prediction_next: torch.Tensor
+    ete: float = float("nan")
+    adapt_skipped: int = 0
+    adapt_time: float = 0.0
+    forecast_time: float = 0.0
+    events: list[str] = field(default_factory=list)
+
+    @property
+    def v_star(self) -> float:
+        """V*(k) of [18]/[26]: the optimal cost plus F = EᵀE (summed over robots)."""
+        ete = 0.0 if math.isnan(self.ete) else self.ete
+        return float(self.solve.cost.sum()) + ete
+
+
+class NeuroPredictiveController:
+    """Adaptive NMPC for B robots.
+
+    Args:
+        kinematics: the arm's kinematics (link capsules, EE).
+        model: joint prediction model (a :class:`~nnmpc.predictors.joint_mlp.JointMLPPredictor`
+            with B instances, or any :class:`JointPredictionModel`).
+        objective: the NMPC objective over ``model`` (N_P, N_C, cost).
+        solver: a solver with ``solve(problem, previous_plan) -> SolveResult``.
+        adaptation: optimizer over the model's output layers, or None (no adaptation).
+        object_predictor: forecaster of the measured moving objects, or None.
+        reference: t (s) array (H,) → desired EE points (H, 3) m, or None when the reference is the
+            forecast of object ``target_index`` (a moving target).
+        target_index: which forecast object is the target (S3), or None.
+        box_centers, box_half_extents: static boxes (K, 3) m.
+        sphere_radii: radii (S,) m of the forecast objects that are obstacles (all but the target).
+        sample_time: T, s. v_max: V. batch_size: B.
+    """
+
+    def __init__(self, kinematics: SerialChainKinematics, model: JointPredictionModel, objective: MPCObjective,
+                 solver, adaptation: torch.optim.Optimizer | None, object_predictor: ObjectPredictor | None,
+                 reference: Callable[[np.ndarray], np.ndarray] | None, target_index: int | None,
+                 box_centers: np.ndarray, box_half_extents: np.ndarray, sphere_radii: np.ndarray,
+                 sample_time: float, v_max: float, batch_size: int = 1, dtype: torch.dtype = torch.float64):
+        if reference is None and target_index is None:
+            raise ValueError("controller: needs a reference path or a target to forecast")
+        self.kinematics = kinematics
+        self.model = model
+        self.objective = objective
+        self.solver = solver
+        self.adaptation = adaptation
+        self.object_predictor = object_predictor
+        self.reference = reference
+        self.target_index = target_index
+        self.sample_time = float(sample_time)
+        self.v_max = float(v_max)
+        self.batch_size = int(batch_size)
+        self.dtype = dtype
+        f = dict(dtype=dtype)
+        self.box_centers = torch.as_tensor(box_centers, **f)[None] if len(box_centers) else None
+        self.box_half = torch.as_tensor(box_half_extents, **f) if len(box_half_extents) else None
+        self.sphere_radii = torch.as_tensor(sphere_radii, **f) if len(sphere_radii) else None
+        self.horizon = objective.horizon
+        self._params = [p for p in getattr(model, "output_parameters", lambda: [])()]
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the history (not the model's weights)."""
+        self.k = 0
+        self.theta_hist: list[torch.Tensor | None] = [None, None, None]  # θ(k), θ(k−1), θ(k−2) measured
+        self.estimate: torch.Tensor | None = None
+        self.estimate_prev: torch.Tensor | None = None
+        self.last_voltage: torch.Tensor | None = None
+        self.prediction: torch.Tensor | None = None
+        self.plan: torch.Tensor | None = None
+        self.adapt_skipped_total = 0
+        self.measurement_holds = 0
+        if self.object_predictor is not None:
+            self.object_predictor.reset()
+
+    # ------------------------------------------------------------------ adaptation
+    def _adapt(self, theta: torch.Tensor) -> tuple[float, int]:
+        """One adaptation step on θ(k) with the inputs of sample k−1; returns (EᵀE, skipped rows)."""
+        th1, th2, v1 = self.theta_hist[1], self.theta_hist[2], self.last_voltage
+        if self.prediction is None or th1 is None or th2 is None or v1 is None:
+            return float("nan"), 0
+        e = theta - self.prediction
+        ete = float((e * e).sum())
+        if self.adaptation is None or not self._params:
+            return ete, 0
+        loss = self.model.one_step_loss(theta, th1, th2, v1)  # type: ignore[attr-defined]
+        if not torch.isfinite(loss):
+            log.warning("adaptation: non-finite one-step loss at sample %d, update skipped", self.k)
+            return ete, int(e.numel())
+        backup = [p.detach().clone() for p in self._params]
+        self.adaptation.zero_grad(set_to_none=True)
+        loss.backward()
+        if isinstance(self.adaptation, LyapunovOptimizer):
+            self.adaptation.set_context(self._params[0], e=e.reshape(self._params[0].shape[:-1]))
+        self.adaptation.step()
+        skipped = int(self.adaptation.last_info.get("n_skipped", 0)) if isinstance(
+            self.adaptation, LyapunovOptimizer) else 0
+        with torch.no_grad():
+            if not all(bool(torch.isfinite(p).all()) for p in self._params):
+                for p, b in zip(self._params, backup, strict=True):
+                    p.copy_(b)
+                log.warning("adaptation: update gave non-finite weights at sample %d; reverted", self.k)
+                skipped = int(e.numel())
+        return ete, skipped
+
+    # ------------------------------------------------------------------ one sample
+    def step(self, meas: Measurement) -> ControlStep:
+        """Adapt, forecast, solve; returns the voltage (B, n) to apply over the next period."""
+        events: list[str] = []
+        theta = meas.theta.to(self.dtype)
+        valid = bool(torch.isfinite(theta).all())
+        held = False
+        if not valid:
+            if self.prediction is None:
+                raise ValueError("controller: the first joint measurement must be valid")
+            theta = self.prediction.detach().clone()
+            held = True
+            self.measurement_holds += 1
+            events.append("joint measurement missing: holding the model's estimate")
+        t0 = time.perf_counter()
+        ete, skipped = (self._adapt(theta) if valid else (float("nan"), 0))
+        if skipped:
+            self.adapt_skipped_total += skipped
+            events.append(f"adaptation skipped {skipped} rows (non-finite or huge error)")
+        adapt_time = time.perf_counter() - t0
+        self.theta_hist = [theta if valid else None, self.theta_hist[0], self.theta_hist[1]]
+        theta_prev = self.estimate if self.estimate is not None else theta
+        self.estimate_prev, self.estimate = self.estimate, theta
+
+        t0 = time.perf_counter()
+        forecast = None
+        if self.object_predictor is not None and meas.objects is not None:
+            self.object_predictor.update(meas.objects.to(torch.float64))
+            forecast = self.object_predictor.forecast(self.horizon).to(self.dtype)
+            forecast = torch.nan_to_num(forecast, nan=FAR_AWAY)
+        forecast_time = time.perf_counter() - t0
+
+        if self.target_index is not None:
+            assert forecast is not None, "a moving target needs object measurements"
+            desired = forecast[:, :, self.target_index]
+            spheres = torch.cat([forecast[:, :, : self.target_index], forecast[:, :, self.target_index + 1:]], 2)
+        else:
+            assert self.reference is not None
+            times = meas.t + self.sample_time * np.arange(1, self.horizon + 1)
+            desired = torch.as_tensor(self.reference(times), dtype=self.dtype)[None].expand(self.batch_size, -1, -1)
+            spheres = forecast
+        if spheres is not None and spheres.shape[2] == 0:
+            spheres = None
+        problem = MPCProblem(theta, theta_prev, desired,
+                             Obstacles(spheres, self.sphere_radii if spheres is not None else None,
+                                       self.box_centers, self.box_half))
+        result = self.solver.solve(problem, self.plan)
+        if bool(result.fallback.any()):
+            events.append("solver failed: applying the shifted previous plan")
+        self.plan = result.plan.detach()
+        voltage = result.voltage.detach()
+        with torch.no_grad():
+            self.prediction = self.model.step(theta, theta_prev, voltage)
+        self.last_voltage = voltage
+        self.k += 1
+        return ControlStep(voltage, result, desired, forecast, theta, held, self.prediction, ete, skipped,
+                           adapt_time, forecast_time, events)

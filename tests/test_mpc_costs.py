@@ -1,0 +1,230 @@
+"""NMPC cost terms, horizon rollout and objective (SPEC §8, eqs. [2]–[6])."""
+
+import math
+
+import pytest
+import torch
+
+from nnmpc.geometry import link_obstacle_distances
+from nnmpc.mpc.costs import (
+    ClearancePenalty,
+    JointLimitPenalty,
+    JointVelocityPenalty,
+    MPCCost,
+    ObstacleCost,
+    TrackingCost,
+    build_cost,
+)
+from nnmpc.mpc.models import FirstOrderJointModel
+from nnmpc.mpc.objective import MPCObjective, fallback_plan, shift_plan
+from nnmpc.mpc.rollout import HorizonRollout, MPCProblem, Obstacles, Prediction, hold_plan
+from nnmpc.robot import build_robot
+
+F64 = torch.float64
+THETA0 = torch.tensor([[0.0, 0.6, -1.2, 0.6]], dtype=F64)
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return build_robot()
+
+
+def _prediction(theta=None, theta_now=None, ee=None, desired=None, distances=None):
+    """A hand-made Prediction (B, N_P) = (1, 3) for the term tests."""
+    B, n_p, n = 1, 3, 4
+    theta = torch.zeros(B, n_p, n, dtype=F64) if theta is None else theta
+    theta_now = torch.zeros(B, n, dtype=F64) if theta_now is None else theta_now
+    ee = torch.zeros(B, n_p, 3, dtype=F64) if ee is None else ee
+    desired = torch.zeros(B, n_p, 3, dtype=F64) if desired is None else desired
+    distances = torch.full((B, n_p, 4, 2), 0.5, dtype=F64) if distances is None else distances
+    clearance = (distances.flatten(2).amin(-1) if distances.shape[-1]
+                 else torch.full((B, n_p), math.inf, dtype=F64))
+    return Prediction(theta, theta_now, torch.zeros(B, n_p, n, dtype=F64), ee, desired, distances,
+                      clearance)
+
+
+def _problem(robot, n_p=5, batch=1, spheres=True, boxes=True, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    theta = THETA0.expand(batch, -1) + 0.2 * torch.randn(batch, 4, generator=g, dtype=F64)
+    theta_prev = theta - 0.05 * torch.randn(batch, 4, generator=g, dtype=F64)
+    desired = torch.tensor([0.5, 0.3, 0.4], dtype=F64).expand(batch, n_p, 3)
+    steps = torch.arange(1, n_p + 1, dtype=F64)[None, :, None, None]
+    sph = (torch.tensor([0.6, 0.0, 0.0], dtype=F64) + 0.02 * steps).expand(batch, -1, 1, -1)
+    obs = Obstacles(sph if spheres else None, torch.tensor([0.1], dtype=F64) if spheres else None,
+                    torch.tensor([[[0.30, -0.20, 0.20]]], dtype=F64) if boxes else None,
+                    torch.full((1, 3), 0.07, dtype=F64) if boxes else None)
+    return MPCProblem(theta, theta_prev, desired, obs)
+
+
+# ----------------------------------------------------------------------------- eq. [4] terms
+def test_tracking_term_is_eq4_with_smoothed_distance():
+    term = TrackingCost(weight=10.0, d_min=0.0, d_max=2.4, epsilon=1e-3)
+    ee = torch.tensor([[[0.0, 0.0, 0.0], [0.3, 0.4, 0.0], [3.0, 0.0, 0.0]]], dtype=F64)
+    out = term(_prediction(ee=ee))
+    assert out.shape == (1, 3)
+    d = torch.tensor([0.0, math.sqrt(0.25 + 1e-6) - 1e-3, 2.4], dtype=F64)  # last one clamped
+    expected = 10.0 * (d.exp() - 1.0) / (math.exp(2.4) - 1.0)
+    assert torch.allclose(out[0], expected, atol=1e-12)
+    assert out[0, 0] == 0.0 and abs(float(out[0, 2]) - 10.0) < 1e-12
+    exact = TrackingCost(epsilon=0.0)(_prediction(ee=ee))
+    assert abs(float(exact[0, 1]) - 10.0 * (math.exp(0.5) - 1) / (math.exp(2.4) - 1)) < 1e-12
+
+
+def test_obstacle_term_is_eq4_and_clamped():
+    d = torch.tensor([0.0, 0.3, 2.0], dtype=F64)
+    dist = d[None, :, None, None].expand(1, 3, 4, 2).clone()
+    out = ObstacleCost(weight=0.9, d_min=0.0, d_max=1.2)(_prediction(distances=dist))
+    dc = d.clamp(0.0, 1.2)
+    expected = 0.9 * ((-dc).exp() - math.exp(-1.2)) / (1.0 - math.exp(-1.2))
+    assert torch.allclose(out[0], expected, atol=1e-12)
+    assert abs(float(out[0, 0]) - 0.9) < 1e-12 and out[0, 2] == 0.0
+    penetrating = ObstacleCost()(_prediction(distances=torch.full((1, 3, 4, 2), -0.1, dtype=F64)))
+    assert torch.allclose(penetrating, torch.full_like(penetrating, 0.9))  # clamped at D_Omin
+    none = ObstacleCost()(_prediction(distances=torch.zeros(1, 3, 4, 0, dtype=F64)))
+    assert torch.equal(none, torch.zeros(1, 3, dtype=F64))
+
+
+def test_obstacle_soft_min_is_close_below_the_exact_min():
+    g = torch.Generator().manual_seed(1)
+    dist = 0.1 + 0.5 * torch.rand(1, 3, 4, 2, generator=g, dtype=F64)
+    pred = _prediction(distances=dist)
+    tau = 1e-3
+    soft = ObstacleCost(smoothing=tau).distance(pred)
+    exact = ObstacleCost(smoothing=0.0).distance(pred)
+    assert torch.equal(exact, pred.clearance)
+    assert bool((soft <= exact).all()) and bool((exact - soft <= tau * math.log(8) + 1e-12).all())
+
+
+# ----------------------------------------------------------------------------- penalties
+def test_joint_velocity_penalty_zero_inside_positive_outside():
+    T, limit = 0.5, math.radians(400.0)
+    term = JointVelocityPenalty(sample_time=T, limit_deg=400.0, weight=10.0)
+    inside = 0.999 * limit * T * torch.arange(1, 4, dtype=F64)[None, :, None].expand(1, 3, 4)
+    assert torch.equal(term(_prediction(theta=inside)), torch.zeros(1, 3, dtype=F64))
+    # the first difference is taken from θ(k): a jump there violates at step 1 only
+    theta = torch.zeros(1, 3, 4, dtype=F64)
+    now = torch.zeros(1, 4, dtype=F64)
+    now[0, 2] = -1.01 * limit * T
+    out = term(_prediction(theta=theta, theta_now=now))
+    assert out[0, 0] > 0 and out[0, 1] == 0 and out[0, 2] == 0
+    excess = 0.01 * limit
+    assert abs(float(out[0, 0]) - 10.0 * excess**2) < 1e-9
+
+
+def test_joint_limit_penalty_zero_inside_positive_outside():
+    lim = torch.full((4,), math.radians(170.0), dtype=F64)
+    term = JointLimitPenalty(-lim, lim, weight=1000.0)
+    inside = (0.999 * lim).expand(1, 3, 4).clone()
+    inside[0, 1] *= -1
+    assert torch.equal(term(_prediction(theta=inside)), torch.zeros(1, 3, dtype=F64))
+    outside = inside.clone()
+    outside[0, 1, 3] = -1.01 * lim[3]
+    outside[0, 2, 0] = 1.02 * lim[0]
+    out = term(_prediction(theta=outside))
+    assert out[0, 0] == 0 and out[0, 1] > 0 and out[0, 2] > 0
+    assert abs(float(out[0, 2]) - 1000.0 * (0.02 * float(lim[0])) ** 2) < 1e-9
+
+
+def test_clearance_penalty_zero_inside_positive_outside():
+    term = ClearancePenalty(d_safe=0.05, weight=1.0e4)
+    dist = torch.full((1, 3, 4, 2), 0.0501, dtype=F64)
+    assert torch.equal(term(_prediction(distances=dist)), torch.zeros(1, 3, dtype=F64))
+    dist[0, 1, 2, 1] = 0.04
+    dist[0, 2, 0, 0] = -0.02  # penetration
+    out = term(_prediction(distances=dist))
+    assert out[0, 0] == 0
+    assert abs(float(out[0, 1]) - 1.0e4 * 0.01**2) < 1e-9
+    assert abs(float(out[0, 2]) - 1.0e4 * 0.07**2) < 1e-9
+    assert torch.equal(term(_prediction(distances=torch.zeros(1, 3, 4, 0, dtype=F64))),
+                       torch.zeros(1, 3, dtype=F64))
+
+
+def test_build_cost_terms_and_breakdown_sum():
+    cost = build_cost(sample_time=0.5)
+    assert set(cost.terms) == {"tracking", "obstacle", "joint_velocity", "joint_limits", "clearance"}
+    pure = build_cost(sample_time=0.5, clearance=False)
+    assert "clearance" not in pure.terms
+    dist = torch.full((1, 3, 4, 2), 0.03, dtype=F64)
+    pred = _prediction(ee=torch.full((1, 3, 3), 0.2, dtype=F64), distances=dist,
+                       theta=torch.full((1, 3, 4), 3.2, dtype=F64))
+    total, parts = cost(pred)
+    assert total.shape == (1,) and all(p.shape == (1, 3) for p in parts.values())
+    assert torch.allclose(total, sum(p.sum(-1) for p in parts.values()))
+    assert all(float(p.sum()) > 0 for k, p in parts.items() if k != "joint_velocity")
+    assert float(pure(pred)[0]) < float(total)
+    with pytest.raises(ValueError, match="d_safe"):
+        build_cost(d_safe=-1.0)
+    with pytest.raises(ValueError, match="d_p"):
+        build_cost(d_p_max=-1.0)
+    with pytest.raises(ValueError, match="at least one"):
+        MPCCost({})
+
+
+def test_cost_buffers_follow_to():
+    cost = build_cost().to(torch.float32)
+    lim = cost.terms["joint_limits"]
+    assert lim.upper.dtype == torch.float32 and lim.lower.dtype == torch.float32
+
+
+# ----------------------------------------------------------------------------- rollout
+def test_hold_plan_and_shift():
+    plan = torch.arange(2 * 4, dtype=F64).view(1, 2, 4)
+    held = hold_plan(plan, 5)
+    assert held.shape == (1, 5, 4) and torch.equal(held[:, 2:], plan[:, 1:].expand(1, 3, 4))
+    assert torch.equal(hold_plan(plan, 2), plan)
+    with pytest.raises(ValueError, match="control horizon"):
+        hold_plan(plan, 1)
+    shifted = shift_plan(plan)
+    assert torch.equal(shifted[:, 0], plan[:, 1]) and torch.equal(shifted[:, 1], plan[:, 1])
+    bad = torch.tensor([[[float("nan"), 1e9, -float("inf"), 3.0]] * 2], dtype=F64)
+    fb = fallback_plan(bad, (1, 2, 4), 24.0, F64)
+    assert torch.equal(fb[0, 0], torch.tensor([0.0, 24.0, -24.0, 3.0], dtype=F64))
+    assert torch.equal(fallback_plan(None, (2, 2, 4), 24.0, F64), torch.zeros(2, 2, 4, dtype=F64))
+
+
+def test_rollout_shapes_one_kinematics_call_and_distances(robot, monkeypatch):
+    kin = robot.kinematics
+    model = FirstOrderJointModel.paper_motors()
+    roll = HorizonRollout(model, kin, horizon=5, control_horizon=2)
+    problem = _problem(robot, batch=3)
+    plan = torch.randn(3, 2, 4, dtype=F64) * 10
+    calls = []
+    frames = kin.frames
+    monkeypatch.setattr(kin, "frames", lambda q: calls.append(q.shape) or frames(q))
+    pred = roll(problem, plan)
+    assert calls == [(15, 4)]  # all B·N_P configurations in one call
+    assert pred.theta.shape == (3, 5, 4) and pred.ee.shape == (3, 5, 3)
+    assert pred.distances.shape == (3, 5, 4, 2) and pred.clearance.shape == (3, 5)
+    theta = model.rollout(problem.theta, problem.theta_prev, hold_plan(plan, 5))
+    assert torch.allclose(pred.theta, theta)
+    b, j = 2, 3
+    q = theta[b, j][None]
+    assert torch.allclose(pred.ee[b, j], frames(q).ee[0])
+    direct = link_obstacle_distances(kin.capsule_segments(q, frames(q)), kin.capsule_radius,
+                                     problem.obstacles.sphere_centers[b, j][None],
+                                     problem.obstacles.sphere_radii,
+                                     problem.obstacles.box_centers, problem.obstacles.box_half_extents)
+    assert torch.allclose(pred.distances[b, j], direct[0])
+    assert torch.allclose(pred.clearance[b, j], direct.min())
+    free = roll(_problem(robot, batch=3, spheres=False, boxes=False), plan)
+    assert free.distances.shape[-1] == 0 and bool(torch.isinf(free.clearance).all())
+    with pytest.raises(ValueError, match="plan"):
+        roll(problem, plan[:, :1])
+
+
+def test_objective_gradient_matches_finite_differences(robot):
+    """∂J/∂plan by autograd vs central differences (float64), every term active somewhere."""
+    model = FirstOrderJointModel.paper_motors()
+    cost = build_cost(sample_time=0.5, velocity_limit_deg=20.0, joint_limit_deg=60.0)
+    obj = MPCObjective(model, robot.kinematics, cost, horizon=4, control_horizon=2)
+    problem = _problem(robot, n_p=4, batch=2, seed=3)
+    plan = (torch.rand(2, 2, 4, generator=torch.Generator().manual_seed(5), dtype=F64) * 2 - 1) * 20
+    ev = obj(problem, plan)
+    assert all(float(v.sum()) > 0 for k, v in ev.terms.items() if k != "clearance")
+    assert torch.autograd.gradcheck(lambda p: obj(problem, p).total, (plan.requires_grad_(True),),
+                                    eps=1e-6, atol=1e-6, rtol=1e-4)
+    near = _problem(robot, n_p=4, batch=2, seed=3)
+    near.obstacles.sphere_centers = ev.prediction.ee.detach()[:, :, None] + 0.08  # clearance active
+    assert float(obj(near, plan.detach()).terms["clearance"].sum()) > 0
+    assert torch.autograd.gradcheck(lambda p: obj(near, p).total, (plan.detach().requires_grad_(True),),
+                                    eps=1e-6, atol=1e-6, rtol=1e-4)

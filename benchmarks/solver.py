@@ -20,10 +20,8 @@ SLSQP at equal or lower median cost; time growing no faster than linearly in N_P
 from __future__ import annotations
 
 import argparse
-import math
 import statistics
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -37,7 +35,12 @@ from nnmpc.mpc.rollout import MPCProblem, Obstacles, hold_plan
 from nnmpc.mpc.shooting import ShootingSolver
 from nnmpc.mpc.slsqp import SLSQPSolver
 from nnmpc.robot import Plant, build_robot
-from nnmpc.scenarios.trajectories import CUBE_A, PAPER_SPHERE_RADIUS, paper_sphere_center, rectangle_path
+from nnmpc.scenarios.trajectories import (
+    CUBE_A,
+    PAPER_SPHERE_RADIUS,
+    paper_sphere_center,
+    rectangle_path,
+)
 
 F64 = torch.float64
 T = 0.5
@@ -48,9 +51,12 @@ STATES = RESULTS / "solver_s2_states.pt"
 def s2_problem(theta, theta_prev, t: float, n_p: int, batch_rows: int = 1) -> MPCProblem:
     """The S2 problem at time t: desired path points and true sphere centres at t + jT."""
     tj = t + T * torch.arange(1, n_p + 1, dtype=F64)
-    obs = Obstacles(paper_sphere_center(tj)[None, :, None], torch.tensor([PAPER_SPHERE_RADIUS], dtype=F64),
-                    torch.tensor([CUBE_A.center], dtype=F64)[None],
-                    torch.tensor([CUBE_A.half_extents], dtype=F64))
+    obs = Obstacles(
+        paper_sphere_center(tj)[None, :, None],
+        torch.tensor([PAPER_SPHERE_RADIUS], dtype=F64),
+        torch.tensor([CUBE_A.center], dtype=F64)[None],
+        torch.tensor([CUBE_A.half_extents], dtype=F64),
+    )
     return MPCProblem(theta, theta_prev, rectangle_path(tj)[None], obs)
 
 
@@ -65,8 +71,13 @@ def record_states(robot, seconds: float = 110.0) -> dict[str, torch.Tensor]:
     for k in range(int(round(seconds / T))):
         t = k * T
         warm = torch.zeros(1, 2, 4, dtype=F64) if plan is None else plan
-        for key, v in (("t", torch.tensor([t])), ("theta", theta), ("theta_prev", prev),
-                       ("theta_dot", plant.theta_dot.clone()), ("warm", warm)):
+        for key, v in (
+            ("t", torch.tensor([t])),
+            ("theta", theta),
+            ("theta_prev", prev),
+            ("theta_dot", plant.theta_dot.clone()),
+            ("warm", warm),
+        ):
             rows[key].append(v)
         res = solver.solve(s2_problem(theta, prev, t, 5), plan)
         plan, prev = res.plan, theta
@@ -101,6 +112,11 @@ def make_model(name: str, robot):
         return "oracle", OraclePredictor(robot, T, substeps=2)
     if name == "first-order":
         return "first-order", FirstOrderJointModel.paper_motors(T)
+    if name == "mlp-untrained":  # the learned model's op count, random weights: timing only
+        from nnmpc.predictors.joint_mlp import JointMLPPredictor
+
+        gen = torch.Generator().manual_seed(0)
+        return "mlp-untrained", JointMLPPredictor(generator=gen, dtype=F64).freeze_hidden()
     raise ValueError(f"unknown model {name!r}")
 
 
@@ -113,21 +129,30 @@ class Problems:
     def problem(self, i: int, n_p: int) -> MPCProblem:
         s = self.s
         if isinstance(self.model, OraclePredictor):
-            self.model.observe(s["theta_dot"][i:i + 1])
-        return s2_problem(s["theta"][i:i + 1], s["theta_prev"][i:i + 1], float(s["t"][i]), n_p)
+            self.model.observe(s["theta_dot"][i : i + 1])
+        return s2_problem(s["theta"][i : i + 1], s["theta_prev"][i : i + 1], float(s["t"][i]), n_p)
 
     def warm(self, i: int, n_c: int) -> torch.Tensor:
-        w = self.s["warm"][i:i + 1]
+        w = self.s["warm"][i : i + 1]
         return hold_plan(w, n_c) if n_c >= w.shape[1] else w[:, :n_c]
 
     def batch(self, rows: list[int], n_p: int, n_c: int) -> tuple[MPCProblem, torch.Tensor]:
         s = self.s
-        probs = [s2_problem(s["theta"][i:i + 1], s["theta_prev"][i:i + 1], float(s["t"][i]), n_p) for i in rows]
+        probs = [
+            s2_problem(s["theta"][i : i + 1], s["theta_prev"][i : i + 1], float(s["t"][i]), n_p)
+            for i in rows
+        ]
         if isinstance(self.model, OraclePredictor):
             self.model.observe(s["theta_dot"][rows])
-        obs = Obstacles(torch.cat([p.obstacles.sphere_centers for p in probs]), probs[0].obstacles.sphere_radii,
-                        probs[0].obstacles.box_centers, probs[0].obstacles.box_half_extents)
-        problem = MPCProblem(s["theta"][rows], s["theta_prev"][rows], torch.cat([p.desired for p in probs]), obs)
+        obs = Obstacles(
+            torch.cat([p.obstacles.sphere_centers for p in probs]),
+            probs[0].obstacles.sphere_radii,
+            probs[0].obstacles.box_centers,
+            probs[0].obstacles.box_half_extents,
+        )
+        problem = MPCProblem(
+            s["theta"][rows], s["theta_prev"][rows], torch.cat([p.desired for p in probs]), obs
+        )
         return problem, torch.cat([self.warm(i, n_c) for i in rows])
 
 
@@ -149,10 +174,16 @@ def run_solver(solver, probs: Problems, n_p: int, n_c: int) -> dict[str, list[fl
 
 
 def summarize(name: str, n_p: int, n_c: int, r: dict, ref: dict | None) -> dict[str, object]:
-    row: dict[str, object] = {"solver": name, "N_P": n_p, "N_C": n_c, "n": len(r["time"]),
-                              "median_ms": 1e3 * statistics.median(r["time"]), "p95_ms": 1e3 * _p95(r["time"]),
-                              "median_cost": statistics.median(r["cost"]),
-                              "mean_evals": statistics.mean(r["evals"])}
+    row: dict[str, object] = {
+        "solver": name,
+        "N_P": n_p,
+        "N_C": n_c,
+        "n": len(r["time"]),
+        "median_ms": 1e3 * statistics.median(r["time"]),
+        "p95_ms": 1e3 * _p95(r["time"]),
+        "median_cost": statistics.median(r["cost"]),
+        "mean_evals": statistics.mean(r["evals"]),
+    }
     if ref is not None:
         row["speedup_vs_slsqp"] = statistics.median(ref["time"]) / statistics.median(r["time"])
         row["cost_ratio_vs_slsqp"] = statistics.median(r["cost"]) / statistics.median(ref["cost"])
@@ -162,8 +193,13 @@ def summarize(name: str, n_p: int, n_c: int, r: dict, ref: dict | None) -> dict[
 
 
 # ----------------------------------------------------------------------------- profile
-def profile_iteration(objective: MPCObjective, solver: ShootingSolver, problem: MPCProblem,
-                      warm: torch.Tensor, repeats: int = 30) -> dict[str, float]:
+def profile_iteration(
+    objective: MPCObjective,
+    solver: ShootingSolver,
+    problem: MPCProblem,
+    warm: torch.Tensor,
+    repeats: int = 30,
+) -> dict[str, float]:
     """Median ms of the parts of one pnewton iteration (B = 1, N_P = 5, N_C = 2): the batched
     evaluation of C candidates × (d + 1) stencil rows, and the optimizer's own step."""
     from _common import median_time
@@ -196,11 +232,23 @@ def profile_iteration(objective: MPCObjective, solver: ShootingSolver, problem: 
 
     out = {"rows_per_iteration": float(rows)}
     with torch.no_grad():
-        out["rollout_ms"] = 1e3 * median_time(lambda: model.rollout(big.theta, big.theta_prev, volts), repeats)
-        out["kinematics_ms"] = 1e3 * median_time(lambda: kin.capsule_segments(q, kin.frames(q)), repeats)
+        out["rollout_ms"] = 1e3 * median_time(
+            lambda: model.rollout(big.theta, big.theta_prev, volts), repeats
+        )
+        out["kinematics_ms"] = 1e3 * median_time(
+            lambda: kin.capsule_segments(q, kin.frames(q)), repeats
+        )
         out["distances_ms"] = 1e3 * median_time(
-            lambda: link_obstacle_distances(seg, kin.capsule_radius, sph, obs.sphere_radii, obs.box_centers,
-                                            obs.box_half_extents), repeats)
+            lambda: link_obstacle_distances(
+                seg,
+                kin.capsule_radius,
+                sph,
+                obs.sphere_radii,
+                obs.box_centers,
+                obs.box_half_extents,
+            ),
+            repeats,
+        )
         out["cost_ms"] = 1e3 * median_time(lambda: objective.cost(pred), repeats)
     out["forward_ms"] = 1e3 * median_time(fwd, repeats)
     out["forward_backward_ms"] = 1e3 * median_time(fwd_bwd, repeats)
@@ -212,7 +260,9 @@ def profile_iteration(objective: MPCObjective, solver: ShootingSolver, problem: 
     t_hi = median_time(lambda: s_hi.solve(problem, warm), max(5, repeats // 3))
     out["iteration_ms"] = 1e3 * (t_hi - t_lo) / 4
     out["optimizer_step_ms"] = out["iteration_ms"] - out["forward_backward_ms"]
-    out["solve_overhead_ms"] = 1e3 * t_lo - 2 * out["iteration_ms"]  # set-up, first and final evaluation
+    out["solve_overhead_ms"] = (
+        1e3 * t_lo - 2 * out["iteration_ms"]
+    )  # set-up, first and final evaluation
     single = problem
     xs = (warm / solver.v_max).clone()
 
@@ -226,14 +276,26 @@ def profile_iteration(objective: MPCObjective, solver: ShootingSolver, problem: 
 
 # ----------------------------------------------------------------------------- main
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--model", default="auto", choices=["auto", "learned", "oracle", "first-order"])
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument(
+        "--model",
+        default="auto",
+        choices=["auto", "learned", "oracle", "first-order", "mlp-untrained"],
+    )
     ap.add_argument("--problems", type=int, default=100, help="problems at N_P = 5, N_C = 2")
-    ap.add_argument("--sweep-problems", type=int, default=None,
-                    help="problems per point of the N_P sweep (default: --problems, 10 with the oracle)")
+    ap.add_argument(
+        "--sweep-problems",
+        type=int,
+        default=None,
+        help="problems per point of the N_P sweep (default: --problems, 10 with the oracle)",
+    )
     ap.add_argument("--horizons", type=int, nargs="+", default=[5, 10, 20, 50])
     ap.add_argument("--batch", type=int, default=256)
-    ap.add_argument("--quick", action="store_true", help="N_P = 5 only, 20 problems, no optimizer comparison")
+    ap.add_argument(
+        "--quick", action="store_true", help="N_P = 5 only, 20 problems, no optimizer comparison"
+    )
     ap.add_argument("--regen", action="store_true", help="re-record the S2 states")
     args = ap.parse_args()
     setup(1)
@@ -261,12 +323,16 @@ def main() -> None:
     shoot = run_solver(ShootingSolver(obj), probs, 5, 2)
     rows.append(summarize("shooting-pnewton (default)", 5, 2, shoot, ref))
     if not args.quick:
-        for name, kw in [("shooting-pnewton ms=3", {"multi_start": 3}),
-                         ("shooting-newton (tanh)", {"optimizer": "newton", "max_iter": 15}),
-                         ("shooting-bfgs (tanh)", {"optimizer": "bfgs", "max_iter": 30}),
-                         ("shooting-lbfgs (tanh)", {"optimizer": "lbfgs", "max_iter": 30}),
-                         ("shooting-adam (tanh)", {"optimizer": "adam", "max_iter": 50, "lr": 0.2})]:
-            rows.append(summarize(name, 5, 2, run_solver(ShootingSolver(obj, **kw), probs, 5, 2), ref))
+        for name, kw in [
+            ("shooting-pnewton ms=3", {"multi_start": 3}),
+            ("shooting-newton (tanh)", {"optimizer": "newton", "max_iter": 15}),
+            ("shooting-bfgs (tanh)", {"optimizer": "bfgs", "max_iter": 30}),
+            ("shooting-lbfgs (tanh)", {"optimizer": "lbfgs", "max_iter": 30}),
+            ("shooting-adam (tanh)", {"optimizer": "adam", "max_iter": 50, "lr": 0.2}),
+        ]:
+            rows.append(
+                summarize(name, 5, 2, run_solver(ShootingSolver(obj, **kw), probs, 5, 2), ref)
+            )
     # 2. N_P sweep, N_C = 2 and N_C = N_P
     sweep = Problems(states, model, sweep_idx)
     for n_p in horizons:
@@ -276,8 +342,15 @@ def main() -> None:
             o = objective(n_p, n_c)
             r_ref = run_solver(SLSQPSolver(o), sweep, n_p, n_c)
             rows.append(summarize("slsqp", n_p, n_c, r_ref, None))
-            rows.append(summarize("shooting-pnewton (default)", n_p, n_c,
-                                  run_solver(ShootingSolver(o), sweep, n_p, n_c), r_ref))
+            rows.append(
+                summarize(
+                    "shooting-pnewton (default)",
+                    n_p,
+                    n_c,
+                    run_solver(ShootingSolver(o), sweep, n_p, n_c),
+                    r_ref,
+                )
+            )
     # 3. one batched call, B problems (the recorded states, repeated)
     batch_rows = [main_idx[i % len(main_idx)] for i in range(args.batch)]
     problem, warm = probs.batch(batch_rows, 5, 2)
@@ -288,39 +361,92 @@ def main() -> None:
     t_batch = time.perf_counter() - t0
     ref_cost = {i: c for i, c in zip(main_idx, ref["cost"], strict=True)}
     ratio = res.cost.numpy() / np.asarray([ref_cost[i] for i in batch_rows])
-    batch_row = {"solver": f"shooting-pnewton batched B={args.batch}", "N_P": 5, "N_C": 2, "n": args.batch,
-                 "batch_call_ms": 1e3 * t_batch, "per_problem_ms": 1e3 * t_batch / args.batch,
-                 "median_cost": float(res.cost.median()), "share_within_1pct": float(np.mean(ratio <= 1.01)),
-                 "slsqp_sequential_ms": 1e3 * statistics.median(ref["time"]) * args.batch}
+    batch_row = {
+        "solver": f"shooting-pnewton batched B={args.batch}",
+        "N_P": 5,
+        "N_C": 2,
+        "n": args.batch,
+        "batch_call_ms": 1e3 * t_batch,
+        "per_problem_ms": 1e3 * t_batch / args.batch,
+        "median_cost": float(res.cost.median()),
+        "share_within_1pct": float(np.mean(ratio <= 1.01)),
+        "slsqp_sequential_ms": 1e3 * statistics.median(ref["time"]) * args.batch,
+    }
     # 4. profile of one iteration
-    prof = profile_iteration(obj, solver, probs.problem(main_idx[len(main_idx) // 2], 5),
-                             probs.warm(main_idx[len(main_idx) // 2], 2))
+    prof = profile_iteration(
+        obj,
+        solver,
+        probs.problem(main_idx[len(main_idx) // 2], 5),
+        probs.warm(main_idx[len(main_idx) // 2], 2),
+    )
     # growth in N_P (N_C = 2): time(N_P) / time(5) against N_P / 5
-    med = {r["N_P"]: r["median_ms"] for r in rows if r["solver"].startswith("shooting-pnewton (default)")
-           and r["N_C"] == 2}
+    med = {
+        r["N_P"]: r["median_ms"]
+        for r in rows
+        if r["solver"].startswith("shooting-pnewton (default)") and r["N_C"] == 2
+    }
     growth = {str(k): med[k] / med[5] for k in sorted(med)} if 5 in med else {}
 
-    cols = ["solver", "N_P", "N_C", "n", "median_ms", "p95_ms", "median_cost", "mean_evals", "speedup_vs_slsqp",
-            "cost_ratio_vs_slsqp", "share_within_1pct"]
+    cols = [
+        "solver",
+        "N_P",
+        "N_C",
+        "n",
+        "median_ms",
+        "p95_ms",
+        "median_cost",
+        "mean_evals",
+        "speedup_vs_slsqp",
+        "cost_ratio_vs_slsqp",
+        "share_within_1pct",
+    ]
     print_table(rows, cols)
     print()
-    print_table([batch_row], ["solver", "n", "batch_call_ms", "per_problem_ms", "slsqp_sequential_ms",
-                              "median_cost", "share_within_1pct"])
+    print_table(
+        [batch_row],
+        [
+            "solver",
+            "n",
+            "batch_call_ms",
+            "per_problem_ms",
+            "slsqp_sequential_ms",
+            "median_cost",
+            "share_within_1pct",
+        ],
+    )
     print("\nprofile of one pnewton iteration (B = 1, N_P = 5, N_C = 2), ms:")
     print_table([{k: v for k, v in prof.items()}], list(prof))
     if growth:
-        print("\ntime(N_P) / time(5), N_C = 2:", {k: round(v, 2) for k, v in growth.items()},
-              "(linear would be N_P / 5)")
+        print(
+            "\ntime(N_P) / time(5), N_C = 2:",
+            {k: round(v, 2) for k, v in growth.items()},
+            "(linear would be N_P / 5)",
+        )
     d = rows[1]
-    bars = {"median_ms_le_10": d["median_ms"] <= 10.0, "speedup_ge_2": d["speedup_vs_slsqp"] >= 2.0,
-            "cost_le_slsqp": d["cost_ratio_vs_slsqp"] <= 1.0,
-            "growth_at_most_linear": all(v <= int(k) / 5 * 1.1 for k, v in growth.items())}
+    bars = {
+        "median_ms_le_10": d["median_ms"] <= 10.0,
+        "speedup_ge_2": d["speedup_vs_slsqp"] >= 2.0,
+        "cost_le_slsqp": d["cost_ratio_vs_slsqp"] <= 1.0,
+        "growth_at_most_linear": all(v <= int(k) / 5 * 1.1 for k, v in growth.items()),
+    }
     print("bars:", bars)
-    path = write_json("solver", {"model": model_name, "rows": rows, "batched": batch_row, "profile": prof,
-                                 "growth_vs_np": growth, "bars": bars,
-                                 "command": "python benchmarks/solver.py " + " ".join(
-                                     f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items()
-                                     if v not in (None, False))})
+    path = write_json(
+        "solver",
+        {
+            "model": model_name,
+            "rows": rows,
+            "batched": batch_row,
+            "profile": prof,
+            "growth_vs_np": growth,
+            "bars": bars,
+            "command": "python benchmarks/solver.py "
+            + " ".join(
+                f"--{k.replace('_', '-')} {v}"
+                for k, v in vars(args).items()
+                if v not in (None, False)
+            ),
+        },
+    )
     print(f"\nJSON: {path}")
 
 

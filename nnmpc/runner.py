@@ -19,6 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from nnmpc.io import atomic_write_bytes, write_json_atomic
 from nnmpc.robot import Plant, check_actuators
+from nnmpc.validation import ConfigError, validate_config
 
 log = logging.getLogger(__name__)
 
@@ -26,31 +27,11 @@ CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
 JOBS = ("closed_loop", "open_loop")
 
 
-class ConfigError(ValueError):
-    """A config value is out of range; the message names the key, the value and the range."""
-
-
-def _check(ok: bool, key: str, value: Any, allowed: str) -> None:
-    if not ok:
-        raise ConfigError(f"{key}={value!r} is invalid: allowed {allowed}")
-
-
 def validate(cfg: DictConfig) -> None:
-    """Check the run-level keys before anything is built (group configs validate themselves)."""
-    _check(cfg.job in JOBS, "job", cfg.job, f"one of {list(JOBS)}")
-    _check(isinstance(cfg.torch_threads, int) and cfg.torch_threads >= 1, "torch_threads", cfg.torch_threads,
-           "an integer >= 1")
-    _check(float(cfg.sample_time) > 0, "sample_time", cfg.sample_time, "> 0 s")
-    _check(float(cfg.duration) > 0, "duration", cfg.duration, "> 0 s")
-    _check(float(cfg.duration) >= float(cfg.sample_time), "duration", cfg.duration,
-           f">= sample_time ({cfg.sample_time} s)")
-    _check(isinstance(cfg.plant.substeps, int) and cfg.plant.substeps >= 1, "plant.substeps",
-           cfg.plant.substeps, "an integer >= 1")
-    if cfg.job == "closed_loop":
-        n_p, n_c = cfg.mpc.horizon, cfg.mpc.control_horizon
-        _check(isinstance(n_p, int) and n_p >= 1, "mpc.horizon", n_p, "an integer >= 1")
-        _check(isinstance(n_c, int) and 1 <= n_c <= n_p, "mpc.control_horizon", n_c,
-               f"an integer with 1 <= N_C <= N_P (mpc.horizon={n_p})")
+    """Check every key before anything is built (see :mod:`nnmpc.validation`)."""
+    if cfg.get("job") not in JOBS:
+        raise ConfigError(f"job={cfg.get('job')!r} is invalid: allowed one of {list(JOBS)}")
+    validate_config(cfg)
 
 
 def resolve_run_dir(cfg: DictConfig) -> Path:

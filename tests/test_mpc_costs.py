@@ -37,10 +37,14 @@ def _prediction(theta=None, theta_now=None, ee=None, desired=None, distances=Non
     ee = torch.zeros(B, n_p, 3, dtype=F64) if ee is None else ee
     desired = torch.zeros(B, n_p, 3, dtype=F64) if desired is None else desired
     distances = torch.full((B, n_p, 4, 2), 0.5, dtype=F64) if distances is None else distances
-    clearance = (distances.flatten(2).amin(-1) if distances.shape[-1]
-                 else torch.full((B, n_p), math.inf, dtype=F64))
-    return Prediction(theta, theta_now, torch.zeros(B, n_p, n, dtype=F64), ee, desired, distances,
-                      clearance)
+    clearance = (
+        distances.flatten(2).amin(-1)
+        if distances.shape[-1]
+        else torch.full((B, n_p), math.inf, dtype=F64)
+    )
+    return Prediction(
+        theta, theta_now, torch.zeros(B, n_p, n, dtype=F64), ee, desired, distances, clearance
+    )
 
 
 def _problem(robot, n_p=5, batch=1, spheres=True, boxes=True, seed=0):
@@ -50,9 +54,12 @@ def _problem(robot, n_p=5, batch=1, spheres=True, boxes=True, seed=0):
     desired = torch.tensor([0.5, 0.3, 0.4], dtype=F64).expand(batch, n_p, 3)
     steps = torch.arange(1, n_p + 1, dtype=F64)[None, :, None, None]
     sph = (torch.tensor([0.6, 0.0, 0.0], dtype=F64) + 0.02 * steps).expand(batch, -1, 1, -1)
-    obs = Obstacles(sph if spheres else None, torch.tensor([0.1], dtype=F64) if spheres else None,
-                    torch.tensor([[[0.30, -0.20, 0.20]]], dtype=F64) if boxes else None,
-                    torch.full((1, 3), 0.07, dtype=F64) if boxes else None)
+    obs = Obstacles(
+        sph if spheres else None,
+        torch.tensor([0.1], dtype=F64) if spheres else None,
+        torch.tensor([[[0.30, -0.20, 0.20]]], dtype=F64) if boxes else None,
+        torch.full((1, 3), 0.07, dtype=F64) if boxes else None,
+    )
     return MPCProblem(theta, theta_prev, desired, obs)
 
 
@@ -135,18 +142,29 @@ def test_clearance_penalty_zero_inside_positive_outside():
     assert out[0, 0] == 0
     assert abs(float(out[0, 1]) - 1.0e4 * 0.01**2) < 1e-9
     assert abs(float(out[0, 2]) - 1.0e4 * 0.07**2) < 1e-9
-    assert torch.equal(term(_prediction(distances=torch.zeros(1, 3, 4, 0, dtype=F64))),
-                       torch.zeros(1, 3, dtype=F64))
+    assert torch.equal(
+        term(_prediction(distances=torch.zeros(1, 3, 4, 0, dtype=F64))),
+        torch.zeros(1, 3, dtype=F64),
+    )
 
 
 def test_build_cost_terms_and_breakdown_sum():
     cost = build_cost(sample_time=0.5)
-    assert set(cost.terms) == {"tracking", "obstacle", "joint_velocity", "joint_limits", "clearance"}
+    assert set(cost.terms) == {
+        "tracking",
+        "obstacle",
+        "joint_velocity",
+        "joint_limits",
+        "clearance",
+    }
     pure = build_cost(sample_time=0.5, clearance=False)
     assert "clearance" not in pure.terms
     dist = torch.full((1, 3, 4, 2), 0.03, dtype=F64)
-    pred = _prediction(ee=torch.full((1, 3, 3), 0.2, dtype=F64), distances=dist,
-                       theta=torch.full((1, 3, 4), 3.2, dtype=F64))
+    pred = _prediction(
+        ee=torch.full((1, 3, 3), 0.2, dtype=F64),
+        distances=dist,
+        theta=torch.full((1, 3, 4), 3.2, dtype=F64),
+    )
     total, parts = cost(pred)
     assert total.shape == (1,) and all(p.shape == (1, 3) for p in parts.values())
     assert torch.allclose(total, sum(p.sum(-1) for p in parts.values()))
@@ -200,10 +218,14 @@ def test_rollout_shapes_one_kinematics_call_and_distances(robot, monkeypatch):
     b, j = 2, 3
     q = theta[b, j][None]
     assert torch.allclose(pred.ee[b, j], frames(q).ee[0])
-    direct = link_obstacle_distances(kin.capsule_segments(q, frames(q)), kin.capsule_radius,
-                                     problem.obstacles.sphere_centers[b, j][None],
-                                     problem.obstacles.sphere_radii,
-                                     problem.obstacles.box_centers, problem.obstacles.box_half_extents)
+    direct = link_obstacle_distances(
+        kin.capsule_segments(q, frames(q)),
+        kin.capsule_radius,
+        problem.obstacles.sphere_centers[b, j][None],
+        problem.obstacles.sphere_radii,
+        problem.obstacles.box_centers,
+        problem.obstacles.box_half_extents,
+    )
     assert torch.allclose(pred.distances[b, j], direct[0])
     assert torch.allclose(pred.clearance[b, j], direct.min())
     free = roll(_problem(robot, batch=3, spheres=False, boxes=False), plan)
@@ -221,10 +243,20 @@ def test_objective_gradient_matches_finite_differences(robot):
     plan = (torch.rand(2, 2, 4, generator=torch.Generator().manual_seed(5), dtype=F64) * 2 - 1) * 20
     ev = obj(problem, plan)
     assert all(float(v.sum()) > 0 for k, v in ev.terms.items() if k != "clearance")
-    assert torch.autograd.gradcheck(lambda p: obj(problem, p).total, (plan.requires_grad_(True),),
-                                    eps=1e-6, atol=1e-6, rtol=1e-4)
+    assert torch.autograd.gradcheck(
+        lambda p: obj(problem, p).total,
+        (plan.requires_grad_(True),),
+        eps=1e-6,
+        atol=1e-6,
+        rtol=1e-4,
+    )
     near = _problem(robot, n_p=4, batch=2, seed=3)
     near.obstacles.sphere_centers = ev.prediction.ee.detach()[:, :, None] + 0.08  # clearance active
     assert float(obj(near, plan.detach()).terms["clearance"].sum()) > 0
-    assert torch.autograd.gradcheck(lambda p: obj(near, p).total, (plan.detach().requires_grad_(True),),
-                                    eps=1e-6, atol=1e-6, rtol=1e-4)
+    assert torch.autograd.gradcheck(
+        lambda p: obj(near, p).total,
+        (plan.detach().requires_grad_(True),),
+        eps=1e-6,
+        atol=1e-6,
+        rtol=1e-4,
+    )

@@ -29,7 +29,9 @@ def robot():
 
 @pytest.fixture(scope="module")
 def objective(robot):
-    return MPCObjective(FirstOrderJointModel.paper_motors(), robot.kinematics, build_cost(0.5), 5, 2)
+    return MPCObjective(
+        FirstOrderJointModel.paper_motors(), robot.kinematics, build_cost(0.5), 5, 2
+    )
 
 
 def random_problems(robot, n, seed=0, n_p=5):
@@ -40,7 +42,9 @@ def random_problems(robot, n, seed=0, n_p=5):
     g = torch.Generator().manual_seed(seed)
     scale = torch.tensor([1.5, 1.0, 1.5, 1.5], dtype=F64)
     th = (torch.rand(n, 4, generator=g, dtype=F64) * 2 - 1) * scale
-    th_prev = th - (torch.rand(n, 4, generator=g, dtype=F64) * 2 - 1) * torch.tensor([0.1, 0.1, 0.5, 0.5])
+    th_prev = th - (torch.rand(n, 4, generator=g, dtype=F64) * 2 - 1) * torch.tensor(
+        [0.1, 0.1, 0.5, 0.5]
+    )
     target = kin.ee_position(th + (torch.rand(n, 4, generator=g, dtype=F64) * 2 - 1) * 0.6)
     box_c = torch.tensor([[[0.30, -0.20, 0.20]]], dtype=F64)
     box_h = torch.full((1, 3), 0.07, dtype=F64)
@@ -48,9 +52,13 @@ def random_problems(robot, n, seed=0, n_p=5):
     seg = kin.capsule_segments(th)
     for b in range(n):
         while True:
-            c = kin.ee_position(th[b:b + 1] + (torch.rand(1, 4, generator=g, dtype=F64) * 2 - 1) * 0.6)
+            c = kin.ee_position(
+                th[b : b + 1] + (torch.rand(1, 4, generator=g, dtype=F64) * 2 - 1) * 0.6
+            )
             c = c + 0.05 * torch.randn(1, 3, generator=g, dtype=F64)
-            d = link_obstacle_distances(seg[b:b + 1], kin.capsule_radius, c[:, None], torch.tensor([0.1]))
+            d = link_obstacle_distances(
+                seg[b : b + 1], kin.capsule_radius, c[:, None], torch.tensor([0.1])
+            )
             if float(d.min()) > 0.1:
                 sph[b] = c[0]
                 break
@@ -61,7 +69,9 @@ def random_problems(robot, n, seed=0, n_p=5):
 
 
 def free_space_problem(target=(0.5, 0.3, 0.4), n_p=5):
-    return MPCProblem(THETA0.clone(), THETA0.clone(), torch.tensor(target, dtype=F64).expand(1, n_p, 3))
+    return MPCProblem(
+        THETA0.clone(), THETA0.clone(), torch.tensor(target, dtype=F64).expand(1, n_p, 3)
+    )
 
 
 # ----------------------------------------------------------------------------- behaviour
@@ -73,7 +83,9 @@ def test_free_space_first_voltage_reduces_predicted_distance(robot, objective, o
     kin, model = robot.kinematics, objective.model
     target = problem.desired[:, 0]
     now = (kin.ee_position(problem.theta) - target).norm()
-    after = (kin.ee_position(model.step(problem.theta, problem.theta_prev, res.voltage)) - target).norm()
+    after = (
+        kin.ee_position(model.step(problem.theta, problem.theta_prev, res.voltage)) - target
+    ).norm()
     assert float(after) < float(now) - 1e-3
     zero = objective(problem, torch.zeros(1, 2, 4, dtype=F64))
     assert float(res.cost) < float(zero.total)
@@ -100,10 +112,13 @@ def _compare_with_slsqp(robot, objective, n, seed):
     the shooting solver uses its batched multi-start, which is part of the method)."""
     problems, warm = random_problems(robot, n, seed)
     ref = SLSQPSolver(objective, max_iter=200, ftol=1e-9).solve(problems, warm)
-    res = ShootingSolver(objective, optimizer="pnewton", max_iter=30, multi_start=4,
-                         initial_step=2.0).solve(problems, warm)
+    res = ShootingSolver(
+        objective, optimizer="pnewton", max_iter=30, multi_start=4, initial_step=2.0
+    ).solve(problems, warm)
     ratio = res.cost / ref.cost
-    assert bool((ratio <= 1.01).all()), f"worst ratio {float(ratio.max()):.4f} at {int(ratio.argmax())}"
+    assert bool((ratio <= 1.01).all()), (
+        f"worst ratio {float(ratio.max()):.4f} at {int(ratio.argmax())}"
+    )
     assert not bool(res.fallback.any()) and not bool(ref.fallback.any())
 
 
@@ -113,16 +128,18 @@ def test_batch_solves_problems_independently(robot, objective, optimizer):
     solver = ShootingSolver(objective, optimizer=optimizer, max_iter=8)
     batched = solver.solve(problems, warm)
     for b in range(3):
-        single = solver.solve(problems.select(b), warm[b:b + 1])
-        assert torch.allclose(batched.cost[b:b + 1], single.cost, rtol=1e-7)
-        assert torch.allclose(batched.plan[b:b + 1], single.plan, atol=1e-5)
+        single = solver.solve(problems.select(b), warm[b : b + 1])
+        assert torch.allclose(batched.cost[b : b + 1], single.cost, rtol=1e-7)
+        assert torch.allclose(batched.plan[b : b + 1], single.plan, atol=1e-5)
         assert int(batched.iterations[b]) == int(single.iterations[0])
 
 
 def test_multi_start_never_worse_than_warm_start_alone(robot, objective):
     problems, warm = random_problems(robot, 4, seed=5)
     one = ShootingSolver(objective, optimizer="pnewton", max_iter=8).solve(problems, warm)
-    many = ShootingSolver(objective, optimizer="pnewton", max_iter=8, multi_start=4).solve(problems, warm)
+    many = ShootingSolver(objective, optimizer="pnewton", max_iter=8, multi_start=4).solve(
+        problems, warm
+    )
     assert bool((many.cost <= one.cost * (1 + 1e-9)).all())
 
 
@@ -154,8 +171,10 @@ class NaNModel(torch.nn.Module):
         return torch.where(bad[:, None, None], torch.full_like(out, float("nan")), out)
 
 
-ADVERSARIAL = torch.tensor([[[1e6, -1e9, float("nan"), float("inf")],
-                             [-float("inf"), 30.0, -24.0, float("nan")]]], dtype=F64)
+ADVERSARIAL = torch.tensor(
+    [[[1e6, -1e9, float("nan"), float("inf")], [-float("inf"), 30.0, -24.0, float("nan")]]],
+    dtype=F64,
+)
 
 
 def _check_safe(res, v_max=24.0):
@@ -166,8 +185,11 @@ def _check_safe(res, v_max=24.0):
 @pytest.mark.parametrize("optimizer", OPTIMIZERS + ["slsqp"])
 def test_voltages_within_bounds_from_adversarial_starts(robot, objective, optimizer):
     problem = free_space_problem()
-    solver = (SLSQPSolver(objective, max_iter=20) if optimizer == "slsqp"
-              else ShootingSolver(objective, optimizer=optimizer, max_iter=10, multi_start=2))
+    solver = (
+        SLSQPSolver(objective, max_iter=20)
+        if optimizer == "slsqp"
+        else ShootingSolver(objective, optimizer=optimizer, max_iter=10, multi_start=2)
+    )
     res = solver.solve(problem, ADVERSARIAL)
     _check_safe(res)
     assert not bool(res.fallback.any())
@@ -182,8 +204,11 @@ def test_voltages_within_bounds_from_adversarial_starts(robot, objective, optimi
 @pytest.mark.parametrize("optimizer", OPTIMIZERS + ["slsqp"])
 def test_total_failure_falls_back_to_shifted_previous_plan(robot, optimizer):
     obj = MPCObjective(NaNModel(-1.0), robot.kinematics, build_cost(0.5), 5, 2)
-    solver = (SLSQPSolver(obj, max_iter=5) if optimizer == "slsqp"
-              else ShootingSolver(obj, optimizer=optimizer, max_iter=5))
+    solver = (
+        SLSQPSolver(obj, max_iter=5)
+        if optimizer == "slsqp"
+        else ShootingSolver(obj, optimizer=optimizer, max_iter=5)
+    )
     res = solver.solve(free_space_problem(), ADVERSARIAL)
     _check_safe(res)
     assert bool(res.fallback.all()) and res.status == "fallback"
@@ -205,8 +230,10 @@ def test_solver_rejects_bad_settings(objective):
 def test_oracle_reproduces_the_plant_and_is_differentiable(robot):
     plant = Plant(robot, 0.5, 10, batch_size=2)
     g = torch.Generator().manual_seed(0)
-    plant.reset(THETA0 + 0.1 * torch.randn(2, 4, generator=g, dtype=F64),
-                0.2 * torch.randn(2, 4, generator=g, dtype=F64))
+    plant.reset(
+        THETA0 + 0.1 * torch.randn(2, 4, generator=g, dtype=F64),
+        0.2 * torch.randn(2, 4, generator=g, dtype=F64),
+    )
     plant.set_link_mass(4, 1.0, instances=[1])
     volts = (torch.rand(2, 3, 4, generator=g, dtype=F64) * 2 - 1) * 24
     oracle = OraclePredictor(robot, 0.5, substeps=10, plant=plant)
@@ -222,12 +249,15 @@ def test_oracle_reproduces_the_plant_and_is_differentiable(robot):
     plant_copy.link_masses = plant.link_masses.clone()
     assert torch.allclose(nxt, plant_copy.step(volts[:, 0]), atol=1e-3)
     # multi-start batches repeat each observed row
-    assert coarse.rollout(th.repeat_interleave(3, 0), th.repeat_interleave(3, 0),
-                          volts[:, :1].repeat_interleave(3, 0)).shape == (6, 1, 4)
+    assert coarse.rollout(
+        th.repeat_interleave(3, 0), th.repeat_interleave(3, 0), volts[:, :1].repeat_interleave(3, 0)
+    ).shape == (6, 1, 4)
     fast = OraclePredictor(robot, 0.5, substeps=1)
     fast.observe(plant.theta_dot[:1])
     v = (volts[:1, :2] * 0.5).requires_grad_(True)
-    assert torch.autograd.gradcheck(lambda u: fast.rollout(th[:1], th[:1], u), (v,), eps=1e-6, atol=1e-6)
+    assert torch.autograd.gradcheck(
+        lambda u: fast.rollout(th[:1], th[:1], u), (v,), eps=1e-6, atol=1e-6
+    )
 
 
 def _reach(robot, offset, steps, tol=0.02):

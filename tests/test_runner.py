@@ -189,3 +189,16 @@ def test_controller_cannot_reach_the_plant_or_its_parameters():
     # the oracle ablation, by design, does reach the plant: the walk above would find it
     oracle = build_controller(cfg_for("scenario=rectangle_dynamic", "model=oracle"), robot, scenario, plant)
     assert Plant in {type(o) for o in _reachable(oracle)}
+
+
+@pytest.mark.parametrize("launcher", ["joblib", "submitit_local"])
+def test_multirun_writes_one_run_directory_per_job(tmp_path, launcher):
+    exe = Path(sys.executable).parent / "nnmpc-run"
+    cmd = [str(exe), "-m", f"hydra/launcher={launcher}", "scenario=reach", "scenario.duration=1,1.5",
+           f"hydra.sweep.dir={tmp_path}", "progress=false", "logger.enabled=false"]
+    if launcher == "joblib":
+        cmd.append("hydra.launcher.n_jobs=2")
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert done.returncode == 0, done.stderr[-2000:]
+    samples = sorted(json.loads((tmp_path / d / "metrics.json").read_text())["samples"] for d in ("0", "1"))
+    assert samples == [2, 3]

@@ -9,9 +9,10 @@ Terms (j = 1 … N_P, all distances in m):
 - :class:`TrackingCost`, eq. [4] first part: Q (e^{D_P} − e^{D_Pmin}) / (e^{D_Pmax} − e^{D_Pmin}),
   D_P = √(‖p − p_d‖² + ε²) − ε (ε = 1 mm; ε = 0 is the paper's exact, kinked cost), clamped to
   [D_Pmin, D_Pmax] = [0, 2.4].
-- :class:`ObstacleCost`, eq. [4] second part: R (e^{−D_O} − e^{−D_Omax}) / (e^{−D_Omin} − e^{−D_Omax}),
-  D_O the smallest link–obstacle surface distance, clamped to [D_Omin, D_Omax] = [0, 1.2].
-  Zero without obstacles.
+- :class:`ObstacleCost`, eq. [4] second part:
+  R (e^{−D_O} − e^{−D_Omax}) / (e^{−D_Omin} − e^{−D_Omax}), D_O the smallest link–obstacle
+  surface distance (or its soft minimum), clamped to [D_Omin, D_Omax] = [0, 1.2]. Zero without
+  obstacles.
 - :class:`JointVelocityPenalty`, constraint [6]: |θ̇_i| ≤ 400°/s with θ̇(k+j) ≈ (θ̂(k+j) − θ̂(k+j−1))/T
   and θ̂(k) = θ(k).
 - :class:`JointLimitPenalty`: lower_i ≤ θ̂_i ≤ upper_i (±170°, SPEC §2).
@@ -65,13 +66,19 @@ class TrackingCost(CostTerm):
         epsilon: smoothing ε in m of D_P = √(‖p − p_d‖² + ε²) − ε (1 mm; 0 = the paper's cost).
     """
 
-    def __init__(self, weight: float = 10.0, d_min: float = 0.0, d_max: float = 2.4,
-                 epsilon: float = 1e-3):
+    def __init__(
+        self, weight: float = 10.0, d_min: float = 0.0, d_max: float = 2.4, epsilon: float = 1e-3
+    ):
         super().__init__()
         _check_range("d_p", d_min, d_max)
         if not epsilon >= 0:
             raise ValueError(f"cost.epsilon: must be >= 0, got {epsilon}")
-        self.weight, self.d_min, self.d_max, self.epsilon = float(weight), float(d_min), float(d_max), float(epsilon)
+        self.weight, self.d_min, self.d_max, self.epsilon = (
+            float(weight),
+            float(d_min),
+            float(d_max),
+            float(epsilon),
+        )
         self.scale = self.weight / (math.exp(self.d_max) - math.exp(self.d_min))
         self.offset = math.exp(self.d_min)
 
@@ -102,8 +109,9 @@ class ObstacleCost(CostTerm):
             0) and lies below the exact minimum by at most τ log(L·M).
     """
 
-    def __init__(self, weight: float = 0.9, d_min: float = 0.0, d_max: float = 1.2,
-                 smoothing: float = 0.0):
+    def __init__(
+        self, weight: float = 0.9, d_min: float = 0.0, d_max: float = 1.2, smoothing: float = 0.0
+    ):
         super().__init__()
         _check_range("d_o", d_min, d_max)
         if not smoothing >= 0:
@@ -163,6 +171,9 @@ class JointLimitPenalty(CostTerm):
         lower, upper: (n,) joint limits in rad (buffers).
         weight: in rad⁻².
     """
+
+    lower: torch.Tensor
+    upper: torch.Tensor
 
     def __init__(self, lower: torch.Tensor, upper: torch.Tensor, weight: float = 1000.0):
         super().__init__()
@@ -227,12 +238,25 @@ class MPCCost(nn.Module):
         return per_step.sum(-1), parts
 
 
-def build_cost(sample_time: float = 0.5, Q: float = 10.0, R: float = 0.9, d_p_min: float = 0.0,
-               d_p_max: float = 2.4, d_o_min: float = 0.0, d_o_max: float = 1.2,
-               epsilon: float = 1e-3, d_o_smoothing: float = 1e-3, velocity_limit_deg: float | None = 400.0,
-               velocity_weight: float = 10.0, joint_limit_deg: float | None = 170.0,
-               joint_limit_weight: float = 1000.0, n_joints: int = 4, clearance: bool = True,
-               d_safe: float = 0.05, clearance_weight: float = 1.0e4) -> MPCCost:
+def build_cost(
+    sample_time: float = 0.5,
+    Q: float = 10.0,
+    R: float = 0.9,
+    d_p_min: float = 0.0,
+    d_p_max: float = 2.4,
+    d_o_min: float = 0.0,
+    d_o_max: float = 1.2,
+    epsilon: float = 1e-3,
+    d_o_smoothing: float = 1e-3,
+    velocity_limit_deg: float | None = 400.0,
+    velocity_weight: float = 10.0,
+    joint_limit_deg: float | None = 170.0,
+    joint_limit_weight: float = 1000.0,
+    n_joints: int = 4,
+    clearance: bool = True,
+    d_safe: float = 0.05,
+    clearance_weight: float = 1.0e4,
+) -> MPCCost:
     """The SPEC §8 cost (the ``cost`` Hydra group's target; ``sample_time`` comes at run time).
 
     ``clearance=False`` gives the paper-pure cost [4] with its constraints [6] and joint limits;
@@ -244,7 +268,9 @@ def build_cost(sample_time: float = 0.5, Q: float = 10.0, R: float = 0.9, d_p_mi
         "obstacle": ObstacleCost(R, d_o_min, d_o_max, d_o_smoothing),
     }
     if velocity_limit_deg is not None:
-        terms["joint_velocity"] = JointVelocityPenalty(sample_time, velocity_limit_deg, velocity_weight)
+        terms["joint_velocity"] = JointVelocityPenalty(
+            sample_time, velocity_limit_deg, velocity_weight
+        )
     if joint_limit_deg is not None:
         lim = torch.full((n_joints,), math.radians(joint_limit_deg), dtype=torch.float64)
         terms["joint_limits"] = JointLimitPenalty(-lim, lim, joint_limit_weight)

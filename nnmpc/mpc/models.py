@@ -30,31 +30,47 @@ class FirstOrderJointModel(nn.Module):
         dtype: buffer dtype.
     """
 
+    a: torch.Tensor
+    b: torch.Tensor
+
     def __init__(self, a: Sequence[float], b: Sequence[float], dtype: torch.dtype = torch.float64):
         super().__init__()
         a_t = torch.as_tensor(a, dtype=dtype)
         b_t = torch.as_tensor(b, dtype=dtype)
         if a_t.shape != b_t.shape or a_t.dim() != 1:
-            raise ValueError(f"a and b must be (n,) of equal length, got {a_t.shape} and {b_t.shape}")
+            raise ValueError(
+                f"a and b must be (n,) of equal length, got {a_t.shape} and {b_t.shape}"
+            )
         self.register_buffer("a", a_t)
         self.register_buffer("b", b_t)
 
     @classmethod
-    def paper_motors(cls, sample_time: float = 0.5, v_max: float = 24.0,
-                     steady_speed: Sequence[float] = (0.305, 0.305, 2.56, 2.56),
-                     time_constant: float = 3.3, dtype: torch.dtype = torch.float64):
+    def paper_motors(
+        cls,
+        sample_time: float = 0.5,
+        v_max: float = 24.0,
+        steady_speed: Sequence[float] = (0.305, 0.305, 2.56, 2.56),
+        time_constant: float = 3.3,
+        dtype: torch.dtype = torch.float64,
+    ):
         """The orders of magnitude of SPEC §3: ω_ss ≈ 0.305 rad/s (joints 1–2) and 2.56 rad/s
         (joints 3–4) at 24 V, time constant ≈ 3.3 s."""
         a = math.exp(-sample_time / time_constant)
-        return cls([a] * len(steady_speed), [(1 - a) * w * sample_time / v_max for w in steady_speed],
-                   dtype)
+        return cls(
+            [a] * len(steady_speed),
+            [(1 - a) * w * sample_time / v_max for w in steady_speed],
+            dtype,
+        )
 
-    def step(self, theta: torch.Tensor, theta_prev: torch.Tensor, voltage: torch.Tensor) -> torch.Tensor:
+    def step(
+        self, theta: torch.Tensor, theta_prev: torch.Tensor, voltage: torch.Tensor
+    ) -> torch.Tensor:
         """θ̂(k+1) (B, n) rad from θ(k), θ(k−1) (B, n) rad and V(k) (B, n) V."""
         return theta + self.a * (theta - theta_prev) + self.b * voltage
 
-    def rollout(self, theta: torch.Tensor, theta_prev: torch.Tensor,
-                voltages: torch.Tensor) -> torch.Tensor:
+    def rollout(
+        self, theta: torch.Tensor, theta_prev: torch.Tensor, voltages: torch.Tensor
+    ) -> torch.Tensor:
         """θ̂(k+1 … k+H) (B, H, n) rad for voltages (B, H, n) V (differentiable)."""
         if voltages.dim() != 3:
             raise ValueError(f"voltages must be (B, H, n), got {tuple(voltages.shape)}")

@@ -1,8 +1,9 @@
 """The NMPC objective as the solvers see it, and what every solver returns.
 
-:class:`MPCObjective` = :class:`~nnmpc.mpc.rollout.HorizonRollout` + :class:`~nnmpc.mpc.costs.MPCCost`:
-a plan of voltages (B, N_C, n) → cost J (B,) of eq. [4] plus penalties (SPEC §8). Solvers only
-call it; they never look at the model, the kinematics or the cost terms.
+:class:`MPCObjective` = :class:`~nnmpc.mpc.rollout.HorizonRollout` +
+:class:`~nnmpc.mpc.costs.MPCCost`: a plan of voltages (B, N_C, n) → cost J (B,) of eq. [4] plus
+penalties (SPEC §8). Solvers only call it; they never look at the model, the kinematics or the
+cost terms.
 """
 
 from __future__ import annotations
@@ -40,8 +41,14 @@ class MPCObjective(nn.Module):
         control_horizon: N_C (SPEC §8: 2), 1 ≤ N_C ≤ N_P.
     """
 
-    def __init__(self, model: JointPredictionModel, kinematics: SerialChainKinematics, cost: MPCCost,
-                 horizon: int = 5, control_horizon: int = 2):
+    def __init__(
+        self,
+        model: JointPredictionModel,
+        kinematics: SerialChainKinematics,
+        cost: MPCCost,
+        horizon: int = 5,
+        control_horizon: int = 2,
+    ):
         super().__init__()
         self.rollout = HorizonRollout(model, kinematics, horizon, control_horizon)
         self.cost = cost
@@ -116,8 +123,13 @@ def shift_plan(plan: torch.Tensor) -> torch.Tensor:
     return torch.cat([plan[:, 1:], plan[:, -1:]], 1)
 
 
-def fallback_plan(previous_plan: torch.Tensor | None, shape: tuple[int, int, int], v_max: float,
-                  dtype: torch.dtype, device: torch.device | None = None) -> torch.Tensor:
+def fallback_plan(
+    previous_plan: torch.Tensor | None,
+    shape: tuple[int, int, int],
+    v_max: float,
+    dtype: torch.dtype,
+    device: torch.device | None = None,
+) -> torch.Tensor:
     """The shifted previous plan made safe: NaN → 0 V, ±inf and anything beyond → ±V_max.
 
     Zero volts when there is no previous plan (or its shape does not match ``shape``)."""
@@ -125,4 +137,3 @@ def fallback_plan(previous_plan: torch.Tensor | None, shape: tuple[int, int, int
         return torch.zeros(shape, dtype=dtype, device=device)
     p = shift_plan(previous_plan.detach().to(dtype=dtype, device=device))
     return torch.nan_to_num(p, nan=0.0, posinf=v_max, neginf=-v_max).clamp(-v_max, v_max)
-

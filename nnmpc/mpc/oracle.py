@@ -39,8 +39,14 @@ class OraclePredictor(nn.Module):
         dtype: dtype of the internal robot copy.
     """
 
-    def __init__(self, robot: ActuatedArm, sample_time: float = 0.5, substeps: int = 2,
-                 plant: Plant | None = None, dtype: torch.dtype = torch.float64):
+    def __init__(
+        self,
+        robot: ActuatedArm,
+        sample_time: float = 0.5,
+        substeps: int = 2,
+        plant: Plant | None = None,
+        dtype: torch.dtype = torch.float64,
+    ):
         super().__init__()
         if not sample_time > 0:
             raise ValueError(f"oracle.sample_time: must be > 0, got {sample_time}")
@@ -60,8 +66,12 @@ class OraclePredictor(nn.Module):
         self.plant = plant
         return self
 
-    def observe(self, theta_dot: torch.Tensor, link_masses: torch.Tensor | None = None,
-                motor_gain: torch.Tensor | None = None) -> None:
+    def observe(
+        self,
+        theta_dot: torch.Tensor,
+        link_masses: torch.Tensor | None = None,
+        motor_gain: torch.Tensor | None = None,
+    ) -> None:
         """Tell the true θ̇(k) (B, n) rad/s, and optionally link masses (B, n) kg and motor gains
         (B, n) for the next calls."""
         self.theta_dot = theta_dot.detach().clone()
@@ -80,13 +90,19 @@ class OraclePredictor(nn.Module):
 
     def _state(self, theta: torch.Tensor, theta_prev: torch.Tensor):
         batch = theta.shape[0]
+        m: torch.Tensor | None
+        gain: torch.Tensor | None
         if self.plant is not None:
             qd, m, gain = self.plant.theta_dot, self.plant.link_masses, self.plant.motor_gain
         elif self.theta_dot is not None:
             qd, m, gain = self.theta_dot, self.link_masses, self.motor_gain
         else:
             qd, m, gain = (theta - theta_prev) / self.sample_time, None, None
-        return self._rows(qd, batch, theta), self._rows(m, batch, theta), self._rows(gain, batch, theta)
+        return (
+            self._rows(qd, batch, theta),
+            self._rows(m, batch, theta),
+            self._rows(gain, batch, theta),
+        )
 
     def _advance(self, q, qd, v, masses, gain):
         """One sample period of RK4 from (q, qd) with voltage v held."""
@@ -107,12 +123,16 @@ class OraclePredictor(nn.Module):
     def _clip(self, v: torch.Tensor) -> torch.Tensor:
         return v.clamp(-self.v_max, self.v_max)  # what the plant applies
 
-    def step(self, theta: torch.Tensor, theta_prev: torch.Tensor, voltage: torch.Tensor) -> torch.Tensor:
+    def step(
+        self, theta: torch.Tensor, theta_prev: torch.Tensor, voltage: torch.Tensor
+    ) -> torch.Tensor:
         """θ̂(k+1) (B, n) rad from θ(k), θ(k−1) (B, n) rad and V(k) (B, n) V."""
         qd, m, gain = self._state(theta, theta_prev)
         return self._advance(theta, qd, self._clip(voltage), m, gain)[0]
 
-    def rollout(self, theta: torch.Tensor, theta_prev: torch.Tensor, voltages: torch.Tensor) -> torch.Tensor:
+    def rollout(
+        self, theta: torch.Tensor, theta_prev: torch.Tensor, voltages: torch.Tensor
+    ) -> torch.Tensor:
         """θ̂(k+1 … k+H) (B, H, n) rad for voltages (B, H, n) V; differentiable in the voltages."""
         if voltages.dim() != 3:
             raise ValueError(f"voltages must be (B, H, n), got {tuple(voltages.shape)}")

@@ -58,21 +58,34 @@ class Obstacles:
         return s + k
 
     def repeat_interleave(self, times: int) -> Obstacles:
-        return Obstacles(_repeat(self.sphere_centers, times), self.sphere_radii,
-                         _repeat(self.box_centers, times), self.box_half_extents)
+        return Obstacles(
+            _repeat(self.sphere_centers, times),
+            self.sphere_radii,
+            _repeat(self.box_centers, times),
+            self.box_half_extents,
+        )
 
     def select(self, index: int | slice) -> Obstacles:
         """Problems ``index`` (batch dimensions of 1 are kept as they are)."""
+
         def sel(x):
             if x is None or x.shape[0] == 1:
                 return x
             return x[index : index + 1] if isinstance(index, int) else x[index]
-        return Obstacles(sel(self.sphere_centers), self.sphere_radii, sel(self.box_centers),
-                         self.box_half_extents)
 
-    def to(self, dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> Obstacles:
+        return Obstacles(
+            sel(self.sphere_centers),
+            self.sphere_radii,
+            sel(self.box_centers),
+            self.box_half_extents,
+        )
+
+    def to(
+        self, dtype: torch.dtype | None = None, device: torch.device | str | None = None
+    ) -> Obstacles:
         def cv(x):
             return None if x is None else x.to(device=device, dtype=dtype)
+
         return Obstacles(*(cv(getattr(self, f.name)) for f in fields(self)))
 
 
@@ -99,20 +112,32 @@ class MPCProblem:
     def repeat_interleave(self, times: int) -> MPCProblem:
         """Each problem repeated ``times`` times, problem-major (row b·times + s), e.g. for
         multi-start."""
-        return MPCProblem(self.theta.repeat_interleave(times, 0),
-                          self.theta_prev.repeat_interleave(times, 0),
-                          _repeat(self.desired, times), self.obstacles.repeat_interleave(times))
+        return MPCProblem(
+            self.theta.repeat_interleave(times, 0),
+            self.theta_prev.repeat_interleave(times, 0),
+            self.desired
+            if self.desired.shape[0] == 1
+            else self.desired.repeat_interleave(times, 0),
+            self.obstacles.repeat_interleave(times),
+        )
 
     def select(self, index: int | slice) -> MPCProblem:
         """Problem(s) ``index`` as a batch (an int gives a batch of one)."""
         sl = slice(index, index + 1) if isinstance(index, int) else index
         desired = self.desired if self.desired.shape[0] == 1 else self.desired[sl]
-        return MPCProblem(self.theta[sl], self.theta_prev[sl], desired, self.obstacles.select(index))
+        return MPCProblem(
+            self.theta[sl], self.theta_prev[sl], desired, self.obstacles.select(index)
+        )
 
-    def to(self, dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> MPCProblem:
-        return MPCProblem(self.theta.to(device=device, dtype=dtype),
-                          self.theta_prev.to(device=device, dtype=dtype),
-                          self.desired.to(device=device, dtype=dtype), self.obstacles.to(dtype, device))
+    def to(
+        self, dtype: torch.dtype | None = None, device: torch.device | str | None = None
+    ) -> MPCProblem:
+        return MPCProblem(
+            self.theta.to(device=device, dtype=dtype),
+            self.theta_prev.to(device=device, dtype=dtype),
+            self.desired.to(device=device, dtype=dtype),
+            self.obstacles.to(dtype, device),
+        )
 
 
 @dataclass
@@ -167,15 +192,24 @@ class HorizonRollout(nn.Module):
         control_horizon: N_C, 1 ≤ N_C ≤ N_P.
     """
 
-    def __init__(self, model: JointPredictionModel, kinematics: SerialChainKinematics,
-                 horizon: int = 5, control_horizon: int = 2):
+    def __init__(
+        self,
+        model: JointPredictionModel,
+        kinematics: SerialChainKinematics,
+        horizon: int = 5,
+        control_horizon: int = 2,
+    ):
         super().__init__()
         if int(horizon) != horizon or horizon < 1:
             raise ValueError(f"mpc.horizon: N_P must be an integer >= 1, got {horizon}")
         if int(control_horizon) != control_horizon or not 1 <= control_horizon <= horizon:
-            raise ValueError(f"mpc.control_horizon: N_C must be in 1..N_P={horizon}, got {control_horizon}")
+            raise ValueError(
+                f"mpc.control_horizon: N_C must be in 1..N_P={horizon}, got {control_horizon}"
+            )
         if not isinstance(model, JointPredictionModel):
-            raise TypeError(f"model must implement JointPredictionModel (step, rollout), got {type(model)}")
+            raise TypeError(
+                f"model must implement JointPredictionModel (step, rollout), got {type(model)}"
+            )
         self.model = model
         self.kinematics = kinematics
         self.horizon = int(horizon)
@@ -186,7 +220,9 @@ class HorizonRollout(nn.Module):
         """Predict the horizon for ``plan`` (B, N_C, n) V (already within ±V_max)."""
         B, n_p, n = problem.theta.shape[0], self.horizon, self.n_joints
         if plan.shape != (B, self.control_horizon, n):
-            raise ValueError(f"plan: expected ({B}, {self.control_horizon}, {n}), got {tuple(plan.shape)}")
+            raise ValueError(
+                f"plan: expected ({B}, {self.control_horizon}, {n}), got {tuple(plan.shape)}"
+            )
         if problem.desired.shape[1:] != (n_p, 3):
             raise ValueError(f"desired: expected (B, {n_p}, 3), got {tuple(problem.desired.shape)}")
         volts = hold_plan(plan, n_p)
@@ -201,13 +237,16 @@ class HorizonRollout(nn.Module):
             sph = obs.sphere_centers
             if sph is not None:
                 if sph.shape[1] != n_p:
-                    raise ValueError(f"sphere_centers: expected (B, {n_p}, S, 3), got {tuple(sph.shape)}")
+                    raise ValueError(
+                        f"sphere_centers: expected (B, {n_p}, S, 3), got {tuple(sph.shape)}"
+                    )
                 sph = sph.expand(B, -1, -1, -1).reshape(B * n_p, sph.shape[2], 3)
             box = obs.box_centers
             if box is not None and box.shape[0] != 1:
                 box = box[:, None].expand(-1, n_p, -1, -1).reshape(B * n_p, box.shape[1], 3)
-            dist = link_obstacle_distances(segments, kin.capsule_radius, sph, obs.sphere_radii,
-                                           box, obs.box_half_extents)
+            dist = link_obstacle_distances(
+                segments, kin.capsule_radius, sph, obs.sphere_radii, box, obs.box_half_extents
+            )
             dist = dist.view(B, n_p, dist.shape[1], dist.shape[2])
             clearance = dist.flatten(2).amin(-1)
         else:

@@ -56,13 +56,22 @@ def _finite_rows(x: torch.Tensor) -> torch.Tensor:
     return torch.isfinite(x).flatten(1).all(-1)
 
 
-def finalize_result(objective: MPCObjective, problem: MPCProblem, plan: torch.Tensor,
-                    previous_plan: torch.Tensor | None, v_max: float, iterations: torch.Tensor,
-                    converged: torch.Tensor, evaluations: int, start: float,
-                    method: str) -> SolveResult:
+def finalize_result(
+    objective: MPCObjective,
+    problem: MPCProblem,
+    plan: torch.Tensor,
+    previous_plan: torch.Tensor | None,
+    v_max: float,
+    iterations: torch.Tensor,
+    converged: torch.Tensor,
+    evaluations: int,
+    start: float,
+    method: str,
+) -> SolveResult:
     """Evaluate the solved plan once more (no grad), apply the fallback where it is not finite
     or not within ±V_max, and pack a :class:`SolveResult`. Shared by all solvers."""
-    fb = fallback_plan(previous_plan, tuple(plan.shape), v_max, plan.dtype, plan.device)
+    b, n_c, n = plan.shape
+    fb = fallback_plan(previous_plan, (b, n_c, n), v_max, plan.dtype, plan.device)
     with torch.no_grad():
         bad = ~_finite_rows(plan) | (plan.abs() > v_max).flatten(1).any(-1)
         plan = torch.where(bad[:, None, None], fb, plan)
@@ -74,16 +83,29 @@ def finalize_result(objective: MPCObjective, problem: MPCProblem, plan: torch.Te
         fallback = bad | bad_cost
     n_fb = int(fallback.sum())
     if n_fb:
-        log.warning("%s: %d of %d problems fell back to the shifted previous plan", method, n_fb,
-                    plan.shape[0])
+        log.warning(
+            "%s: %d of %d problems fell back to the shifted previous plan",
+            method,
+            n_fb,
+            plan.shape[0],
+        )
         status = "fallback"
     else:
         status = "ok" if bool(converged.all()) else "max_iter"
     return SolveResult(
-        voltage=plan[:, 0].clone(), plan=plan, prediction=ev.prediction.detach(),
-        cost=ev.total.detach(), terms={k: v.detach() for k, v in ev.terms.items()},
-        iterations=iterations, evaluations=evaluations, solve_time=time.perf_counter() - start,
-        converged=converged & ~fallback, fallback=fallback, status=status, method=method)
+        voltage=plan[:, 0].clone(),
+        plan=plan,
+        prediction=ev.prediction.detach(),
+        cost=ev.total.detach(),
+        terms={k: v.detach() for k, v in ev.terms.items()},
+        iterations=iterations,
+        evaluations=evaluations,
+        solve_time=time.perf_counter() - start,
+        converged=converged & ~fallback,
+        fallback=fallback,
+        status=status,
+        method=method,
+    )
 
 
 class ShootingSolver(nn.Module):
@@ -108,15 +130,31 @@ class ShootingSolver(nn.Module):
             kinematics must accept it).
     """
 
-    def __init__(self, objective: MPCObjective, v_max: float = 24.0, optimizer: str = "pnewton",
-                 max_iter: int = 10, tol: float = 1e-7, gtol: float = 1e-6, lr: float = 0.3,
-                 initial_step: float = 0.5, max_line_search: int = 8, history_size: int = 10,
-                 multi_start: int = 1, squash: str = "tanh", warm_limit: float = 0.99,
-                 seed: int = 0,
-                 damping: float = 1e-6, max_step: float = 2.0, fd_step: float | None = None,
-                 radius_factors: tuple[float, ...] = (0.25, 1.0, 4.0),
-                 gradient_candidate: bool = True,
-                 dtype: torch.dtype = torch.float64):
+    _radius_factors: torch.Tensor
+
+    def __init__(
+        self,
+        objective: MPCObjective,
+        v_max: float = 24.0,
+        optimizer: str = "pnewton",
+        max_iter: int = 10,
+        tol: float = 1e-7,
+        gtol: float = 1e-6,
+        lr: float = 0.3,
+        initial_step: float = 0.5,
+        max_line_search: int = 8,
+        history_size: int = 10,
+        multi_start: int = 1,
+        squash: str = "tanh",
+        warm_limit: float = 0.99,
+        seed: int = 0,
+        damping: float = 1e-6,
+        max_step: float = 2.0,
+        fd_step: float | None = None,
+        radius_factors: tuple[float, ...] = (0.25, 1.0, 4.0),
+        gradient_candidate: bool = False,
+        dtype: torch.dtype = torch.float64,
+    ):
         super().__init__()
         if optimizer not in _OPTIMIZERS:
             raise ValueError(f"solver.optimizer: must be one of {_OPTIMIZERS}, got {optimizer!r}")
@@ -148,8 +186,11 @@ class ShootingSolver(nn.Module):
             raise ValueError(f"solver.radius_factors: need positive factors, got {radius_factors}")
         self.fd_step = None if fd_step is None else float(fd_step)
         self.dtype = dtype
-        self.register_buffer("_radius_factors", torch.tensor(sorted(self.radius_factors), dtype=dtype),
-                             persistent=False)
+        self.register_buffer(
+            "_radius_factors",
+            torch.tensor(sorted(self.radius_factors), dtype=dtype),
+            persistent=False,
+        )
 
     # ------------------------------------------------------------------ helpers
     def _plan_shape(self, batch: int) -> tuple[int, int, int]:
@@ -197,11 +238,12 @@ class ShootingSolver(nn.Module):
                 (grad,) = torch.autograd.grad(total.sum(), z)
             counter[0] += 1
             return total.detach(), grad
+
         return fg
 
     # ------------------------------------------------------------------ optimizers
     def _bfgs(self, fg, z: torch.Tensor):
-        """Batched BFGS with per-problem Armijo backtracking; returns z, f, iterations, converged."""
+        """Batched BFGS, per-problem Armijo backtracking; returns z, f, iterations, converged."""
         batch, d = z.shape
         f, g = fg(z)
         ok0 = torch.isfinite(f) & _finite_rows(g)
@@ -216,7 +258,9 @@ class ShootingSolver(nn.Module):
         iterations = torch.zeros(batch, dtype=torch.long, device=z.device)
         eye = torch.eye(d, dtype=z.dtype, device=z.device)
         H = eye * (self.initial_step / gnorm.clamp_min(1e-12))[:, None, None]
-        fresh = torch.ones(batch, dtype=torch.bool, device=z.device)  # H not yet scaled by curvature
+        fresh = torch.ones(
+            batch, dtype=torch.bool, device=z.device
+        )  # H not yet scaled by curvature
         c1 = 1e-4
         for _ in range(self.max_iter):
             if not bool(active.any()):
@@ -225,7 +269,9 @@ class ShootingSolver(nn.Module):
             gp = (g * p).sum(-1)
             descent = gp < 0
             if not bool(descent.all()):  # safeguard: steepest descent where H lost definiteness
-                p = torch.where(descent[:, None], p, -g * (self.initial_step / gnorm.clamp_min(1e-12))[:, None])
+                p = torch.where(
+                    descent[:, None], p, -g * (self.initial_step / gnorm.clamp_min(1e-12))[:, None]
+                )
                 gp = (g * p).sum(-1)
             p = p * active[:, None]
             alpha = torch.ones_like(f)
@@ -244,15 +290,20 @@ class ShootingSolver(nn.Module):
             upd = acc & (sy > 1e-12 * torch.sqrt(yy * (s * s).sum(-1)).clamp_min(1e-300))
             # Nocedal & Wright (6.20): scale the first inverse Hessian by sᵀy / yᵀy.
             first = upd & fresh
-            H = torch.where(first[:, None, None], eye * (sy / yy.clamp_min(1e-300))[:, None, None], H)
+            H = torch.where(
+                first[:, None, None], eye * (sy / yy.clamp_min(1e-300))[:, None, None], H
+            )
             fresh = fresh & ~upd
             rho = torch.where(upd, 1.0 / sy.where(upd, torch.ones_like(sy)), torch.zeros_like(sy))
             Hy = (H @ y[:, :, None])[:, :, 0]
             yHy = (y * Hy).sum(-1)
             # BFGS inverse update (N&W 6.17), expanded: H − ρ(s Hyᵀ + Hy sᵀ) + (ρ² yᵀHy + ρ) s sᵀ
             sHy = s[:, :, None] * Hy[:, None, :]
-            H = H - rho[:, None, None] * (sHy + sHy.transpose(1, 2)) + (
-                (rho * rho * yHy + rho)[:, None, None] * (s[:, :, None] * s[:, None, :]))
+            H = (
+                H
+                - rho[:, None, None] * (sHy + sHy.transpose(1, 2))
+                + ((rho * rho * yHy + rho)[:, None, None] * (s[:, :, None] * s[:, None, :]))
+            )
             decrease = f - ft
             z = torch.where(acc[:, None], zt, z)
             f = torch.where(acc, ft, f)
@@ -274,9 +325,17 @@ class ShootingSolver(nn.Module):
         d = n_c * n
         stencil_problem = problem.repeat_interleave(d + 1)
         rows = stencil_problem.batch_size
-        h = self.fd_step if self.fd_step is not None else (1e-6 if self.dtype == torch.float64 else 1e-2)
-        stencil = torch.cat([torch.zeros(1, d, dtype=self.dtype, device=problem.theta.device),
-                             h * torch.eye(d, dtype=self.dtype, device=problem.theta.device)])
+        h = (
+            self.fd_step
+            if self.fd_step is not None
+            else (1e-6 if self.dtype == torch.float64 else 1e-2)
+        )
+        stencil = torch.cat(
+            [
+                torch.zeros(1, d, dtype=self.dtype, device=problem.theta.device),
+                h * torch.eye(d, dtype=self.dtype, device=problem.theta.device),
+            ]
+        )
         voltage, objective = self.voltage, self.objective
 
         def fgh(z: torch.Tensor):
@@ -290,6 +349,7 @@ class ShootingSolver(nn.Module):
             g = grad[:, 0]
             hess = (grad[:, 1:] - g[:, None]) / h
             return total.detach().view(b, d + 1)[:, 0], g, 0.5 * (hess + hess.transpose(1, 2))
+
         return fgh
 
     def _newton(self, fgh, z: torch.Tensor):
@@ -353,7 +413,9 @@ class ShootingSolver(nn.Module):
             g = torch.where(acc[:, None], gt_new, g)
             hess = torch.where(acc[:, None, None], ht, hess)
             iterations += active.long()
-            converged = converged | (acc & (g.abs().amax(-1) <= self.gtol)) | (active & (radius < 1e-9))
+            converged = (
+                converged | (acc & (g.abs().amax(-1) <= self.gtol)) | (active & (radius < 1e-9))
+            )
             active = active & ~converged
         return z, f, iterations, converged
 
@@ -364,7 +426,11 @@ class ShootingSolver(nn.Module):
         n_c, n = self.objective.control_horizon, self.objective.n_joints
         d = n_c * n
         problems = {c: problem.repeat_interleave(c * (d + 1)) for c in (1, n_cand)}
-        h = self.fd_step if self.fd_step is not None else (1e-6 if self.dtype == torch.float64 else 1e-2)
+        h = (
+            self.fd_step
+            if self.fd_step is not None
+            else (1e-6 if self.dtype == torch.float64 else 1e-2)
+        )
         eye = torch.eye(d, dtype=self.dtype, device=problem.theta.device)
         zero = torch.zeros(1, d, dtype=self.dtype, device=problem.theta.device)
         v_max, objective = self.v_max, self.objective
@@ -373,8 +439,9 @@ class ShootingSolver(nn.Module):
             b, c = x.shape[0], x.shape[1]
             x = x.detach()
             step = torch.where(x > 0, -h, h)  # (B, C, d), into the box
-            offsets = torch.cat([zero.expand(b, c, d)[:, :, None],
-                                 eye * step[:, :, None, :]], 2)  # (B, C, d+1, d)
+            offsets = torch.cat(
+                [zero.expand(b, c, d)[:, :, None], eye * step[:, :, None, :]], 2
+            )  # (B, C, d+1, d)
             rows = b * c * (d + 1)
             with torch.enable_grad():
                 xx = (x[:, :, None, :] + offsets).reshape(rows, d).requires_grad_(True)
@@ -384,8 +451,12 @@ class ShootingSolver(nn.Module):
             grad = grad.view(b, c, d + 1, d)
             g = grad[:, :, 0]
             hess = (grad[:, :, 1:] - g[:, :, None]) / step[..., None]
-            return (total.detach().view(b, c, d + 1)[:, :, 0], g,
-                    0.5 * (hess + hess.transpose(-1, -2)))
+            return (
+                total.detach().view(b, c, d + 1)[:, :, 0],
+                g,
+                0.5 * (hess + hess.transpose(-1, -2)),
+            )
+
         return fgh
 
     def _pnewton(self, fgh, x: torch.Tensor):
@@ -414,20 +485,20 @@ class ShootingSolver(nn.Module):
         active = finite.clone()
         iterations = torch.zeros(batch, dtype=torch.long, device=x.device)
         radius = torch.full_like(f, self.initial_step)
-        eye = torch.eye(d, dtype=x.dtype, device=x.device)
         edge = 1.0 - 1e-12
+        n_r = self._radius_factors.shape[0]
         for _ in range(self.max_iter + 1):
-            fixed = ((x >= edge) & (g < 0)) | ((x <= -edge) & (g > 0))
-            free = (~fixed).to(x.dtype)
+            free = (~(((x >= edge) & (g < 0)) | ((x <= -edge) & (g > 0)))).to(x.dtype)
             gf = g * free
-            hf = hess * (free[:, :, None] * free[:, None, :]) + eye * (1.0 - free)[:, None, :]
+            hf = hess * (free[:, :, None] * free[:, None, :]) + torch.diag_embed(1.0 - free)
             lam, vec = torch.linalg.eigh(hf)
-            gt = (vec.transpose(1, 2) @ gf[:, :, None])[:, :, 0]
-            curv = lam.abs() + self.damping * (1.0 + lam.abs().amax(-1, keepdim=True))
+            gt = (gf[:, None, :] @ vec)[:, 0]  # g in the eigenbasis (B, d)
+            lam = lam.abs()
+            curv = lam + self.damping * (1.0 + lam[:, -1:].clamp_min(lam[:, :1]))
             gt2 = gt * gt
-            decrement = 0.5 * (gt2 / curv).sum(-1)
-            pgrad = (x - (x - g).clamp(-1.0, 1.0)).abs().amax(-1)
-            done = (decrement <= self.tol * (1.0 + f.abs())) | (pgrad <= self.gtol)
+            done = (0.5 * (gt2 / curv).sum(-1) <= self.tol * (1.0 + f.abs())) | (
+                gf.abs().amax(-1) <= self.gtol
+            )
             converged = converged | (active & done)
             active = active & ~converged
             if not bool(active.any()) or int(iterations.max()) >= self.max_iter:
@@ -437,49 +508,42 @@ class ShootingSolver(nn.Module):
             mu = torch.zeros_like(radii)
             gk2 = gt2[:, None, :]
             ck = curv[:, None, :]
-            for _sec in range(6):  # secular equation for ‖p‖ = Δ (μ stays 0 inside the ball)
-                c = ck + mu[..., None]
-                norm2 = (gk2 / (c * c)).sum(-1)
-                s3 = (gk2 / (c * c * c)).sum(-1).clamp_min(1e-300)
-                mu = (mu + (norm2.sqrt() / radii - 1.0).clamp_min(0.0) * norm2 / s3).clamp_min(0.0)
+            for _sec in range(3):  # secular equation for ‖p‖ = Δ (μ stays 0 inside the ball)
+                inv = 1.0 / (ck + mu[..., None])
+                w = gk2 * inv * inv
+                norm2 = w.sum(-1)
+                s3 = (w * inv).sum(-1).clamp_min(1e-300)
+                mu = mu + (norm2.sqrt() / radii - 1.0).clamp_min(0.0) * norm2 / s3
             pt = -gt[:, None, :] / (ck + mu[..., None])  # (B, K, d) in the eigenbasis
-            p = pt @ vec.transpose(1, 2)  # (B, K, d)
-            cand = (x[:, None] + p).clamp(-1.0, 1.0)
+            cand = (x[:, None] + pt @ vec.transpose(1, 2)).clamp(-1.0, 1.0)
             if self.gradient_candidate:  # the long projected-gradient step, last
                 x_grad = x - 2.0 * g / g.abs().amax(-1, keepdim=True).clamp_min(1e-300)
                 cand = torch.cat([cand, x_grad.clamp(-1.0, 1.0)[:, None]], 1)
+                radii = torch.cat([radii, radius[:, None]], 1)  # it leaves Δ as it is
             cand = torch.where(active[:, None, None], cand, x[:, None])
             fc, gc, hc = fgh(cand)
-            ok = torch.isfinite(fc) & torch.isfinite(gc).all(-1) & torch.isfinite(hc).flatten(2).all(-1)
+            packed = torch.cat([cand, fc[..., None], gc, hc.flatten(2)], -1)  # (B, K, ·)
             s_n = cand - x[:, None]
-            st = s_n @ vec  # (B, K, d)
+            st = s_n @ vec
             pred = -((gf[:, None] * s_n).sum(-1) + 0.5 * (ck * st * st).sum(-1))
             ratio = (f[:, None] - fc) / pred.clamp_min(1e-300)
-            good = ok & (ratio > 1e-4) & (fc < f[:, None])
-            score = torch.where(good, fc, torch.full_like(fc, math.inf))
-            best = score.argmin(1)  # (B,)
-            acc = active & good.gather(1, best[:, None])[:, 0]
-            r_best = ratio.gather(1, best[:, None])[:, 0]
-            step = s_n.norm(dim=-1).gather(1, best[:, None])[:, 0]
-            n_r = radii.shape[1]
-            newton_pick = best < n_r
-            rad_best = torch.where(newton_pick, radii.gather(1, best.clamp_max(n_r - 1)[:, None])[:, 0],
-                                   radius)
-            new_radius = torch.where(r_best > 0.75, torch.where(step >= 0.99 * rad_best,
-                                                                  2.0 * rad_best, rad_best),
-                                     torch.where(r_best < 0.25, 0.5 * rad_best, rad_best))
-            new_radius = torch.where(newton_pick, new_radius, radius)
-            new_radius = torch.where(acc, new_radius, 0.25 * radii[:, 0])
+            good = torch.isfinite(packed).all(-1) & (ratio > 1e-4) & (fc < f[:, None])
+            best = torch.where(good, fc, math.inf).argmin(1, keepdim=True)  # (B, 1)
+            acc = active & good.gather(1, best)[:, 0]
+            pick = packed.gather(1, best[..., None].expand(-1, 1, packed.shape[-1]))[:, 0]
+            r_best = ratio.gather(1, best)[:, 0]
+            rad_best = radii.gather(1, best)[:, 0]
+            at_edge = s_n.norm(dim=-1).gather(1, best)[:, 0] >= 0.99 * rad_best
+            grow = ((r_best > 0.75) & at_edge & (best[:, 0] < n_r)).to(x.dtype)
+            factor = 1.0 + grow - 0.5 * (r_best < 0.25).to(x.dtype)
+            new_radius = torch.where(
+                acc, rad_best * factor, 0.25 * radius * self._radius_factors[0]
+            )
             radius = torch.where(active, new_radius.clamp_max(4.0 * self.max_step), radius)
-            sel = best[:, None, None]
-            x_new = cand.gather(1, sel.expand(-1, 1, d))[:, 0]
-            f_new = fc.gather(1, best[:, None])[:, 0]
-            g_new = gc.gather(1, sel.expand(-1, 1, d))[:, 0]
-            h_new = hc.gather(1, sel[..., None].expand(-1, 1, d, d))[:, 0]
-            x = torch.where(acc[:, None], x_new, x)
-            f = torch.where(acc, f_new, f)
-            g = torch.where(acc[:, None], g_new, g)
-            hess = torch.where(acc[:, None, None], h_new, hess)
+            x = torch.where(acc[:, None], pick[:, :d], x)
+            f = torch.where(acc, pick[:, d], f)
+            g = torch.where(acc[:, None], pick[:, d + 1 : 2 * d + 1], g)
+            hess = torch.where(acc[:, None, None], pick[:, 2 * d + 1 :].view(-1, d, d), hess)
             iterations += active.long()
             converged = converged | (active & ~acc & (radius < 1e-9))
             active = active & ~converged
@@ -503,30 +567,34 @@ class ShootingSolver(nn.Module):
 
         iterations = torch.zeros(batch, dtype=torch.long, device=z0.device)
         if self.optimizer == "adam":
-            opt = torch.optim.Adam([z], lr=self.lr)
+            adam = torch.optim.Adam([z], lr=self.lr)
             for _ in range(self.max_iter):
-                opt.zero_grad(set_to_none=False)
                 total = evaluate()
-                total.sum().backward()
-                if not _finite_rows(z.grad).all():
-                    z.grad.nan_to_num_(0.0, 0.0, 0.0)
+                (grad,) = torch.autograd.grad(total.sum(), z)
+                z.grad = torch.nan_to_num(grad, 0.0, 0.0, 0.0)
                 gmax[0] = float(z.grad.abs().amax())
                 if gmax[0] <= self.gtol:
                     break
-                opt.step()
+                adam.step()
                 iterations += 1
             converged = torch.full((batch,), gmax[0] <= self.gtol, device=z0.device)
         else:
-            opt = torch.optim.LBFGS([z], lr=self.lr, max_iter=max(self.max_iter, 1),
-                                    tolerance_grad=self.gtol, tolerance_change=self.tol,
-                                    history_size=self.history_size, line_search_fn="strong_wolfe")
+            opt = torch.optim.LBFGS(
+                [z],
+                lr=self.lr,
+                max_iter=max(self.max_iter, 1),
+                tolerance_grad=self.gtol,
+                tolerance_change=self.tol,
+                history_size=self.history_size,
+                line_search_fn="strong_wolfe",
+            )
 
             def closure():
-                opt.zero_grad(set_to_none=False)
                 total = evaluate()
                 loss = total.sum()
-                loss.backward()
-                gmax[0] = float(z.grad.abs().amax())
+                (grad,) = torch.autograd.grad(loss, z)
+                z.grad = grad
+                gmax[0] = float(grad.abs().amax())
                 return loss
 
             if self.max_iter > 0:
@@ -539,8 +607,9 @@ class ShootingSolver(nn.Module):
                     evaluate()
             n_iter = int(opt.state[z].get("n_iter", 0)) if self.max_iter > 0 else 0
             iterations += n_iter
-            converged = torch.full((batch,), n_iter < self.max_iter or gmax[0] <= self.gtol,
-                                   device=z0.device)
+            converged = torch.full(
+                (batch,), n_iter < self.max_iter or gmax[0] <= self.gtol, device=z0.device
+            )
         return best_z, best_f, iterations, converged
 
     # ------------------------------------------------------------------ public API
@@ -558,8 +627,11 @@ class ShootingSolver(nn.Module):
         counter = [0]
         if self.optimizer == "pnewton":
             z, f, iters, conv = self._pnewton(
-                self._make_fgh_box(big, counter,
-                                   len(self.radius_factors) + int(self.gradient_candidate)), z0)
+                self._make_fgh_box(
+                    big, counter, len(self.radius_factors) + int(self.gradient_candidate)
+                ),
+                z0,
+            )
         elif self.optimizer == "newton":
             z, f, iters, conv = self._newton(self._make_fgh(big, counter), z0)
         elif self.optimizer == "bfgs":
@@ -579,8 +651,18 @@ class ShootingSolver(nn.Module):
             z, iters, conv = z[best], iters.view(batch, s).sum(1), conv[best]
         with torch.no_grad():
             plan = self.voltage(z.view(shape))
-        return finalize_result(self.objective, problem, plan, previous_plan, self.v_max, iters, conv,
-                               counter[0], start, f"shooting-{self.optimizer}")
+        return finalize_result(
+            self.objective,
+            problem,
+            plan,
+            previous_plan,
+            self.v_max,
+            iters,
+            conv,
+            counter[0],
+            start,
+            f"shooting-{self.optimizer}",
+        )
 
     def evaluate(self, problem: MPCProblem, plan: torch.Tensor) -> Evaluation:
         """The objective at ``plan`` (B, N_C, n) V, without gradient."""

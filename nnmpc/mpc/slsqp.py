@@ -36,8 +36,14 @@ class SLSQPSolver(nn.Module):
         dtype: dtype of the evaluation (float64 recommended).
     """
 
-    def __init__(self, objective: MPCObjective, v_max: float = 24.0, max_iter: int = 100,
-                 ftol: float = 1e-6, dtype: torch.dtype = torch.float64):
+    def __init__(
+        self,
+        objective: MPCObjective,
+        v_max: float = 24.0,
+        max_iter: int = 100,
+        ftol: float = 1e-6,
+        dtype: torch.dtype = torch.float64,
+    ):
         super().__init__()
         if not (math.isfinite(v_max) and v_max > 0):
             raise ValueError(f"solver.v_max: must be > 0, got {v_max}")
@@ -70,8 +76,14 @@ class SLSQPSolver(nn.Module):
             x0 = np.zeros_like(x0)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            res = minimize(fun, x0, jac=True, method="SLSQP", bounds=[(-1.0, 1.0)] * x0.size,
-                           options={"maxiter": self.max_iter, "ftol": self.ftol})
+            res = minimize(
+                fun,
+                x0,
+                jac=True,
+                method="SLSQP",
+                bounds=[(-1.0, 1.0)] * x0.size,
+                options={"maxiter": self.max_iter, "ftol": self.ftol},
+            )
         return np.clip(res.x, -1.0, 1.0), int(res.nit), bool(res.success)
 
     def solve(self, problem: MPCProblem, previous_plan: torch.Tensor | None = None) -> SolveResult:
@@ -90,8 +102,18 @@ class SLSQPSolver(nn.Module):
             iters.append(nit)
             conv.append(ok)
         plan = self.v_max * torch.tensor(np.stack(xs), dtype=self.dtype).view(shape)
-        return finalize_result(self.objective, problem, plan, previous_plan, self.v_max,
-                               torch.tensor(iters), torch.tensor(conv), counter[0], start, "slsqp")
+        return finalize_result(
+            self.objective,
+            problem,
+            plan,
+            previous_plan,
+            self.v_max,
+            torch.tensor(iters),
+            torch.tensor(conv),
+            counter[0],
+            start,
+            "slsqp",
+        )
 
     def evaluate(self, problem: MPCProblem, plan: torch.Tensor) -> Evaluation:
         """The objective at ``plan`` (B, N_C, n) V, without gradient."""

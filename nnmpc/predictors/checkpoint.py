@@ -4,14 +4,21 @@ A checkpoint is a plain ``dict`` of tensors and Python values, loadable with
 ``torch.load(weights_only=True)``:
 
 - ``format``: ``"nnmpc.joint_mlp/1"``;
-- ``model``: constructor arguments (``n_joints``, ``hidden``, ``target``);
+- ``model``: constructor arguments (``n_joints``, ``hidden``, ``target``, ``inputs``; a checkpoint
+  without ``inputs`` predates the option and has the paper's inputs);
 - ``state_dict``: ``W1``, ``b1``, ``w_out`` (one instance) and the input-scaling buffers;
 - ``robot``: the signature of the robot and sampling it was trained for (:func:`robot_signature`);
 - ``config``: the training config (plain containers); ``metrics``: validation errors;
 - ``versions``: library versions at training time.
 
-:func:`load_checkpoint` refuses a checkpoint whose robot signature or tensor shapes do not match
-what the caller has, with a :class:`CheckpointMismatchError` naming the differing fields.
+:func:`load_checkpoint` refuses a checkpoint whose robot signature, model options (``hidden``,
+``target``, ``inputs``) or tensor shapes do not match what the caller asks for, with a
+:class:`CheckpointMismatchError` naming the differing fields.
+
+Two checkpoints for the paper robot (T = 0.5 s) ship in ``nnmpc/predictors/checkpoints/``:
+``paper4dof.pt`` (the default) and ``paper4dof_paper_inputs.pt`` (the paper's 9 inputs). A bare
+file name that is not an existing path is looked up there, so ``model.checkpoint=
+paper4dof_paper_inputs.pt`` selects the latter.
 """
 
 from __future__ import annotations
@@ -27,19 +34,42 @@ from typing import Any
 import torch
 
 from nnmpc.io import atomic_write_bytes
-from nnmpc.predictors.joint_mlp import JointMLPPredictor
+from nnmpc.predictors.joint_mlp import INPUTS, JointMLPPredictor
 
 FORMAT = "nnmpc.joint_mlp/1"
 DEFAULT_NAME = "paper4dof.pt"
+PAPER_INPUTS_NAME = "paper4dof_paper_inputs.pt"
+REGENERATE = {
+    DEFAULT_NAME: "python -m train.pretrain "
+    "output.checkpoint=nnmpc/predictors/checkpoints/paper4dof.pt",
+    PAPER_INPUTS_NAME: "python -m train.pretrain model.inputs=paper "
+    "output.checkpoint=nnmpc/predictors/checkpoints/paper4dof_paper_inputs.pt",
+}
 
 
 class CheckpointMismatchError(ValueError):
     """The checkpoint does not fit the robot, sampling or model shape asked for."""
 
 
+def packaged_checkpoint_path(name: str) -> Path:
+    """A checkpoint shipped in the package (``nnmpc/predictors/checkpoints/<name>``)."""
+    return Path(str(resources.files("nnmpc.predictors") / "checkpoints" / name))
+
+
 def default_checkpoint_path() -> Path:
-    """The packaged checkpoint for the paper robot at T = 0.5 s."""
-    return Path(str(resources.files("nnmpc.predictors") / "checkpoints" / DEFAULT_NAME))
+    """The packaged default checkpoint for the paper robot at T = 0.5 s."""
+    return packaged_checkpoint_path(DEFAULT_NAME)
+
+
+def resolve_checkpoint_path(path: str | Path) -> Path:
+    """``path`` itself if it exists or names a folder; else a bare file name is looked up among
+    the packaged checkpoints (``"paper4dof_paper_inputs.pt"``)."""
+    p = Path(path)
+    if not p.exists() and p.name == str(path):
+        packaged = packaged_checkpoint_path(p.name)
+        if packaged.exists():
+            return packaged
+    return p
 
 
 def _floats(x: Any) -> list[float]:
@@ -127,7 +157,12 @@ def save_checkpoint(
     sd["w_out"] = sd["w_out"][:1].clone()
     ckpt = {
         "format": FORMAT,
-        "model": {"n_joints": model.n_joints, "hidden": model.hidden, "target": model.target},
+        "model": {
+            "n_joints": model.n_joints,
+            "hidden": model.hidden,
+            "target": model.target,
+            "inputs": model.inputs,
+        },
         "state_dict": sd,
         "robot": robot_sig,
         "config": config or {},
@@ -147,6 +182,7 @@ def load_checkpoint(
     expected_signature: dict[str, Any] | None = None,
     hidden: int | None = None,
     target: str | None = None,
+    inputs: str | None = None,
     n_instances: int = 1,
     dtype: torch.dtype = torch.float64,
     device: torch.device | str | None = None,
@@ -155,10 +191,11 @@ def load_checkpoint(
     """Load a joint predictor; returns ``(model, checkpoint_dict)``.
 
     Args:
-        path: the checkpoint file.
+        path: the checkpoint file (a bare name not found as a path: a packaged checkpoint).
         robot, sample_time: if given (both), the checkpoint's robot signature must match
             :func:`robot_signature` of them; ``expected_signature`` gives it directly instead.
-        hidden, target: if given, the checkpoint's model must have them.
+        hidden, target, inputs: if given, the checkpoint's model must have them (``inputs``:
+            ``"paper"`` or ``"paper+prev_voltage"``).
         n_instances: output layers to replicate the pretrained one into (B robots).
         dtype, device: of the returned model.
         freeze_hidden: ``requires_grad=False`` on the hidden layer (online use).
@@ -166,7 +203,7 @@ def load_checkpoint(
     Raises:
         CheckpointMismatchError: wrong format, robot, sampling or shapes (the message says which).
     """
-    path = Path(path)
+    path = resolve_checkpoint_path(path)
     ckpt = torch.load(path, map_location="cpu", weights_only=True)
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         fmt = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
@@ -184,7 +221,8 @@ def load_checkpoint(
                 f"{path} was trained for a different robot or sampling: " + "; ".join(diffs)
             )
     cfg = dict(ckpt["model"])
-    for key, want in (("hidden", hidden), ("target", target)):
+    cfg.setdefault("inputs", "paper")  # checkpoints from before the option
+    for key, want in (("hidden", hidden), ("target", target), ("inputs", inputs)):
         if want is not None and cfg.get(key) != want:
             raise CheckpointMismatchError(
                 f"{path}: checkpoint has {key}={cfg.get(key)!r}, expected {want!r}"
@@ -194,8 +232,16 @@ def load_checkpoint(
             f"{path}: checkpoint model has n_joints={cfg['n_joints']}, "
             f"the robot has {expected_signature['n_joints']}"
         )
+    if cfg["inputs"] not in INPUTS:
+        raise CheckpointMismatchError(
+            f"{path}: checkpoint has inputs={cfg['inputs']!r}, this nnmpc knows {INPUTS}"
+        )
     model = JointMLPPredictor(
-        n_joints=cfg["n_joints"], hidden=cfg["hidden"], target=cfg["target"], dtype=dtype
+        n_joints=cfg["n_joints"],
+        hidden=cfg["hidden"],
+        target=cfg["target"],
+        inputs=cfg["inputs"],
+        dtype=dtype,
     )
     sd = ckpt["state_dict"]
     want_shapes = {k: tuple(v.shape) for k, v in model.state_dict().items()}
@@ -222,16 +268,18 @@ def load_default_predictor(
     robot: Any | None = None,
     sample_time: float | None = None,
     device: torch.device | str | None = None,
+    name: str = DEFAULT_NAME,
 ) -> JointMLPPredictor:
-    """The packaged pretrained predictor for the paper arm (T = 0.5 s), hidden layer frozen.
+    """A packaged pretrained predictor for the paper arm (T = 0.5 s), hidden layer frozen.
 
-    Pass ``robot`` and ``sample_time`` to have the checkpoint checked against them.
+    ``name``: :data:`DEFAULT_NAME` or :data:`PAPER_INPUTS_NAME` (the paper's 9 inputs). Pass
+    ``robot`` and ``sample_time`` to have the checkpoint checked against them.
     """
-    path = default_checkpoint_path()
+    path = packaged_checkpoint_path(name)
     if not path.exists():
+        how = REGENERATE.get(name, "python -m train.pretrain output.checkpoint=<path>")
         raise FileNotFoundError(
-            f"default checkpoint {path} is missing; regenerate it with "
-            "`python -m train.pretrain output.checkpoint=nnmpc/predictors/checkpoints/paper4dof.pt`"
+            f"packaged checkpoint {path} is missing; regenerate it with `{how}`"
         )
     model, _ = load_checkpoint(
         path, robot, sample_time, n_instances=n_instances, dtype=dtype, device=device

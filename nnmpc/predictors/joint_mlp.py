@@ -1,7 +1,9 @@
 """Learned joint-space prediction model: one small MLP per joint (SPEC §5, paper eqs. [13]–[15]).
 
-Joint ``i``'s net maps z_i(k) = (θ(k), Δθ(k), V_i(k)) ∈ R^{2n+1} (9 inputs for n = 4), with
-Δθ(k) = θ(k) − θ(k−1), through ``hidden`` tanh units to one linear output
+Joint ``i``'s net maps z_i(k) = (θ(k), Δθ(k), V_i(k)) ∈ R^{2n+1} (9 inputs for n = 4, the paper's
+``inputs="paper"``), with Δθ(k) = θ(k) − θ(k−1), or, with ``inputs="paper+prev_voltage"``,
+z_i(k) = (θ(k), Δθ(k), V_i(k), V_i(k−1)) ∈ R^{2n+2} (10 inputs), through ``hidden`` tanh units to
+one linear output
 
     x̂_i(k+1) = w_i φ_i(k),     φ_i(k) = [tanh(W1_i s_i(z_i(k)) + b1_i), 1] ∈ R^{hidden+1}
 
@@ -9,6 +11,14 @@ where s_i is the fixed input scaling z ↦ (z − offset_i) / scale_i (buffers).
 x_i is either the next angle θ_i(k+1) (``target="angle"``, the paper's eq. [15]) or the
 increment θ_i(k+1) − θ_i(k) (``target="increment"``, allowed by SPEC §5); the Lyapunov law of
 SPEC §6 applies to w_i unchanged in both cases because the output is linear in w_i.
+
+Why V_i(k−1): the motors' mechanical time constant (≈ 3.3 s) is long against T = 0.5 s, so the
+joint velocity at sample k is not determined by (θ(k), Δθ(k)) alone: Δθ(k) is the mean speed
+over [k−1, k] under V(k−1), and the speed at k depends on that voltage too. The paper's inputs
+leave an error at every voltage switch that no fit removes; the previous voltage removes most
+of it. Every method takes an optional ``voltage_prev`` = V(k−1) (B, n) volt: a "paper" model
+ignores it, a "paper+prev_voltage" model raises ``ValueError`` without it
+(:attr:`JointMLPPredictor.uses_voltage_prev`).
 
 All n joints are evaluated in one batched call. The hidden layer (W1 (n, h, 2n+1), b1 (n, h))
 is shared by every instance: it is pretrained offline and frozen online. The output layer is
@@ -30,23 +40,29 @@ from torch import nn
 
 Target = Literal["angle", "increment"]
 _TARGETS = ("angle", "increment")
+Inputs = Literal["paper", "paper+prev_voltage"]
+INPUTS = ("paper", "paper+prev_voltage")
+# (A, Wv, Wp, b) of JointMLPPredictor._effective_hidden; Wp is None for "paper" inputs
+_Hidden = tuple[torch.Tensor, torch.Tensor, "torch.Tensor | None", torch.Tensor]
 
 
 class JointMLPPredictor(nn.Module):
-    """n per-joint MLPs (2n+1 → hidden tanh → 1) with per-instance output layers.
+    """n per-joint MLPs (n_in → hidden tanh → 1) with per-instance output layers.
 
     Args:
         n_joints: number of joints n (4 for the paper arm).
         hidden: hidden units per joint net (10 in the paper).
         target: ``"angle"`` (predict θ_i(k+1)) or ``"increment"`` (predict θ_i(k+1) − θ_i(k)).
         n_instances: number of independent output layers (B robots); 1 broadcasts.
-        in_offset, in_scale: input scaling, shape (n, 2n+1) or (2n+1,) (broadcast to every
+        in_offset, in_scale: input scaling, shape (n, n_in) or (n_in,) (broadcast to every
             joint); inputs enter the nets as (z − in_offset) / in_scale. Default 0 and 1.
         generator: RNG for the initial weights (PyTorch ``nn.Linear`` style uniform init).
         dtype: parameter dtype.
+        inputs: ``"paper"`` (z_i = (θ, Δθ, V_i(k)), n_in = 2n+1) or ``"paper+prev_voltage"``
+            (z_i = (θ, Δθ, V_i(k), V_i(k−1)), n_in = 2n+2).
 
-    Parameters: ``W1`` (n, h, 2n+1), ``b1`` (n, h), ``w_out`` (n_instances, n, h+1).
-    Buffers: ``in_offset``, ``in_scale`` (n, 2n+1).
+    Parameters: ``W1`` (n, h, n_in), ``b1`` (n, h), ``w_out`` (n_instances, n, h+1).
+    Buffers: ``in_offset``, ``in_scale`` (n, n_in).
 
     Change weights through the parameters (``with torch.no_grad(): m.W1.copy_(...)``,
     ``load_state_dict``, an optimizer), not through ``.data``: the frozen hidden layer's scaled
@@ -66,10 +82,13 @@ class JointMLPPredictor(nn.Module):
         in_scale: torch.Tensor | None = None,
         generator: torch.Generator | None = None,
         dtype: torch.dtype = torch.float32,
+        inputs: Inputs = "paper",
     ) -> None:
         super().__init__()
         if target not in _TARGETS:
             raise ValueError(f"target must be one of {_TARGETS}, got {target!r}")
+        if inputs not in INPUTS:
+            raise ValueError(f"inputs must be one of {INPUTS}, got {inputs!r}")
         if n_joints < 1 or hidden < 1 or n_instances < 1:
             raise ValueError(
                 f"n_joints, hidden and n_instances must be >= 1, got {n_joints}, {hidden}, "
@@ -78,7 +97,8 @@ class JointMLPPredictor(nn.Module):
         self.n_joints = n_joints
         self.hidden = hidden
         self.target = target
-        n_in = 2 * n_joints + 1
+        self.inputs = inputs
+        n_in = 2 * n_joints + (2 if inputs == "paper+prev_voltage" else 1)
         self.n_inputs = n_in
         bound1 = 1.0 / n_in**0.5
         bound2 = 1.0 / hidden**0.5
@@ -106,6 +126,11 @@ class JointMLPPredictor(nn.Module):
             raise ValueError(
                 f"input scaling must broadcast to {shape}, got {tuple(value.shape)}"
             ) from exc
+
+    @property
+    def uses_voltage_prev(self) -> bool:
+        """Whether the nets take V_i(k−1) (``inputs="paper+prev_voltage"``)."""
+        return self.inputs == "paper+prev_voltage"
 
     @property
     def n_instances(self) -> int:
@@ -145,21 +170,24 @@ class JointMLPPredictor(nn.Module):
         return [self.W1, self.b1]
 
     # ------------------------------------------------------------------ core maths
-    def _effective_hidden(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _effective_hidden(self) -> _Hidden:
         """Input scaling folded into the hidden layer.
 
         Returns A (2n, n·h) acting on the state (θ, Δθ) shared by every joint, Wv (n, h) acting
-        on each joint's own voltage and b (n, h), so that the hidden pre-activation of joint i is
-        (θ, Δθ) A[:, i] + V_i Wv_i + b_i.
+        on each joint's own voltage V_i(k), Wp (n, h) on its previous voltage V_i(k−1) (None for
+        "paper" inputs) and b (n, h), so that the hidden pre-activation of joint i is
+        (θ, Δθ) A[:, i] + V_i(k) Wv_i [+ V_i(k−1) Wp_i] + b_i.
         """
         n, h = self.n_joints, self.hidden
-        w_eff = self.W1 / self.in_scale.unsqueeze(1)  # (n, h, 2n+1)
+        w_eff = self.W1 / self.in_scale.unsqueeze(1)  # (n, h, n_in)
         b_eff = self.b1 - (w_eff * self.in_offset.unsqueeze(1)).sum(-1)  # (n, h)
         a = w_eff[..., : 2 * n].reshape(n * h, 2 * n).t()  # (2n, n*h)
-        return a, w_eff[..., 2 * n], b_eff
+        wp = w_eff[..., 2 * n + 1] if self.uses_voltage_prev else None
+        return a, w_eff[..., 2 * n], wp, b_eff
 
-    def _rollout_weights(self) -> tuple[torch.Tensor, ...]:
-        """(M1, M2, Wv, b) with hidden pre-activation θ(k) M1 + θ(k−1) M2 + V_i Wv_i + b_i.
+    def _rollout_weights(self) -> tuple[torch.Tensor | None, ...]:
+        """(M1, M2, Wv, Wp, b): hidden pre-activation θ(k) M1 + θ(k−1) M2 + V_i(k) Wv_i
+        [+ V_i(k−1) Wp_i] + b_i.
 
         From pre_i = θ(k) A_θ + (θ(k) − θ(k−1)) A_Δ + …: M1 = A_θ + A_Δ, M2 = −A_Δ, both
         (n, n·h). Cached while the hidden layer is frozen (no grad) and unchanged (tensor
@@ -171,8 +199,8 @@ class JointMLPPredictor(nn.Module):
         if frozen and self._cache is not None and self._cache[0] == key:
             return self._cache[1]
         n = self.n_joints
-        a, wv, b = self._effective_hidden()
-        out = (a[:n] + a[n:], -a[n:], wv, b)
+        a, wv, wp, b = self._effective_hidden()
+        out = (a[:n] + a[n:], -a[n:], wv, wp, b)
         self._cache = (key, out) if frozen else None
         return out
 
@@ -200,12 +228,18 @@ class JointMLPPredictor(nn.Module):
         self,
         state: torch.Tensor,
         voltage: torch.Tensor,
-        eff: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+        voltage_prev: torch.Tensor | None,
+        eff: _Hidden,
     ) -> torch.Tensor:
-        """tanh activations (B, n, h) from state (B, 2n) = (θ, Δθ) and voltage (B, n)."""
-        a, wv, b = eff
+        """tanh activations (B, n, h) from state (B, 2n) = (θ, Δθ), V(k) (B, n) and, for
+        prev-voltage inputs, V(k−1) (B, n)."""
+        a, wv, wp, b = eff
         pre = (state @ a).view(state.shape[0], self.n_joints, self.hidden)
-        return torch.tanh(pre + voltage.unsqueeze(-1) * wv + b)
+        pre = pre + voltage.unsqueeze(-1) * wv + b
+        if wp is not None:
+            assert voltage_prev is not None  # _check enforces it
+            pre = pre + voltage_prev.unsqueeze(-1) * wp
+        return torch.tanh(pre)
 
     def _out(self, act: torch.Tensor) -> torch.Tensor:
         """Linear output x̂ (B, n) = w φ from tanh activations (B, n, h)."""
@@ -217,6 +251,7 @@ class JointMLPPredictor(nn.Module):
         theta: torch.Tensor,
         theta_prev: torch.Tensor,
         voltage: torch.Tensor,
+        voltage_prev: torch.Tensor | None,
         instances: bool = True,
     ) -> None:
         n = self.n_joints
@@ -228,30 +263,50 @@ class JointMLPPredictor(nn.Module):
             )
         if voltage.shape[0] != theta.shape[0] or voltage.shape[-1] != n:
             raise ValueError(f"voltage batch/joints must match theta, got {tuple(voltage.shape)}")
+        if self.uses_voltage_prev:
+            if voltage_prev is None:
+                raise ValueError(
+                    "this model has inputs='paper+prev_voltage': pass voltage_prev=V(k−1), "
+                    f"the voltage applied over the previous sample, shape (B, {n})"
+                )
+            if voltage_prev.shape != theta.shape:
+                raise ValueError(
+                    f"voltage_prev must be (B, n) = {tuple(theta.shape)}, "
+                    f"got {tuple(voltage_prev.shape)}"
+                )
         if instances:
             self._check_instances(theta.shape[0])
 
     # ------------------------------------------------------------------ public API
     def features(
-        self, theta: torch.Tensor, theta_prev: torch.Tensor, voltage: torch.Tensor
+        self,
+        theta: torch.Tensor,
+        theta_prev: torch.Tensor,
+        voltage: torch.Tensor,
+        voltage_prev: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """φ (B, n, h+1): hidden activations of every joint net with a 1 appended (bias).
 
-        theta, theta_prev: θ(k), θ(k−1) (B, n) rad; voltage: V(k) (B, n) volt. Independent of
-        the output layers, so B need not match ``n_instances``.
+        theta, theta_prev: θ(k), θ(k−1) (B, n) rad; voltage: V(k) (B, n) volt; voltage_prev:
+        V(k−1) (B, n) volt (required by prev-voltage models, ignored by "paper" ones).
+        Independent of the output layers, so B need not match ``n_instances``.
         """
-        self._check(theta, theta_prev, voltage, instances=False)
+        self._check(theta, theta_prev, voltage, voltage_prev, instances=False)
         state = torch.cat([theta, theta - theta_prev], dim=-1)
-        act = self._hidden(state, voltage, self._effective_hidden())
+        act = self._hidden(state, voltage, voltage_prev, self._effective_hidden())
         return torch.cat([act, torch.ones_like(act[..., :1])], dim=-1)
 
     def output(
-        self, theta: torch.Tensor, theta_prev: torch.Tensor, voltage: torch.Tensor
+        self,
+        theta: torch.Tensor,
+        theta_prev: torch.Tensor,
+        voltage: torch.Tensor,
+        voltage_prev: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Raw net output x̂ (B, n) = w φ, in target units (rad: angle or increment), eq. [15]."""
-        self._check(theta, theta_prev, voltage)
+        self._check(theta, theta_prev, voltage, voltage_prev)
         state = torch.cat([theta, theta - theta_prev], dim=-1)
-        return self._out(self._hidden(state, voltage, self._effective_hidden()))
+        return self._out(self._hidden(state, voltage, voltage_prev, self._effective_hidden()))
 
     def target_of(self, theta_next: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
         """The output layer's target x (B, n): θ(k+1) (angle) or θ(k+1) − θ(k) (increment)."""
@@ -263,46 +318,66 @@ class JointMLPPredictor(nn.Module):
         theta: torch.Tensor,
         theta_prev: torch.Tensor,
         voltage: torch.Tensor,
+        voltage_prev: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """½ Σ_{b,i} (x_{b,i} − w_{b,i} φ_{b,i})², summed over instances and joints (scalar).
 
         Its gradient w.r.t. w_out[b, i] is −Γ_{b,i} φ_{b,i}, which is what
         :class:`nnmpc.adaptation.lyapunov.LyapunovOptimizer` reads (SPEC §6).
-        theta_next = θ(k+1) measured, theta = θ(k), theta_prev = θ(k−1), voltage = V(k).
+        theta_next = θ(k+1) measured, theta = θ(k), theta_prev = θ(k−1), voltage = V(k),
+        voltage_prev = V(k−1) (prev-voltage models only).
         """
-        gamma = self.target_of(theta_next, theta) - self.output(theta, theta_prev, voltage)
+        x_hat = self.output(theta, theta_prev, voltage, voltage_prev)
+        gamma = self.target_of(theta_next, theta) - x_hat
         return 0.5 * (gamma**2).sum()
 
     def step(
-        self, theta: torch.Tensor, theta_prev: torch.Tensor, voltage: torch.Tensor
+        self,
+        theta: torch.Tensor,
+        theta_prev: torch.Tensor,
+        voltage: torch.Tensor,
+        voltage_prev: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """θ̂(k+1) (B, n) rad from θ(k), θ(k−1) (B, n) rad and V(k) (B, n) volt."""
-        x = self.output(theta, theta_prev, voltage)
+        """θ̂(k+1) (B, n) rad from θ(k), θ(k−1) (B, n) rad, V(k) (B, n) volt and, for
+        prev-voltage models, V(k−1) (B, n) volt."""
+        x = self.output(theta, theta_prev, voltage, voltage_prev)
         return x if self.target == "angle" else theta + x
 
     def rollout(
-        self, theta: torch.Tensor, theta_prev: torch.Tensor, voltages: torch.Tensor
+        self,
+        theta: torch.Tensor,
+        theta_prev: torch.Tensor,
+        voltages: torch.Tensor,
+        voltage_prev: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """θ̂(k+1..k+H) (B, H, n) rad, feeding predictions back; voltages (B, H, n) volt.
+        """θ̂(k+1..k+H) (B, H, n) rad, feeding predictions back; voltages V(k..k+H−1) (B, H, n)
+        volt; voltage_prev V(k−1) (B, n) volt (prev-voltage models; step j > 0 uses
+        voltages[:, j−1] as its previous voltage).
 
-        Differentiable in ``voltages`` (and in ``w_out``). This is the NMPC's hot path, so it is
-        written for few, fused ops (tensors are tiny and per-op overhead dominates): everything
-        that does not depend on the fed-back angles is formed once per call (the scaled hidden
-        weights, the voltage and bias part of every step's pre-activation, (B, H, n·h)), so each
-        of the H steps is two chained ``addmm`` (hidden pre-activation from θ(k+j), θ(k+j−1)),
-        one ``tanh``, one ``linalg.vecdot`` (per-instance output layers) and two adds. Measured
-        (1 thread, float64, H = 5, B = 1): forward ≈ 0.1 ms, forward + backward ≈ 0.35 ms,
-        about 1.5× faster than a cat/mul/sum formulation; einsum was slower still.
+        Differentiable in ``voltages`` (and ``voltage_prev``, ``w_out``). This is the NMPC's hot
+        path, so it is written for few, fused ops (tensors are tiny and per-op overhead
+        dominates): everything that does not depend on the fed-back angles is formed once per
+        call (the scaled hidden weights, the voltage and bias part of every step's
+        pre-activation, (B, H, n·h)), so each of the H steps is two chained ``addmm`` (hidden
+        pre-activation from θ(k+j), θ(k+j−1)), one ``tanh``, one ``linalg.vecdot``
+        (per-instance output layers) and two adds. Measured (1 thread, float64, H = 5, B = 1):
+        forward ≈ 0.1 ms, forward + backward ≈ 0.35 ms (paper inputs; the previous voltage adds
+        one cat, mul and add per call, not per step).
         """
         if voltages.dim() != 3:
             raise ValueError(f"voltages must be (B, H, n), got {tuple(voltages.shape)}")
         n, h, horizon = self.n_joints, self.hidden, voltages.shape[1]
         batch = theta.shape[0]
-        self._check(theta, theta_prev, voltages[:, 0] if horizon else theta)
+        self._check(theta, theta_prev, voltages[:, 0] if horizon else theta, voltage_prev)
         if horizon == 0:
             return theta.new_zeros(batch, 0, n)
-        m1, m2, wv, b = self._rollout_weights()
-        c = (voltages.unsqueeze(-1) * wv + b).reshape(batch, horizon, n * h)  # (B, H, n*h)
+        m1, m2, wv, wp, b = self._rollout_weights()
+        pre_v = voltages.unsqueeze(-1) * wv + b  # (B, H, n, h)
+        if wp is not None:
+            assert voltage_prev is not None  # _check enforces it
+            v_prev = torch.cat([voltage_prev.unsqueeze(1), voltages[:, :-1]], 1)  # (B, H, n)
+            pre_v = pre_v + v_prev.unsqueeze(-1) * wp
+        c = pre_v.reshape(batch, horizon, n * h)  # (B, H, n*h)
         w_h, bias = self._instance_weights(batch)  # (I', n, h), (I', n)
         increment = self.target == "increment"
         cur, prev = theta, theta_prev
@@ -318,5 +393,5 @@ class JointMLPPredictor(nn.Module):
     def extra_repr(self) -> str:
         return (
             f"n_joints={self.n_joints}, hidden={self.hidden}, target={self.target!r}, "
-            f"n_instances={self.n_instances}"
+            f"inputs={self.inputs!r}, n_instances={self.n_instances}"
         )

@@ -1,0 +1,109 @@
+"""The paper's four experiments in full, and the ablations (issue 5).
+
+    .venv/bin/python benchmarks/experiments.py            # all runs (~5 min), README table + JSON
+    .venv/bin/python benchmarks/experiments.py --only S1   # one row
+
+Bars (learned model, Lyapunov adaptation): S1 and S2 tracking RMSE after the hold ≤ 1 cm and zero
+collisions; S3 target caught within 30 s, zero collisions; S4 RMSE over the 40 s after the change
+≤ 1.5 cm and lower than with adaptation=none; S1 wall time ≤ 20 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import re
+import tempfile
+from pathlib import Path
+
+from _common import print_table, setup, write_json
+from hydra import compose, initialize_config_dir
+
+from nnmpc.runner import CONF_DIR, run
+
+RUNS = {
+    "S1": ["experiment=paper_fig6"],
+    "S2": ["experiment=paper_fig15"],
+    "S3": ["experiment=paper_fig22"],
+    "S4": ["experiment=paper_fig28"],
+    "S1 oracle": ["experiment=paper_fig6", "model=oracle"],
+    "S1 clearance=false": ["experiment=paper_fig6", "cost.clearance=false"],
+    "S2 const_velocity": ["experiment=paper_fig15", "object_predictor=const_velocity"],
+    "S4 adaptation=none": ["experiment=paper_fig28", "adaptation=none"],
+}
+README = Path(__file__).resolve().parents[1] / "README.md"
+START, END = "<!-- experiments:start -->", "<!-- experiments:end -->"
+
+
+def _cm(x: float | None) -> str:
+    return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:.2f}"
+
+
+def row(name: str, m: dict) -> dict[str, object]:
+    share = m["time_share"]
+    return {
+        "run": name,
+        "overrides": " ".join(RUNS[name]),
+        "rmse_cm": _cm(m["tracking_rmse_m"]),
+        "max_cm": _cm(m["tracking_max_m"]),
+        "rmse_after_change_cm": _cm(m.get("tracking_rmse_after_change_m")),
+        "min_clearance_cm": _cm(m["min_clearance_m"]),
+        "collisions": m["collisions"],
+        "capture_s": "–" if "capture_time_s" not in m or math.isnan(m["capture_time_s"])
+        else f"{m['capture_time_s']:.1f}",
+        "solve_ms_median": f"{m['solve_time_ms']['median']:.1f}",
+        "wall_s": f"{m['wall_time_s']:.1f}",
+        "share solve/plant/pred/log": "/".join(
+            f"{100 * v:.0f}" for v in (share["solve"], share["plant"], share["adapt"] + share["forecast"],
+                                       share["log"] + share["monitor"])),
+    }
+
+
+COLUMNS = ["run", "rmse_cm", "max_cm", "rmse_after_change_cm", "min_clearance_cm", "collisions", "capture_s",
+           "solve_ms_median", "wall_s", "share solve/plant/pred/log"]
+
+
+def write_readme(rows: list[dict[str, object]]) -> None:
+    head = "| " + " | ".join(COLUMNS[:1] + ["overrides"] + COLUMNS[1:]) + " |"
+    sep = "|" + "---|" * (len(COLUMNS) + 1)
+    lines = [head, sep]
+    for r in rows:
+        lines.append("| " + " | ".join(str(r[c]) for c in COLUMNS[:1]) + f" | `{r['overrides']}` | "
+                     + " | ".join(str(r[c]) for c in COLUMNS[1:]) + " |")
+    text = README.read_text()
+    block = f"{START}\n" + "\n".join(lines) + f"\n{END}"
+    if START in text:
+        text = re.sub(re.escape(START) + ".*?" + re.escape(END), block, text, flags=re.S)
+    else:
+        text += "\n" + block + "\n"
+    README.write_text(text)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--only", nargs="+", choices=list(RUNS), help="run these rows only")
+    ap.add_argument("--no-readme", action="store_true")
+    args = ap.parse_args()
+    setup(1)
+    names = args.only or list(RUNS)
+    results, rows = {}, []
+    with tempfile.TemporaryDirectory() as tmp, initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        for name in names:
+            cfg = compose("config", overrides=[*RUNS[name], f"run_dir={tmp}/{len(rows)}", "progress=false",
+                                               "logger.enabled=true"])
+            m = run(cfg)
+            results[name] = m
+            rows.append(row(name, m))
+            print(f"{name}: RMSE {rows[-1]['rmse_cm']} cm, clearance {rows[-1]['min_clearance_cm']} cm, "
+                  f"wall {rows[-1]['wall_s']} s", flush=True)
+    print()
+    print_table(rows, COLUMNS)
+    path = write_json("experiments", {"runs": results, "rows": rows})
+    print(f"\nJSON: {path}")
+    if not args.no_readme and args.only is None:
+        write_readme(rows)
+        print(f"README table updated: {README}")
+
+
+if __name__ == "__main__":
+    main()

@@ -92,13 +92,19 @@ class NeuroPredictiveController:
         box_centers, box_half_extents: static boxes (K, 3) m.
         sphere_radii: radii (S,) m of the forecast objects that are obstacles (all but the target).
         sample_time: T, s. v_max: V. batch_size: B.
+        max_error: an identification error |e| above this (rad), or a non-finite one, is not
+            learned from: that sample's adaptation update is skipped and counted.
+        measurement_gate: a measured angle that jumped more than this (rad) since the last estimate
+            (more than the motors can move in one sample) is treated as missing (the estimate is
+            held) for the NMPC; at most ``max_rejections`` samples in a row.
     """
 
     def __init__(self, kinematics: SerialChainKinematics, model: JointPredictionModel, objective: MPCObjective,
                  solver, adaptation: torch.optim.Optimizer | None, object_predictor: ObjectPredictor | None,
                  reference: Callable[[np.ndarray], np.ndarray] | None, target_index: int | None,
                  box_centers: np.ndarray, box_half_extents: np.ndarray, sphere_radii: np.ndarray,
-                 sample_time: float, v_max: float, batch_size: int = 1, dtype: torch.dtype = torch.float64):
+                 sample_time: float, v_max: float, batch_size: int = 1, dtype: torch.dtype = torch.float64,
+                 max_error: float = 1.0, measurement_gate: float = 2.0, max_rejections: int = 2):
         if reference is None and target_index is None:
             raise ValueError("controller: needs a reference path or a target to forecast")
         self.kinematics = kinematics
@@ -113,6 +119,10 @@ class NeuroPredictiveController:
         self.v_max = float(v_max)
         self.batch_size = int(batch_size)
         self.dtype = dtype
+        self.max_error = float(max_error)
+        self.measurement_gate = float(measurement_gate)
+        self.max_rejections = int(max_rejections)
+        self._rejections = 0
         f = dict(dtype=dtype)
         self.box_centers = torch.as_tensor(box_centers, **f)[None] if len(box_centers) else None
         self.box_half = torch.as_tensor(box_half_extents, **f) if len(box_half_extents) else None
@@ -145,6 +155,10 @@ class NeuroPredictiveController:
         ete = float((e * e).sum())
         if self.adaptation is None or not self._params:
             return ete, 0
+        if not bool(torch.isfinite(e).all()) or float(e.abs().max()) > self.max_error:
+            log.warning("adaptation: identification error %.3g rad at sample %d is non-finite or above "
+                        "max_error=%g; update skipped", float(e.abs().max()), self.k, self.max_error)
+            return ete, int(e.numel())
         loss = self.model.one_step_loss(theta, th1, th2, v1)  # type: ignore[attr-defined]
         if not torch.isfinite(loss):
             log.warning("adaptation: non-finite one-step loss at sample %d, update skipped", self.k)
@@ -166,25 +180,37 @@ class NeuroPredictiveController:
         return ete, skipped
 
     # ------------------------------------------------------------------ one sample
-    def step(self, meas: Measurement) -> ControlStep:
-        """Adapt, forecast, solve; returns the voltage (B, n) to apply over the next period."""
+    def step(self, meas: Measurement, inject_solver_fault: bool = False) -> ControlStep:
+        """Adapt, forecast, solve; returns the voltage (B, n) to apply over the next period.
+
+        ``inject_solver_fault`` poisons this sample's NMPC problem with NaN (fault testing): the
+        solver must fall back to its shifted previous plan."""
         events: list[str] = []
         theta = meas.theta.to(self.dtype)
         valid = bool(torch.isfinite(theta).all())
-        held = False
-        if not valid:
-            if self.prediction is None:
-                raise ValueError("controller: the first joint measurement must be valid")
-            theta = self.prediction.detach().clone()
-            held = True
-            self.measurement_holds += 1
-            events.append("joint measurement missing: holding the model's estimate")
+        if not valid and self.prediction is None:
+            raise ValueError("controller: the first joint measurement must be valid")
         t0 = time.perf_counter()
         ete, skipped = (self._adapt(theta) if valid else (float("nan"), 0))
         if skipped:
             self.adapt_skipped_total += skipped
             events.append(f"adaptation skipped {skipped} rows (non-finite or huge error)")
         adapt_time = time.perf_counter() - t0
+        jump = 0.0 if self.estimate is None or not valid else float((theta - self.estimate).abs().max())
+        if jump > self.measurement_gate and self._rejections < self.max_rejections:
+            valid = False
+            self._rejections += 1
+            events.append(f"joint measurement rejected: jumped {jump:.3g} rad in one sample "
+                          f"(gate {self.measurement_gate} rad)")
+        elif valid:
+            self._rejections = 0
+        held = not valid
+        if held:
+            assert self.prediction is not None
+            theta = self.prediction.detach().clone()
+            self.measurement_holds += 1
+            if not events or "rejected" not in events[-1]:
+                events.append("joint measurement missing: holding the model's estimate")
         self.theta_hist = [theta if valid else None, self.theta_hist[0], self.theta_hist[1]]
         theta_prev = self.estimate if self.estimate is not None else theta
         self.estimate_prev, self.estimate = self.estimate, theta
@@ -208,6 +234,9 @@ class NeuroPredictiveController:
             spheres = forecast
         if spheres is not None and spheres.shape[2] == 0:
             spheres = None
+        if inject_solver_fault:
+            desired = torch.full_like(desired, float("nan"))
+            events.append("solver fault injected (NaN problem)")
         problem = MPCProblem(theta, theta_prev, desired,
                              Obstacles(spheres, self.sphere_radii if spheres is not None else None,
                                        self.box_centers, self.box_half))

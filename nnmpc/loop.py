@@ -23,7 +23,7 @@ from omegaconf import DictConfig
 
 from nnmpc.controller import FAR_AWAY, ControlStep, Measurement, NeuroPredictiveController
 from nnmpc.geometry import link_obstacle_distances
-from nnmpc.io import atomic_write_bytes
+from nnmpc.io import atomic_write_bytes, write_json_atomic
 from nnmpc.mpc.objective import MPCObjective
 from nnmpc.mpc.oracle import OraclePredictor
 from nnmpc.predictors.checkpoint import default_checkpoint_path, load_checkpoint
@@ -89,6 +89,8 @@ class World:
         self.radii = torch.as_tensor(scenario.sphere_radii()) if scenario.sphere_list else None
         self.mass_applied = False
         self.gain_applied = False
+        self._appeared = [s.appear_at <= 0.0 for s in scenario.sphere_list]
+        self._dropout = False
 
     @property
     def t(self) -> float:
@@ -109,6 +111,15 @@ class World:
             self.plant.set_motor_gain(int(gl["joint"]), float(gl.get("factor", 0.5)))
             self.gain_applied = True
             events.append(f"motor {int(gl['joint'])} gain scaled by {float(gl.get('factor', 0.5))}")
+        for i, sph in enumerate(sc.sphere_list):
+            if not self._appeared[i] and self.t >= sph.appear_at - 1e-9:
+                self._appeared[i] = True
+                events.append(f"obstacle {sph.name} appeared")
+        dropout = any(a <= self.t < b for a, b in sc.fault.obstacle_dropout)
+        if dropout != self._dropout:
+            self._dropout = dropout
+            events.append("obstacle measurements lost: forecasters coasting" if dropout
+                          else "obstacle measurements back")
         return events
 
     def measure(self) -> Measurement:
@@ -195,6 +206,7 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True) -> di
     wall0 = time.perf_counter()
     bar = _Progress(n_samples, enabled=progress)
     clearance = math.inf
+    interrupted: BaseException | None = None
     measured: list[torch.Tensor] = []
     applied: list[torch.Tensor] = []
     n_p = controller.horizon
@@ -205,7 +217,7 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True) -> di
             t = world.t
             events = world.apply_events()
             meas = world.measure()
-            step: ControlStep = controller.step(meas)
+            step: ControlStep = controller.step(meas, inject_solver_fault=scenario.solver_fault(t))
             events += step.events
             timing["solve"] += step.solve.solve_time
             timing["adapt"] += step.adapt_time
@@ -237,8 +249,8 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True) -> di
                 fut = t + T * np.arange(1, controller.horizon + 1)
                 truth = np.stack([_objects_truth(scenario, float(tt)) for tt in fut])  # (N_P, n_obj, 3)
                 err = np.linalg.norm(step.object_forecast[0].numpy() - truth, axis=-1)  # (N_P, n_obj)
-                hist.add(object_forecast_error=np.nanmax(np.where(np.isfinite(truth[..., 0]), err, np.nan), axis=0)
-                         if np.isfinite(truth).any() else np.full(truth.shape[1], np.nan))
+                err = np.where(np.isfinite(err), err, -np.inf).max(axis=0)
+                hist.add(object_forecast_error=np.where(np.isfinite(err), err, np.nan))
             _log_sample(logger, k, t, kin, theta_before, qd_before, ee, ref, dp, clearance, step, scenario, T)
             for e in events:
                 events_all.append((t, e))
@@ -250,16 +262,34 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True) -> di
             applied.append(step.voltage[0])
             hist.add(horizon_error=_horizon_error(controller.model, measured, applied, n_p))
             bar.update(k + 1, dp, clearance)
+    except BaseException as exc:  # KeyboardInterrupt/SIGTERM included: keep what was done
+        interrupted = exc
+        logger.log_event(f"run interrupted: {exc!r}", level="ERROR")
     finally:
         bar.close()
         logger.close()
     wall = time.perf_counter() - wall0
-    arrays = hist.arrays()
-    hist.save(run_dir / "timeseries.npz")
-    metrics = _metrics(arrays, scenario, controller, world, T, cfg, wall, timing)
+    metrics: dict[str, Any] = {"complete": interrupted is None, "samples_planned": n_samples}
+    if hist.rows:
+        _trim(hist)
+        hist.save(run_dir / "timeseries.npz")
+        metrics.update(_metrics(hist.arrays(), scenario, controller, world, T, cfg, wall, timing))
     metrics["events"] = [{"t": t, "event": e} for t, e in events_all]
     metrics["actuator_warnings"] = [] if report is None else report.messages()
+    if interrupted is not None:
+        metrics["error"] = repr(interrupted)
+        write_json_atomic(run_dir / "metrics.json", metrics)
+        log.error("run interrupted after %d of %d samples; partial results in %s",
+                  len(hist.rows.get("t", [])), n_samples, run_dir)
+        raise interrupted
     return metrics
+
+
+def _trim(hist: History) -> None:
+    """Cut every series to the samples completed by all of them (an interrupt mid-sample)."""
+    n = min(len(v) for v in hist.rows.values())
+    for k in hist.rows:
+        del hist.rows[k][n:]
 
 
 def _horizon_error(model, measured: list[torch.Tensor], applied: list[torch.Tensor], n_p: int) -> np.ndarray:

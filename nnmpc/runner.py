@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import logging
 import math
+import signal
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -32,6 +34,11 @@ def validate(cfg: DictConfig) -> None:
     if cfg.get("job") not in JOBS:
         raise ConfigError(f"job={cfg.get('job')!r} is invalid: allowed one of {list(JOBS)}")
     validate_config(cfg)
+
+
+def _terminate(signum, frame) -> None:
+    """SIGTERM ends a run like Ctrl-C does: partial results are written on the way out."""
+    raise KeyboardInterrupt(f"signal {signum}")
 
 
 def resolve_run_dir(cfg: DictConfig) -> Path:
@@ -110,12 +117,20 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     run_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(run_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True).encode())
     t0 = time.perf_counter()
-    if cfg.job == "open_loop":
-        metrics = run_open_loop(cfg, run_dir)
-    else:
-        from nnmpc.loop import run_closed_loop
+    previous = signal.getsignal(signal.SIGTERM)
+    in_main = threading.current_thread() is threading.main_thread()
+    if in_main:
+        signal.signal(signal.SIGTERM, _terminate)
+    try:
+        if cfg.job == "open_loop":
+            metrics = {"complete": True, **run_open_loop(cfg, run_dir)}
+        else:
+            from nnmpc.loop import run_closed_loop
 
-        metrics = run_closed_loop(cfg, run_dir, progress=bool(cfg.get("progress", True)))
+            metrics = run_closed_loop(cfg, run_dir, progress=bool(cfg.get("progress", True)))
+    finally:
+        if in_main:
+            signal.signal(signal.SIGTERM, previous)
     metrics["wall_time_s"] = time.perf_counter() - t0
     metrics["run_dir"] = str(run_dir)
     write_json_atomic(run_dir / "metrics.json", metrics)

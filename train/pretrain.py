@@ -44,20 +44,83 @@ from nnmpc.robot import Plant
 log = logging.getLogger(__name__)
 
 
+EXCITATION_KINDS = ("piecewise", "per_sample", "random_walk", "bang_bang", "dither")
+"""Voltage patterns of :func:`collect_trajectories`, per trajectory (see its docstring)."""
+
+
 @dataclass
 class Trajectories:
     """Sampled plant data: theta (N, K+1, n) rad at samples 0…K, voltage (N, K, n) V applied
-    over [k, k+1)."""
+    over [k, k+1), kind (N,) index of each trajectory's excitation in :data:`EXCITATION_KINDS`
+    (None: unknown)."""
 
     theta: torch.Tensor
     voltage: torch.Tensor
+    kind: torch.Tensor | None = None
 
     @property
     def n_traj(self) -> int:
         return self.theta.shape[0]
 
     def subset(self, idx: torch.Tensor | slice) -> Trajectories:
-        return Trajectories(self.theta[idx], self.voltage[idx])
+        kind = None if self.kind is None else self.kind[idx]
+        return Trajectories(self.theta[idx], self.voltage[idx], kind)
+
+    def of_kind(self, name: str) -> Trajectories:
+        """The trajectories excited by ``name`` (one of :data:`EXCITATION_KINDS`)."""
+        if self.kind is None:
+            raise ValueError("these trajectories carry no excitation kinds")
+        return self.subset(torch.nonzero(self.kind == EXCITATION_KINDS.index(name)).flatten())
+
+    @staticmethod
+    def cat(parts: Sequence[Trajectories]) -> Trajectories:
+        """Concatenate along trajectories (all parts must have kinds, or none)."""
+        kinds = [p.kind for p in parts]
+        kind = None if any(k is None for k in kinds) else torch.cat(kinds)  # type: ignore[arg-type]
+        return Trajectories(
+            torch.cat([p.theta for p in parts]), torch.cat([p.voltage for p in parts]), kind
+        )
+
+
+class Pairs(NamedTuple):
+    """One-step training pairs, each (M, n): θ(k), θ(k−1) rad, V(k), V(k−1) V, θ(k+1) rad."""
+
+    theta: torch.Tensor
+    theta_prev: torch.Tensor
+    voltage: torch.Tensor
+    voltage_prev: torch.Tensor
+    theta_next: torch.Tensor
+
+
+class Windows(NamedTuple):
+    """H-step windows: θ(k), θ(k−1) (M, n) rad, V(k…k+H−1) (M, H, n) V, V(k−1) (M, n) V and the
+    true θ(k+1…k+H) (M, H, n) rad."""
+
+    theta: torch.Tensor
+    theta_prev: torch.Tensor
+    voltages: torch.Tensor
+    voltage_prev: torch.Tensor
+    future: torch.Tensor
+
+
+def _kind_rows(kinds: str | Mapping[str, float], n_traj: int) -> torch.Tensor:
+    """(n_traj,) kind index per trajectory: one kind for all, or contiguous blocks in proportion
+    to the shares of a mapping {kind: share} (largest remainder, so the counts sum to n_traj)."""
+    shares = {kinds: 1.0} if isinstance(kinds, str) else {str(k): float(v) for k, v in kinds.items()}
+    unknown = sorted(set(shares) - set(EXCITATION_KINDS))
+    if unknown:
+        raise ValueError(f"unknown excitation kinds {unknown}; known: {EXCITATION_KINDS}")
+    if any(v < 0 for v in shares.values()) or sum(shares.values()) <= 0:
+        raise ValueError(f"excitation shares must be >= 0 with a positive sum, got {shares}")
+    total = sum(shares.values())
+    exact = {k: n_traj * v / total for k, v in shares.items()}
+    counts = {k: int(math.floor(x)) for k, x in exact.items()}
+    by_remainder = sorted(exact, key=lambda k: counts[k] - exact[k])
+    for k in by_remainder[: n_traj - sum(counts.values())]:
+        counts[k] += 1
+    return torch.cat(
+        [torch.full((c,), EXCITATION_KINDS.index(k), dtype=torch.int64) for k, c in counts.items()]
+    )
 
 
 def collect_trajectories(
@@ -67,8 +130,11 @@ def collect_trajectories(
     seed: int,
     sample_time: float = 0.5,
     substeps: int = 10,
+    kinds: str | Mapping[str, float] = "piecewise",
     hold: tuple[int, int] = (1, 8),
     amplitude: tuple[float, float] = (0.1, 1.0),
+    walk_step: tuple[float, float] = (0.05, 0.5),
+    switch_prob: tuple[float, float] = (0.2, 1.0),
     init_fraction: float = 0.8,
     init_speed: float = 0.3,
     limit_margin: float = 0.35,
@@ -76,54 +142,84 @@ def collect_trajectories(
     link_masses: dict[int, float] | None = None,
     mass_change_at: int = 0,
 ) -> Trajectories:
-    """Random-excitation trajectories of the plant, all B = n_traj simulated in one batch.
+    """Excitation trajectories of the plant, all B = n_traj simulated in one batch.
+
+    Each trajectory and joint has an amplitude a drawn log-uniformly in ``amplitude`` × V_max
+    (so slow, NMPC-like motions are as common as fast ones) and one excitation kind:
+
+    - ``piecewise``: random levels in ±a held for ``hold`` samples (SPEC §5's random excitation);
+      a new level is flipped in sign when, held at no-load speed for its whole hold, it would
+      leave the guard band;
+    - ``per_sample``: a new uniform random voltage in ±a every sample (the NMPC re-plans every
+      sample);
+    - ``random_walk``: V(k+1) = clip(V(k) + a·s·N(0, 1), ±a), s log-uniform in ``walk_step``
+      (smooth random voltage sequences);
+    - ``bang_bang``: ±a, the sign flipping with probability p per sample, p uniform in
+      ``switch_prob`` (saturated, chattering plans);
+    - ``dither``: a piecewise level plus a uniform per-sample dither of a second amplitude (held
+      postures with re-planning on top), clipped to ±V_max.
+
+    A guard keeps the angles inside the limits: when θ_i(k) + lookahead·Δθ_i(k) leaves the band
+    [lower + margin, upper − margin], joint i gets a random voltage of 0.5–1 V_max pushing it
+    back (strong enough to beat gravity whatever the amplitude).
 
     Args:
         robot: the nominal :class:`nnmpc.robot.ActuatedArm`.
         n_traj, n_steps: number of trajectories and samples per trajectory (K).
         seed: RNG seed (initial states, voltages, holds).
+        kinds: one kind for every trajectory, or {kind: share} (contiguous blocks of rows).
         hold: min and max hold time of a voltage level, in samples (per joint).
-        amplitude: range of the voltage amplitude, fractions of V_max, drawn log-uniformly per
-            trajectory and joint (so slow, NMPC-like motions are as common as fast ones).
+        amplitude: range of the voltage amplitude, fractions of V_max.
+        walk_step, switch_prob: the random-walk step and bang-bang switch probability ranges.
         init_fraction: θ(0) uniform in init_fraction × [lower, upper].
         init_speed: θ̇(0) uniform in ±init_speed × the joint's no-load speed.
-        limit_margin, lookahead: the limit guard (rad, samples), see the module docstring.
+        limit_margin, lookahead: the limit guard (rad, samples).
         link_masses: {link number: kg} changes to the plant (not the nominal robot), applied
             from sample ``mass_change_at`` on (0: from the start).
     """
     g = torch.Generator().manual_seed(seed)
     f64 = torch.float64
     n = robot.n_joints
+    kind = _kind_rows(kinds, n_traj)
     plant = Plant(robot, sample_time=sample_time, substeps=substeps, batch_size=n_traj, dtype=f64)
     lower = robot.description.lower.to(f64)
     upper = robot.description.upper.to(f64)
     vmax = float(robot.v_max)
-    u = torch.rand(n_traj, n, generator=g, dtype=f64)
-    theta0 = init_fraction * (lower + (upper - lower) * u)
     speed = robot.no_load_speed().to(f64)
-    qd0 = init_speed * speed * (2 * torch.rand(n_traj, n, generator=g, dtype=f64) - 1)
+
+    def rand(*shape: int) -> torch.Tensor:
+        return torch.rand(*shape, generator=g, dtype=f64)
+
+    def log_uniform(lo: float, hi: float) -> torch.Tensor:
+        return lo * (hi / lo) ** rand(n_traj, n)
+
+    theta0 = init_fraction * (lower + (upper - lower) * rand(n_traj, n))
+    qd0 = init_speed * speed * (2 * rand(n_traj, n) - 1)
     theta = plant.reset(theta0, qd0)
-    lo, hi = amplitude
-    amp = vmax * lo * (hi / lo) ** torch.rand(n_traj, n, generator=g, dtype=f64)
-    level = amp * (2 * torch.rand(n_traj, n, generator=g, dtype=f64) - 1)
-    left = torch.randint(hold[0], hold[1] + 1, (n_traj, n), generator=g)
+    amp = vmax * log_uniform(*amplitude)
+    amp_dither = vmax * log_uniform(*amplitude)
+    step_size = amp * log_uniform(*walk_step)
+    p_switch = switch_prob[0] + (switch_prob[1] - switch_prob[0]) * rand(n_traj, n)
+    walk = amp * (2 * rand(n_traj, n) - 1)
+    sign = torch.where(rand(n_traj, n) < 0.5, -1.0, 1.0).to(f64)
     band_lo, band_hi = lower + limit_margin, upper - limit_margin
+    level = torch.zeros(n_traj, n, dtype=f64)
+    left = torch.zeros(n_traj, n, dtype=torch.int64)
 
     def draw(theta: torch.Tensor, expired: torch.Tensor) -> None:
         """New levels and holds for the expired joints, flipped when the level, held for the
         whole hold at no-load speed, would leave the band (so the guard rarely has to act)."""
         nonlocal level, left
         hold_new = torch.randint(hold[0], hold[1] + 1, (n_traj, n), generator=g)
-        lvl = amp * (2 * torch.rand(n_traj, n, generator=g, dtype=f64) - 1)
+        lvl = amp * (2 * rand(n_traj, n) - 1)
         travel = speed * (lvl / vmax) * hold_new.to(f64) * sample_time
         out = (theta + travel > band_hi) | (theta + travel < band_lo)
         lvl = torch.where(out, -lvl, lvl)
         level = torch.where(expired, lvl, level)
         left = torch.where(expired, hold_new, left)
 
-    level = torch.zeros(n_traj, n, dtype=f64)
-    left = torch.zeros(n_traj, n, dtype=torch.int64)
     draw(theta, torch.ones(n_traj, n, dtype=torch.bool))
+    row_kind = kind.unsqueeze(-1).expand(n_traj, n)
     thetas, volts = [theta], []
     prev = theta
     for k in range(n_steps):
@@ -131,77 +227,108 @@ def collect_trajectories(
             for link, mass in (link_masses or {}).items():
                 plant.set_link_mass(link, mass)
         draw(theta, left <= 0)
+        noise = 2 * rand(n_traj, n) - 1
+        walk = torch.minimum(torch.maximum(walk + step_size * torch.randn(
+            n_traj, n, generator=g, dtype=f64), -amp), amp)
+        sign = torch.where(rand(n_traj, n) < p_switch, -sign, sign)
+        candidates = (
+            level,
+            amp * noise,
+            walk,
+            amp * sign,
+            (level + amp_dither * noise).clamp(-vmax, vmax),
+        )
+        nominal = torch.stack(candidates, -1).gather(-1, row_kind.unsqueeze(-1)).squeeze(-1)
         ahead = theta + lookahead * (theta - prev)
-        push = vmax * (0.5 + 0.5 * torch.rand(n_traj, n, generator=g, dtype=f64))
+        push = vmax * (0.5 + 0.5 * rand(n_traj, n))
         guard_hi, guard_lo = ahead > band_hi, ahead < band_lo
-        v = torch.where(guard_hi, -push, torch.where(guard_lo, push, level))
-        # a guard voltage is held until the joint is back in the band
-        level = torch.where(guard_hi | guard_lo, v, level)
-        left = torch.where(guard_hi | guard_lo, torch.ones_like(left), left)
+        v = torch.where(guard_hi, -push, torch.where(guard_lo, push, nominal))
+        # a guarded piecewise level is redrawn once the joint is back in the band
+        guarded = guard_hi | guard_lo
+        level = torch.where(guarded, v, level)
+        left = torch.where(guarded, torch.ones_like(left), left)
         prev = theta
         theta = plant.step(v)
         left = left - 1
         thetas.append(theta)
         volts.append(v)
-    return Trajectories(torch.stack(thetas, 1), torch.stack(volts, 1))
+    return Trajectories(torch.stack(thetas, 1), torch.stack(volts, 1), kind)
 
 
-def one_step_pairs(data: Trajectories) -> tuple[torch.Tensor, ...]:
-    """(θ(k), θ(k−1), V(k), θ(k+1)) for k = 1 … K−1, flattened: each (N·(K−1), n).
+def one_step_pairs(data: Trajectories) -> Pairs:
+    """(θ(k), θ(k−1), V(k), V(k−1), θ(k+1)) for k = 1 … K−1, flattened: each (N·(K−1), n).
 
     Note the information limit of the paper's inputs (θ(k), Δθ(k), V_i(k)): the joint velocity at
-    sample k depends on V(k−1) as well, which the nets do not see, so every voltage switch
-    V(k) ≠ V(k−1) leaves an error no fit removes (largest on the fast joints 3–4).
+    sample k depends on V(k−1) as well, so with those inputs every voltage switch
+    V(k) ≠ V(k−1) leaves an error no fit removes (largest on the fast joints 3–4); the
+    ``paper+prev_voltage`` inputs take V_i(k−1) too.
     """
-    th = data.theta
+    th, v = data.theta, data.voltage
     n = th.shape[-1]
-    return (
+    return Pairs(
         th[:, 1:-1].reshape(-1, n),
         th[:, :-2].reshape(-1, n),
-        data.voltage[:, 1:].reshape(-1, n),
+        v[:, 1:].reshape(-1, n),
+        v[:, :-1].reshape(-1, n),
         th[:, 2:].reshape(-1, n),
     )
 
 
-def horizon_windows(data: Trajectories, horizon: int) -> tuple[torch.Tensor, ...]:
-    """Every window of ``horizon`` steps: θ(k), θ(k−1) (M, n), V(k…k+H−1) (M, H, n) and the
-    true θ(k+1…k+H) (M, H, n), for k = 1 … K−H."""
+def horizon_windows(data: Trajectories, horizon: int) -> Windows:
+    """Every window of ``horizon`` steps, for k = 1 … K−H (see :class:`Windows`)."""
     th, v = data.theta, data.voltage
     k_max = th.shape[1] - 1
     ks = range(1, k_max - horizon + 1)
-    theta = torch.cat([th[:, k] for k in ks])
-    theta_prev = torch.cat([th[:, k - 1] for k in ks])
-    volts = torch.cat([v[:, k : k + horizon] for k in ks])
-    future = torch.cat([th[:, k + 1 : k + 1 + horizon] for k in ks])
-    return theta, theta_prev, volts, future
+    return Windows(
+        torch.cat([th[:, k] for k in ks]),
+        torch.cat([th[:, k - 1] for k in ks]),
+        torch.cat([v[:, k : k + horizon] for k in ks]),
+        torch.cat([v[:, k - 1] for k in ks]),
+        torch.cat([th[:, k + 1 : k + 1 + horizon] for k in ks]),
+    )
 
 
-def input_scaling(data: Trajectories) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-joint-net offset and scale (n, 2n+1): mean and std of (θ, Δθ, V_i) over the data."""
-    th, tp, v, _ = one_step_pairs(data)
+def input_scaling(data: Trajectories, inputs: Inputs = "paper") -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-joint-net offset and scale (n, n_in): mean and std over the data of (θ, Δθ, V_i) and,
+    for ``inputs="paper+prev_voltage"``, of V_i(k−1) (the same statistics as V_i(k))."""
+    th, tp, v, _, _ = one_step_pairs(data)
     n = th.shape[-1]
     state = torch.cat([th, th - tp], -1)  # (M, 2n)
     mean_s, std_s = state.mean(0), state.std(0)
-    offset = torch.cat([mean_s.expand(n, 2 * n), v.mean(0).unsqueeze(-1)], -1)
-    scale = torch.cat([std_s.expand(n, 2 * n), v.std(0).unsqueeze(-1)], -1)
+    n_v = 2 if inputs == "paper+prev_voltage" else 1
+    offset = torch.cat([mean_s.expand(n, 2 * n), v.mean(0).unsqueeze(-1).expand(n, n_v)], -1)
+    scale = torch.cat([std_s.expand(n, 2 * n), v.std(0).unsqueeze(-1).expand(n, n_v)], -1)
     return offset, scale.clamp_min(1e-6)
 
 
 @torch.no_grad()
 def evaluate(model: JointMLPPredictor, data: Trajectories, horizon: int) -> dict[str, list[float]]:
     """One-step and ``horizon``-step RMSE per joint (rad); the N-step error is that of the last
-    prediction of every window (θ̂(k+H) − θ(k+H)), over all windows."""
-    th, tp, v, nxt = one_step_pairs(data)
+    prediction of every window (θ̂(k+H) − θ(k+H)), over all windows. V(k−1) is passed to every
+    model (a "paper" model ignores it)."""
     dt = model.W1.dtype
-    one = model.step(th.to(dt), tp.to(dt), v.to(dt)) - nxt.to(dt)
-    theta, theta_prev, volts, future = (t.to(dt) for t in horizon_windows(data, horizon))
-    roll = model.rollout(theta, theta_prev, volts)
-    err = roll - future
+    th, tp, v, vp, nxt = (t.to(dt) for t in one_step_pairs(data))
+    one = model.step(th, tp, v, vp) - nxt
+    theta, theta_prev, volts, v_prev, future = (t.to(dt) for t in horizon_windows(data, horizon))
+    err = model.rollout(theta, theta_prev, volts, v_prev) - future
     return {
         "one_step_rmse": one.pow(2).mean(0).sqrt().tolist(),
         f"{horizon}_step_rmse": err[:, -1].pow(2).mean(0).sqrt().tolist(),
         f"{horizon}_step_rmse_all_steps": err.pow(2).mean((0, 1)).sqrt().tolist(),
     }
+
+
+def evaluate_by_kind(
+    model: JointMLPPredictor, data: Trajectories, horizon: int
+) -> dict[str, dict[str, list[float]]]:
+    """:func:`evaluate` on all of ``data`` (key ``"all"``) and on each excitation kind in it."""
+    out = {"all": evaluate(model, data, horizon)}
+    if data.kind is not None:
+        for name in EXCITATION_KINDS:
+            part = data.of_kind(name)
+            if part.n_traj:
+                out[name] = evaluate(model, part, horizon)
+    return out
 
 
 def fit(
@@ -219,20 +346,23 @@ def fit(
     multistep_weight: float,
     seed: int,
     log_every: int = 200,
+    multistep_lbfgs_iterations: int = 0,
 ) -> list[dict[str, float]]:
-    """Fit all weights in three phases; returns the progress history.
+    """Fit all weights in phases; returns the progress history.
 
     1. Adam on the one-step loss ½·mean Σ_i (x_i − x̂_i)², ``iterations`` steps, cosine decay
        lr → lr_final, minibatches of ``batch_size`` pairs (None: full batch);
     2. ``lbfgs_iterations`` of full-batch L-BFGS on the same loss (0: skip);
     3. ``multistep_iterations`` of Adam (lr ``multistep_lr``, cosine to 1 %) on the one-step loss
-       plus ``multistep_weight`` × ½·mean squared ``multistep_horizon``-step rollout error.
+       plus ``multistep_weight`` × ½·mean over windows and steps of the squared
+       ``multistep_horizon``-step rollout error (Σ over joints);
+    4. ``multistep_lbfgs_iterations`` of full-batch L-BFGS on that combined loss (0: skip).
     """
     g = torch.Generator().manual_seed(seed)
     dt = model.W1.dtype
-    th, tp, v, nxt = (t.to(dt) for t in one_step_pairs(train))
+    th, tp, v, vp, nxt = (t.to(dt) for t in one_step_pairs(train))
     x = model.target_of(nxt, th)
-    val_th, val_tp, val_v, val_nxt = (t.to(dt) for t in one_step_pairs(val))
+    val_th, val_tp, val_v, val_vp, val_nxt = (t.to(dt) for t in one_step_pairs(val))
     m = th.shape[0]
     history: list[dict[str, float]] = []
     t0 = time.perf_counter()
@@ -243,11 +373,13 @@ def fit(
         return torch.randint(0, total, (size,), generator=g)
 
     def one_step_loss(idx: torch.Tensor | slice) -> torch.Tensor:
-        return 0.5 * (x[idx] - model.output(th[idx], tp[idx], v[idx])).pow(2).sum(-1).mean()
+        x_hat = model.output(th[idx], tp[idx], v[idx], vp[idx])
+        return 0.5 * (x[idx] - x_hat).pow(2).sum(-1).mean()
 
     def record(phase: str, it: int, total: int, loss: torch.Tensor, lr_now: float) -> None:
         with torch.no_grad():
-            val_rmse = (model.step(val_th, val_tp, val_v) - val_nxt).pow(2).mean().sqrt()
+            val_pred = model.step(val_th, val_tp, val_v, val_vp)
+            val_rmse = (val_pred - val_nxt).pow(2).mean().sqrt()
         rec = {
             "phase": phase,
             "iteration": it,
@@ -268,6 +400,28 @@ def fit(
             rec["seconds"],
         )
 
+    def lbfgs_phase(phase: str, n_iter: int, loss_fn: Any) -> None:
+        lbfgs = torch.optim.LBFGS(
+            [p for p in model.parameters() if p.requires_grad],
+            lr=1.0,
+            max_iter=n_iter,
+            history_size=50,
+            line_search_fn="strong_wolfe",
+            tolerance_grad=1e-12,
+            tolerance_change=1e-15,
+        )
+
+        def closure() -> torch.Tensor:
+            lbfgs.zero_grad(set_to_none=True)
+            loss = loss_fn()
+            loss.backward()
+            return loss
+
+        lbfgs.step(closure)
+        with torch.no_grad():
+            loss = loss_fn()
+        record(phase, n_iter, n_iter, loss, 1.0)
+
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(
         opt, T_max=max(iterations, 1), eta_min=lr_final
@@ -282,47 +436,38 @@ def fit(
             record("adam", it, iterations, loss, float(sched.get_last_lr()[0]))
 
     if lbfgs_iterations > 0:
-        lbfgs = torch.optim.LBFGS(
-            model.parameters(),
-            lr=1.0,
-            max_iter=lbfgs_iterations,
-            history_size=50,
-            line_search_fn="strong_wolfe",
-            tolerance_grad=1e-12,
-            tolerance_change=1e-15,
-        )
+        lbfgs_phase("lbfgs", lbfgs_iterations, lambda: one_step_loss(slice(None)))
 
-        def closure() -> torch.Tensor:
-            lbfgs.zero_grad(set_to_none=True)
-            loss = one_step_loss(slice(None))
-            loss.backward()
-            return loss
+    if multistep_weight <= 0 or (multistep_iterations <= 0 and multistep_lbfgs_iterations <= 0):
+        return history
+    win = Windows(*(t.to(dt) for t in horizon_windows(train, multistep_horizon)))
+    mw = win.theta.shape[0]
 
-        lbfgs.step(closure)
-        with torch.no_grad():
-            loss = one_step_loss(slice(None))
-        record("lbfgs", lbfgs_iterations, lbfgs_iterations, loss, 1.0)
+    def multistep_loss(widx: torch.Tensor | slice, idx: torch.Tensor | slice) -> torch.Tensor:
+        roll = model.rollout(win.theta[widx], win.theta_prev[widx], win.voltages[widx],
+                             win.voltage_prev[widx])
+        rollout_term = 0.5 * (roll - win.future[widx]).pow(2).sum(-1).mean()
+        return one_step_loss(idx) + multistep_weight * rollout_term
 
-    if multistep_iterations > 0 and multistep_weight > 0:
-        win = [t.to(dt) for t in horizon_windows(train, multistep_horizon)]
-        mw = win[0].shape[0]
+    if multistep_iterations > 0:
         opt = torch.optim.Adam(model.parameters(), lr=multistep_lr)
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(
             opt, T_max=multistep_iterations, eta_min=multistep_lr / 100
         )
         for it in range(1, multistep_iterations + 1):
-            widx = batch(batch_size, mw)
-            roll = model.rollout(win[0][widx], win[1][widx], win[2][widx])
-            loss = (
-                one_step_loss(batch(batch_size, m))
-                + multistep_weight * 0.5 * (roll - win[3][widx]).pow(2).sum(-1).mean()
-            )
+            loss = multistep_loss(batch(batch_size, mw), batch(batch_size, m))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             sched.step()
             if it % log_every == 0 or it == multistep_iterations:
                 record("multistep", it, multistep_iterations, loss, float(sched.get_last_lr()[0]))
+    if multistep_lbfgs_iterations > 0:
+        lbfgs_phase(
+            "ms-lbfgs",
+            multistep_lbfgs_iterations,
+            lambda: multistep_loss(slice(None), slice(None)),
+        )
     return history
 
 

@@ -193,15 +193,45 @@ class JointMLPPredictor(nn.Module):
         (n, n·h). Cached while the hidden layer is frozen (no grad) and unchanged (tensor
         version counters), since the NMPC calls ``rollout`` many times per sample.
         """
+        return self._cached()[1]
+
+    def _cached(self) -> tuple[tuple | None, tuple, dict[int, tuple[torch.Tensor, torch.Tensor]]]:
+        """(key, rollout weights, voltage maps by horizon); key None: not cached (trainable)."""
         frozen = not (self.W1.requires_grad or self.b1.requires_grad)
         tensors = (self.W1, self.b1, self.in_scale, self.in_offset)
         key = tuple((t._version, t.data_ptr(), t.dtype, t.device) for t in tensors)
         if frozen and self._cache is not None and self._cache[0] == key:
-            return self._cache[1]
+            return self._cache
         n = self.n_joints
         a, wv, wp, b = self._effective_hidden()
-        out = (a[:n] + a[n:], -a[n:], wv, wp, b)
-        self._cache = (key, out) if frozen else None
+        entry = (key if frozen else None, (a[:n] + a[n:], -a[n:], wv, wp, b), {})
+        self._cache = entry if frozen else None
+        return entry
+
+    def _voltage_map(self, horizon: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """G ((H+1)·n, H·n·h) and c ((H·n·h,)) for prev-voltage models: the voltage and bias part
+        of all H steps' pre-activations is [V(k−1), V(k), …, V(k+H−1)] (B, (H+1)·n) @ G + c.
+
+        Step j's block of G takes V(k+j) through Wv and V(k+j−1) through Wp, block-diagonal in
+        the joints (joint i's units see V_i only). One ``addmm`` for the whole horizon is the
+        fastest form at NMPC sizes; G is cached per horizon with the hidden weights.
+        """
+        _, weights, maps = self._cached()
+        if horizon in maps:
+            return maps[horizon]
+        _, _, wv, wp, b = weights
+        assert wv is not None and wp is not None and b is not None
+        n, h = self.n_joints, self.hidden
+        eye = torch.eye(n, dtype=wv.dtype, device=wv.device)
+        bd_v = (eye.unsqueeze(-1) * wv).reshape(n, n * h)  # (n, n·h), block-diagonal
+        bd_p = (eye.unsqueeze(-1) * wp).reshape(n, n * h)
+        # row t of the sequence is V(k+t−1): step j's own voltage is row j+1, its previous row j
+        shift = torch.eye(horizon + 1, dtype=wv.dtype, device=wv.device)
+        s_own, s_prev = shift[:, 1:], shift[:, :-1]  # (H+1, H)
+        g = torch.einsum("tj,ik->tijk", s_own, bd_v) + torch.einsum("tj,ik->tijk", s_prev, bd_p)
+        out = (g.reshape((horizon + 1) * n, horizon * n * h), b.reshape(-1).repeat(horizon))
+        if self._cache is not None:
+            maps[horizon] = out
         return out
 
     def _check_instances(self, batch: int) -> None:
@@ -361,8 +391,9 @@ class JointMLPPredictor(nn.Module):
         pre-activation, (B, H, n·h)), so each of the H steps is two chained ``addmm`` (hidden
         pre-activation from θ(k+j), θ(k+j−1)), one ``tanh``, one ``linalg.vecdot``
         (per-instance output layers) and two adds. Measured (1 thread, float64, H = 5, B = 1):
-        forward ≈ 0.1 ms, forward + backward ≈ 0.35 ms (paper inputs; the previous voltage adds
-        one cat, mul and add per call, not per step).
+        forward ≈ 0.1 ms, forward + backward ≈ 0.35 ms. With the previous voltage, the voltage
+        part of all H steps is one ``cat`` and one ``addmm`` (:meth:`_voltage_map`), which costs
+        about what the paper inputs' mul and add do.
         """
         if voltages.dim() != 3:
             raise ValueError(f"voltages must be (B, H, n), got {tuple(voltages.shape)}")
@@ -372,12 +403,13 @@ class JointMLPPredictor(nn.Module):
         if horizon == 0:
             return theta.new_zeros(batch, 0, n)
         m1, m2, wv, wp, b = self._rollout_weights()
-        pre_v = voltages.unsqueeze(-1) * wv + b  # (B, H, n, h)
-        if wp is not None:
+        if wp is None:
+            c = (voltages.unsqueeze(-1) * wv + b).reshape(batch, horizon, n * h)  # (B, H, n*h)
+        else:
             assert voltage_prev is not None  # _check enforces it
-            v_prev = torch.cat([voltage_prev.unsqueeze(1), voltages[:, :-1]], 1)  # (B, H, n)
-            pre_v = pre_v + v_prev.unsqueeze(-1) * wp
-        c = pre_v.reshape(batch, horizon, n * h)  # (B, H, n*h)
+            g, c0 = self._voltage_map(horizon)
+            seq = torch.cat([voltage_prev, voltages.reshape(batch, horizon * n)], 1)
+            c = torch.addmm(c0, seq, g).view(batch, horizon, n * h)  # (B, H, n*h)
         w_h, bias = self._instance_weights(batch)  # (I', n, h), (I', n)
         increment = self.target == "increment"
         cur, prev = theta, theta_prev

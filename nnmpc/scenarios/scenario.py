@@ -66,12 +66,18 @@ class Faults:
     joint_dropout: samples [start, end) s during which the joint measurement is NaN (list of pairs).
     obstacle_dropout: samples [start, end) s during which moving objects are not measured.
     motor_gain_loss: {time, joint, factor}: one motor's torque constant scaled from ``time`` on.
+    joint_spike: {time, joint, value}: at that sample the joint's measurement is off by ``value`` rad
+        (or NaN-free garbage: an outlier the adaptation must not learn from).
+    solver_fault_at: times (s) at which the NMPC problem is poisoned with NaN (the solver must
+        fall back to its shifted previous plan).
     """
 
     joint_noise_std: float = 0.0
     joint_dropout: tuple[tuple[float, float], ...] = ()
     obstacle_dropout: tuple[tuple[float, float], ...] = ()
     motor_gain_loss: Mapping[str, float] | None = None
+    joint_spike: Mapping[str, float] | None = None
+    solver_fault_at: tuple[float, ...] = ()
 
 
 def _in_windows(t: float, windows: Sequence[Sequence[float]]) -> bool:
@@ -176,6 +182,8 @@ class Scenario:
             joint_dropout=tuple(tuple(w) for w in (f.get("joint_dropout") or ())),  # type: ignore[union-attr]
             obstacle_dropout=tuple(tuple(w) for w in (f.get("obstacle_dropout") or ())),  # type: ignore[union-attr]
             motor_gain_loss=f.get("motor_gain_loss"),  # type: ignore[arg-type]
+            joint_spike=f.get("joint_spike"),  # type: ignore[arg-type]
+            solver_fault_at=tuple(float(x) for x in (f.get("solver_fault_at") or ())),  # type: ignore[union-attr]
         )
         if self.fault.joint_noise_std < 0:
             raise ScenarioConfigError(f"scenario.faults.joint_noise_std={self.fault.joint_noise_std!r} is "
@@ -239,9 +247,16 @@ class Scenario:
         out = np.array(theta, dtype=np.float64, copy=True)
         if self.fault.joint_noise_std > 0:
             out = out + self._rng.normal(0.0, self.fault.joint_noise_std, size=out.shape)
+        spike = self.fault.joint_spike
+        if spike is not None and abs(t - float(spike["time"])) < 1e-9:
+            out[..., int(spike.get("joint", 1)) - 1] += float(spike.get("value", 1.0e3))
         if _in_windows(t, self.fault.joint_dropout):
             out[:] = np.nan
         return out
+
+    def solver_fault(self, t: float) -> bool:
+        """Whether the NMPC problem at time t is to be poisoned (fault injection)."""
+        return any(abs(t - x) < 1e-9 for x in self.fault.solver_fault_at)
 
     def measure_objects(self, t: float) -> np.ndarray:
         """Measured positions of the objects the controller forecasts (n_obj, 3): the moving

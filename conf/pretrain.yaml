@@ -1,6 +1,8 @@
 # Offline pretraining of the joint predictor (SPEC §5): `python -m train.pretrain` (nnmpc-pretrain).
-# Regenerate the packaged default checkpoint with
+# Regenerate the two packaged checkpoints with
 #   python -m train.pretrain output.checkpoint=nnmpc/predictors/checkpoints/paper4dof.pt
+#   python -m train.pretrain model.inputs=paper \
+#       output.checkpoint=nnmpc/predictors/checkpoints/paper4dof_paper_inputs.pt
 defaults:
   - robot: paper4dof
   - _self_
@@ -14,17 +16,26 @@ plant:
 model:
   hidden: 10              # tanh units per joint net (paper: 10)
   target: increment       # increment: θ(k+1) − θ(k); angle: θ(k+1) (the paper's eq. [15])
+  inputs: paper+prev_voltage  # paper: (θ, Δθ, V_i(k)), 9 inputs; paper+prev_voltage: + V_i(k−1)
   dtype: float64
 
-data:                     # random excitation of the nominal plant
-  n_train: 256            # trajectories used for fitting
-  n_val: 64               # held-out trajectories (validation metrics)
-  steps: 120              # samples per trajectory
-  hold: [2, 12]           # hold time of each voltage level, samples (per joint)
+data:                     # excitation of the nominal plant (train.pretrain.collect_trajectories)
+  n_train: 480            # trajectories used for fitting
+  n_val: 120              # held-out trajectories (validation metrics), same mix of kinds
+  steps: 100              # samples per trajectory
+  kinds:                  # share of the trajectories per voltage pattern
+    piecewise: 0.4        # random piecewise-constant levels (SPEC §5)
+    per_sample: 0.15      # a new random voltage every sample (the NMPC re-plans every sample)
+    random_walk: 0.15     # smooth random walks
+    bang_bang: 0.15       # ±amplitude with random sign switches
+    dither: 0.15          # piecewise levels plus per-sample dither
+  hold: [2, 12]           # hold time of each piecewise level, samples (per joint)
   amplitude: [0.03, 1.0]  # voltage amplitude range, fraction of v_max (log-uniform per traj/joint)
-  init_fraction: 0.8      # θ(0) uniform in this fraction of the joint limits
+  walk_step: [0.05, 0.5]  # random-walk step std, fraction of the amplitude (log-uniform)
+  switch_prob: [0.2, 1.0] # bang-bang sign-switch probability per sample (uniform)
+  init_fraction: 0.9      # θ(0) uniform in this fraction of the joint limits
   init_speed: 0.3         # θ̇(0) uniform in ± this fraction of the no-load speed
-  limit_margin: 0.35      # rad: guard band inside the joint limits
+  limit_margin: 0.25      # rad: guard band inside the joint limits
   lookahead: 4.0          # samples: guard acts on θ + lookahead·Δθ
 
 train:
@@ -37,6 +48,7 @@ train:
   multistep_lr: 3.0e-3
   multistep_horizon: 5
   multistep_weight: 0.2
+  multistep_lbfgs_iterations: 0  # phase 4: full-batch L-BFGS on the phase-3 loss (0: skip)
   log_every: 250
 
 eval:

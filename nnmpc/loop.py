@@ -12,6 +12,7 @@ import copy
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -184,8 +185,11 @@ def _capture_time(t: np.ndarray, dp: np.ndarray, radius: float, hold: float, T: 
     return math.nan
 
 
-def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True) -> dict[str, Any]:
-    """Run ``cfg`` (job=closed_loop) and return the metrics of SPEC §10."""
+def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
+                    on_sample: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """Run ``cfg`` (job=closed_loop) and return the metrics of SPEC §10.
+
+    ``on_sample(k)`` is called after each completed sample (benchmarks, monitoring)."""
     T = float(cfg.sample_time)
     robot = instantiate(cfg.robot)
     scenario: Scenario = instantiate(cfg.scenario)
@@ -262,6 +266,8 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True) -> di
             applied.append(step.voltage[0])
             hist.add(horizon_error=_horizon_error(controller.model, measured, applied, n_p))
             bar.update(k + 1, dp, clearance)
+            if on_sample is not None:
+                on_sample(k)
     except BaseException as exc:  # KeyboardInterrupt/SIGTERM included: keep what was done
         interrupted = exc
         logger.log_event(f"run interrupted: {exc!r}", level="ERROR")

@@ -241,3 +241,163 @@ def test_repeated_problems_use_their_instance():
         )
     torch.testing.assert_close(rep, ref.repeat_interleave(r, 0))
     torch.testing.assert_close(step, ref[:, 0].repeat_interleave(r, 0))
+
+
+# ---------------------------------------------------------------- the previous-voltage input
+PREV = "paper+prev_voltage"
+
+
+def _prev_model(seed=0, batch=3, target="increment", trainable=False):
+    g = torch.Generator().manual_seed(seed)
+    off = torch.randn(4, 10, generator=g, dtype=F64) * 0.1
+    scale = torch.rand(4, 10, generator=g, dtype=F64) + 0.5
+    m = JointMLPPredictor(
+        target=target, inputs=PREV, dtype=F64, generator=g, in_offset=off, in_scale=scale
+    )
+    m = m.expand(batch, freeze_hidden=not trainable)
+    with torch.no_grad():
+        m.w_out.copy_(torch.randn(m.w_out.shape, generator=g, dtype=F64) * 0.3)
+    return m, g
+
+
+def _reference_step_prev(m, b, th, tp, v, vp):
+    """Eq. [15] with z_i = (θ(k), Δθ(k), V_i(k), V_i(k−1)) ∈ R¹⁰, joint by joint."""
+    out = []
+    for i in range(4):
+        z = torch.cat([th, th - tp, v[i : i + 1], vp[i : i + 1]])
+        z = (z - m.in_offset[i]) / m.in_scale[i]
+        h = torch.tanh(m.W1[i] @ z + m.b1[i])
+        x = m.w_out[b, i, :10] @ h + m.w_out[b, i, 10]
+        out.append(x if m.target == "angle" else th[i] + x)
+    return torch.stack(out)
+
+
+def test_prev_voltage_shapes_and_flag():
+    m, g = _prev_model()
+    assert isinstance(m, JointPredictionModel)
+    assert m.uses_voltage_prev and not JointMLPPredictor().uses_voltage_prev
+    assert m.n_inputs == 10 and m.W1.shape == (4, 10, 10) and m.in_scale.shape == (4, 10)
+    assert JointMLPPredictor().n_inputs == 9
+    th, tp, v = _inputs(g)
+    vp = 24 * (2 * torch.rand(3, 4, generator=g, dtype=F64) - 1)
+    assert m.step(th, tp, v[:, 0], vp).shape == (3, 4)
+    assert m.rollout(th, tp, v, vp).shape == (3, 5, 4)
+    assert m.rollout(th, tp, v[:, :0], vp).shape == (3, 0, 4)
+    assert m.features(th, tp, v[:, 0], vp).shape == (3, 4, 11)
+    assert "paper+prev_voltage" in repr(m)
+    with pytest.raises(ValueError, match="inputs"):
+        JointMLPPredictor(inputs="paper+everything")
+
+
+@pytest.mark.parametrize("target", ["angle", "increment"])
+def test_prev_voltage_batched_equals_reference(target):
+    m, g = _prev_model(target=target)
+    th, tp, v = _inputs(g)
+    vp = 24 * (2 * torch.rand(3, 4, generator=g, dtype=F64) - 1)
+    with torch.no_grad():
+        got = m.step(th, tp, v[:, 0], vp)
+        ref = torch.stack(
+            [_reference_step_prev(m, b, th[b], tp[b], v[b, 0], vp[b]) for b in range(3)]
+        )
+        torch.testing.assert_close(got, ref, rtol=1e-12, atol=1e-12)
+        x = (m.features(th, tp, v[:, 0], vp) * m.w_out).sum(-1)
+        torch.testing.assert_close(m.output(th, tp, v[:, 0], vp), x, rtol=1e-12, atol=1e-12)
+        # the previous voltage matters
+        assert not torch.allclose(m.step(th, tp, v[:, 0], vp + 5.0), got)
+
+
+@pytest.mark.parametrize("trainable", [False, True])
+def test_prev_voltage_rollout_shifts_voltages(trainable):
+    """Step 0 sees voltage_prev, step j > 0 sees voltages[:, j−1] (frozen: cached voltage map;
+    trainable: rebuilt every call)."""
+    m, g = _prev_model(trainable=trainable)
+    for horizon in (1, 6, 3):
+        th, tp, v = _inputs(g, horizon=horizon)
+        vp = 24 * (2 * torch.rand(3, 4, generator=g, dtype=F64) - 1)
+        with torch.no_grad():
+            roll = m.rollout(th, tp, v, vp)
+            cur, prev, v_prev, steps = th, tp, vp, []
+            for j in range(horizon):
+                nxt = m.step(cur, prev, v[:, j], v_prev)
+                steps.append(nxt)
+                prev, cur, v_prev = cur, nxt, v[:, j]
+        torch.testing.assert_close(roll, torch.stack(steps, 1), rtol=1e-11, atol=1e-11)
+
+
+def test_prev_voltage_required_and_paper_ignores_it():
+    m, g = _prev_model()
+    th, tp, v = _inputs(g)
+    for call in (
+        lambda: m.step(th, tp, v[:, 0]),
+        lambda: m.rollout(th, tp, v),
+        lambda: m.features(th, tp, v[:, 0]),
+        lambda: m.output(th, tp, v[:, 0]),
+        lambda: m.one_step_loss(th, th, tp, v[:, 0]),
+    ):
+        with pytest.raises(ValueError, match="voltage_prev"):
+            call()
+    with pytest.raises(ValueError, match=r"voltage_prev must be \(B, n\)"):
+        m.step(th, tp, v[:, 0], torch.zeros(3, 3, dtype=F64))
+    paper, g = _model()
+    junk = torch.full((3, 4), 1e6, dtype=F64)
+    with torch.no_grad():
+        torch.testing.assert_close(paper.step(th, tp, v[:, 0], junk), paper.step(th, tp, v[:, 0]))
+        torch.testing.assert_close(paper.rollout(th, tp, v, junk), paper.rollout(th, tp, v))
+        torch.testing.assert_close(
+            paper.one_step_loss(th, th, tp, v[:, 0], junk), paper.one_step_loss(th, th, tp, v[:, 0])
+        )
+
+
+def test_prev_voltage_rollout_gradients_and_causality():
+    m, g = _prev_model(batch=2)
+    th, tp, v = _inputs(g, batch=2, horizon=3)
+    v = (v / 24).requires_grad_(True)
+    vp = torch.rand(2, 4, generator=g, dtype=F64).requires_grad_(True)
+    assert torch.autograd.gradcheck(
+        lambda u, p: m.rollout(th, tp, u, p), (v, vp), eps=1e-6, atol=1e-7
+    )
+    # step 0 depends on V(k−1) and V(k) only, not on later voltages
+    m.rollout(th, tp, v, vp)[:, 0].sum().backward()
+    assert torch.equal(v.grad[:, 1:], torch.zeros_like(v.grad[:, 1:]))
+    assert bool((vp.grad != 0).all()) and bool((v.grad[:, 0] != 0).all())
+    # step 1 depends on V(k) twice: as its own previous voltage and through θ̂(k+1)
+    v.grad = None
+    m.rollout(th, tp, v, vp.detach())[:, 1].sum().backward()
+    assert bool((v.grad[:, :2] != 0).all()) and torch.equal(
+        v.grad[:, 2], torch.zeros(2, 4, dtype=F64)
+    )
+
+
+def test_prev_voltage_cache_follows_in_place_changes():
+    m, g = _prev_model(batch=1)
+    th, tp, v = _inputs(g, batch=1)
+    vp = torch.zeros(1, 4, dtype=F64)
+    with torch.no_grad():
+        r1 = m.rollout(th, tp, v, vp)
+        m.W1.mul_(0.5)
+        r2 = m.rollout(th, tp, v, vp)
+        m.in_offset.add_(0.3)
+        r3 = m.rollout(th, tp, v, vp)
+    assert not torch.allclose(r1, r2) and not torch.allclose(r2, r3)
+    cur, prev, v_prev = th, tp, vp
+    with torch.no_grad():
+        for j in range(v.shape[1]):
+            nxt = m.step(cur, prev, v[:, j], v_prev)
+            prev, cur, v_prev = cur, nxt, v[:, j]
+    torch.testing.assert_close(r3[:, -1], cur)
+
+
+def test_lyapunov_on_prev_voltage_model_meets_the_bound():
+    """The law of SPEC §6 acts on φ computed with V(k−1): |ε| < λ|e| after one step."""
+    m, g = _prev_model(seed=2, batch=2)
+    th, tp, v = _inputs(g, batch=2)
+    vp = 24 * (2 * torch.rand(2, 4, generator=g, dtype=F64) - 1)
+    with torch.no_grad():
+        nxt = m.step(th, tp, v[:, 0], vp) + 0.05 * torch.randn(2, 4, generator=g, dtype=F64)
+        e = nxt - m.step(th, tp, v[:, 0], vp)
+    opt = LyapunovOptimizer(m.output_parameters(), lam=0.9, eta=0.01)
+    m.one_step_loss(nxt, th, tp, v[:, 0], vp).backward()
+    opt.step()
+    with torch.no_grad():
+        eps = nxt - m.step(th, tp, v[:, 0], vp)
+    assert bool((eps.abs() < 0.9 * e.abs()).all())

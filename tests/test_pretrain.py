@@ -19,7 +19,14 @@ from nnmpc.predictors.checkpoint import (
 )
 from nnmpc.predictors.joint_mlp import JointMLPPredictor
 from nnmpc.robot import build_robot
-from train.pretrain import collect_trajectories, horizon_windows, one_step_pairs, pretrain
+from train.pretrain import (
+    EXCITATION_KINDS,
+    collect_trajectories,
+    horizon_windows,
+    one_step_pairs,
+    pretrain,
+    split_by_kind,
+)
 
 CONF = str(Path(__file__).resolve().parents[1] / "conf")
 F64 = torch.float64
@@ -30,16 +37,18 @@ def robot():
     return build_robot()
 
 
-@pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory, robot):
+@pytest.fixture(scope="module", params=["paper+prev_voltage", "paper"])
+def tiny_run(request, tmp_path_factory, robot):
     out = tmp_path_factory.mktemp("pretrain")
     overrides = [
+        f"model.inputs={request.param}",
         "data.n_train=6",
         "data.n_val=3",
         "data.steps=12",
         "train.iterations=30",
         "train.lbfgs_iterations=5",
         "train.multistep_iterations=3",
+        "train.multistep_lbfgs_iterations=2",
         "train.log_every=10",
     ]
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
@@ -64,16 +73,59 @@ def test_collected_data_respects_limits_and_is_seeded(robot):
 
 def test_pairs_and_windows_align(robot):
     d = collect_trajectories(robot, 2, 10, seed=0)
-    th, tp, v, nxt = one_step_pairs(d)
+    th, tp, v, vp, nxt = one_step_pairs(d)
     assert th.shape == (2 * 9, 4)
     torch.testing.assert_close(th[0], d.theta[0, 1])
     torch.testing.assert_close(tp[0], d.theta[0, 0])
     torch.testing.assert_close(v[0], d.voltage[0, 1])
+    torch.testing.assert_close(vp[0], d.voltage[0, 0])
     torch.testing.assert_close(nxt[0], d.theta[0, 2])
-    t0, tp0, volts, fut = horizon_windows(d, 5)
-    assert volts.shape == (2 * 5, 5, 4) and fut.shape == (2 * 5, 5, 4)
-    torch.testing.assert_close(fut[0], d.theta[0, 2:7])
-    torch.testing.assert_close(volts[0], d.voltage[0, 1:6])
+    torch.testing.assert_close(vp[1], v[0])  # V(k−1) of sample 2 is V(k) of sample 1
+    w = horizon_windows(d, 5)
+    assert w.voltages.shape == (2 * 5, 5, 4) and w.future.shape == (2 * 5, 5, 4)
+    torch.testing.assert_close(w.future[0], d.theta[0, 2:7])
+    torch.testing.assert_close(w.voltages[0], d.voltage[0, 1:6])
+    torch.testing.assert_close(w.voltage_prev[0], d.voltage[0, 0])
+    torch.testing.assert_close(w.theta_prev[0], d.theta[0, 0])
+
+
+def test_excitation_kinds(robot):
+    """Each voltage pattern does what it says; a mixture splits rows by share."""
+    n, k = 6, 30
+    vmax = robot.v_max
+    data = {
+        # guard off (band far beyond the limits): the raw patterns
+        kind: collect_trajectories(robot, n, k, seed=1, kinds=kind, limit_margin=-1e3)
+        for kind in EXCITATION_KINDS
+    }
+    for kind, d in data.items():
+        assert d.voltage.shape == (n, k, 4) and float(d.voltage.abs().max()) <= vmax
+        assert torch.equal(d.kind, torch.full((n,), EXCITATION_KINDS.index(kind)))
+
+    def switch_rate(d):
+        return float((d.voltage[:, 1:] != d.voltage[:, :-1]).float().mean())
+
+    assert switch_rate(data["piecewise"]) < 0.5
+    assert switch_rate(data["per_sample"]) > 0.95 and switch_rate(data["dither"]) > 0.95
+    # bang-bang: one magnitude per trajectory and joint, both signs
+    bang = data["bang_bang"].voltage
+    torch.testing.assert_close(bang.abs(), bang.abs()[:, :1].expand_as(bang))
+    assert float(((bang > 0).any(1) & (bang < 0).any(1)).double().mean()) > 0.5
+    # random walk: steps much smaller than per-sample redraws (same seed: same amplitudes)
+    walk_step = data["random_walk"].voltage.diff(dim=1).abs().median()
+    iid_step = data["per_sample"].voltage.diff(dim=1).abs().median()
+    assert float(walk_step) < 0.5 * float(iid_step)
+    mix = collect_trajectories(
+        robot, 10, 5, seed=0, kinds={"piecewise": 0.5, "bang_bang": 0.3, "per_sample": 0.2}
+    )
+    counts = torch.bincount(mix.kind, minlength=len(EXCITATION_KINDS)).tolist()
+    assert counts == [5, 2, 0, 3, 0]
+    assert mix.of_kind("bang_bang").n_traj == 3
+    train, val = split_by_kind(mix, {"piecewise": 0.5, "bang_bang": 0.3, "per_sample": 0.2}, 4, 0)
+    assert train.n_traj == 6 and val.n_traj == 4
+    assert sorted(val.kind.tolist()) == [0, 0, 1, 3]
+    with pytest.raises(ValueError, match="unknown excitation"):
+        collect_trajectories(robot, 2, 2, seed=0, kinds="chirp")
 
 
 def test_pretrain_writes_checkpoint_and_metrics(tiny_run, robot):
@@ -85,17 +137,26 @@ def test_pretrain_writes_checkpoint_and_metrics(tiny_run, robot):
     for key in ("one_step_rmse", "5_step_rmse"):
         assert len(metrics["validation"][key]) == 4
         assert all(v > 0 for v in metrics["validation"][key])
-    assert [h["phase"] for h in metrics["history"]][-1] == "multistep"
-    model, raw = load_checkpoint(ckpt, robot, 0.5)
+    assert [h["phase"] for h in metrics["history"]] == ["adam"] * 3 + [
+        "lbfgs",
+        "multistep",
+        "ms-lbfgs",
+    ]
+    # validation on the whole held-out set and on each excitation kind of the mix
+    assert set(metrics["validation_by_kind"]) >= {"all", "piecewise"}
+    assert metrics["validation_by_kind"]["all"] == metrics["validation"]
+    trained = res["model"]
+    model, raw = load_checkpoint(ckpt, robot, 0.5, inputs=trained.inputs)
     assert raw["versions"]["torch"] == torch.__version__
     assert raw["config"]["model"]["hidden"] == 10
-    # the loaded model reproduces the trained one and the saved validation metrics
-    trained = res["model"]
+    assert model.uses_voltage_prev == (raw["config"]["model"]["inputs"] == "paper+prev_voltage")
+    # the loaded model reproduces the trained one
     g = torch.Generator().manual_seed(0)
     th = torch.randn(5, 4, generator=g, dtype=F64)
     v = torch.randn(5, 3, 4, generator=g, dtype=F64)
+    vp = torch.randn(5, 4, generator=g, dtype=F64)
     with torch.no_grad():
-        torch.testing.assert_close(model.rollout(th, th, v), trained.rollout(th, th, v))
+        torch.testing.assert_close(model.rollout(th, th, v, vp), trained.rollout(th, th, v, vp))
     assert not model.W1.requires_grad and model.n_instances == 1
 
 
@@ -156,9 +217,9 @@ def test_default_predictor_is_packaged_and_accurate(robot):
     assert model.n_instances == 2 and model.target == "increment"
     # sanity on fresh plant data: one-step error well below the motion itself
     d = collect_trajectories(robot, 4, 20, seed=123)
-    th, tp, v, nxt = one_step_pairs(d)
+    th, tp, v, vp, nxt = one_step_pairs(d)
     single = load_default_predictor()
     with torch.no_grad():
-        err = (single.step(th, tp, v) - nxt).pow(2).mean(0).sqrt()
+        err = (single.step(th, tp, v, vp) - nxt).pow(2).mean(0).sqrt()
     motion = (nxt - th).pow(2).mean(0).sqrt()
     assert bool((err < 0.3 * motion).all()), (err, motion)

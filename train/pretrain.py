@@ -26,9 +26,10 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, cast
+from typing import Any, NamedTuple, cast
 
 import hydra
 import torch
@@ -38,7 +39,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from nnmpc.io import write_json_atomic
 from nnmpc.predictors.checkpoint import robot_signature, save_checkpoint
-from nnmpc.predictors.joint_mlp import JointMLPPredictor, Target
+from nnmpc.predictors.joint_mlp import Inputs, JointMLPPredictor, Target
 from nnmpc.robot import Plant
 
 log = logging.getLogger(__name__)
@@ -106,7 +107,9 @@ class Windows(NamedTuple):
 def _kind_rows(kinds: str | Mapping[str, float], n_traj: int) -> torch.Tensor:
     """(n_traj,) kind index per trajectory: one kind for all, or contiguous blocks in proportion
     to the shares of a mapping {kind: share} (largest remainder, so the counts sum to n_traj)."""
-    shares = {kinds: 1.0} if isinstance(kinds, str) else {str(k): float(v) for k, v in kinds.items()}
+    shares = (
+        {kinds: 1.0} if isinstance(kinds, str) else {str(k): float(v) for k, v in kinds.items()}
+    )
     unknown = sorted(set(shares) - set(EXCITATION_KINDS))
     if unknown:
         raise ValueError(f"unknown excitation kinds {unknown}; known: {EXCITATION_KINDS}")
@@ -228,8 +231,10 @@ def collect_trajectories(
                 plant.set_link_mass(link, mass)
         draw(theta, left <= 0)
         noise = 2 * rand(n_traj, n) - 1
-        walk = torch.minimum(torch.maximum(walk + step_size * torch.randn(
-            n_traj, n, generator=g, dtype=f64), -amp), amp)
+        walk = torch.minimum(
+            torch.maximum(walk + step_size * torch.randn(n_traj, n, generator=g, dtype=f64), -amp),
+            amp,
+        )
         sign = torch.where(rand(n_traj, n) < p_switch, -sign, sign)
         candidates = (
             level,
@@ -288,7 +293,9 @@ def horizon_windows(data: Trajectories, horizon: int) -> Windows:
     )
 
 
-def input_scaling(data: Trajectories, inputs: Inputs = "paper") -> tuple[torch.Tensor, torch.Tensor]:
+def input_scaling(
+    data: Trajectories, inputs: Inputs = "paper"
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-joint-net offset and scale (n, n_in): mean and std over the data of (θ, Δθ, V_i) and,
     for ``inputs="paper+prev_voltage"``, of V_i(k−1) (the same statistics as V_i(k))."""
     th, tp, v, _, _ = one_step_pairs(data)
@@ -444,8 +451,9 @@ def fit(
     mw = win.theta.shape[0]
 
     def multistep_loss(widx: torch.Tensor | slice, idx: torch.Tensor | slice) -> torch.Tensor:
-        roll = model.rollout(win.theta[widx], win.theta_prev[widx], win.voltages[widx],
-                             win.voltage_prev[widx])
+        roll = model.rollout(
+            win.theta[widx], win.theta_prev[widx], win.voltages[widx], win.voltage_prev[widx]
+        )
         rollout_term = 0.5 * (roll - win.future[widx]).pow(2).sum(-1).mean()
         return one_step_loss(idx) + multistep_weight * rollout_term
 
@@ -481,43 +489,75 @@ def format_table(metrics: dict[str, list[float]], horizon: int) -> str:
     return "\n".join(rows)
 
 
-def pretrain(cfg: DictConfig, out_dir: str | Path | None = None) -> dict[str, Any]:
-    """Collect data, fit, evaluate, write checkpoint and metrics. Returns a summary dict with
-    ``model``, ``metrics``, ``history``, ``checkpoint`` and ``metrics_path``."""
-    torch.set_num_threads(int(cfg.torch_threads))
-    torch.manual_seed(int(cfg.seed))
-    out = Path(out_dir) if out_dir is not None else Path.cwd()
-    robot = instantiate(cfg.robot)
-    dc = cfg.data
-    common: dict[str, Any] = {
-        "sample_time": float(cfg.sample_time),
-        "substeps": int(cfg.plant.substeps),
+def split_by_kind(
+    data: Trajectories, kinds: str | Mapping[str, float], n_val: int, seed: int
+) -> tuple[Trajectories, Trajectories]:
+    """(train, val): ``n_val`` held-out whole trajectories, drawn at random within each
+    excitation kind in the proportions of ``kinds`` (so both splits have every kind)."""
+    if data.kind is None:
+        raise ValueError("split_by_kind needs trajectories with kinds")
+    g = torch.Generator().manual_seed(seed)
+    want = torch.bincount(_kind_rows(kinds, n_val), minlength=len(EXCITATION_KINDS))
+    val_idx, train_idx = [], []
+    for k in range(len(EXCITATION_KINDS)):
+        rows = torch.nonzero(data.kind == k).flatten()
+        rows = rows[torch.randperm(rows.numel(), generator=g)]
+        n_k = min(int(want[k]), rows.numel())
+        val_idx.append(rows[:n_k])
+        train_idx.append(rows[n_k:])
+    return data.subset(torch.cat(train_idx)), data.subset(torch.cat(val_idx))
+
+
+def data_kwargs(dc: Any, sample_time: float, substeps: int) -> dict[str, Any]:
+    """Keyword arguments of :func:`collect_trajectories` from the ``data`` config group."""
+    kinds = dc.get("kinds", "piecewise")
+    if not isinstance(kinds, str):
+        kinds = {str(k): float(v) for k, v in dict(kinds).items()}
+    return {
+        "sample_time": float(sample_time),
+        "substeps": int(substeps),
+        "kinds": kinds,
         "hold": (int(dc.hold[0]), int(dc.hold[1])),
         "amplitude": (float(dc.amplitude[0]), float(dc.amplitude[1])),
+        "walk_step": (float(dc.walk_step[0]), float(dc.walk_step[1])),
+        "switch_prob": (float(dc.switch_prob[0]), float(dc.switch_prob[1])),
         "init_fraction": float(dc.init_fraction),
         "init_speed": float(dc.init_speed),
         "limit_margin": float(dc.limit_margin),
         "lookahead": float(dc.lookahead),
     }
+
+
+def pretrain(cfg: DictConfig, out_dir: str | Path | None = None) -> dict[str, Any]:
+    """Collect data, fit, evaluate, write checkpoint and metrics. Returns a summary dict with
+    ``model``, ``metrics`` (validation, all kinds), ``metrics_by_kind``, ``history``,
+    ``checkpoint`` and ``metrics_path``."""
+    torch.set_num_threads(int(cfg.torch_threads))
+    torch.manual_seed(int(cfg.seed))
+    out = Path(out_dir) if out_dir is not None else Path.cwd()
+    robot = instantiate(cfg.robot)
+    dc = cfg.data
+    kwargs = data_kwargs(dc, float(cfg.sample_time), int(cfg.plant.substeps))
     t0 = time.perf_counter()
     n_total = int(dc.n_train) + int(dc.n_val)
-    data = collect_trajectories(robot, n_total, int(dc.steps), int(cfg.seed), **common)
+    data = collect_trajectories(robot, n_total, int(dc.steps), int(cfg.seed), **kwargs)
     log.info(
-        "collected %d trajectories x %d samples in %.1f s (|theta| max %.2f rad)",
+        "collected %d trajectories x %d samples (%s) in %.1f s (|theta| max %.2f rad)",
         n_total,
         int(dc.steps),
+        kwargs["kinds"],
         time.perf_counter() - t0,
         float(data.theta.abs().max()),
     )
-    perm = torch.randperm(n_total, generator=torch.Generator().manual_seed(int(cfg.seed) + 1))
-    train = data.subset(perm[: int(dc.n_train)])
-    val = data.subset(perm[int(dc.n_train) :])
+    train, val = split_by_kind(data, kwargs["kinds"], int(dc.n_val), int(cfg.seed) + 1)
     dtype = getattr(torch, str(cfg.model.dtype))
-    offset, scale = input_scaling(train)
+    inputs = cast(Inputs, str(cfg.model.get("inputs", "paper")))
+    offset, scale = input_scaling(train, inputs)
     model = JointMLPPredictor(
         n_joints=robot.n_joints,
         hidden=int(cfg.model.hidden),
         target=cast(Target, str(cfg.model.target)),
+        inputs=inputs,
         in_offset=offset,
         in_scale=scale,
         generator=torch.Generator().manual_seed(int(cfg.seed) + 2),
@@ -539,14 +579,23 @@ def pretrain(cfg: DictConfig, out_dir: str | Path | None = None) -> dict[str, An
         multistep_weight=float(tc.multistep_weight),
         seed=int(cfg.seed) + 3,
         log_every=int(tc.log_every),
+        multistep_lbfgs_iterations=int(tc.get("multistep_lbfgs_iterations", 0)),
     )
     horizon = int(cfg.eval.horizon)
-    metrics = evaluate(model, val, horizon)
+    by_kind = evaluate_by_kind(model, val, horizon)
+    metrics = by_kind["all"]
     metrics_train = evaluate(model, train, horizon)
-    log.info("validation RMSE per joint (rad):\n%s", format_table(metrics, horizon))
+    for name, met in by_kind.items():
+        log.info("validation RMSE per joint (rad), %s:\n%s", name, format_table(met, horizon))
     sig = robot_signature(robot, float(cfg.sample_time))
     ckpt_path = Path(cfg.output.checkpoint) if cfg.output.checkpoint else out / "joint_mlp.pt"
-    all_metrics = {"validation": metrics, "train": metrics_train, "history": history}
+    all_metrics = {
+        "validation": metrics,
+        "validation_by_kind": by_kind,
+        "train": metrics_train,
+        "history": history,
+        "seconds": time.perf_counter() - t0,
+    }
     save_checkpoint(
         ckpt_path,
         model,
@@ -556,13 +605,19 @@ def pretrain(cfg: DictConfig, out_dir: str | Path | None = None) -> dict[str, An
     )
     metrics_path = out / "pretrain_metrics.json"
     write_json_atomic(metrics_path, {"checkpoint": str(ckpt_path), **all_metrics})
-    log.info("checkpoint written to %s; metrics to %s", ckpt_path, metrics_path)
+    log.info(
+        "checkpoint written to %s; metrics to %s (%.0f s)",
+        ckpt_path,
+        metrics_path,
+        all_metrics["seconds"],
+    )
     worst = max(metrics[f"{horizon}_step_rmse"])
     if not math.isfinite(worst):
         raise RuntimeError("pretraining diverged: non-finite validation error")
     return {
         "model": model,
         "metrics": metrics,
+        "metrics_by_kind": by_kind,
         "history": history,
         "checkpoint": ckpt_path,
         "metrics_path": metrics_path,

@@ -1,16 +1,25 @@
 """Benchmark of the learned predictors (issue 3): prints tables, writes
 benchmarks/results/predictors.json.
 
-    python benchmarks/predictors.py            # ~3-4 min on one CPU thread
+    python benchmarks/predictors.py            # ~1 min on one CPU thread
 
-1. Pretrained joint predictor (the packaged checkpoint): one-step and 5-step RMSE per joint on 50
-   held-out random-excitation trajectories (same excitation as pretraining, unseen seed), plus the
-   same restricted to windows without a voltage switch (the paper's inputs cannot see V(k−1)).
-   Bar: 5-step RMSE ≤ 0.02 rad for every joint.
-2. Online adaptation after link 4's mass is raised by 2 kg: B robots under random excitation,
-   the change at sample 40; at every sample the model adapts on the newest pair, then predicts
-   5 steps ahead with the voltages actually applied next; 5-step RMSE over the 40 samples after
-   the change, Lyapunov law vs SGD vs Adam vs frozen. Bar: Lyapunov ≤ ½ frozen.
+Both packaged joint predictors are measured: ``paper4dof.pt`` (the default) and
+``paper4dof_paper_inputs.pt`` (the paper's 9 inputs), whatever their inputs are.
+
+1. Joint-predictor accuracy: one-step and 5-step RMSE per joint on 50 held-out trajectories of
+   each excitation kind of ``train.pretrain.collect_trajectories`` (unseen seed; fixed settings,
+   the same for every checkpoint: amplitude 3–100 % V_max log-uniform, piecewise holds 1–6 s,
+   θ(0) in 80 % of the limits): ``piecewise`` (SPEC §5's random excitation), ``per_sample`` (a
+   new random voltage every sample, as an NMPC that re-plans every sample), ``random_walk``,
+   ``bang_bang``, ``dither``; plus, when ``benchmarks/results/solver_s2_states.pt`` exists
+   (``python benchmarks/solver.py`` writes it), the 219-sample closed-loop trajectory of the
+   oracle NMPC on scenario S2 with the voltages it applied. Bar: 5-step RMSE ≤ 0.02 rad for
+   every joint (on ``piecewise``).
+2. Online adaptation after link 4's mass is raised by 2 kg: B = 16 robots, the change at sample
+   40; at every sample the model adapts on the newest pair, then predicts 5 steps ahead with the
+   voltages actually applied next; 5-step RMSE over the 40 samples after the change, Lyapunov
+   law vs SGD vs Adam vs frozen, for the ``piecewise``, ``per_sample`` and a slow
+   (NMPC-like: amplitude 3–20 %, holds 2–10 s) piecewise excitation. Bar: Lyapunov ≤ ½ frozen.
 3. Moving-object forecasters on the paper's sphere [50]–[51] and target [52]–[53], T = 0.5 s:
    maximum error over a 5-step horizon at each sample (paper Fig 20), median over samples
    100–400, NN vs constant velocity vs constant acceleration. Bar: NN < CV on both. Fit +
@@ -33,7 +42,13 @@ sys.path.insert(0, str(ROOT))
 
 from nnmpc.adaptation.lyapunov import make_adaptation  # noqa: E402
 from nnmpc.io import write_json_atomic  # noqa: E402
-from nnmpc.predictors.checkpoint import default_checkpoint_path, load_checkpoint  # noqa: E402
+from nnmpc.predictors.checkpoint import (  # noqa: E402
+    DEFAULT_NAME,
+    PAPER_INPUTS_NAME,
+    load_checkpoint,
+    packaged_checkpoint_path,
+)
+from nnmpc.predictors.joint_mlp import JointMLPPredictor  # noqa: E402
 from nnmpc.predictors.moving_object import (  # noqa: E402
     ConstantAccelerationPredictor,
     ConstantVelocityPredictor,
@@ -42,92 +57,119 @@ from nnmpc.predictors.moving_object import (  # noqa: E402
 )
 from nnmpc.robot import build_robot  # noqa: E402
 from nnmpc.scenarios.trajectories import paper_sphere_center, paper_target  # noqa: E402
-from train.pretrain import Trajectories, collect_trajectories, horizon_windows  # noqa: E402
+from train.pretrain import (  # noqa: E402
+    EXCITATION_KINDS,
+    Trajectories,
+    collect_trajectories,
+    horizon_windows,
+)
 
 T = 0.5
 H = 5
 F64 = torch.float64
-# "pretraining": the checkpoint's own excitation (amplitude 3–100 % V_max log-uniform, holds
-# 1–6 s); "slow": NMPC-like motions (amplitude 3–20 % V_max, holds 2–10 s).
-EXCITATIONS: dict[str, dict[str, Any]] = {
-    "pretraining": {},
-    "slow": {"amplitude": (0.03, 0.2), "hold": (4, 20)},
+N_TRAJ, STEPS, SEED = 50, 120, 10_000
+S2_STATES = ROOT / "benchmarks" / "results" / "solver_s2_states.pt"
+CHECKPOINTS = {"default": DEFAULT_NAME, "paper_inputs": PAPER_INPUTS_NAME}
+# held-out data settings, fixed here so that every checkpoint meets the same data
+DATA: dict[str, Any] = {
+    "sample_time": T,
+    "substeps": 10,
+    "hold": (2, 12),
+    "amplitude": (0.03, 1.0),
+    "walk_step": (0.05, 0.5),
+    "switch_prob": (0.2, 1.0),
+    "init_fraction": 0.8,
+    "init_speed": 0.3,
+    "limit_margin": 0.35,
+    "lookahead": 4.0,
 }
-
-
-def _data_kwargs(cfg: dict[str, Any]) -> dict[str, Any]:
-    d = cfg["data"]
-    return {
-        "sample_time": float(cfg["sample_time"]),
-        "substeps": int(cfg["plant"]["substeps"]),
-        "hold": tuple(d["hold"]),
-        "amplitude": tuple(d["amplitude"]),
-        "init_fraction": float(d["init_fraction"]),
-        "init_speed": float(d["init_speed"]),
-        "limit_margin": float(d["limit_margin"]),
-        "lookahead": float(d["lookahead"]),
-    }
+ADAPT_EXCITATIONS: dict[str, dict[str, Any]] = {
+    "piecewise": {"kinds": "piecewise"},
+    "per_sample": {"kinds": "per_sample"},
+    "slow": {"kinds": "piecewise", "amplitude": (0.03, 0.2), "hold": (4, 20)},
+}
 
 
 def _rmse(x: torch.Tensor, dims: tuple[int, ...]) -> list[float]:
     return x.pow(2).mean(dims).sqrt().tolist()
 
 
+def _load(name: str, robot: Any, n_instances: int = 1) -> JointMLPPredictor:
+    model, _ = load_checkpoint(packaged_checkpoint_path(name), robot, T, n_instances=n_instances)
+    return model
+
+
+def held_out_sets(robot: Any) -> dict[str, Trajectories]:
+    """50 trajectories of every excitation kind (one batch), and the S2 closed loop if recorded."""
+    data = collect_trajectories(
+        robot,
+        N_TRAJ * len(EXCITATION_KINDS),
+        STEPS,
+        SEED,
+        kinds=dict.fromkeys(EXCITATION_KINDS, 1.0),
+        **DATA,
+    )
+    sets = {kind: data.of_kind(kind) for kind in EXCITATION_KINDS}
+    if S2_STATES.exists():
+        s = torch.load(S2_STATES, weights_only=True)
+        # the solver benchmark's warm start at sample k+1 is the plan solved at k, whose first
+        # voltage was applied over [k, k+1)
+        k = s["theta"].shape[0] - 1
+        sets["s2_closed_loop"] = Trajectories(s["theta"][None, :k], s["warm"][None, 1:k, 0])
+    return sets
+
+
 @torch.no_grad()
-def joint_accuracy(
-    robot: Any, cfg: dict[str, Any], excitation: dict[str, Any], n_traj: int = 50
-) -> dict[str, Any]:
-    model, _ = load_checkpoint(default_checkpoint_path(), robot, T)
-    kwargs = {**_data_kwargs(cfg), **excitation}
-    data = collect_trajectories(robot, n_traj, int(cfg["data"]["steps"]), 10_000, **kwargs)
-    th, tp, volts, fut = horizon_windows(data, H)
-    roll = model.rollout(th, tp, volts)
-    err = roll - fut
+def joint_accuracy(model: JointMLPPredictor, data: Trajectories) -> dict[str, Any]:
+    w = horizon_windows(data, H)
+    err = model.rollout(w.theta, w.theta_prev, w.voltages, w.voltage_prev) - w.future
     # windows where V(k−1) … V(k+H−1) is constant, per joint
-    k_max = data.theta.shape[1] - 1
-    prev_v = torch.cat([data.voltage[:, k - 1 : k] for k in range(1, k_max - H + 1)])
-    seq = torch.cat([prev_v, volts], 1)
+    seq = torch.cat([w.voltage_prev.unsqueeze(1), w.voltages], 1)
     steady = (seq == seq[:, :1]).all(1)  # (M, n)
     steady_rmse = [
-        float(err[steady[:, i], -1, i].pow(2).mean().sqrt())
-        if bool(steady[:, i].any())
-        else math.nan
-        for i in range(4)
+        float(e[s].pow(2).mean().sqrt()) if bool(s.any()) else math.nan
+        for e, s in zip(err[:, -1].unbind(-1), steady.unbind(-1), strict=True)
     ]
+    five = _rmse(err[:, -1], (0,))
     return {
-        "excitation": {k: kwargs[k] for k in ("amplitude", "hold")},
-        "n_trajectories": n_traj,
+        "n_trajectories": data.n_traj,
         "n_windows": int(err.shape[0]),
         "one_step_rmse": _rmse(err[:, 0], (0,)),
-        "5_step_rmse": _rmse(err[:, -1], (0,)),
+        "5_step_rmse": five,
         "5_step_rmse_all_steps": _rmse(err, (0, 1)),
         "5_step_rmse_no_switch": steady_rmse,
-        "no_switch_fraction": steady.float().mean(0).tolist(),
+        "no_switch_fraction": steady.double().mean(0).tolist(),
         "bar_rad": 0.02,
-        "bar_met": bool(max(_rmse(err[:, -1], (0,))) <= 0.02),
+        "bar_met": bool(max(five) <= 0.02),
     }
 
 
 def _adapt_run(
-    robot: Any, data: Trajectories, name: str, kw: dict[str, Any], change_at: int, window: int
+    robot: Any,
+    ckpt: str,
+    data: Trajectories,
+    name: str,
+    kw: dict[str, Any],
+    change_at: int,
+    window: int,
 ) -> dict[str, Any]:
     b = data.n_traj
-    model, _ = load_checkpoint(default_checkpoint_path(), robot, T, n_instances=b)
+    model = _load(ckpt, robot, n_instances=b)
     opt = make_adaptation(name, model.output_parameters(), **kw)
     th, v = data.theta, data.voltage
     k_end = change_at + window
     errs, ete = [], []
     for k in range(1, k_end + 1):
-        # θ(k+1) measured: adapt on the pair (θ(k), θ(k−1), V(k)) → θ(k+1)
+        # θ(k+1) measured: adapt on the pair (θ(k), θ(k−1), V(k), V(k−1)) → θ(k+1)
         opt.zero_grad()
-        loss = model.one_step_loss(th[:, k + 1], th[:, k], th[:, k - 1], v[:, k])
+        loss = model.one_step_loss(th[:, k + 1], th[:, k], th[:, k - 1], v[:, k], v[:, k - 1])
         loss.backward()
         opt.step()
         ete.append(float(2 * loss.detach()))  # EᵀE summed over instances (e = Γ here)
         if k + 1 >= change_at and k + 1 < k_end:
             # predict θ(k+2 … k+6) from θ(k+1), θ(k) with the voltages applied next
             with torch.no_grad():
-                roll = model.rollout(th[:, k + 1], th[:, k], v[:, k + 1 : k + 1 + H])
+                roll = model.rollout(th[:, k + 1], th[:, k], v[:, k + 1 : k + 1 + H], v[:, k])
             errs.append(roll[:, -1] - th[:, k + 1 + H])
     e = torch.stack(errs, 1)  # (B, window, n)
     return {
@@ -138,11 +180,9 @@ def _adapt_run(
     }
 
 
-def adaptation(
-    robot: Any, cfg: dict[str, Any], excitation: dict[str, Any], n_robots: int = 16
-) -> dict[str, Any]:
+def adaptation(robot: Any, ckpt: str, excitation: dict[str, Any], n_robots: int = 16) -> dict:
     change_at, window = 40, 40
-    kwargs = {**_data_kwargs(cfg), **excitation}
+    kwargs = {**DATA, **excitation}
     steps = change_at + window + H + 2
     data = collect_trajectories(
         robot,
@@ -160,18 +200,15 @@ def adaptation(
         "adam": ("adam", {"lr": 1e-3}),
     }
     out: dict[str, Any] = {
-        "excitation": {k: kwargs[k] for k in ("amplitude", "hold")},
+        "excitation": {k: kwargs[k] for k in ("kinds", "amplitude", "hold")},
         "n_robots": n_robots,
         "change_at_sample": change_at,
         "window_samples": window,
         "link4_mass_kg": [0.3, 2.3],
     }
     for label, (name, kw) in arms.items():
-        out[label] = {
-            "optimizer": name,
-            **kw,
-            **_adapt_run(robot, data, name, kw, change_at, window),
-        }
+        run = _adapt_run(robot, ckpt, data, name, kw, change_at, window)
+        out[label] = {"optimizer": name, **kw, **run}
     out["lyapunov_over_frozen"] = out["lyapunov"]["5_step_rmse"] / out["frozen"]["5_step_rmse"]
     out["bar_met"] = bool(out["lyapunov_over_frozen"] <= 0.5)
     return out
@@ -220,8 +257,7 @@ def objects() -> dict[str, Any]:
     return out
 
 
-def rollout_timing(robot: Any) -> dict[str, float]:
-    model, _ = load_checkpoint(default_checkpoint_path(), robot, T)
+def rollout_timing(model: JointMLPPredictor) -> dict[str, float]:
     th = torch.zeros(1, 4, dtype=F64)
     v = torch.zeros(1, H, 4, dtype=F64, requires_grad=True)
 
@@ -238,53 +274,47 @@ def rollout_timing(robot: Any) -> dict[str, float]:
 
     def fwd() -> None:
         with torch.no_grad():
-            model.rollout(th, th, v)
+            model.rollout(th, th, v, th)
 
     def fwd_bwd() -> None:
-        model.rollout(th, th, v).sum().backward()
+        model.rollout(th, th, v, th).sum().backward()
 
     return {"forward_us": best(fwd), "forward_backward_us": best(fwd_bwd)}
 
 
-def main() -> dict[str, Any]:
-    torch.set_num_threads(1)
-    robot = build_robot()
-    ckpt = torch.load(default_checkpoint_path(), weights_only=True)
-    cfg = ckpt["config"]
-    t0 = time.perf_counter()
-    res: dict[str, Any] = {"checkpoint": str(default_checkpoint_path().relative_to(ROOT))}
-    res["joint_predictor"] = {k: joint_accuracy(robot, cfg, x) for k, x in EXCITATIONS.items()}
-    res["adaptation"] = {k: adaptation(robot, cfg, x) for k, x in EXCITATIONS.items()}
-    res["object_predictor"] = objects()
-    res["rollout_timing"] = rollout_timing(robot)
-    res["seconds"] = time.perf_counter() - t0
-    res["torch"] = torch.__version__
-    res["threads"] = torch.get_num_threads()
-
-    for exc, jp in res["joint_predictor"].items():
-        print(f"\n== Pretrained joint predictor, {exc} excitation {jp['excitation']}: ==")
-        print(f"   RMSE per joint (rad), {jp['n_trajectories']} held-out trajectories")
-        print(f"{'':28}" + "".join(f"{'joint ' + str(i + 1):>10}" for i in range(4)))
-        for key, label in (
-            ("one_step_rmse", "1-step"),
-            ("5_step_rmse", "5-step (θ̂(k+5))"),
-            ("5_step_rmse_all_steps", "5-step (all 5 steps)"),
-            ("5_step_rmse_no_switch", "5-step, no voltage switch"),
-        ):
-            print(f"{label:28}" + "".join(f"{x:10.4f}" for x in jp[key]))
-        print(f"bar 5-step <= 0.02 rad every joint: {'met' if jp['bar_met'] else 'NOT met'}")
-
-    for exc, ad in res["adaptation"].items():
-        print(f"\n== Adaptation after +2 kg on link 4, {exc} excitation: ==")
-        print(f"   5-step RMSE over the {ad['window_samples']} samples after the change (rad)")
-        print(f"{'':10}{'all':>9}" + "".join(f"{'j' + str(i + 1):>9}" for i in range(4)))
-        for arm in ("frozen", "lyapunov", "sgd", "adam"):
-            a = ad[arm]
-            row = "".join(f"{x:9.4f}" for x in a["5_step_rmse_per_joint"])
-            print(f"{arm:10}{a['5_step_rmse']:9.4f}" + row)
+def _print_results(res: dict[str, Any]) -> None:
+    joints = "".join(f"{'joint ' + str(i + 1):>10}" for i in range(4))
+    for label, ck in res["checkpoints"].items():
         print(
-            f"Lyapunov / frozen = {ad['lyapunov_over_frozen']:.3f}  "
-            f"(bar <= 0.5: {'met' if ad['bar_met'] else 'NOT met'})"
+            f"\n== Joint predictor {label}: {ck['file']} (inputs={ck['inputs']}, "
+            f"target={ck['target']}) =="
+        )
+        print(f"   5-step RMSE per joint (rad), {N_TRAJ} held-out trajectories per kind")
+        print(f"{'':26}{joints}{'1-step max':>12}")
+        for kind, jp in ck["accuracy"].items():
+            row = "".join(f"{x:10.4f}" for x in jp["5_step_rmse"])
+            print(f"{kind:26}{row}{max(jp['one_step_rmse']):12.4f}")
+        pw = ck["accuracy"]["piecewise"]
+        met = "met" if pw["bar_met"] else "NOT met"
+        print(f"bar 5-step <= 0.02 rad every joint (piecewise): {met}")
+        for exc, ad in ck["adaptation"].items():
+            print(
+                f"   adaptation after +2 kg on link 4, {exc} excitation: 5-step RMSE over the "
+                f"{ad['window_samples']} samples after the change (rad)"
+            )
+            print(f"{'':10}{'all':>9}" + "".join(f"{'j' + str(i + 1):>9}" for i in range(4)))
+            for arm in ("frozen", "lyapunov", "sgd", "adam"):
+                a = ad[arm]
+                row = "".join(f"{x:9.4f}" for x in a["5_step_rmse_per_joint"])
+                print(f"{arm:10}{a['5_step_rmse']:9.4f}" + row)
+            print(
+                f"Lyapunov / frozen = {ad['lyapunov_over_frozen']:.3f}  "
+                f"(bar <= 0.5: {'met' if ad['bar_met'] else 'NOT met'})"
+            )
+        rt = ck["rollout_timing"]
+        print(
+            f"rollout B=1 H=5: forward {rt['forward_us']:.0f} us, "
+            f"forward+backward {rt['forward_backward_us']:.0f} us"
         )
 
     ob = res["object_predictor"]
@@ -299,11 +329,34 @@ def main() -> dict[str, Any]:
         f"NN beats CV on both: {ob['bar_nn_beats_cv']}; NN fit+forecast, one object: "
         f"{ob['nn']['time_single_object_ms']:.3f} ms (bar <= 1 ms: {ob['bar_time_met']})"
     )
-    rt = res["rollout_timing"]
-    print(
-        f"\nJoint-model rollout B=1 H=5: forward {rt['forward_us']:.0f} us, "
-        f"forward+backward {rt['forward_backward_us']:.0f} us"
-    )
+
+
+def main() -> dict[str, Any]:
+    torch.set_num_threads(1)
+    robot = build_robot()
+    t0 = time.perf_counter()
+    sets = held_out_sets(robot)
+    res: dict[str, Any] = {
+        "held_out": {"n_trajectories": N_TRAJ, "steps": STEPS, "seed": SEED, **DATA},
+        "checkpoints": {},
+    }
+    for label, name in CHECKPOINTS.items():
+        model = _load(name, robot)
+        raw = torch.load(packaged_checkpoint_path(name), weights_only=True)
+        res["checkpoints"][label] = {
+            "file": str(packaged_checkpoint_path(name).relative_to(ROOT)),
+            "inputs": model.inputs,
+            "target": model.target,
+            "training_data": raw["config"].get("data", {}),
+            "accuracy": {kind: joint_accuracy(model, d) for kind, d in sets.items()},
+            "adaptation": {k: adaptation(robot, name, x) for k, x in ADAPT_EXCITATIONS.items()},
+            "rollout_timing": rollout_timing(model),
+        }
+    res["object_predictor"] = objects()
+    res["seconds"] = time.perf_counter() - t0
+    res["torch"] = torch.__version__
+    res["threads"] = torch.get_num_threads()
+    _print_results(res)
     out = ROOT / "benchmarks" / "results" / "predictors.json"
     write_json_atomic(out, res)
     print(f"\nwritten {out.relative_to(ROOT)} ({res['seconds']:.0f} s)")

@@ -324,11 +324,15 @@ def main() -> None:
     rows.append(summarize("shooting-pnewton (default)", 5, 2, shoot, ref))
     if not args.quick:
         for name, kw in [
-            ("shooting-pnewton ms=3", {"multi_start": 3}),
-            ("shooting-newton (tanh)", {"optimizer": "newton", "max_iter": 15}),
-            ("shooting-bfgs (tanh)", {"optimizer": "bfgs", "max_iter": 30}),
-            ("shooting-lbfgs (tanh)", {"optimizer": "lbfgs", "max_iter": 30}),
-            ("shooting-adam (tanh)", {"optimizer": "adam", "max_iter": 50, "lr": 0.2}),
+            ("shooting-pnewton ms=1", {"multi_start": 1, "max_iter": 10}),
+            ("shooting-pnewton ms=3", {"multi_start": 3, "max_iter": 10}),
+            ("shooting-newton (tanh)", {"optimizer": "newton", "max_iter": 15, "multi_start": 1}),
+            ("shooting-bfgs (tanh)", {"optimizer": "bfgs", "max_iter": 30, "multi_start": 1}),
+            ("shooting-lbfgs (tanh)", {"optimizer": "lbfgs", "max_iter": 30, "multi_start": 1}),
+            (
+                "shooting-adam (tanh)",
+                {"optimizer": "adam", "max_iter": 50, "lr": 0.2, "multi_start": 1},
+            ),
         ]:
             rows.append(
                 summarize(name, 5, 2, run_solver(ShootingSolver(obj, **kw), probs, 5, 2), ref)

@@ -1,24 +1,26 @@
-"""Offline pretraining of the joint predictor on random-excitation data (SPEC §5).
+"""Offline pretraining of the joint predictor on excitation data of the nominal plant (SPEC §5).
 
     python -m train.pretrain                      # checkpoint in the Hydra run dir
     python -m train.pretrain output.checkpoint=nnmpc/predictors/checkpoints/paper4dof.pt
+    python -m train.pretrain model.inputs=paper \
+        output.checkpoint=nnmpc/predictors/checkpoints/paper4dof_paper_inputs.pt
 
-(console script: ``nnmpc-pretrain``). Steps:
+(console script: ``nnmpc-pretrain``; the two commands above regenerate the packaged
+checkpoints, about 2–3 min each on one thread). Steps:
 
 1. Data: B parallel trajectories of the nominal plant (seeded), random initial angles within
-   the joint limits and random initial speeds, random piecewise-constant voltages within
-   ±V_max (log-uniform amplitude per trajectory and joint, random hold times), sampled at T.
-   A guard keeps the angles inside the limits: when θ_i(k) + lookahead·Δθ_i(k) leaves the band
-   [lower + margin, upper − margin], joint i gets a random voltage of 0.5–1 V_max pushing it
-   back (strong enough to beat gravity whatever the trajectory's amplitude); and a new level is
-   flipped in sign when, held at no-load speed for its whole hold, it would leave that band, so
-   the guard seldom has to act (each guard action is a voltage switch the nets cannot see
-   coming, see ``one_step_pairs``).
-2. Fit all weights (hidden and output layer) with Adam on the one-step squared error of the
-   output target (angle or increment), plus optionally the N-step rollout error, with input
-   scaling from the training data and a held-out validation split (whole trajectories).
-3. Report one-step and N-step RMSE per joint (rad) on the validation trajectories (logged and
-   saved as JSON), and write the checkpoint atomically (:mod:`nnmpc.predictors.checkpoint`).
+   the joint limits and random initial speeds, sampled at T, under a mix of voltage patterns
+   (``data.kinds``, see :func:`collect_trajectories`): SPEC §5's random piecewise-constant
+   voltages, and patterns that change every sample as the NMPC's plans do (per-sample random
+   voltages, random walks, bang-bang, dithered levels), all within ±V_max, with a guard that
+   keeps the angles inside the limits.
+2. Fit all weights (hidden and output layer) with Adam and L-BFGS on the one-step squared error
+   of the output target (angle or increment), then with Adam on the one-step plus the N-step
+   rollout error (the NMPC uses 5-step rollouts), with input scaling from the training data and
+   a held-out validation split (whole trajectories, every kind).
+3. Report one-step and N-step RMSE per joint (rad) on the validation trajectories, overall and
+   per excitation kind (logged and saved as JSON), and write the checkpoint atomically
+   (:mod:`nnmpc.predictors.checkpoint`).
 """
 
 from __future__ import annotations

@@ -1,34 +1,47 @@
 """Autograd single-shooting NMPC solver (SPEC §8).
 
-Decision variables are unconstrained z (B, N_C, n); the voltages are u = V_max · tanh(z), so
-|u| < V_max by construction (constraint [5]); the other constraints are penalties in the cost.
-Gradients come from backpropagating through the differentiable rollout. B problems are solved in
-one batched call: the objective handed to autograd is the sum of the B independent costs, so each
-problem's gradient is its own.
+The decision variables are the voltages of the plan (B, N_C, n), kept within ±V_max **by
+construction** (constraint [5]); the other constraints are penalties in the cost. Gradients come
+from backpropagating through the differentiable rollout. B problems are solved in one batched
+call: autograd sees the sum of the B independent costs, so each problem's gradient is its own.
 
-Optimizers (``optimizer=``):
+Optimizers (``optimizer=``), chosen by ``benchmarks/solver.py``:
 
-- ``"bfgs"`` (default): batched dense BFGS written here. Every problem has its own inverse-Hessian
-  estimate (B, d, d), d = N_C·n, its own backtracking Armijo line search (all trial points are
-  evaluated in one batched call) and its **own convergence test**: a problem stops (is frozen)
-  when its z-gradient ∞-norm is below ``gtol`` or its accepted step lowered its cost by less than
-  ``tol``·(1 + |J|), or when its line search fails (no decrease possible at float precision).
-  The loop ends when every problem has stopped or after ``max_iter`` iterations.
-- ``"lbfgs"``: ``torch.optim.LBFGS`` (strong-Wolfe line search) on the summed cost. Its line
-  search and curvature pairs are shared by the batch, so convergence is **global** (the sum).
-- ``"adam"``: ``torch.optim.Adam``. Adam is element-wise, so its iterates are exactly those of B
-  separate runs; it stops **globally** when every problem's gradient ∞-norm is below ``gtol``
-  or after ``max_iter`` iterations.
+- ``"pnewton"`` (default): projected trust-region Newton on x = u / V_max ∈ [−1, 1]^d,
+  d = N_C·n (the box is the bound; iterates are clipped onto it, so u = V_max·clip(x) never
+  leaves it). Gradients are exact (autograd); the Hessian is the forward difference of exact
+  gradients, from d + 1 stencil rows evaluated in the same batched call as the point itself
+  (the per-op overhead dominates at these sizes, so 27 rows cost ≈ 1.3× one row). Each
+  iteration tries K trust radii at once (``radius_factors``) and keeps the best acceptable
+  candidate, so one batched evaluation per iteration. Convergence is **per problem**: a problem
+  stops (is frozen) when its Newton decrement ½ gᵀ|H|⁻¹g on the free coordinates is below
+  ``tol``·(1 + |J|), its free gradient is below ``gtol``, or its trust region collapses; the loop
+  ends when all have stopped or after ``max_iter`` iterations.
+- ``"newton"``: the same trust-region Newton on unconstrained z with u = V_max·tanh(z) (or
+  ``squash="sin"``); per-problem convergence.
+- ``"bfgs"``: batched dense BFGS on z, per-problem inverse Hessians (B, d, d), backtracking
+  Armijo line searches evaluated as one batch, per-problem convergence.
+- ``"lbfgs"``: ``torch.optim.LBFGS`` (strong-Wolfe) on z and the summed cost. Its line search and
+  curvature pairs are shared by the batch, so convergence is **global** (the sum).
+- ``"adam"``: ``torch.optim.Adam`` on z. Adam is element-wise, so its iterates are those of B
+  separate runs; it stops **globally** (every problem's gradient below ``gtol``) or at the cap.
 
-In every case the best iterate seen per problem is returned (so J never exceeds the warm start's
-J), and a problem whose result is non-finite falls back to the shifted previous plan.
+The tanh parametrisation puts a bound-active optimum at |z| → ∞, where the gradient vanishes like
+1 − tanh²: with motors this weak many optima saturate, so the z-space optimizers stall near the
+bounds (see the benchmark); hence the projected default.
+
+In every case the best iterate seen per problem is returned (J never exceeds the warm start's J),
+and a problem whose result is non-finite falls back to the shifted previous plan.
 
 Warm start: the previous solution shifted by one sample (:func:`~nnmpc.mpc.objective.shift_plan`),
-with NaN → 0 V, anything beyond ±V_max clipped, and |z| ≤ ``z_max`` so tanh is not saturated.
-Multi-start (``multi_start`` = S ≥ 2): start 0 is the warm start, start 1 zero volts, starts ≥ 2
-random (seeded); all B·S problems are solved as one batch (rows b·S + s) and each problem keeps
-its best. The model must then accept a batch of B·S rows (the oracle does; a per-instance
-adapted model with B output layers does not).
+with NaN → 0 V and anything beyond ±V_max clipped (z-space: |u| ≤ ``warm_limit``·V_max so tanh is
+not saturated). Multi-start (``multi_start`` = S ≥ 2, default 2): start 0 is the warm start,
+start 1 zero volts, starts ≥ 2 random (seeded, the same for every problem); all B·S problems are
+solved as one batch (rows b·S + s) and each problem keeps its best.
+
+The model must accept batches of B·S·K·(d + 1) rows (pnewton) or B·S rows (the others): a
+single-instance model broadcasts, the oracle repeats its observed state; a per-instance adapted
+model with B output layers does not (use ``optimizer="bfgs"``, ``multi_start=1`` with it).
 """
 
 from __future__ import annotations
@@ -109,23 +122,31 @@ def finalize_result(
 
 
 class ShootingSolver(nn.Module):
-    """Batched autograd shooting on u = V_max·tanh(z) (see the module docstring).
+    """Batched autograd shooting (see the module docstring).
 
     Args:
         objective: the NMPC objective (model + kinematics + cost, N_P, N_C).
         v_max: voltage bound in V (SPEC §3: 24).
-        optimizer: ``"bfgs"`` | ``"lbfgs"`` | ``"adam"``.
-        max_iter: iteration cap (for ``lbfgs``: iterations of ``torch.optim.LBFGS``).
-        tol: relative cost-decrease tolerance (bfgs per problem, lbfgs ``tolerance_change``).
-        gtol: tolerance on the ∞-norm of ∂J/∂z.
-        lr: Adam learning rate (in z units); L-BFGS ``lr``.
-        initial_step: bfgs first step length in z (∞-norm) before curvature is known.
+        optimizer: ``"pnewton"`` (default) | ``"newton"`` | ``"bfgs"`` | ``"lbfgs"`` | ``"adam"``.
+        max_iter: iteration cap per problem (``lbfgs``: of ``torch.optim.LBFGS``).
+        tol: relative tolerance: Newton decrement (pnewton, newton), cost decrease (bfgs),
+            ``tolerance_change`` (lbfgs).
+        gtol: gradient tolerance (∞-norm; pnewton: of the free coordinates).
+        lr: Adam learning rate (z units); L-BFGS ``lr``.
+        initial_step: pnewton initial trust radius (x units); bfgs first step (z units).
         max_line_search: bfgs backtracking halvings per iteration.
         history_size: L-BFGS memory.
-        multi_start: number of starts S (1 = warm start only).
-        squash: ``"tanh"`` (u = V_max tanh z) or ``"sin"`` (u = V_max sin z).
-        warm_limit: |u| / V_max cap of the warm start and of the starts (keeps dz/du finite).
+        multi_start: number of starts S solved as one batch (1 = the warm start only).
+        squash: z-space optimizers: ``"tanh"`` (u = V_max tanh z) or ``"sin"``.
+        warm_limit: z-space optimizers: |u| / V_max cap of the starts (keeps dz/du finite).
         seed: RNG seed of the random starts.
+        damping: Newton eigenvalue floor, relative to the largest |λ|.
+        max_step: z-space Newton trust radius; pnewton radii are capped at 4·max_step.
+        fd_step: forward-difference step of the Hessian (default 1e-6 in float64, 1e-2 in
+            float32).
+        radius_factors: pnewton trust radii tried per iteration, relative to the current one.
+        gradient_candidate: pnewton also tries the long projected-gradient step
+            clip(x − 2 g / ‖g‖∞) (helps from poor starts, costs d + 1 rows).
         dtype: dtype of the decision variables and of the problem tensors (the model and the
             kinematics must accept it).
     """
@@ -137,14 +158,14 @@ class ShootingSolver(nn.Module):
         objective: MPCObjective,
         v_max: float = 24.0,
         optimizer: str = "pnewton",
-        max_iter: int = 10,
+        max_iter: int = 8,
         tol: float = 1e-7,
         gtol: float = 1e-6,
         lr: float = 0.3,
         initial_step: float = 0.5,
         max_line_search: int = 8,
         history_size: int = 10,
-        multi_start: int = 1,
+        multi_start: int = 2,
         squash: str = "tanh",
         warm_limit: float = 0.99,
         seed: int = 0,
@@ -628,7 +649,9 @@ class ShootingSolver(nn.Module):
         if self.optimizer == "pnewton":
             z, f, iters, conv = self._pnewton(
                 self._make_fgh_box(
-                    big, counter, len(self.radius_factors) + int(self.gradient_candidate)
+                    big,
+                    counter,
+                    len(self.radius_factors) + int(self.gradient_candidate),
                 ),
                 z0,
             )

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import torch
@@ -18,6 +19,20 @@ from nnmpc.robot.motors import ActuatedArm
 log = logging.getLogger(__name__)
 
 COMPILE_CACHE = Path(__file__).resolve().parents[2] / ".torch_compile_cache"
+
+
+def rk4_step(acceleration: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], q: torch.Tensor,
+             qd: torch.Tensor, h: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """One classical RK4 step of length h (s) of q̈ = acceleration(q, q̇); returns (q, q̇) after it."""
+    a1 = acceleration(q, qd)
+    v2 = qd + 0.5 * h * a1
+    a2 = acceleration(q + 0.5 * h * qd, v2)
+    v3 = qd + 0.5 * h * a2
+    a3 = acceleration(q + 0.5 * h * v2, v3)
+    v4 = qd + h * a3
+    a4 = acceleration(q + h * v3, v4)
+    return (q + (h / 6.0) * (qd + 2.0 * v2 + 2.0 * v3 + v4),
+            qd + (h / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4))
 
 
 class Plant:
@@ -125,18 +140,7 @@ class Plant:
     def _rk4_substep(self, q: torch.Tensor, qd: torch.Tensor, v: torch.Tensor, masses: torch.Tensor,
                      gain: torch.Tensor, h: float) -> tuple[torch.Tensor, torch.Tensor]:
         """One classical RK4 step of length h (s) of eq. [12] with the voltage held."""
-        def acc(q_, qd_):
-            return self.robot.joint_acceleration(q_, qd_, v, masses, gain)
-
-        a1 = acc(q, qd)
-        v2 = qd + 0.5 * h * a1
-        a2 = acc(q + 0.5 * h * qd, v2)
-        v3 = qd + 0.5 * h * a2
-        a3 = acc(q + 0.5 * h * v2, v3)
-        v4 = qd + h * a3
-        a4 = acc(q + h * v3, v4)
-        return (q + (h / 6.0) * (qd + 2.0 * v2 + 2.0 * v3 + v4),
-                qd + (h / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4))
+        return rk4_step(lambda q_, qd_: self.robot.joint_acceleration(q_, qd_, v, masses, gain), q, qd, h)
 
     @torch.no_grad()
     def step(self, voltage: torch.Tensor) -> torch.Tensor:

@@ -134,10 +134,12 @@ class NeuroPredictiveController:
     def reset(self) -> None:
         """Forget the history (not the model's weights)."""
         self.k = 0
-        self.theta_hist: list[torch.Tensor | None] = [None, None, None]  # θ(k), θ(k−1), θ(k−2) measured
+        # the last two measured angles, newest first: θ(k−1), θ(k−2) while sample k is handled
+        self.theta_hist: list[torch.Tensor | None] = [None, None]
         self.estimate: torch.Tensor | None = None
         self.estimate_prev: torch.Tensor | None = None
         self.last_voltage: torch.Tensor | None = None
+        self.voltage_before_last: torch.Tensor | None = None
         self.prediction: torch.Tensor | None = None
         self.plan: torch.Tensor | None = None
         self.adapt_skipped_total = 0
@@ -145,12 +147,20 @@ class NeuroPredictiveController:
         if self.object_predictor is not None:
             self.object_predictor.reset()
 
+    def _vprev(self, v: torch.Tensor | None) -> dict[str, torch.Tensor]:
+        """``voltage_prev`` keyword for models that take V(k−1) (zeros before the first sample)."""
+        if not getattr(self.model, "uses_voltage_prev", False):
+            return {}
+        return {"voltage_prev": v if v is not None else torch.zeros(self.batch_size, self.kinematics.n_joints,
+                                                                     dtype=self.dtype)}
+
     # ------------------------------------------------------------------ adaptation
     def _adapt(self, theta: torch.Tensor) -> tuple[float, int]:
         """One adaptation step on θ(k) with the inputs of sample k−1; returns (EᵀE, skipped rows)."""
-        th1, th2, v1 = self.theta_hist[1], self.theta_hist[2], self.last_voltage
+        th1, th2, v1 = self.theta_hist[0], self.theta_hist[1], self.last_voltage
         if self.prediction is None or th1 is None or th2 is None or v1 is None:
             return float("nan"), 0
+        v2 = self.voltage_before_last if self.voltage_before_last is not None else torch.zeros_like(v1)
         e = theta - self.prediction
         ete = float((e * e).sum())
         if self.adaptation is None or not self._params:
@@ -159,7 +169,7 @@ class NeuroPredictiveController:
             log.warning("adaptation: identification error %.3g rad at sample %d is non-finite or above "
                         "max_error=%g; update skipped", float(e.abs().max()), self.k, self.max_error)
             return ete, int(e.numel())
-        loss = self.model.one_step_loss(theta, th1, th2, v1)  # type: ignore[attr-defined]
+        loss = self.model.one_step_loss(theta, th1, th2, v1, **self._vprev(v2))  # type: ignore[attr-defined]
         if not torch.isfinite(loss):
             log.warning("adaptation: non-finite one-step loss at sample %d, update skipped", self.k)
             return ete, int(e.numel())
@@ -211,7 +221,7 @@ class NeuroPredictiveController:
             self.measurement_holds += 1
             if not events or "rejected" not in events[-1]:
                 events.append("joint measurement missing: holding the model's estimate")
-        self.theta_hist = [theta if valid else None, self.theta_hist[0], self.theta_hist[1]]
+        self.theta_hist = [theta if valid else None, self.theta_hist[0]]
         theta_prev = self.estimate if self.estimate is not None else theta
         self.estimate_prev, self.estimate = self.estimate, theta
 
@@ -237,17 +247,18 @@ class NeuroPredictiveController:
         if inject_solver_fault:
             desired = torch.full_like(desired, float("nan"))
             events.append("solver fault injected (NaN problem)")
+        vprev = self._vprev(self.last_voltage)
         problem = MPCProblem(theta, theta_prev, desired,
                              Obstacles(spheres, self.sphere_radii if spheres is not None else None,
-                                       self.box_centers, self.box_half))
+                                       self.box_centers, self.box_half), vprev.get("voltage_prev"))
         result = self.solver.solve(problem, self.plan)
         if bool(result.fallback.any()):
             events.append("solver failed: applying the shifted previous plan")
         self.plan = result.plan.detach()
         voltage = result.voltage.detach()
         with torch.no_grad():
-            self.prediction = self.model.step(theta, theta_prev, voltage)
-        self.last_voltage = voltage
+            self.prediction = self.model.step(theta, theta_prev, voltage, **vprev)
+        self.voltage_before_last, self.last_voltage = self.last_voltage, voltage
         self.k += 1
         return ControlStep(voltage, result, desired, forecast, theta, held, self.prediction, ete, skipped,
                            adapt_time, forecast_time, events)

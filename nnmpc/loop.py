@@ -305,9 +305,10 @@ def _horizon_error(model, measured: list[torch.Tensor], applied: list[torch.Tens
     if not hasattr(model, "one_step_loss") or len(measured) < n_p + 2:
         return np.full(n, np.nan)
     k = len(measured) - 1
+    kw = {"voltage_prev": applied[k - n_p - 1][None]} if getattr(model, "uses_voltage_prev", False) else {}
     with torch.no_grad():
         pred = model.rollout(measured[k - n_p][None], measured[k - n_p - 1][None],
-                             torch.stack(applied[k - n_p:k])[None])
+                             torch.stack(applied[k - n_p:k])[None], **kw)
     return (measured[k] - pred[0, -1]).abs().numpy()
 
 

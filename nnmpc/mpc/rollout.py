@@ -98,12 +98,15 @@ class MPCProblem:
         theta_prev: θ(k−1) (B, n) rad, measured.
         desired: (B, N_P, 3) m, the desired EE point at k+1 … k+N_P (path or predicted target).
         obstacles: forecast obstacle positions (:class:`Obstacles`).
+        voltage_prev: V(k−1) (B, n) V, the voltage applied over the last period, for models that
+            take it (``model.uses_voltage_prev``); None otherwise.
     """
 
     theta: torch.Tensor
     theta_prev: torch.Tensor
     desired: torch.Tensor
     obstacles: Obstacles = field(default_factory=Obstacles)
+    voltage_prev: torch.Tensor | None = None
 
     @property
     def batch_size(self) -> int:
@@ -119,6 +122,7 @@ class MPCProblem:
             if self.desired.shape[0] == 1
             else self.desired.repeat_interleave(times, 0),
             self.obstacles.repeat_interleave(times),
+            None if self.voltage_prev is None else self.voltage_prev.repeat_interleave(times, 0),
         )
 
     def select(self, index: int | slice) -> MPCProblem:
@@ -126,7 +130,8 @@ class MPCProblem:
         sl = slice(index, index + 1) if isinstance(index, int) else index
         desired = self.desired if self.desired.shape[0] == 1 else self.desired[sl]
         return MPCProblem(
-            self.theta[sl], self.theta_prev[sl], desired, self.obstacles.select(index)
+            self.theta[sl], self.theta_prev[sl], desired, self.obstacles.select(index),
+            None if self.voltage_prev is None else self.voltage_prev[sl],
         )
 
     def to(
@@ -137,6 +142,7 @@ class MPCProblem:
             self.theta_prev.to(device=device, dtype=dtype),
             self.desired.to(device=device, dtype=dtype),
             self.obstacles.to(dtype, device),
+            None if self.voltage_prev is None else self.voltage_prev.to(device=device, dtype=dtype),
         )
 
 
@@ -226,7 +232,13 @@ class HorizonRollout(nn.Module):
         if problem.desired.shape[1:] != (n_p, 3):
             raise ValueError(f"desired: expected (B, {n_p}, 3), got {tuple(problem.desired.shape)}")
         volts = hold_plan(plan, n_p)
-        theta = self.model.rollout(problem.theta, problem.theta_prev, volts)  # (B, N_P, n)
+        if getattr(self.model, "uses_voltage_prev", False):
+            if problem.voltage_prev is None:
+                raise ValueError("problem.voltage_prev: the model takes V(k-1); give the last applied voltage")
+            theta = self.model.rollout(problem.theta, problem.theta_prev, volts,
+                                       voltage_prev=problem.voltage_prev)  # (B, N_P, n)
+        else:
+            theta = self.model.rollout(problem.theta, problem.theta_prev, volts)  # (B, N_P, n)
         q = theta.reshape(B * n_p, n)
         kin = self.kinematics
         frames = kin.frames(q)

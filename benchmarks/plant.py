@@ -51,7 +51,7 @@ def main() -> None:
         sph = torch.randn(B, 1, 3, dtype=torch.float64) * 0.3
         rad = torch.full((1,), 0.1, dtype=torch.float64)
 
-        def call(q=q, sph=sph):
+        def call(q=q, sph=sph, rad=rad):
             seg = kin.capsule_segments(q)
             return min_clearance(link_obstacle_distances(seg, kin.capsule_radius, sph, rad, box_c, box_h))
 

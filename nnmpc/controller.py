@@ -123,10 +123,9 @@ class NeuroPredictiveController:
         self.measurement_gate = float(measurement_gate)
         self.max_rejections = int(max_rejections)
         self._rejections = 0
-        f = dict(dtype=dtype)
-        self.box_centers = torch.as_tensor(box_centers, **f)[None] if len(box_centers) else None
-        self.box_half = torch.as_tensor(box_half_extents, **f) if len(box_half_extents) else None
-        self.sphere_radii = torch.as_tensor(sphere_radii, **f) if len(sphere_radii) else None
+        self.box_centers = torch.as_tensor(box_centers, dtype=dtype)[None] if len(box_centers) else None
+        self.box_half = torch.as_tensor(box_half_extents, dtype=dtype) if len(box_half_extents) else None
+        self.sphere_radii = torch.as_tensor(sphere_radii, dtype=dtype) if len(sphere_radii) else None
         self.horizon = objective.horizon
         self._params = [p for p in getattr(model, "output_parameters", lambda: [])()]
         self.reset()
@@ -233,6 +232,7 @@ class NeuroPredictiveController:
             forecast = torch.nan_to_num(forecast, nan=FAR_AWAY)
         forecast_time = time.perf_counter() - t0
 
+        spheres: torch.Tensor | None
         if self.target_index is not None:
             assert forecast is not None, "a moving target needs object measurements"
             desired = forecast[:, :, self.target_index]

@@ -70,7 +70,7 @@ class History:
         import io
 
         buf = io.BytesIO()
-        np.savez_compressed(buf, **self.arrays())
+        np.savez_compressed(buf, **self.arrays())  # type: ignore[arg-type]
         atomic_write_bytes(path, buf.getvalue())
 
 

@@ -41,6 +41,12 @@ class RigidBodyDynamics(nn.Module):
         gravity: gravitational acceleration in m/s², acting along −z of the world frame.
     """
 
+    nominal_masses: torch.Tensor
+    com_local: torch.Tensor
+    inertia_per_kg: torch.Tensor
+    gravity_vector: torch.Tensor
+    chain_mask: torch.Tensor
+
     def __init__(self, kinematics: SerialChainKinematics, gravity: float = 9.81):
         super().__init__()
         d: SerialChainDescription = kinematics.description

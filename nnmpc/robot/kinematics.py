@@ -50,6 +50,15 @@ class SerialChainKinematics(nn.Module):
     Buffers follow ``.to(device, dtype)``; inputs are cast to the buffers' dtype.
     """
 
+    base_rot: torch.Tensor
+    base_pos: torch.Tensor
+    origin_rot: torch.Tensor
+    origin_pos: torch.Tensor
+    axes_local: torch.Tensor
+    axis_skew: torch.Tensor
+    axis_outer: torch.Tensor
+    tool_pos: torch.Tensor
+
     def __init__(self, description: SerialChainDescription, capsule_radius: float = 0.03):
         super().__init__()
         if capsule_radius < 0:

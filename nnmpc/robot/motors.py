@@ -77,6 +77,14 @@ class ActuatedArm(nn.Module):
     :meth:`joint_acceleration` by the plant, which owns the state.
     """
 
+    gear_ratio: torch.Tensor
+    rotor_inertia: torch.Tensor
+    motor_damping: torch.Tensor
+    voltage_gain: torch.Tensor
+    viscous_friction: torch.Tensor
+    coulomb_friction: torch.Tensor
+    link_masses: torch.Tensor
+
     def __init__(self, description: SerialChainDescription, motors: MotorParameters, v_max: float,
                  viscous_friction: Sequence[float], coulomb_friction: Sequence[float],
                  friction_smoothing: float = 0.01, gravity: float = 9.81, link_radius: float = 0.03,
@@ -166,7 +174,7 @@ def build_robot(urdf: str = "paper4dof", ee_link: str | None = None, link_radius
     """
     desc = load_description(urdf, ee_link)
     names = desc.joint_names
-    mot = {"R_a": 6.51, "K_E": 0.7, "K_T": 0.5, "B_m": 6.4e-3, "J_m": 0.2}
+    mot: dict[str, PerJoint] = {"R_a": 6.51, "K_E": 0.7, "K_T": 0.5, "B_m": 6.4e-3, "J_m": 0.2}
     if motors is not None:
         unknown = [k for k in motors if k not in mot]
         if unknown:
@@ -184,7 +192,7 @@ def build_robot(urdf: str = "paper4dof", ee_link: str | None = None, link_radius
         raise RobotConfigError(f"robot.link_radius: must be >= 0, got {link_radius}")
     if not math.isfinite(float(gravity)):
         raise RobotConfigError(f"robot.gravity: must be finite, got {gravity}")
-    fr = {"D_v": 1.0, "D_d": 0.5, "smoothing": 0.01}
+    fr: dict[str, PerJoint] = {"D_v": 1.0, "D_d": 0.5, "smoothing": 0.01}
     if friction is not None:
         unknown = [k for k in friction if k not in fr]
         if unknown:
@@ -192,7 +200,7 @@ def build_robot(urdf: str = "paper4dof", ee_link: str | None = None, link_radius
         fr.update(dict(friction))
     D_v = _per_joint(fr["D_v"], names, "robot.friction.D_v", nonnegative=True)
     D_d = _per_joint(fr["D_d"], names, "robot.friction.D_d", nonnegative=True)
-    smoothing = float(fr["smoothing"])  # type: ignore[arg-type]
+    smoothing = float(fr["smoothing"])  # type: ignore[arg-type,unused-ignore]
     if not smoothing > 0:
         raise RobotConfigError(f"robot.friction.smoothing: must be > 0, got {smoothing}")
     masses = None

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
@@ -160,7 +161,7 @@ class Scenario:
             if not 0.0 <= appear < self.duration:
                 raise ScenarioConfigError(f"scenario.spheres.{name}.appear_at={appear!r} is invalid: allowed "
                                           f"[0, duration={self.duration}) s")
-            center = tuple(float(c) for c in s.get("center", (0.0, 0.0, 0.0)))  # type: ignore[union-attr]
+            center = tuple(float(c) for c in s.get("center", (0.0, 0.0, 0.0)))  # type: ignore[attr-defined]
             self.sphere_list.append(MovingSphere(name, radius, motion, float(s.get("t0", 10.0)),  # type: ignore[arg-type]
                                                  center, appear))  # type: ignore[arg-type]
         self.mass_event: MassChange | None = None
@@ -177,13 +178,14 @@ class Scenario:
         if unknown:
             raise ScenarioConfigError(f"scenario.faults: unknown key(s) {unknown}; known: "
                                       f"{sorted(Faults.__dataclass_fields__)}")
+        f_any: dict[str, Any] = f
         self.fault = Faults(
-            joint_noise_std=float(f.get("joint_noise_std", 0.0) or 0.0),  # type: ignore[arg-type]
-            joint_dropout=tuple(tuple(w) for w in (f.get("joint_dropout") or ())),  # type: ignore[union-attr]
-            obstacle_dropout=tuple(tuple(w) for w in (f.get("obstacle_dropout") or ())),  # type: ignore[union-attr]
-            motor_gain_loss=f.get("motor_gain_loss"),  # type: ignore[arg-type]
-            joint_spike=f.get("joint_spike"),  # type: ignore[arg-type]
-            solver_fault_at=tuple(float(x) for x in (f.get("solver_fault_at") or ())),  # type: ignore[union-attr]
+            joint_noise_std=float(f_any.get("joint_noise_std", 0.0) or 0.0),
+            joint_dropout=tuple((float(w[0]), float(w[1])) for w in (f_any.get("joint_dropout") or ())),
+            obstacle_dropout=tuple((float(w[0]), float(w[1])) for w in (f_any.get("obstacle_dropout") or ())),
+            motor_gain_loss=f_any.get("motor_gain_loss"),
+            joint_spike=f_any.get("joint_spike"),
+            solver_fault_at=tuple(float(x) for x in (f_any.get("solver_fault_at") or ())),
         )
         if self.fault.joint_noise_std < 0:
             raise ScenarioConfigError(f"scenario.faults.joint_noise_std={self.fault.joint_noise_std!r} is "

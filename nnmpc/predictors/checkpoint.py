@@ -204,7 +204,16 @@ def load_checkpoint(
         CheckpointMismatchError: wrong format, robot, sampling or shapes (the message says which).
     """
     path = resolve_checkpoint_path(path)
-    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} not found")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # truncated, foreign or unsafe (pickled objects) files
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise CheckpointMismatchError(
+            f"{path} is not a readable nnmpc checkpoint (truncated, foreign or not weights-only): "
+            f"{type(exc).__name__}: {reason[:200]}"
+        ) from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         fmt = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
         raise CheckpointMismatchError(

@@ -13,8 +13,9 @@ Both packaged joint predictors are measured: ``paper4dof.pt`` (the default) and
    new random voltage every sample, as an NMPC that re-plans every sample), ``random_walk``,
    ``bang_bang``, ``dither``; plus, when ``benchmarks/results/solver_s2_states.pt`` exists
    (``python benchmarks/solver.py`` writes it), the 219-sample closed-loop trajectory of the
-   oracle NMPC on scenario S2 with the voltages it applied. Bar: 5-step RMSE ≤ 0.02 rad for
-   every joint (on ``piecewise``).
+   oracle NMPC on scenario S2 with the voltages it applied, and those closed-loop states under
+   random plans (:func:`s2_random_plans`: voltage choices off the training distribution, as
+   the NMPC explores). Bar: 5-step RMSE ≤ 0.02 rad for every joint (on ``piecewise``).
 2. Online adaptation after link 4's mass is raised by 2 kg: B = 16 robots, the change at sample
    40; at every sample the model adapts on the newest pair, then predicts 5 steps ahead with the
    voltages actually applied next; 5-step RMSE over the 40 samples after the change, Lyapunov
@@ -55,7 +56,7 @@ from nnmpc.predictors.moving_object import (  # noqa: E402
     NNObjectPredictor,
     ObjectPredictor,
 )
-from nnmpc.robot import build_robot  # noqa: E402
+from nnmpc.robot import Plant, build_robot  # noqa: E402
 from nnmpc.scenarios.trajectories import paper_sphere_center, paper_target  # noqa: E402
 from train.pretrain import (  # noqa: E402
     EXCITATION_KINDS,
@@ -116,7 +117,26 @@ def held_out_sets(robot: Any) -> dict[str, Trajectories]:
         # voltage was applied over [k, k+1)
         k = s["theta"].shape[0] - 1
         sets["s2_closed_loop"] = Trajectories(s["theta"][None, :k], s["warm"][None, 1:k, 0])
+        sets["s2_random_plans"] = s2_random_plans(robot, s)
     return sets
+
+
+def s2_random_plans(robot: Any, s: dict[str, torch.Tensor], per_state: int = 8) -> Trajectories:
+    """Closed-loop states with voltages the NMPC might pick: every recorded S2 state k ≥ 1 (true
+    θ(k−1), θ(k), θ̇(k), and V(k−1) as applied) with ``per_state`` random 5-step plans, uniform in
+    ±V_max, half of them held after 2 steps (N_C = 2), simulated on the nominal plant.
+    Trajectories of 7 samples: θ(k−1), θ(k), θ(k+1…k+5); voltages V(k−1), V(k…k+4)."""
+    g = torch.Generator().manual_seed(7)
+    idx = torch.arange(1, s["theta"].shape[0]).repeat_interleave(per_state)
+    m = idx.numel()
+    plan = robot.v_max * (2 * torch.rand(m, H, 4, generator=g, dtype=F64) - 1)
+    held = torch.rand(m, generator=g) < 0.5
+    plan[held, 2:] = plan[held, 1:2]
+    plant = Plant(robot, sample_time=T, substeps=10, batch_size=m, dtype=F64)
+    plant.reset(s["theta"][idx], s["theta_dot"][idx])
+    theta = [s["theta_prev"][idx], s["theta"][idx]] + [plant.step(plan[:, j]) for j in range(H)]
+    volts = torch.cat([s["warm"][idx, 0].unsqueeze(1), plan], 1)
+    return Trajectories(torch.stack(theta, 1), volts)
 
 
 @torch.no_grad()
@@ -286,14 +306,14 @@ def _print_results(res: dict[str, Any]) -> None:
     joints = "".join(f"{'joint ' + str(i + 1):>10}" for i in range(4))
     for label, ck in res["checkpoints"].items():
         print(
-            f"\n== Joint predictor {label}: {ck['file']} (inputs={ck['inputs']}, "
-            f"target={ck['target']}) =="
+            f"\n== Joint predictor {label}: {ck['file']} "
+            f"(inputs={ck['inputs']}, target={ck['target']}) =="
         )
         print(f"   5-step RMSE per joint (rad), {N_TRAJ} held-out trajectories per kind")
-        print(f"{'':26}{joints}{'1-step max':>12}")
+        print(f"{'':26}{joints}{'1-step worst':>13}")
         for kind, jp in ck["accuracy"].items():
             row = "".join(f"{x:10.4f}" for x in jp["5_step_rmse"])
-            print(f"{kind:26}{row}{max(jp['one_step_rmse']):12.4f}")
+            print(f"{kind:26}{row}{max(jp['one_step_rmse']):13.4f}")
         pw = ck["accuracy"]["piecewise"]
         met = "met" if pw["bar_met"] else "NOT met"
         print(f"bar 5-step <= 0.02 rad every joint (piecewise): {met}")

@@ -48,8 +48,9 @@ STATES = RESULTS / "solver_s2_states.pt"
 
 
 # ----------------------------------------------------------------------------- problems
-def s2_problem(theta, theta_prev, t: float, n_p: int, batch_rows: int = 1) -> MPCProblem:
-    """The S2 problem at time t: desired path points and true sphere centres at t + jT."""
+def s2_problem(theta, theta_prev, t: float, n_p: int, voltage_prev=None) -> MPCProblem:
+    """The S2 problem at time t: desired path points and true sphere centres at t + jT;
+    ``voltage_prev`` V(k−1) for models that take it."""
     tj = t + T * torch.arange(1, n_p + 1, dtype=F64)
     obs = Obstacles(
         paper_sphere_center(tj)[None, :, None],
@@ -57,7 +58,7 @@ def s2_problem(theta, theta_prev, t: float, n_p: int, batch_rows: int = 1) -> MP
         torch.tensor([CUBE_A.center], dtype=F64)[None],
         torch.tensor([CUBE_A.half_extents], dtype=F64),
     )
-    return MPCProblem(theta, theta_prev, rectangle_path(tj)[None], obs)
+    return MPCProblem(theta, theta_prev, rectangle_path(tj)[None], obs, voltage_prev)
 
 
 def record_states(robot, seconds: float = 110.0) -> dict[str, torch.Tensor]:
@@ -79,7 +80,7 @@ def record_states(robot, seconds: float = 110.0) -> dict[str, torch.Tensor]:
             ("warm", warm),
         ):
             rows[key].append(v)
-        res = solver.solve(s2_problem(theta, prev, t, 5), plan)
+        res = solver.solve(s2_problem(theta, prev, t, 5, warm[:, 0]), plan)
         plan, prev = res.plan, theta
         theta = plant.step(res.voltage)
     return {k: torch.cat(v) for k, v in rows.items()}
@@ -130,7 +131,8 @@ class Problems:
         s = self.s
         if isinstance(self.model, OraclePredictor):
             self.model.observe(s["theta_dot"][i : i + 1])
-        return s2_problem(s["theta"][i : i + 1], s["theta_prev"][i : i + 1], float(s["t"][i]), n_p)
+        return s2_problem(s["theta"][i : i + 1], s["theta_prev"][i : i + 1], float(s["t"][i]), n_p,
+                          s["warm"][i : i + 1, 0])
 
     def warm(self, i: int, n_c: int) -> torch.Tensor:
         w = self.s["warm"][i : i + 1]
@@ -150,9 +152,8 @@ class Problems:
             probs[0].obstacles.box_centers,
             probs[0].obstacles.box_half_extents,
         )
-        problem = MPCProblem(
-            s["theta"][rows], s["theta_prev"][rows], torch.cat([p.desired for p in probs]), obs
-        )
+        problem = MPCProblem(s["theta"][rows], s["theta_prev"][rows], torch.cat([p.desired for p in probs]), obs,
+                             s["warm"][rows, 0])
         return problem, torch.cat([self.warm(i, n_c) for i in rows])
 
 
@@ -209,13 +210,14 @@ def profile_iteration(
     n_c, n = objective.control_horizon, objective.n_joints
     d = n_c * n
     cand = len(solver.radius_factors) + int(solver.gradient_candidate)
-    rows = cand * (d + 1)
+    rows = solver.multi_start * cand * (d + 1)  # what one iteration of this solver evaluates
     big = problem.repeat_interleave(rows)
     x = (warm / solver.v_max).repeat_interleave(rows, 0)  # (rows, N_C, n)
     kin, model = objective.rollout.kinematics, objective.model
     volts = hold_plan(solver.v_max * x, objective.horizon)
+    kw = {"voltage_prev": big.voltage_prev} if getattr(model, "uses_voltage_prev", False) else {}
     with torch.no_grad():
-        theta = model.rollout(big.theta, big.theta_prev, volts)
+        theta = model.rollout(big.theta, big.theta_prev, volts, **kw)
         q = theta.reshape(-1, n)
         seg = kin.capsule_segments(q)
         pred = objective.rollout(big, solver.v_max * x)
@@ -233,7 +235,7 @@ def profile_iteration(
     out = {"rows_per_iteration": float(rows)}
     with torch.no_grad():
         out["rollout_ms"] = 1e3 * median_time(
-            lambda: model.rollout(big.theta, big.theta_prev, volts), repeats
+            lambda: model.rollout(big.theta, big.theta_prev, volts, **kw), repeats
         )
         out["kinematics_ms"] = 1e3 * median_time(
             lambda: kin.capsule_segments(q, kin.frames(q)), repeats
@@ -297,6 +299,7 @@ def main() -> None:
         "--quick", action="store_true", help="N_P = 5 only, 20 problems, no optimizer comparison"
     )
     ap.add_argument("--regen", action="store_true", help="re-record the S2 states")
+    ap.add_argument("--profile-only", action="store_true", help="print the iteration profile only")
     args = ap.parse_args()
     setup(1)
     robot = build_robot()
@@ -311,6 +314,13 @@ def main() -> None:
     print(f"model: {model_name}; {n_main} problems at N_P = 5, N_C = 2; {n_sweep} per sweep point")
     cost = build_cost(T)
     rows: list[dict[str, object]] = []
+    if args.profile_only:
+        probs = Problems(states, model, main_idx)
+        i = main_idx[len(main_idx) // 2]
+        obj = MPCObjective(model, robot.kinematics, cost, 5, 2)
+        prof = profile_iteration(obj, ShootingSolver(obj), probs.problem(i, 5), probs.warm(i, 2))
+        print_table([prof], list(prof))
+        return
 
     def objective(n_p: int, n_c: int) -> MPCObjective:
         return MPCObjective(model, robot.kinematics, cost, n_p, n_c)
@@ -418,7 +428,7 @@ def main() -> None:
             "share_within_1pct",
         ],
     )
-    print("\nprofile of one pnewton iteration (B = 1, N_P = 5, N_C = 2), ms:")
+    print("\nprofile of one iteration of the default solver (B = 1, N_P = 5, N_C = 2), ms:")
     print_table([{k: v for k, v in prof.items()}], list(prof))
     if growth:
         print(

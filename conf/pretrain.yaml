@@ -23,12 +23,16 @@ data:                     # excitation of the nominal plant (train.pretrain.coll
   n_train: 480            # trajectories used for fitting
   n_val: 120              # held-out trajectories (validation metrics), same mix of kinds
   steps: 100              # samples per trajectory
-  kinds:                  # share of the trajectories per voltage pattern
-    piecewise: 0.4        # random piecewise-constant levels (SPEC §5)
-    per_sample: 0.15      # a new random voltage every sample (the NMPC re-plans every sample)
-    random_walk: 0.15     # smooth random walks
-    bang_bang: 0.15       # ±amplitude with random sign switches
-    dither: 0.15          # piecewise levels plus per-sample dither
+  # Share of the trajectories per voltage pattern. Measured (see benchmarks/predictors.py and
+  # the issue-3 note): with V_i(k−1) among the inputs, mixing in the per-sample patterns did not
+  # lower the 5-step error on held-out per-sample data and raised it (joint 3: ~0.045 → ~0.065
+  # rad) on closed-loop NMPC states under random plans, so the default is piecewise only.
+  kinds:
+    piecewise: 1.0        # random piecewise-constant levels (SPEC §5)
+    per_sample: 0.0       # a new random voltage every sample (as an NMPC re-plans)
+    random_walk: 0.0      # smooth random walks
+    bang_bang: 0.0        # ±amplitude with random sign switches
+    dither: 0.0           # piecewise levels plus per-sample dither
   hold: [2, 12]           # hold time of each piecewise level, samples (per joint)
   amplitude: [0.03, 1.0]  # voltage amplitude range, fraction of v_max (log-uniform per traj/joint)
   walk_step: [0.05, 0.5]  # random-walk step std, fraction of the amplitude (log-uniform)
@@ -39,17 +43,17 @@ data:                     # excitation of the nominal plant (train.pretrain.coll
   lookahead: 4.0          # samples: guard acts on θ + lookahead·Δθ
 
 train:
-  iterations: 2000        # phase 1: Adam on the one-step loss
+  iterations: 3000        # phase 1: Adam on the one-step loss
   lr: 0.01
   lr_final: 1.0e-4        # cosine decay
-  batch_size: null        # pairs (and windows) per Adam step; null: full batch
-  lbfgs_iterations: 300   # phase 2: full-batch L-BFGS on the one-step loss (0: skip)
-  multistep_iterations: 400  # phase 3: Adam on one-step + weighted rollout loss (0: skip)
+  batch_size: 4096        # pairs (and windows) per Adam step; null: full batch
+  lbfgs_iterations: 200   # phase 2: full-batch L-BFGS on the one-step loss (0: skip)
+  multistep_iterations: 3000  # phase 3: Adam on one-step + weighted rollout loss (0: skip)
   multistep_lr: 3.0e-3
-  multistep_horizon: 5
-  multistep_weight: 0.2
+  multistep_horizon: 5    # N_P: the rollout the NMPC makes
+  multistep_weight: 1.0   # weight of the rollout term (mean over windows and steps)
   multistep_lbfgs_iterations: 0  # phase 4: full-batch L-BFGS on the phase-3 loss (0: skip)
-  log_every: 250
+  log_every: 500
 
 eval:
   horizon: 5              # N-step RMSE reported (N_P)

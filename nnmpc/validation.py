@@ -156,9 +156,6 @@ def validate_config(cfg: DictConfig, n_joints: int = 4) -> None:
             errors.append(f"{hi}={b!r} is invalid: allowed > {lo}={a}")
     duration = get("scenario.duration")
     if _num(duration) and duration > 0 and cfg.get("job", "closed_loop") == "closed_loop":
-        hold = get("scenario.reference.hold")
-        if _num(hold) and hold >= duration:
-            errors.append(f"scenario.reference.hold={hold!r} is invalid: allowed < scenario.duration={duration} s")
         for name, box in (get("scenario.boxes") or {}).items():
             side = box.get("side")
             sides = list(side) if isinstance(side, ListConfig) else [side]

@@ -63,15 +63,25 @@ class FirstOrderJointModel(nn.Module):
         )
 
     def step(
-        self, theta: torch.Tensor, theta_prev: torch.Tensor, voltage: torch.Tensor
+        self,
+        theta: torch.Tensor,
+        theta_prev: torch.Tensor,
+        voltage: torch.Tensor,
+        voltage_prev: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """θ̂(k+1) (B, n) rad from θ(k), θ(k−1) (B, n) rad and V(k) (B, n) V."""
+        """θ̂(k+1) (B, n) rad from θ(k), θ(k−1) (B, n) rad and V(k) (B, n) V (``voltage_prev``,
+        V(k−1), is accepted and not used: the state is (θ, θ̇))."""
         return theta + self.a * (theta - theta_prev) + self.b * voltage
 
     def rollout(
-        self, theta: torch.Tensor, theta_prev: torch.Tensor, voltages: torch.Tensor
+        self,
+        theta: torch.Tensor,
+        theta_prev: torch.Tensor,
+        voltages: torch.Tensor,
+        voltage_prev: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """θ̂(k+1 … k+H) (B, H, n) rad for voltages (B, H, n) V (differentiable)."""
+        """θ̂(k+1 … k+H) (B, H, n) rad for voltages (B, H, n) V (differentiable;
+        ``voltage_prev`` is accepted and not used)."""
         if voltages.dim() != 3:
             raise ValueError(f"voltages must be (B, H, n), got {tuple(voltages.shape)}")
         cur, prev = theta, theta_prev

@@ -124,16 +124,26 @@ class OraclePredictor(nn.Module):
         return v.clamp(-self.v_max, self.v_max)  # what the plant applies
 
     def step(
-        self, theta: torch.Tensor, theta_prev: torch.Tensor, voltage: torch.Tensor
+        self,
+        theta: torch.Tensor,
+        theta_prev: torch.Tensor,
+        voltage: torch.Tensor,
+        voltage_prev: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """θ̂(k+1) (B, n) rad from θ(k), θ(k−1) (B, n) rad and V(k) (B, n) V."""
+        """θ̂(k+1) (B, n) rad from θ(k), θ(k−1) (B, n) rad and V(k) (B, n) V (``voltage_prev``,
+        V(k−1), is accepted and not used: the state is (θ, θ̇))."""
         qd, m, gain = self._state(theta, theta_prev)
         return self._advance(theta, qd, self._clip(voltage), m, gain)[0]
 
     def rollout(
-        self, theta: torch.Tensor, theta_prev: torch.Tensor, voltages: torch.Tensor
+        self,
+        theta: torch.Tensor,
+        theta_prev: torch.Tensor,
+        voltages: torch.Tensor,
+        voltage_prev: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """θ̂(k+1 … k+H) (B, H, n) rad for voltages (B, H, n) V; differentiable in the voltages."""
+        """θ̂(k+1 … k+H) (B, H, n) rad for voltages (B, H, n) V; differentiable in the voltages
+        (``voltage_prev`` is accepted and not used)."""
         if voltages.dim() != 3:
             raise ValueError(f"voltages must be (B, H, n), got {tuple(voltages.shape)}")
         qd, m, gain = self._state(theta, theta_prev)

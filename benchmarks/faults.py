@@ -4,7 +4,8 @@
     .venv/bin/python benchmarks/faults.py --seeds 0 1 2 --duration 110
 
 Table: crashes, non-finite voltages, collisions, tracking RMSE after the hold, and recovery time
-(from the fault until the tracking error is back under 1 cm). Bars: 0 crashes, 0 non-finite
+(from the fault until the tracking error is back under 2 cm for good; the fault-free run peaks
+at about 1.4 cm at the rectangle's corners). Bars: 0 crashes, 0 non-finite
 voltages, 0 collisions for σ ≤ 1e-3 rad and for the single-motor gain loss.
 """
 
@@ -36,7 +37,7 @@ FAULTS = {
 }
 
 
-def recovery_time(t: np.ndarray, err: np.ndarray, start: float, threshold: float = 0.01) -> float:
+def recovery_time(t: np.ndarray, err: np.ndarray, start: float, threshold: float = 0.02) -> float:
     """Seconds from ``start`` until the error is below ``threshold`` for good (0 if it never left)."""
     after = t >= start
     bad = np.where(after & (err >= threshold))[0]

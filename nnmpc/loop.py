@@ -12,6 +12,7 @@ import copy
 import logging
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -53,18 +54,39 @@ def build_oracle_model(robot: ActuatedArm, sample_time: float, plant: Plant | No
 
 @dataclass
 class History:
-    """Per-sample time series of a run (saved as ``timeseries.npz``)."""
+    """Per-sample time series of a run (saved as ``timeseries.npz``).
+
+    Rows are packed into contiguous blocks every ``block`` samples, so a long run costs its raw
+    float64 data and not one small array object per value."""
 
     rows: dict[str, list] = field(default_factory=dict)
+    blocks: dict[str, list] = field(default_factory=dict)
+    block: int = 500
 
     def add(self, **values: Any) -> None:
         for k, v in values.items():
             if hasattr(v, "detach"):
                 v = v.detach().cpu().numpy()
-            self.rows.setdefault(k, []).append(np.array(v, dtype=np.float64))
+            row = self.rows.setdefault(k, [])
+            row.append(np.array(v, dtype=np.float64))
+            if len(row) >= self.block:
+                self.blocks.setdefault(k, []).append(np.stack(row))
+                row.clear()
+
+    def __len__(self) -> int:
+        return min((self.count(k) for k in self.rows), default=0)
+
+    def count(self, key: str) -> int:
+        return sum(len(b) for b in self.blocks.get(key, [])) + len(self.rows.get(key, []))
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {k: np.stack(v) for k, v in self.rows.items()}
+        out = {}
+        for k, row in self.rows.items():
+            parts = list(self.blocks.get(k, []))
+            if row:
+                parts.append(np.stack(row))
+            out[k] = np.concatenate(parts)
+        return out
 
     def save(self, path: Path) -> None:
         import io
@@ -211,9 +233,9 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
     bar = _Progress(n_samples, enabled=progress)
     clearance = math.inf
     interrupted: BaseException | None = None
-    measured: list[torch.Tensor] = []
-    applied: list[torch.Tensor] = []
     n_p = controller.horizon
+    measured: deque[torch.Tensor] = deque(maxlen=n_p + 2)  # only the last N_P + 2 are needed
+    applied: deque[torch.Tensor] = deque(maxlen=n_p + 2)
     try:
         with torch.no_grad():
             clearance = world.true_clearance(world.plant.theta, np.array([0.0]))
@@ -285,30 +307,34 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
     if interrupted is not None:
         metrics["error"] = repr(interrupted)
         write_json_atomic(run_dir / "metrics.json", metrics)
-        log.error("run interrupted after %d of %d samples; partial results in %s",
-                  len(hist.rows.get("t", [])), n_samples, run_dir)
+        log.error("run interrupted after %d of %d samples; partial results in %s", len(hist), n_samples, run_dir)
         raise interrupted
     return metrics
 
 
 def _trim(hist: History) -> None:
     """Cut every series to the samples completed by all of them (an interrupt mid-sample)."""
-    n = min(len(v) for v in hist.rows.values())
+    n = len(hist)
     for k in hist.rows:
-        del hist.rows[k][n:]
+        extra = hist.count(k) - n
+        if extra > 0 and len(hist.rows[k]) < extra:  # the extra sample was already packed
+            last = hist.blocks[k].pop()
+            hist.rows[k][:0] = list(last)
+        if extra > 0:
+            del hist.rows[k][len(hist.rows[k]) - extra:]
 
 
-def _horizon_error(model, measured: list[torch.Tensor], applied: list[torch.Tensor], n_p: int) -> np.ndarray:
+def _horizon_error(model, measured: deque[torch.Tensor], applied: deque[torch.Tensor], n_p: int) -> np.ndarray:
     """|θ(k) − θ̂(k)| (n,) where θ̂(k) is the model's N_P-step prediction from θ(k−N_P), θ(k−N_P−1)
     under the voltages actually applied (learned models; NaN for others or too early)."""
     n = measured[-1].shape[0]
     if not hasattr(model, "one_step_loss") or len(measured) < n_p + 2:
         return np.full(n, np.nan)
-    k = len(measured) - 1
-    kw = {"voltage_prev": applied[k - n_p - 1][None]} if getattr(model, "uses_voltage_prev", False) else {}
+    m, a = list(measured), list(applied)  # the last N_P + 2 samples; index k is the newest
+    k = len(m) - 1
+    kw = {"voltage_prev": a[k - n_p - 1][None]} if getattr(model, "uses_voltage_prev", False) else {}
     with torch.no_grad():
-        pred = model.rollout(measured[k - n_p][None], measured[k - n_p - 1][None],
-                             torch.stack(applied[k - n_p:k])[None], **kw)
+        pred = model.rollout(m[k - n_p][None], m[k - n_p - 1][None], torch.stack(a[k - n_p:k])[None], **kw)
     return (measured[k] - pred[0, -1]).abs().numpy()
 
 

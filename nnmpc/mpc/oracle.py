@@ -23,7 +23,7 @@ import torch
 from torch import nn
 
 from nnmpc.robot.motors import ActuatedArm
-from nnmpc.robot.plant import Plant
+from nnmpc.robot.plant import Plant, rk4_step
 
 __all__ = ["OraclePredictor"]
 
@@ -106,18 +106,13 @@ class OraclePredictor(nn.Module):
 
     def _advance(self, q, qd, v, masses, gain):
         """One sample period of RK4 from (q, qd) with voltage v held."""
-        acc = self.robot.joint_acceleration
         h = self.sample_time / self.substeps
+
+        def acc(q_: torch.Tensor, qd_: torch.Tensor) -> torch.Tensor:
+            return self.robot.joint_acceleration(q_, qd_, v, masses, gain)
+
         for _ in range(self.substeps):
-            k1v = acc(q, qd, v, masses, gain)
-            q2, qd2 = q + 0.5 * h * qd, qd + 0.5 * h * k1v
-            k2v = acc(q2, qd2, v, masses, gain)
-            q3, qd3 = q + 0.5 * h * qd2, qd + 0.5 * h * k2v
-            k3v = acc(q3, qd3, v, masses, gain)
-            q4, qd4 = q + h * qd3, qd + h * k3v
-            k4v = acc(q4, qd4, v, masses, gain)
-            q = q + (h / 6.0) * (qd + 2.0 * qd2 + 2.0 * qd3 + qd4)
-            qd = qd + (h / 6.0) * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
+            q, qd = rk4_step(acc, q, qd, h)
         return q, qd
 
     def _clip(self, v: torch.Tensor) -> torch.Tensor:

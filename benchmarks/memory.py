@@ -30,9 +30,10 @@ def rss_mib() -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--samples", type=int, default=10_000)
+    ap.add_argument("--no-logger", action="store_true", help="run without the Rerun recording")
     args = ap.parse_args()
     setup(1)
-    marks = sorted({100, 1_000, args.samples // 2, args.samples} & set(range(1, args.samples + 1)))
+    marks = sorted({100, 500, 1_000, 1_500, args.samples // 2, args.samples} & set(range(1, args.samples + 1)))
     readings: dict[int, float] = {}
 
     def on_sample(k: int) -> None:
@@ -43,9 +44,10 @@ def main() -> None:
     duration = args.samples * 0.5
     with tempfile.TemporaryDirectory() as tmp, initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         cfg = compose("config", overrides=["scenario=reach", f"scenario.duration={duration}", "progress=false",
-                                           f"run_dir={tmp}"])
+                                           f"run_dir={tmp}", f"logger.enabled={not args.no_logger}"])
         metrics = run_closed_loop(cfg, Path(tmp), progress=False, on_sample=on_sample)
-        rrd_mib = (Path(tmp) / "run.rrd").stat().st_size / 2**20
+        rrd = Path(tmp) / "run.rrd"
+        rrd_mib = rrd.stat().st_size / 2**20 if rrd.exists() else 0.0
     rows = [{"sample": k, "rss_mib": v} for k, v in sorted(readings.items())]
     print_table(rows, ["sample", "rss_mib"])
     base = 1_000 if 1_000 in readings and 1_000 < max(readings) else min(readings)

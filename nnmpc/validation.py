@@ -111,6 +111,7 @@ RULES: list[Rule] = [
     ("scenario.mass_delta", _num, "a finite number of kg (or null)"),
     ("scenario.faults.joint_noise_std", ge(0), ">= 0 rad"),
     ("logger.trace_length", int_ge(2), "an integer >= 2"),
+    ("logger.flush_every", int_ge(1), "an integer >= 1"),
 ]
 
 

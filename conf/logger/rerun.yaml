@@ -5,3 +5,4 @@ spawn: false      # open a local viewer
 connect: null     # stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy
 enabled: true
 trace_length: 400
+flush_every: 100  # flush the recording every N samples (keeps memory flat on long runs)

@@ -62,12 +62,15 @@ class RerunLogger:
         enabled: False makes every call a no-op (benchmarks).
         trace_length: samples of end-effector trace kept in ``world/robot/ee_trace`` (bounded so
             that memory and file size stay linear in the run length).
+        flush_every: flush the stream to its sinks every this many steps (the SDK's buffers
+            otherwise grow with the run; measured flat with flushing, see benchmarks/memory.py).
     """
 
     def __init__(self, path: str | Path | None = "run.rrd", spawn: bool = False, connect: str | None = None,
                  application_id: str = "nnmpc", recording_id: str | None = None, enabled: bool = True,
-                 trace_length: int = 400):
+                 trace_length: int = 400, flush_every: int = 100):
         self.enabled = bool(enabled)
+        self.flush_every = max(int(flush_every), 1)
         self.path = Path(path) if path else None
         self._trace: deque[np.ndarray] = deque(maxlen=max(int(trace_length), 2))
         self._rec = None
@@ -101,6 +104,8 @@ class RerunLogger:
     def set_step(self, step: int, sim_time: float) -> None:
         if self._rec is None:
             return
+        if step > 0 and step % self.flush_every == 0:
+            self._rec.flush()
         self._rec.set_time("step", sequence=int(step))
         self._rec.set_time("sim_time", duration=float(sim_time))
 

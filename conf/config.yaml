@@ -23,7 +23,7 @@ mpc:
 plant:
   substeps: 10          # RK4 steps per sample period
   compile: false        # torch.compile the plant's RK4 step (pays off for long runs)
-  theta0: [0.0, 0.6, -1.2, 0.6]   # rad, at rest
+  theta0: [0.0, 0.6, -1.2, 0.6]   # rad, at rest; job=open_loop only (closed loops use scenario.theta0)
 run_dir: null           # null: Hydra's run directory (outputs/DATE/TIME), or the cwd outside Hydra
 progress: true          # progress bar on stderr while the loop runs
 

@@ -20,6 +20,10 @@ duration: 20.0          # s, open_loop only (a scenario sets its own duration)
 mpc:
   horizon: 5            # N_P
   control_horizon: 2    # N_C, 1 <= N_C <= N_P
+controller:
+  disturbance: input          # offset-free MPC estimate: input (voltage offset) | residual (output offset) | none (the paper)
+  disturbance_weights: prior  # estimate with the weights in force before adapting (prior) or the adapted ones (posterior)
+  disturbance_filter: 0.0     # beta in [0, 1): d(k) = beta d(k-1) + (1 - beta) estimate(k)
 plant:
   substeps: 10          # RK4 steps per sample period
   compile: false        # torch.compile the plant's RK4 step (pays off for long runs)

@@ -36,6 +36,8 @@ from nnmpc.robot.kinematics import SerialChainKinematics
 log = logging.getLogger(__name__)
 
 FAR_AWAY = 1.0e3  # m: where an object that has not been seen yet is assumed to be
+DISTURBANCES = ("none", "residual", "input")  # controller.disturbance (offset-free MPC)
+DISTURBANCE_WEIGHTS = ("prior", "posterior")  # controller.disturbance_weights: w(k−1) or the adapted w(k)
 
 
 @dataclass
@@ -97,6 +99,22 @@ class NeuroPredictiveController:
         measurement_gate: a measured angle that jumped more than this (rad) since the last estimate
             (more than the motors can move in one sample) is treated as missing (the estimate is
             held) for the NMPC; at most ``max_rejections`` samples in a row.
+        disturbance: offset-free MPC, a disturbance estimate d(k) refreshed at every sample from
+            the last measured transition θ(k−1) → θ(k) and held over the horizon by the model
+            (it enters every fed-back one-step prediction, and the prediction x̂(k+1) the next
+            adaptation compares with). ``"none"``: the paper, no estimate. ``"input"``: a voltage
+            offset (B, n) V added to V(k) and V(k−1), the V that makes the model reproduce θ(k)
+            (a load torque enters the motor equation exactly as a voltage does, SPEC §3).
+            ``"residual"``: an output offset in target units (angle or increment),
+            x(k) − w φ(k−1). Either is zero while the sample's adaptation was skipped or its
+            measurement was missing or rejected. Needs a model with ``supports_output_offset``
+            (the learned joint MLPs); others ignore it, with a warning.
+        disturbance_weights: which output weights the estimate is computed with: ``"prior"``,
+            w(k−1), those in force when x̂(k) was predicted (d(k) then explains the whole
+            identification error, and the adapted model carries it on top of its own
+            correction), or ``"posterior"``, the adapted w(k) (the corrected model then
+            reproduces θ(k) exactly).
+        disturbance_filter: β in [0, 1): d(k) = β d(k−1) + (1 − β) estimate(k) (0: the raw one).
     """
 
     def __init__(self, kinematics: SerialChainKinematics, model: JointPredictionModel, objective: MPCObjective,
@@ -104,9 +122,24 @@ class NeuroPredictiveController:
                  reference: Callable[[np.ndarray], np.ndarray] | None, target_index: int | None,
                  box_centers: np.ndarray, box_half_extents: np.ndarray, sphere_radii: np.ndarray,
                  sample_time: float, v_max: float, batch_size: int = 1, dtype: torch.dtype = torch.float64,
-                 max_error: float = 1.0, measurement_gate: float = 2.0, max_rejections: int = 2):
+                 max_error: float = 1.0, measurement_gate: float = 2.0, max_rejections: int = 2,
+                 disturbance: str = "none", disturbance_weights: str = "prior", disturbance_filter: float = 0.0):
         if reference is None and target_index is None:
             raise ValueError("controller: needs a reference path or a target to forecast")
+        if disturbance not in DISTURBANCES:
+            raise ValueError(f"controller.disturbance={disturbance!r} is invalid: allowed one of {list(DISTURBANCES)}")
+        if not 0.0 <= float(disturbance_filter) < 1.0:
+            raise ValueError(f"controller.disturbance_filter={disturbance_filter!r} is invalid: allowed [0, 1)")
+        if disturbance != "none" and not getattr(model, "supports_output_offset", False):
+            log.warning("controller.disturbance=%s: the %s model takes no output offset; ignored (none)",
+                        disturbance, type(model).__name__)
+            disturbance = "none"
+        if disturbance_weights not in DISTURBANCE_WEIGHTS:
+            raise ValueError(f"controller.disturbance_weights={disturbance_weights!r} is invalid: allowed one of "
+                             f"{list(DISTURBANCE_WEIGHTS)}")
+        self.disturbance = disturbance
+        self.disturbance_weights = disturbance_weights
+        self.disturbance_filter = float(disturbance_filter)
         self.kinematics = kinematics
         self.model = model
         self.objective = objective
@@ -143,6 +176,8 @@ class NeuroPredictiveController:
         self.plan: torch.Tensor | None = None
         self.adapt_skipped_total = 0
         self.measurement_holds = 0
+        self.offset: torch.Tensor | None = None  # d(k) (B, n), target units; None: no correction
+        self._set_offset(None)
         if self.object_predictor is not None:
             self.object_predictor.reset()
 
@@ -152,6 +187,45 @@ class NeuroPredictiveController:
             return {}
         return {"voltage_prev": v if v is not None else torch.zeros(self.batch_size, self.kinematics.n_joints,
                                                                      dtype=self.dtype)}
+
+    # ------------------------------------------------------------------ disturbance estimate
+    def _set_offset(self, d: torch.Tensor | None) -> None:
+        self.offset = d
+        if self.disturbance == "residual":
+            self.model.output_offset = d  # type: ignore[attr-defined]
+        elif self.disturbance == "input":
+            self.model.input_offset = d  # type: ignore[attr-defined]
+
+    def _estimate_offset(self, theta: torch.Tensor) -> torch.Tensor | None:
+        """The raw disturbance estimate at the last transition θ(k−1) → θ(k) with the weights in
+        force now (None: no transition yet): the output residual x(k) − w φ(k−1), or the voltage
+        offset that reproduces θ(k)."""
+        th1, th2, v1 = self.theta_hist[0], self.theta_hist[1], self.last_voltage
+        if self.disturbance == "none" or th1 is None or th2 is None or v1 is None:
+            return None
+        v2 = self.voltage_before_last if self.voltage_before_last is not None else torch.zeros_like(v1)
+        model = self.model
+        with torch.no_grad():
+            if self.disturbance == "residual":
+                d = model.target_of(theta, th1) - model.output(th1, th2, v1, **self._vprev(v2))  # type: ignore
+            else:
+                d = model.input_offset_for(theta, th1, th2, v1, self._vprev(v2).get("voltage_prev"),  # type: ignore
+                                           start=self.offset, bound=self.v_max)
+        return d if bool(torch.isfinite(d).all()) else None
+
+    def _update_offset(self, estimate: torch.Tensor | None, usable: bool) -> None:
+        """d(k) = β d(k−1) + (1 − β) ``estimate`` when ``usable`` (the measurement was valid and
+        not rejected, and its adaptation update was not skipped); zero otherwise, so a fault
+        injects nothing."""
+        if self.disturbance == "none":
+            return
+        if not usable or estimate is None:
+            self._set_offset(torch.zeros_like(self.offset) if self.offset is not None else None)
+            return
+        beta = self.disturbance_filter
+        if beta > 0.0 and self.offset is not None:
+            estimate = beta * self.offset + (1.0 - beta) * estimate
+        self._set_offset(estimate)
 
     # ------------------------------------------------------------------ adaptation
     def _adapt(self, theta: torch.Tensor) -> tuple[float, int]:
@@ -200,6 +274,7 @@ class NeuroPredictiveController:
         if not valid and self.prediction is None:
             raise ValueError("controller: the first joint measurement must be valid")
         t0 = time.perf_counter()
+        prior = self._estimate_offset(theta) if valid and self.disturbance_weights == "prior" else None
         ete, skipped = (self._adapt(theta) if valid else (float("nan"), 0))
         if skipped:
             self.adapt_skipped_total += skipped
@@ -220,6 +295,10 @@ class NeuroPredictiveController:
             self.measurement_holds += 1
             if not events or "rejected" not in events[-1]:
                 events.append("joint measurement missing: holding the model's estimate")
+        if valid and not skipped:
+            self._update_offset(prior if self.disturbance_weights == "prior" else self._estimate_offset(theta), True)
+        else:
+            self._update_offset(None, False)
         self.theta_hist = [theta if valid else None, self.theta_hist[0]]
         theta_prev = self.estimate if self.estimate is not None else theta
         self.estimate_prev, self.estimate = self.estimate, theta

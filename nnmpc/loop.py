@@ -192,8 +192,12 @@ def build_controller(cfg: DictConfig, robot: ActuatedArm, scenario: Scenario, pl
     target_index = scenario.n_objects - 1 if scenario.target_is_moving_object else None
     reference = None if scenario.target_is_moving_object else scenario.reference_at
     bc, bh = scenario.box_arrays()
+    ctrl = cfg.get("controller") or {}
     return NeuroPredictiveController(kin, model, objective, solver, adaptation, object_predictor, reference,
-                                     target_index, bc, bh, scenario.sphere_radii(), T, robot.v_max)
+                                     target_index, bc, bh, scenario.sphere_radii(), T, robot.v_max,
+                                     disturbance=str(ctrl.get("disturbance", "none")),
+                                     disturbance_weights=str(ctrl.get("disturbance_weights", "prior")),
+                                     disturbance_filter=float(ctrl.get("disturbance_filter", 0.0)))
 
 
 def _capture_time(t: np.ndarray, dp: np.ndarray, radius: float, hold: float, T: float) -> float:
@@ -459,7 +463,9 @@ def _metrics(a: dict[str, np.ndarray], scenario: Scenario, controller, world: Wo
                      "object_predictor": str(cfg.object_predictor.get("_target_", "")).rsplit(".", 1)[-1],
                      "solver": str(cfg.solver.get("_target_", "")).rsplit(".", 1)[-1],
                      "clearance_penalty": bool(cfg.cost.get("clearance", True)),
-                     "horizon": int(cfg.mpc.horizon), "control_horizon": int(cfg.mpc.control_horizon)},
+                     "horizon": int(cfg.mpc.horizon), "control_horizon": int(cfg.mpc.control_horizon),
+                     "disturbance": controller.disturbance,
+                     "disturbance_weights": controller.disturbance_weights},
     }
     if "object_forecast_error" in a:
         err = a["object_forecast_error"]

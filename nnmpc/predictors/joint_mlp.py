@@ -27,6 +27,14 @@ so B robots can adapt their models independently (the shape a ``LyapunovOptimize
 An ``n_instances == 1`` model broadcasts over any batch size; a batch of r·n_instances rows is
 read problem-major (rows b·r … b·r + r − 1 use instance b), as multi-start solvers repeat them.
 
+Output offset (offset-free MPC): :meth:`JointMLPPredictor.step` and
+:meth:`JointMLPPredictor.rollout` add an optional per-row offset d (B, n), in target units, to
+every one-step output, x̂_i(k+1) = w_i φ_i(k) + d_i, inside the fed-back loop (so each corrected
+prediction is the next step's input). It is given per call (``offset=``) or held as model state
+(:attr:`JointMLPPredictor.output_offset`, set by the controller once per sample, since the NMPC's
+rollout does not pass it); None means no offset and the exact previous arithmetic. The raw
+output :meth:`output` and :meth:`one_step_loss` (what the adaptation law sees) never include it.
+
 Units: θ rad, V volt, Δθ rad per sample.
 """
 
@@ -109,6 +117,11 @@ class JointMLPPredictor(nn.Module):
         self.b1 = nn.Parameter((b1 * bound1).to(dtype))
         self.w_out = nn.Parameter((wo * bound2).to(dtype).repeat(n_instances, 1, 1))
         self._cache: tuple | None = None
+        # output offset d (rows, n) in target units, added to every one-step output of step() and
+        # rollout() when set (see the module docstring); plain state, not saved with the weights
+        self.output_offset: torch.Tensor | None = None
+        # input (voltage) offset v (rows, n) V, added to V(k) and V(k−1) in step() and rollout()
+        self.input_offset: torch.Tensor | None = None
         self.register_buffer("in_offset", self._scaling(in_offset, 0.0, dtype))
         self.register_buffer("in_scale", self._scaling(in_scale, 1.0, dtype))
         if not bool((self.in_scale > 0).all()):
@@ -131,6 +144,10 @@ class JointMLPPredictor(nn.Module):
     def uses_voltage_prev(self) -> bool:
         """Whether the nets take V_i(k−1) (``inputs="paper+prev_voltage"``)."""
         return self.inputs == "paper+prev_voltage"
+
+    supports_output_offset = True
+    """This model honours :attr:`output_offset` / ``offset=`` (the controller's disturbance
+    estimate, ``controller.disturbance``); models without the attribute ignore it."""
 
     @property
     def n_instances(self) -> int:
@@ -198,6 +215,10 @@ class JointMLPPredictor(nn.Module):
     def _cached(self) -> tuple[tuple | None, tuple, dict[int, tuple[torch.Tensor, torch.Tensor]]]:
         """(key, rollout weights, voltage maps by horizon); key None: not cached (trainable)."""
         frozen = not (self.W1.requires_grad or self.b1.requires_grad)
+        if torch.compiler.is_compiling():  # traced once into the graph: no cache
+            n = self.n_joints
+            a, wv, wp, b = self._effective_hidden()
+            return None, (a[:n] + a[n:], -a[n:], wv, wp, b), {}
         tensors = (self.W1, self.b1, self.in_scale, self.in_offset)
         key = tuple((t._version, t.data_ptr(), t.dtype, t.device) for t in tensors)
         if frozen and self._cache is not None and self._cache[0] == key:
@@ -253,6 +274,25 @@ class JointMLPPredictor(nn.Module):
         if inst not in (1, batch):
             w = w.repeat_interleave(batch // inst, 0)
         return w[..., : self.hidden], w[..., self.hidden]
+
+    def _offset_rows(self, offset: torch.Tensor | None, batch: int, state: str = "output_offset"
+                     ) -> torch.Tensor | None:
+        """An offset for a batch: ``offset`` if given, else the attribute ``state``
+        (:attr:`output_offset` or :attr:`input_offset`); rows R ∈ {1, batch}, or R dividing
+        batch (problem-major, like the output layers: rows b·r … b·r + r − 1 take row b).
+        None: no offset."""
+        if offset is None:
+            offset = getattr(self, state)
+        if offset is None:
+            return None
+        if offset.dim() != 2 or offset.shape[-1] != self.n_joints:
+            raise ValueError(f"offset must be (B, {self.n_joints}), got {tuple(offset.shape)}")
+        rows = offset.shape[0]
+        if rows in (1, batch):
+            return offset
+        if batch % rows != 0:
+            raise ValueError(f"offset has {rows} rows; batch size {batch} is not a multiple of it")
+        return offset.repeat_interleave(batch // rows, 0)
 
     def _hidden(
         self,
@@ -338,6 +378,50 @@ class JointMLPPredictor(nn.Module):
         state = torch.cat([theta, theta - theta_prev], dim=-1)
         return self._out(self._hidden(state, voltage, voltage_prev, self._effective_hidden()))
 
+    def input_offset_for(
+        self,
+        theta_next: torch.Tensor,
+        theta: torch.Tensor,
+        theta_prev: torch.Tensor,
+        voltage: torch.Tensor,
+        voltage_prev: torch.Tensor | None = None,
+        start: torch.Tensor | None = None,
+        bound: float = 24.0,
+        iterations: int = 4,
+    ) -> torch.Tensor:
+        """The constant voltage offset v (B, n) V that makes the model reproduce a measured
+        transition: w_i φ_i(θ, Δθ, V_i + v_i[, V_i(k−1) + v_i]) = x_i(θ_next) for every joint
+        (v enters both voltages, as :meth:`rollout` applies it). Joint i's net sees only its own
+        voltage, so these are n scalar equations, solved by Newton's method from ``start``
+        (default 0), each iterate clipped to ±``bound`` (a joint whose output is flat in v keeps
+        its iterate). A load torque enters the motor equation exactly as a voltage does (SPEC
+        §3), so this is offset-free MPC's input-disturbance estimate. No gradient flows.
+
+        (Giving V(k−1) the previous sample's estimate instead, so that only V(k) carries the new
+        one, makes the recursion unstable with the packaged checkpoint: its estimates alternate
+        in sign and grow.)"""
+        self._check(theta, theta_prev, voltage, voltage_prev)
+        with torch.no_grad():
+            a, wv, wp, b = self._effective_hidden()
+            state = torch.cat([theta, theta - theta_prev], dim=-1)
+            pre0 = (state @ a).view(theta.shape[0], self.n_joints, self.hidden) + voltage.unsqueeze(-1) * wv + b
+            gain = wv
+            if wp is not None:
+                assert voltage_prev is not None  # _check enforces it
+                pre0 = pre0 + voltage_prev.unsqueeze(-1) * wp
+                gain = wv + wp
+            w_h, bias = self._instance_weights(theta.shape[0])
+            target = self.target_of(theta_next, theta)
+            v = torch.zeros_like(theta) if start is None else start.to(theta.dtype).clone()
+            for _ in range(iterations):
+                act = torch.tanh(pre0 + v.unsqueeze(-1) * gain)
+                r = target - (torch.linalg.vecdot(act, w_h) + bias)
+                slope = torch.linalg.vecdot((1 - act * act) * gain, w_h)  # ∂x/∂v (B, n)
+                ok = slope.abs() > 1e-9
+                v = torch.where(ok, v + r / torch.where(ok, slope, torch.ones_like(slope)), v)
+                v = v.clamp(-bound, bound)
+            return torch.nan_to_num(v, nan=0.0)
+
     def target_of(self, theta_next: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
         """The output layer's target x (B, n): θ(k+1) (angle) or θ(k+1) − θ(k) (increment)."""
         return theta_next if self.target == "angle" else theta_next - theta
@@ -367,10 +451,21 @@ class JointMLPPredictor(nn.Module):
         theta_prev: torch.Tensor,
         voltage: torch.Tensor,
         voltage_prev: torch.Tensor | None = None,
+        offset: torch.Tensor | None = None,
+        input_offset: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """θ̂(k+1) (B, n) rad from θ(k), θ(k−1) (B, n) rad, V(k) (B, n) volt and, for
-        prev-voltage models, V(k−1) (B, n) volt."""
+        prev-voltage models, V(k−1) (B, n) volt; ``offset`` (B, n) in target units is added to
+        the output (None: :attr:`output_offset`, which None leaves out); ``input_offset`` (B, n)
+        V to V(k) and V(k−1) (None: :attr:`input_offset`)."""
+        v = self._offset_rows(input_offset, theta.shape[0], "input_offset")
+        if v is not None:
+            voltage = voltage + v
+            voltage_prev = None if voltage_prev is None else voltage_prev + v
         x = self.output(theta, theta_prev, voltage, voltage_prev)
+        d = self._offset_rows(offset, theta.shape[0])
+        if d is not None:
+            x = x + d
         return x if self.target == "angle" else theta + x
 
     def rollout(
@@ -379,10 +474,16 @@ class JointMLPPredictor(nn.Module):
         theta_prev: torch.Tensor,
         voltages: torch.Tensor,
         voltage_prev: torch.Tensor | None = None,
+        offset: torch.Tensor | None = None,
+        input_offset: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """θ̂(k+1..k+H) (B, H, n) rad, feeding predictions back; voltages V(k..k+H−1) (B, H, n)
         volt; voltage_prev V(k−1) (B, n) volt (prev-voltage models; step j > 0 uses
-        voltages[:, j−1] as its previous voltage).
+        voltages[:, j−1] as its previous voltage); ``offset`` (B, n) in target units is added to
+        every step's output (None: :attr:`output_offset`, which None leaves out). The offset is
+        folded into the output bias once per call, so it costs nothing per step.
+        ``input_offset`` (B, n) V is added to every voltage, V(k−1) included (None:
+        :attr:`input_offset`): two adds per call.
 
         Differentiable in ``voltages`` (and ``voltage_prev``, ``w_out``). This is the NMPC's hot
         path, so it is written for few, fused ops (tensors are tiny and per-op overhead
@@ -402,6 +503,10 @@ class JointMLPPredictor(nn.Module):
         self._check(theta, theta_prev, voltages[:, 0] if horizon else theta, voltage_prev)
         if horizon == 0:
             return theta.new_zeros(batch, 0, n)
+        v_off = self._offset_rows(input_offset, batch, "input_offset")
+        if v_off is not None:
+            voltages = voltages + v_off.unsqueeze(1)
+            voltage_prev = None if voltage_prev is None else voltage_prev + v_off
         m1, m2, wv, wp, b = self._rollout_weights()
         if wp is None:
             c = (voltages.unsqueeze(-1) * wv + b).reshape(batch, horizon, n * h)  # (B, H, n*h)
@@ -411,6 +516,9 @@ class JointMLPPredictor(nn.Module):
             seq = torch.cat([voltage_prev, voltages.reshape(batch, horizon * n)], 1)
             c = torch.addmm(c0, seq, g).view(batch, horizon, n * h)  # (B, H, n*h)
         w_h, bias = self._instance_weights(batch)  # (I', n, h), (I', n)
+        d = self._offset_rows(offset, batch)
+        if d is not None:
+            bias = bias + d  # (B or 1, n): the constant part of every step's output
         increment = self.target == "increment"
         cur, prev = theta, theta_prev
         outs = []

@@ -62,9 +62,21 @@ class RerunLogger:
         enabled: False makes every call a no-op (benchmarks).
         trace_length: samples of end-effector trace kept in ``world/robot/ee_trace`` (bounded so
             that memory and file size stay linear in the run length).
-        flush_every: flush the stream to its sinks every this many steps (the SDK's buffers
-            otherwise grow with the run; measured flat with flushing, see benchmarks/memory.py).
+        flush_every: cut the recording into chunks every this many steps. When the only sink is
+            the file, this (and the SDK's 1 MiB byte threshold) is the only thing that closes chunks:
+            the SDK's 200 ms time tick is turned off, see ``FILE_BATCHER_TICK_S``.
+
+    Memory over long runs (benchmarks/memory.py): the file sink keeps a few KB of metadata per chunk
+    in memory for the RRD footer (the chunk manifest) until the file is closed, so resident memory
+    grows with the number of chunks written. With the SDK's default batching a chunk is closed per
+    entity on every 200 ms tick, i.e. every 2-3 samples at a real loop's 60-100 ms per sample (about 9
+    chunks per sample over the ~20 entities, ~7 KB/sample of footer state); with the tick off there is
+    one chunk per entity every ``flush_every`` samples (~0.2 chunks per sample at 100).
     """
+
+    #: Batcher time tick (s) for file-only recordings: long enough never to fire, so that chunk
+    #: boundaries follow ``flush_every`` (live viewers keep the SDK default, 200 ms, for latency).
+    FILE_BATCHER_TICK_S = 1e6
 
     def __init__(self, path: str | Path | None = "run.rrd", spawn: bool = False, connect: str | None = None,
                  application_id: str = "nnmpc", recording_id: str | None = None, enabled: bool = True,
@@ -79,7 +91,10 @@ class RerunLogger:
         import rerun as rr
 
         self._rr = rr
-        self._rec = rr.RecordingStream(application_id, recording_id=recording_id, send_properties=False)
+        # File only: chunks cut by flush_every, not by the clock (see the class docstring).
+        batcher = None if (spawn or connect) else rr.ChunkBatcherConfig(flush_tick=self.FILE_BATCHER_TICK_S)
+        self._rec = rr.RecordingStream(application_id, recording_id=recording_id, send_properties=False,
+                                       batcher_config=batcher)
         blueprint = self.default_blueprint()
         if self.path is not None:
             self.path.parent.mkdir(parents=True, exist_ok=True)

@@ -110,6 +110,9 @@ RULES: list[Rule] = [
     ("scenario.reference.laps", gt(0), "> 0"),
     ("scenario.mass_delta", _num, "a finite number of kg (or null)"),
     ("scenario.faults.joint_noise_std", ge(0), ">= 0 rad"),
+    ("controller.disturbance", lambda x: x in ("none", "residual", "input"), "one of none, residual, input"),
+    ("controller.disturbance_weights", lambda x: x in ("prior", "posterior"), "one of prior, posterior"),
+    ("controller.disturbance_filter", lambda x: _num(x) and 0 <= x < 1, "in [0, 1)"),
     ("logger.trace_length", int_ge(2), "an integer >= 2"),
     ("logger.flush_every", int_ge(1), "an integer >= 1"),
 ]

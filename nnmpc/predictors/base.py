@@ -33,6 +33,13 @@ class JointPredictionModel(Protocol):
     ``inputs="paper+prev_voltage"``) raise ``ValueError`` when it is missing. Callers should
     always pass it when they have it; ``getattr(model, "uses_voltage_prev", False)`` says whether
     a model depends on it.
+
+    Optional capability (offset-free MPC, ``controller.disturbance``): a model with
+    ``supports_output_offset = True`` holds ``output_offset`` (B, n) in its output's units and
+    ``input_offset`` (B, n) volt as state (None: none), which ``step`` and ``rollout`` apply (the
+    NMPC's rollout passes no offset itself), and has ``input_offset_for`` and ``target_of``
+    (:class:`~nnmpc.predictors.joint_mlp.JointMLPPredictor`). The controller ignores the option,
+    with a warning, for models without it (the oracle).
     """
 
     def step(

@@ -1,0 +1,179 @@
+"""Offset-free MPC: the joint MLPs' output and input offsets and the controller's disturbance
+estimate (``controller.disturbance``)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from nnmpc.controller import Measurement
+from nnmpc.predictors.joint_mlp import JointMLPPredictor
+from nnmpc.runner import CONF_DIR, run
+from nnmpc.validation import ConfigError, validate_config
+
+F64 = torch.float64
+
+
+def _model(inputs="paper+prev_voltage", target="increment", batch=3, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    m = JointMLPPredictor(target=target, dtype=F64, generator=g, inputs=inputs).expand(batch)
+    with torch.no_grad():
+        m.w_out.copy_(torch.randn(m.w_out.shape, generator=g, dtype=F64) * 0.3)
+    th = torch.randn(batch, 4, generator=g, dtype=F64)
+    tp = th - 0.1 * torch.randn(batch, 4, generator=g, dtype=F64)
+    v = 24 * (2 * torch.rand(batch, 5, 4, generator=g, dtype=F64) - 1)
+    vp = 24 * (2 * torch.rand(batch, 4, generator=g, dtype=F64) - 1)
+    return m, g, th, tp, v, vp
+
+
+def _kw(m, vp):
+    return {"voltage_prev": vp} if m.uses_voltage_prev else {}
+
+
+@pytest.mark.parametrize("target", ["angle", "increment"])
+@pytest.mark.parametrize("inputs", ["paper", "paper+prev_voltage"])
+def test_residual_offset_reproduces_the_last_transition(target, inputs):
+    m, g, th, tp, v, vp = _model(inputs, target)
+    th_next = th + 0.05 * torch.randn(3, 4, generator=g, dtype=F64)
+    eps = m.target_of(th_next, th) - m.output(th, tp, v[:, 0], **_kw(m, vp))
+    assert torch.allclose(m.step(th, tp, v[:, 0], **_kw(m, vp), offset=eps), th_next, atol=1e-12, rtol=0)
+    assert torch.allclose(m.rollout(th, tp, v[:, :1], **_kw(m, vp), offset=eps)[:, 0], th_next, atol=1e-12, rtol=0)
+    m.output_offset = eps  # as model state: what the NMPC's rollout sees
+    assert torch.allclose(m.step(th, tp, v[:, 0], **_kw(m, vp)), th_next, atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize("inputs", ["paper", "paper+prev_voltage"])
+def test_input_offset_reproduces_the_last_transition(inputs):
+    m, g, th, tp, v, vp = _model(inputs)
+    true = torch.tensor([[3.0, -2.0, 5.0, -1.0]], dtype=F64).expand(3, -1)
+    th_next = m.step(th, tp, v[:, 0], **_kw(m, vp), input_offset=true)
+    est = m.input_offset_for(th_next, th, tp, v[:, 0], vp if m.uses_voltage_prev else None, iterations=20,
+                             bound=100.0)
+    assert torch.allclose(m.step(th, tp, v[:, 0], **_kw(m, vp), input_offset=est), th_next, atol=1e-9, rtol=0)
+    # and the offset is the one voltages plus v give, V(k−1) included
+    shifted = m.rollout(th, tp, v + true[:, None], **({"voltage_prev": vp + true} if m.uses_voltage_prev else {}))
+    assert torch.allclose(m.rollout(th, tp, v, **_kw(m, vp), input_offset=true), shifted, atol=1e-12, rtol=0)
+
+
+def test_no_or_zero_offset_is_bit_identical():
+    m, g, th, tp, v, vp = _model()
+    ref = m.rollout(th, tp, v, voltage_prev=vp)
+    ref_step = m.step(th, tp, v[:, 0], voltage_prev=vp)
+    assert torch.equal(m.rollout(th, tp, v, voltage_prev=vp, offset=None, input_offset=None), ref)
+    z = torch.zeros(3, 4, dtype=F64)
+    assert torch.equal(m.rollout(th, tp, v, voltage_prev=vp, offset=z, input_offset=z), ref)
+    m.output_offset, m.input_offset = z, z
+    assert torch.equal(m.rollout(th, tp, v, voltage_prev=vp), ref)
+    assert torch.equal(m.step(th, tp, v[:, 0], voltage_prev=vp), ref_step)
+
+
+def test_batched_offsets_equal_looped_and_repeat_problem_major():
+    m, g, th, tp, v, vp = _model()
+    d = 0.01 * torch.randn(3, 4, generator=g, dtype=F64)
+    u = torch.randn(3, 4, generator=g, dtype=F64)
+    out = m.rollout(th, tp, v, voltage_prev=vp, offset=d, input_offset=u)
+    for b in range(3):
+        one = m.expand(3)
+        with torch.no_grad():
+            one.w_out.copy_(m.w_out[b : b + 1].expand(3, -1, -1))
+        ref = one.rollout(th[b : b + 1].expand(3, -1), tp[b : b + 1].expand(3, -1), v[b : b + 1].expand(3, -1, -1),
+                          voltage_prev=vp[b : b + 1].expand(3, -1), offset=d[b : b + 1], input_offset=u[b : b + 1])
+        assert torch.allclose(out[b], ref[0], atol=1e-13, rtol=0)
+    # a multi-start batch of 2·3 rows takes row b's offset for rows 2b, 2b+1
+    m.output_offset, m.input_offset = d, u
+    rep = m.rollout(th.repeat_interleave(2, 0), tp.repeat_interleave(2, 0), v.repeat_interleave(2, 0),
+                    voltage_prev=vp.repeat_interleave(2, 0))
+    assert torch.allclose(rep[::2], out, atol=1e-13, rtol=0) and torch.allclose(rep[1::2], out, atol=1e-13, rtol=0)
+    with pytest.raises(ValueError, match="offset"):
+        m.rollout(th, tp, v, voltage_prev=vp, offset=torch.zeros(2, 4, dtype=F64))
+
+
+def test_gradient_in_voltages_matches_finite_differences_with_offsets():
+    m, g, th, tp, v, vp = _model(batch=1)
+    d = 0.02 * torch.randn(1, 4, generator=g, dtype=F64)
+    u = torch.randn(1, 4, generator=g, dtype=F64)
+    volts = v.clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(
+        lambda x: m.rollout(th, tp, x, voltage_prev=vp, offset=d, input_offset=u), (volts,), eps=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize(("override", "key"), [
+    ("controller.disturbance=bias", "controller.disturbance"),
+    ("controller.disturbance_weights=both", "controller.disturbance_weights"),
+    ("controller.disturbance_filter=1.0", "controller.disturbance_filter"),
+    ("controller.disturbance_filter=-0.1", "controller.disturbance_filter"),
+])
+def test_bad_config_values_name_the_key(override, key):
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose("config", overrides=[override])
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        validate_config(cfg)
+
+
+def _controller(disturbance, weights="prior", model="learned", duration=4):
+    from hydra.utils import instantiate
+
+    from nnmpc.loop import build_controller
+    from nnmpc.robot import Plant
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose("config", overrides=["scenario=rectangle_static", f"scenario.duration={duration}",
+                                           f"model={model}", f"controller.disturbance={disturbance}",
+                                           f"controller.disturbance_weights={weights}", "logger.enabled=false"])
+    robot = instantiate(cfg.robot)
+    scenario = instantiate(cfg.scenario)
+    plant = Plant(robot, sample_time=cfg.sample_time, theta0=torch.tensor(list(scenario.theta0), dtype=F64))
+    return build_controller(cfg, robot, scenario, plant), plant
+
+
+@pytest.mark.parametrize("disturbance", ["input", "residual"])
+def test_controller_sets_the_offset_and_zeroes_it_on_a_missing_measurement(disturbance):
+    ctrl, plant = _controller(disturbance, weights="posterior")
+    state = "input_offset" if disturbance == "input" else "output_offset"
+    for _ in range(4):
+        step = ctrl.step(Measurement(plant.time, plant.theta.clone()))
+        plant.step(step.voltage)
+    d = getattr(ctrl.model, state)
+    assert d is not None and d.shape == (1, 4) and bool(torch.isfinite(d).all()) and float(d.abs().max()) > 0
+    ctrl.step(Measurement(plant.time, torch.full((1, 4), float("nan"), dtype=F64)))
+    assert torch.equal(getattr(ctrl.model, state), torch.zeros(1, 4, dtype=F64))
+    ctrl.reset()
+    assert ctrl.offset is None and getattr(ctrl.model, state) is None
+
+
+def test_posterior_residual_reproduces_the_measurement_in_the_loop():
+    ctrl, plant = _controller("residual", weights="posterior")
+    m = ctrl.model
+    for _ in range(5):
+        th_prev_hist = list(ctrl.theta_hist)
+        v_last, v_before = ctrl.last_voltage, ctrl.voltage_before_last
+        theta = plant.theta.clone()
+        step = ctrl.step(Measurement(plant.time, theta))
+        plant.step(step.voltage)
+    th1, th2 = th_prev_hist
+    vp = v_before if v_before is not None else torch.zeros(1, 4, dtype=F64)
+    with torch.no_grad():
+        again = m.step(th1, th2, v_last, voltage_prev=vp)  # adapted weights + the offset set this sample
+    assert torch.allclose(again, theta, atol=1e-12, rtol=0)
+
+
+def test_oracle_ignores_the_option_explicitly(caplog):
+    with caplog.at_level("WARNING"):
+        ctrl, _ = _controller("input", model="oracle", duration=1)
+    assert ctrl.disturbance == "none" and "ignored" in caplog.text
+
+
+@pytest.mark.parametrize("disturbance", ["input", "residual"])
+def test_short_mass_change_run_with_the_option_on(tmp_path, disturbance):
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose("config", overrides=["experiment=paper_fig28", "scenario.duration=13",
+                                           "scenario.mass_change.time=11.0", f"controller.disturbance={disturbance}",
+                                           "progress=false", f"run_dir={tmp_path}"])
+    m = run(cfg)
+    assert m["samples"] == 26 and m["settings"]["disturbance"] == disturbance
+    assert json.loads((tmp_path / "metrics.json").read_text())["collisions"] == 0
+    assert 0 <= m["tracking_rmse_m"] < 0.5 and np.isfinite(m["tracking_rmse_after_change_m"])

@@ -121,7 +121,9 @@ def main() -> None:
     for key in ("recording", "no_recording"):
         if key in results:
             r = results[key]
-            extra = f"; recording {r['recording_mib']:.1f} MiB in {r['recording_chunks']} chunks" if key == "recording" else ""
+            extra = ""
+            if key == "recording":
+                extra = f"; recording {r['recording_mib']:.1f} MiB in {r['recording_chunks']} chunks"
             growth = (f"growth 1,000 -> {r['samples']}: {r['growth_mib']:.1f} MiB ({r['growth_mib_per_1000']:.2f} MiB "
                       f"per 1,000 samples)" if "growth_mib" in r else "no growth figure (run too short)")
             print(f"{key}: {growth}{extra}; {r['ms_per_sample']:.0f} ms/sample")

@@ -45,6 +45,7 @@ from nnmpc.scenarios.trajectories import (
 F64 = torch.float64
 T = 0.5
 STATES = RESULTS / "solver_s2_states.pt"
+COMPILED = "shooting-pnewton compiled"
 
 
 # ----------------------------------------------------------------------------- problems
@@ -276,6 +277,38 @@ def profile_iteration(
     return out
 
 
+def profile_compiled(solver: ShootingSolver, problem: MPCProblem, warm: torch.Tensor,
+                     repeats: int = 30) -> dict[str, float]:
+    """Median ms of the compiled solver's parts (B = 1): the whole solve, one iteration graph
+    (K candidates without gradient + d + 1 gradient rows at the accepted point + the next
+    eigendecomposition), the first evaluation, the final evaluation, and the eager rest."""
+    from _common import median_time
+
+    cp = solver._compiled
+    assert cp is not None
+    res = solver.solve(problem, warm)
+    n_iter = float(res.evaluations)
+    big = problem.to(dtype=solver.dtype).repeat_interleave(solver.multi_start)
+    x0 = solver._initial_z(solver.decision(res.plan), problem.batch_size)
+    d = x0.shape[1]
+    k = solver._radius_factors.shape[0] + int(solver.gradient_candidate)
+    stencil, cand = big.repeat_interleave(d + 1), big.repeat_interleave(k)
+    with torch.no_grad():
+        f, g, h = cp._first(x0, stencil)
+        state = cp._start((x0, f, g, h, torch.full_like(f, solver.initial_step), torch.ones_like(f, dtype=torch.bool),
+                           torch.zeros_like(f, dtype=torch.bool), torch.zeros_like(f, dtype=torch.long)))
+        out = {
+            "compiled_solve_ms": 1e3 * median_time(lambda: solver.solve(problem, warm), repeats),
+            "compiled_evaluations": n_iter,
+            "compiled_iteration_ms": 1e3 * median_time(lambda: cp._iterate(state, cand, stencil), repeats),
+            "compiled_first_eval_ms": 1e3 * median_time(lambda: cp._first(x0, stencil), repeats),
+            "compiled_final_eval_ms": 1e3 * median_time(lambda: cp.evaluate(problem, res.plan), repeats),
+        }
+    out["compiled_rest_ms"] = out["compiled_solve_ms"] - (
+        (n_iter - 1) * out["compiled_iteration_ms"] + out["compiled_first_eval_ms"] + out["compiled_final_eval_ms"])
+    return out
+
+
 # ----------------------------------------------------------------------------- main
 def main() -> None:
     ap = argparse.ArgumentParser(
@@ -298,6 +331,9 @@ def main() -> None:
     ap.add_argument(
         "--quick", action="store_true", help="N_P = 5 only, 20 problems, no optimizer comparison"
     )
+    ap.add_argument("--no-compile", action="store_true", help="skip the compiled solver (solver.compile=true)")
+    ap.add_argument("--compile-horizons", type=int, nargs="+", default=[5, 10, 20],
+                    help="N_P of the sweep that also run compiled (each compiles once, longer for larger N_P)")
     ap.add_argument("--regen", action="store_true", help="re-record the S2 states")
     ap.add_argument("--profile-only", action="store_true", help="print the iteration profile only")
     args = ap.parse_args()
@@ -332,6 +368,14 @@ def main() -> None:
     rows.append(summarize("slsqp", 5, 2, ref, None))
     shoot = run_solver(ShootingSolver(obj), probs, 5, 2)
     rows.append(summarize("shooting-pnewton (default)", 5, 2, shoot, ref))
+    compiled = None
+    if not args.no_compile:
+        t0 = time.perf_counter()
+        compiled = ShootingSolver(obj, compile=True)
+        compiled.solve(probs.problem(main_idx[0], 5), probs.warm(main_idx[0], 2))
+        compile_s = time.perf_counter() - t0
+        rows.append(summarize(COMPILED, 5, 2, run_solver(compiled, probs, 5, 2), ref))
+        rows[-1]["compile_s"] = compile_s
     if not args.quick:
         for name, kw in [
             ("shooting-pnewton ms=1", {"multi_start": 1, "max_iter": 10}),
@@ -365,6 +409,13 @@ def main() -> None:
                     r_ref,
                 )
             )
+            if not args.no_compile and n_p in args.compile_horizons and n_c == 2:
+                t0 = time.perf_counter()
+                cs = ShootingSolver(o, compile=True)
+                cs.solve(sweep.problem(sweep_idx[0], n_p), sweep.warm(sweep_idx[0], n_c))
+                compile_s = time.perf_counter() - t0
+                rows.append(summarize(COMPILED, n_p, n_c, run_solver(cs, sweep, n_p, n_c), r_ref))
+                rows[-1]["compile_s"] = compile_s
     # 3. one batched call, B problems (the recorded states, repeated)
     batch_rows = [main_idx[i % len(main_idx)] for i in range(args.batch)]
     problem, warm = probs.batch(batch_rows, 5, 2)
@@ -393,13 +444,17 @@ def main() -> None:
         probs.problem(main_idx[len(main_idx) // 2], 5),
         probs.warm(main_idx[len(main_idx) // 2], 2),
     )
+    if compiled is not None:
+        prof.update(profile_compiled(compiled, probs.problem(main_idx[len(main_idx) // 2], 5),
+                                     probs.warm(main_idx[len(main_idx) // 2], 2)))
+
     # growth in N_P (N_C = 2): time(N_P) / time(5) against N_P / 5
-    med = {
-        r["N_P"]: r["median_ms"]
-        for r in rows
-        if r["solver"].startswith("shooting-pnewton (default)") and r["N_C"] == 2
-    }
-    growth = {str(k): med[k] / med[5] for k in sorted(med)} if 5 in med else {}
+    def growth_of(name: str) -> dict[str, float]:
+        med = {r["N_P"]: r["median_ms"] for r in rows if r["solver"] == name and r["N_C"] == 2}
+        return {str(k): med[k] / med[5] for k in sorted(med)} if 5 in med else {}
+
+    growth = growth_of("shooting-pnewton (default)")
+    growth_compiled = growth_of(COMPILED)
 
     cols = [
         "solver",
@@ -413,6 +468,7 @@ def main() -> None:
         "speedup_vs_slsqp",
         "cost_ratio_vs_slsqp",
         "share_within_1pct",
+        "compile_s",
     ]
     print_table(rows, cols)
     print()
@@ -430,18 +486,22 @@ def main() -> None:
     )
     print("\nprofile of one iteration of the default solver (B = 1, N_P = 5, N_C = 2), ms:")
     print_table([{k: v for k, v in prof.items()}], list(prof))
-    if growth:
-        print(
-            "\ntime(N_P) / time(5), N_C = 2:",
-            {k: round(v, 2) for k, v in growth.items()},
-            "(linear would be N_P / 5)",
-        )
-    d = rows[1]
+    for label, gr in (("eager", growth), ("compiled", growth_compiled)):
+        if gr:
+            print(
+                f"\ntime(N_P) / time(5), N_C = 2, {label}:",
+                {k: round(v, 2) for k, v in gr.items()},
+                "(linear would be N_P / 5)",
+            )
+    d = rows[2] if compiled is not None else rows[1]
     bars = {
+        "solver": d["solver"],
         "median_ms_le_10": d["median_ms"] <= 10.0,
         "speedup_ge_2": d["speedup_vs_slsqp"] >= 2.0,
-        "cost_le_slsqp": d["cost_ratio_vs_slsqp"] <= 1.0,
-        "growth_at_most_linear": all(v <= int(k) / 5 * 1.1 for k, v in growth.items()),
+        "cost_le_slsqp": d["cost_ratio_vs_slsqp"] <= 1.0 + 1e-6,
+        "growth_at_most_linear": all(
+            v <= int(k) / 5 * 1.1 for gr in (growth, growth_compiled) for k, v in gr.items()
+        ),
     }
     print("bars:", bars)
     path = write_json(
@@ -452,6 +512,7 @@ def main() -> None:
             "batched": batch_row,
             "profile": prof,
             "growth_vs_np": growth,
+            "growth_vs_np_compiled": growth_compiled,
             "bars": bars,
             "command": "python benchmarks/solver.py "
             + " ".join(

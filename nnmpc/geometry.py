@@ -70,7 +70,7 @@ def _as_nonnegative(
 ) -> torch.Tensor | float:
     """Validate a radius-like quantity (float or tensor) and check it is ≥ 0."""
     if isinstance(value, torch.Tensor):
-        if value.numel() > 0 and bool((value < 0).any()):
+        if not torch.compiler.is_compiling() and value.numel() > 0 and bool((value < 0).any()):
             raise ValueError(f"{name} must be non-negative, got min {float(value.min()):.6g}")
         return value.to(dtype=like.dtype, device=like.device)
     value = float(value)
@@ -220,12 +220,13 @@ def _segment_box_minimiser(
     gap2 = ((x - torch.clamp(x, -h, h)) ** 2).sum(0)
     scale = u.abs().amax(0) + d.abs().amax(0) + h.amax(0)
     tol = 64.0 * torch.finfo(u.dtype).eps * scale
-    maybe = (gap2 <= tol * tol).nonzero().squeeze(-1)
-    if maybe.numel() > 0:
-        value, t_in, idx = _line_envelope_min(u[:, maybe], d[:, maybe], h[:, maybe])
-        inside = value <= 0
-        t[maybe] = torch.where(inside, t_in, t[maybe])
-        pair[maybe] = torch.where(inside & (idx >= 2), idx - 2, -1)
+    # Dense (no data-dependent shapes, so the whole distance traces into one graph): the
+    # envelope is formed for every row and used where the segment meets the box.
+    maybe = gap2 <= tol * tol
+    value, t_in, idx = _line_envelope_min(u, d, h)
+    inside = maybe & (value <= 0)
+    t = torch.where(inside, t_in, t)
+    pair = torch.where(inside & (idx >= 2), idx - 2, pair)
     return t, pair
 
 
@@ -247,7 +248,7 @@ def segment_box_sdf(
     _check_segments(segments)
     _check_points("centers", centers)
     _check_points("half_extents", half_extents)
-    if half_extents.numel() > 0 and bool((half_extents < 0).any()):
+    if not torch.compiler.is_compiling() and half_extents.numel() > 0 and bool((half_extents < 0).any()):
         raise ValueError("half_extents must be non-negative")
     a = segments[..., 0, :]
     d = segments[..., 1, :] - a
@@ -265,19 +266,19 @@ def segment_box_sdf(
             u.detach().t().contiguous(), d.detach().t().contiguous(), h.detach().t().contiguous()
         )
     has_pair = pair >= 0
-    if bool(has_pair.any()):
-        # Vertex optimum of the penetrating case: recompute the intersection parameter of the
-        # two active lines differentiably so the value is exactly the moving vertex.
-        p = pair.clamp_min(0)
-        ii = torch.as_tensor(_PAIRS_I, device=u.device)[p].unsqueeze(-1)
-        jj = torch.as_tensor(_PAIRS_J, device=u.device)[p].unsqueeze(-1)
-        s = torch.cat([d, -d], dim=-1)
-        b = torch.cat([u - h, -u - h], dim=-1)
-        ds = (s.gather(-1, ii) - s.gather(-1, jj)).squeeze(-1)
-        db = (b.gather(-1, jj) - b.gather(-1, ii)).squeeze(-1)
-        use = has_pair & (ds != 0)
-        t_v = (db / torch.where(use, ds, torch.ones_like(ds))).clamp(0.0, 1.0)
-        t = torch.where(use, t_v, t)
+    # Vertex optimum of the penetrating case: recompute the intersection parameter of the two
+    # active lines differentiably so the value is exactly the moving vertex (rows without one
+    # keep t; computed densely so that the function has no data-dependent branch).
+    p = pair.clamp_min(0)
+    ii = torch.as_tensor(_PAIRS_I, device=u.device)[p].unsqueeze(-1)
+    jj = torch.as_tensor(_PAIRS_J, device=u.device)[p].unsqueeze(-1)
+    s = torch.cat([d, -d], dim=-1)
+    b = torch.cat([u - h, -u - h], dim=-1)
+    ds = (s.gather(-1, ii) - s.gather(-1, jj)).squeeze(-1)
+    db = (b.gather(-1, jj) - b.gather(-1, ii)).squeeze(-1)
+    use = has_pair & (ds != 0)
+    t_v = (db / torch.where(use, ds, torch.ones_like(ds))).clamp(0.0, 1.0)
+    t = torch.where(use, t_v, t)
     points = u + t.unsqueeze(-1) * d
     return _box_frame_sdf(points, h).reshape(out_shape)
 

@@ -19,3 +19,5 @@ damping: 1.0e-6           # Newton eigenvalue floor (relative)
 max_step: 2.0             # trust radius cap / 4, and the z-space Newton radius
 radius_factors: [0.25, 1.0, 4.0]   # pnewton: trust radii tried per iteration (one batched call)
 gradient_candidate: false # pnewton: also try the long projected-gradient step
+compile: false            # pnewton: one torch.compile-d graph per iteration (~5x faster solves;
+                          # the first solve compiles, tens of seconds, cached in .torch_compile_cache)

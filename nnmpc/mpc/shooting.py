@@ -54,6 +54,7 @@ from collections.abc import Callable
 import torch
 from torch import nn
 
+from nnmpc.mpc.compiled_newton import CompiledProjectedNewton
 from nnmpc.mpc.objective import Evaluation, MPCObjective, SolveResult, fallback_plan
 from nnmpc.mpc.rollout import MPCProblem
 
@@ -80,19 +81,23 @@ def finalize_result(
     evaluations: int,
     start: float,
     method: str,
+    evaluate: Callable[[MPCProblem, torch.Tensor], Evaluation] | None = None,
 ) -> SolveResult:
     """Evaluate the solved plan once more (no grad), apply the fallback where it is not finite
-    or not within ±V_max, and pack a :class:`SolveResult`. Shared by all solvers."""
+    or not within ±V_max, and pack a :class:`SolveResult`. Shared by all solvers; ``evaluate``
+    (default: the objective itself) is how the plan is evaluated."""
+    if evaluate is None:
+        evaluate = objective
     b, n_c, n = plan.shape
     fb = fallback_plan(previous_plan, (b, n_c, n), v_max, plan.dtype, plan.device)
     with torch.no_grad():
         bad = ~_finite_rows(plan) | (plan.abs() > v_max).flatten(1).any(-1)
         plan = torch.where(bad[:, None, None], fb, plan)
-        ev = objective(problem, plan)
+        ev = evaluate(problem, plan)
         bad_cost = ~torch.isfinite(ev.total)
         if bool(bad_cost.any()):
             plan = torch.where(bad_cost[:, None, None], fb, plan)
-            ev = objective(problem, plan)
+            ev = evaluate(problem, plan)
         fallback = bad | bad_cost
     n_fb = int(fallback.sum())
     if n_fb:
@@ -149,6 +154,10 @@ class ShootingSolver(nn.Module):
             clip(x − 2 g / ‖g‖∞) (helps from poor starts, costs d + 1 rows).
         dtype: dtype of the decision variables and of the problem tensors (the model and the
             kinematics must accept it).
+        compile: ``pnewton`` only: run each iteration as one ``torch.compile``-d graph
+            (:mod:`nnmpc.mpc.compiled_newton`; candidates evaluated without gradient, the
+            Hessian only at the accepted point). The first solve of a new shape compiles (tens
+            of seconds, cached on disk).
     """
 
     _radius_factors: torch.Tensor
@@ -175,6 +184,7 @@ class ShootingSolver(nn.Module):
         radius_factors: tuple[float, ...] = (0.25, 1.0, 4.0),
         gradient_candidate: bool = False,
         dtype: torch.dtype = torch.float64,
+        compile: bool = False,
     ):
         super().__init__()
         if optimizer not in _OPTIMIZERS:
@@ -207,6 +217,10 @@ class ShootingSolver(nn.Module):
             raise ValueError(f"solver.radius_factors: need positive factors, got {radius_factors}")
         self.fd_step = None if fd_step is None else float(fd_step)
         self.dtype = dtype
+        if compile and optimizer != "pnewton":
+            raise ValueError(f"solver.compile: only the 'pnewton' optimizer compiles, got {optimizer!r}")
+        self.compiled = bool(compile)
+        self._compiled: CompiledProjectedNewton | None = None
         self.register_buffer(
             "_radius_factors",
             torch.tensor(sorted(self.radius_factors), dtype=dtype),
@@ -646,7 +660,11 @@ class ShootingSolver(nn.Module):
         s = self.multi_start
         big = problem.repeat_interleave(s) if s > 1 else problem
         counter = [0]
-        if self.optimizer == "pnewton":
+        if self.optimizer == "pnewton" and self.compiled:
+            if self._compiled is None:
+                self._compiled = CompiledProjectedNewton(self)
+            z, f, iters, conv = self._compiled.solve(z0, big, counter)
+        elif self.optimizer == "pnewton":
             z, f, iters, conv = self._pnewton(
                 self._make_fgh_box(
                     big,
@@ -685,6 +703,7 @@ class ShootingSolver(nn.Module):
             counter[0],
             start,
             f"shooting-{self.optimizer}",
+            None if self._compiled is None else self._compiled.evaluate,
         )
 
     def evaluate(self, problem: MPCProblem, plan: torch.Tensor) -> Evaluation:

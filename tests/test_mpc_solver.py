@@ -321,3 +321,28 @@ def test_cost_config_instantiates():
     assert "clearance" not in pure.terms
     assert math.isclose(cost.terms["tracking"].weight, 10.0)
     assert math.isclose(cost.terms["obstacle"].weight, 0.9)
+
+
+@pytest.mark.parametrize("optimizer", ["pnewton", "bfgs"])
+def test_per_instance_models_batched_equals_looped(robot, optimizer):
+    """B robots, each with its own adapted output layers: one batched solve = B single solves."""
+    from nnmpc.predictors.checkpoint import load_default_predictor
+
+    base = load_default_predictor(dtype=F64, robot=robot, sample_time=0.5)
+    multi = base.expand(3)
+    g = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        multi.w_out.add_(0.05 * torch.randn(multi.w_out.shape, generator=g, dtype=F64))
+    problems, warm = random_problems(robot, 3, seed=1)
+    problems.voltage_prev = torch.zeros(3, 4, dtype=F64)
+    cost = build_cost(0.5)
+    batched = ShootingSolver(MPCObjective(multi, robot.kinematics, cost, 5, 2), optimizer=optimizer)
+    res = batched.solve(problems, warm)
+    for b in range(3):
+        single = base.expand(1)
+        with torch.no_grad():
+            single.w_out.copy_(multi.w_out[b : b + 1])
+        alone = ShootingSolver(MPCObjective(single, robot.kinematics, cost, 5, 2), optimizer=optimizer)
+        r1 = alone.solve(problems.select(b), warm[b : b + 1])
+        assert torch.allclose(res.plan[b], r1.plan[0], atol=1e-9)
+        assert abs(float(res.cost[b]) - float(r1.cost)) < 1e-9

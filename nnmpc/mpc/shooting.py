@@ -39,9 +39,11 @@ not saturated). Multi-start (``multi_start`` = S ≥ 2, default 2): start 0 is t
 start 1 zero volts, starts ≥ 2 random (seeded, the same for every problem); all B·S problems are
 solved as one batch (rows b·S + s) and each problem keeps its best.
 
-The model must accept batches of B·S·K·(d + 1) rows (pnewton) or B·S rows (the others): a
-single-instance model broadcasts, the oracle repeats its observed state; a per-instance adapted
-model with B output layers does not (use ``optimizer="bfgs"``, ``multi_start=1`` with it).
+The model must accept batches of B·S·K·(d + 1) rows (pnewton) or B·S rows (the others), problem-
+major (rows of problem b are contiguous): a single-instance model broadcasts, the oracle repeats
+its observed state, and a per-instance adapted model with B output layers (B robots, each with its
+own adapted weights) maps each block of rows to its instance, so a batched solve equals B separate
+solves (tested).
 """
 
 from __future__ import annotations

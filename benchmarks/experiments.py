@@ -30,6 +30,8 @@ RUNS = {
     "S1 clearance=false": ["experiment=paper_fig6", "cost.clearance=false"],
     "S2 const_velocity": ["experiment=paper_fig15", "object_predictor=const_velocity"],
     "S4 adaptation=none": ["experiment=paper_fig28", "adaptation=none"],
+    "S4 disturbance=none": ["experiment=paper_fig28", "controller.disturbance=none"],
+    "S1 compiled": ["experiment=paper_fig6", "solver.compile=true", "plant.compile=true"],
 }
 README = Path(__file__).resolve().parents[1] / "README.md"
 START, END = "<!-- experiments:start -->", "<!-- experiments:end -->"

@@ -26,6 +26,7 @@ change in place (online adaptation) are read afresh at every call.
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 from collections.abc import Callable
@@ -47,6 +48,20 @@ _State = tuple[torch.Tensor, ...]
 _OPTIONS: dict[str, str | int | bool | Callable[..., Any]] = {"cpp_wrapper": True}
 
 
+class _DropEighShimWarning(logging.Filter):
+    """Inductor's C++ wrapper has no shim for ``eigh`` and says so at every compile; it then
+    calls the ATen kernel, which is what we want. Drop that one message."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "_linalg_eigh" not in record.getMessage()
+
+
+def _quiet_eigh_fallback() -> None:
+    logger = logging.getLogger("torch._inductor.ir")
+    if not any(isinstance(f, _DropEighShimWarning) for f in logger.filters):
+        logger.addFilter(_DropEighShimWarning())
+
+
 class CompiledProjectedNewton:
     """Projected trust-region Newton on the box with one compiled graph per iteration.
 
@@ -57,6 +72,7 @@ class CompiledProjectedNewton:
 
     def __init__(self, solver: ShootingSolver):
         os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", str(COMPILE_CACHE))
+        _quiet_eigh_fallback()
         self.s = solver
         self._first = torch.compile(self._first_eval, dynamic=False, options=_OPTIONS)
         self._start = torch.compile(self._model, dynamic=False, options=_OPTIONS)

@@ -24,6 +24,8 @@ controller:
   disturbance: input          # offset-free MPC estimate: input (voltage offset) | residual (output offset) | none (the paper)
   disturbance_weights: prior  # estimate with the weights in force before adapting (prior) or the adapted ones (posterior)
   disturbance_filter: 0.0     # beta in [0, 1): d(k) = beta d(k-1) + (1 - beta) estimate(k)
+  disturbance_noise_scale: 1.5  # q > 0 (V for input; target units for residual): noise-adaptive gain K = q^2/(q^2 + s^2), s a robust noise level; null: off (the raw estimate)
+  disturbance_window: 16      # W >= 3 raw estimates the noise level s is taken over
 plant:
   substeps: 10          # RK4 steps per sample period
   compile: false        # torch.compile the plant's RK4 step (pays off for long runs)

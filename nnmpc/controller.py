@@ -40,6 +40,15 @@ DISTURBANCES = ("none", "residual", "input")  # controller.disturbance (offset-f
 DISTURBANCE_WEIGHTS = ("prior", "posterior")  # controller.disturbance_weights: w(k−1) or the adapted w(k)
 
 
+def noise_adaptive_gain(window: torch.Tensor, scale: float) -> torch.Tensor:
+    """K = q² / (q² + s²) (B, n) from raw disturbance estimates ``window`` (m >= 2, B, n), oldest
+    first, and ``scale`` q: s = 1.4826 median_k |y(k) − y(k−1)| / √2 is a robust per-joint
+    standard deviation of white noise on y (a step moves one difference, not the median)."""
+    s = (1.4826 / math.sqrt(2.0)) * (window[1:] - window[:-1]).abs().median(dim=0).values
+    q2 = float(scale) ** 2
+    return q2 / (q2 + s * s)
+
+
 @dataclass
 class Measurement:
     """What the sensors report at sample k.
@@ -115,6 +124,16 @@ class NeuroPredictiveController:
             correction), or ``"posterior"``, the adapted w(k) (the corrected model then
             reproduces θ(k) exactly).
         disturbance_filter: β in [0, 1): d(k) = β d(k−1) + (1 − β) estimate(k) (0: the raw one).
+        disturbance_noise_scale: q (V for ``"input"``, target units for ``"residual"``) > 0, or
+            None (off: the raw estimate). Noise-adaptive gain: per joint, the last
+            ``disturbance_window`` raw estimates y give a robust noise level
+            s = 1.4826 median|y(k) − y(k−1)| / √2 (a single step, such as a load change, moves
+            one difference and not the median), and d(k) = d(k−1) + K (y(k) − d(k−1)) with
+            K = q² / (q² + s²): ≈ 1 while the estimate is clean, ≪ 1 when measurement noise
+            dominates. The filter starts at zero and holds it until 4 raw estimates (3
+            differences) give a noise level; s then uses the (partial) window. β filters the result.
+        disturbance_window: W >= 3 raw estimates in the noise level (a transient of fewer than
+            W/2 samples does not move it).
     """
 
     def __init__(self, kinematics: SerialChainKinematics, model: JointPredictionModel, objective: MPCObjective,
@@ -123,13 +142,20 @@ class NeuroPredictiveController:
                  box_centers: np.ndarray, box_half_extents: np.ndarray, sphere_radii: np.ndarray,
                  sample_time: float, v_max: float, batch_size: int = 1, dtype: torch.dtype = torch.float64,
                  max_error: float = 1.0, measurement_gate: float = 2.0, max_rejections: int = 2,
-                 disturbance: str = "none", disturbance_weights: str = "prior", disturbance_filter: float = 0.0):
+                 disturbance: str = "none", disturbance_weights: str = "prior", disturbance_filter: float = 0.0,
+                 disturbance_noise_scale: float | None = None, disturbance_window: int = 16):
         if reference is None and target_index is None:
             raise ValueError("controller: needs a reference path or a target to forecast")
         if disturbance not in DISTURBANCES:
             raise ValueError(f"controller.disturbance={disturbance!r} is invalid: allowed one of {list(DISTURBANCES)}")
         if not 0.0 <= float(disturbance_filter) < 1.0:
             raise ValueError(f"controller.disturbance_filter={disturbance_filter!r} is invalid: allowed [0, 1)")
+        if disturbance_noise_scale is not None and not (math.isfinite(float(disturbance_noise_scale))
+                                                        and float(disturbance_noise_scale) > 0.0):
+            raise ValueError(f"controller.disturbance_noise_scale={disturbance_noise_scale!r} is invalid: "
+                             "allowed > 0 (or null: off)")
+        if int(disturbance_window) < 3:
+            raise ValueError(f"controller.disturbance_window={disturbance_window!r} is invalid: allowed >= 3")
         if disturbance != "none" and not getattr(model, "supports_output_offset", False):
             log.warning("controller.disturbance=%s: the %s model takes no output offset; ignored (none)",
                         disturbance, type(model).__name__)
@@ -140,6 +166,8 @@ class NeuroPredictiveController:
         self.disturbance = disturbance
         self.disturbance_weights = disturbance_weights
         self.disturbance_filter = float(disturbance_filter)
+        self.disturbance_noise_scale = None if disturbance_noise_scale is None else float(disturbance_noise_scale)
+        self.disturbance_window = int(disturbance_window)
         self.kinematics = kinematics
         self.model = model
         self.objective = objective
@@ -177,6 +205,9 @@ class NeuroPredictiveController:
         self.adapt_skipped_total = 0
         self.measurement_holds = 0
         self.offset: torch.Tensor | None = None  # d(k) (B, n), target units; None: no correction
+        self._offset_state: torch.Tensor | None = None  # filtered estimate, held over unusable samples
+        self._raw_window: torch.Tensor | None = None  # (≤ W, B, n) the last raw estimates, oldest first
+        self.offset_gain: torch.Tensor | None = None  # K (B, n) of the last update (noise-adaptive gain)
         self._set_offset(None)
         if self.object_predictor is not None:
             self.object_predictor.reset()
@@ -214,17 +245,32 @@ class NeuroPredictiveController:
         return d if bool(torch.isfinite(d).all()) else None
 
     def _update_offset(self, estimate: torch.Tensor | None, usable: bool) -> None:
-        """d(k) = β d(k−1) + (1 − β) ``estimate`` when ``usable`` (the measurement was valid and
-        not rejected, and its adaptation update was not skipped); zero otherwise, so a fault
-        injects nothing."""
+        """d(k) from the raw ``estimate`` y(k) when ``usable`` (the measurement was valid and not
+        rejected, and its adaptation update was not skipped): the noise-adaptive blend
+        d(k−1) + K (y(k) − d(k−1)) (``disturbance_noise_scale``), then β d(k−1) + (1 − β) ·.
+        Otherwise the applied offset is zero for that sample, so a fault injects nothing, and the
+        filter's state and noise window are held (nothing from the faulty sample enters them)."""
         if self.disturbance == "none":
             return
         if not usable or estimate is None:
             self._set_offset(torch.zeros_like(self.offset) if self.offset is not None else None)
             return
+        prev = self._offset_state
+        if self.disturbance_noise_scale is not None:
+            w = estimate[None] if self._raw_window is None else torch.cat([self._raw_window, estimate[None]])
+            self._raw_window = w[-self.disturbance_window:]
+            if prev is None:
+                prev = torch.zeros_like(estimate)  # the filter starts at no correction
+            if self._raw_window.shape[0] < min(4, self.disturbance_window):
+                gain = torch.zeros_like(estimate)  # no noise level yet (< 3 differences): hold zero
+            else:
+                gain = noise_adaptive_gain(self._raw_window, self.disturbance_noise_scale)
+            estimate = prev + gain * (estimate - prev)
+            self.offset_gain = gain
         beta = self.disturbance_filter
-        if beta > 0.0 and self.offset is not None:
-            estimate = beta * self.offset + (1.0 - beta) * estimate
+        if beta > 0.0 and prev is not None:
+            estimate = beta * prev + (1.0 - beta) * estimate
+        self._offset_state = estimate
         self._set_offset(estimate)
 
     # ------------------------------------------------------------------ adaptation

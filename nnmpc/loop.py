@@ -197,7 +197,13 @@ def build_controller(cfg: DictConfig, robot: ActuatedArm, scenario: Scenario, pl
                                      target_index, bc, bh, scenario.sphere_radii(), T, robot.v_max,
                                      disturbance=str(ctrl.get("disturbance", "none")),
                                      disturbance_weights=str(ctrl.get("disturbance_weights", "prior")),
-                                     disturbance_filter=float(ctrl.get("disturbance_filter", 0.0)))
+                                     disturbance_filter=float(ctrl.get("disturbance_filter", 0.0)),
+                                     disturbance_noise_scale=_opt_float(ctrl.get("disturbance_noise_scale")),
+                                     disturbance_window=int(ctrl.get("disturbance_window", 16)))
+
+
+def _opt_float(x) -> float | None:
+    return None if x is None else float(x)
 
 
 def _capture_time(t: np.ndarray, dp: np.ndarray, radius: float, hold: float, T: float) -> float:
@@ -465,7 +471,8 @@ def _metrics(a: dict[str, np.ndarray], scenario: Scenario, controller, world: Wo
                      "clearance_penalty": bool(cfg.cost.get("clearance", True)),
                      "horizon": int(cfg.mpc.horizon), "control_horizon": int(cfg.mpc.control_horizon),
                      "disturbance": controller.disturbance,
-                     "disturbance_weights": controller.disturbance_weights},
+                     "disturbance_weights": controller.disturbance_weights,
+                     "disturbance_noise_scale": controller.disturbance_noise_scale},
     }
     if "object_forecast_error" in a:
         err = a["object_forecast_error"]

@@ -113,6 +113,8 @@ RULES: list[Rule] = [
     ("controller.disturbance", lambda x: x in ("none", "residual", "input"), "one of none, residual, input"),
     ("controller.disturbance_weights", lambda x: x in ("prior", "posterior"), "one of prior, posterior"),
     ("controller.disturbance_filter", lambda x: _num(x) and 0 <= x < 1, "in [0, 1)"),
+    ("controller.disturbance_noise_scale", lambda x: x is None or (_num(x) and x > 0), "> 0 (or null: off)"),
+    ("controller.disturbance_window", int_ge(3), "an integer >= 3"),
     ("logger.trace_length", int_ge(2), "an integer >= 2"),
     ("logger.flush_every", int_ge(1), "an integer >= 1"),
 ]

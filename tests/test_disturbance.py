@@ -106,6 +106,10 @@ def test_gradient_in_voltages_matches_finite_differences_with_offsets():
     ("controller.disturbance_weights=both", "controller.disturbance_weights"),
     ("controller.disturbance_filter=1.0", "controller.disturbance_filter"),
     ("controller.disturbance_filter=-0.1", "controller.disturbance_filter"),
+    ("controller.disturbance_noise_scale=0", "controller.disturbance_noise_scale"),
+    ("controller.disturbance_noise_scale=-1.0", "controller.disturbance_noise_scale"),
+    ("controller.disturbance_noise_scale=fast", "controller.disturbance_noise_scale"),
+    ("controller.disturbance_window=2", "controller.disturbance_window"),
 ])
 def test_bad_config_values_name_the_key(override, key):
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
@@ -114,7 +118,7 @@ def test_bad_config_values_name_the_key(override, key):
         validate_config(cfg)
 
 
-def _controller(disturbance, weights="prior", model="learned", duration=4):
+def _controller(disturbance, weights="prior", model="learned", duration=4, extra=()):
     from hydra.utils import instantiate
 
     from nnmpc.loop import build_controller
@@ -123,7 +127,8 @@ def _controller(disturbance, weights="prior", model="learned", duration=4):
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         cfg = compose("config", overrides=["scenario=rectangle_static", f"scenario.duration={duration}",
                                            f"model={model}", f"controller.disturbance={disturbance}",
-                                           f"controller.disturbance_weights={weights}", "logger.enabled=false"])
+                                           f"controller.disturbance_weights={weights}", "logger.enabled=false",
+                                           *extra])
     robot = instantiate(cfg.robot)
     scenario = instantiate(cfg.scenario)
     plant = Plant(robot, sample_time=cfg.sample_time, theta0=torch.tensor(list(scenario.theta0), dtype=F64))
@@ -134,7 +139,7 @@ def _controller(disturbance, weights="prior", model="learned", duration=4):
 def test_controller_sets_the_offset_and_zeroes_it_on_a_missing_measurement(disturbance):
     ctrl, plant = _controller(disturbance, weights="posterior")
     state = "input_offset" if disturbance == "input" else "output_offset"
-    for _ in range(4):
+    for _ in range(8):  # the noise-adaptive filter holds zero until 4 raw estimates exist
         step = ctrl.step(Measurement(plant.time, plant.theta.clone()))
         plant.step(step.voltage)
     d = getattr(ctrl.model, state)
@@ -146,7 +151,8 @@ def test_controller_sets_the_offset_and_zeroes_it_on_a_missing_measurement(distu
 
 
 def test_posterior_residual_reproduces_the_measurement_in_the_loop():
-    ctrl, plant = _controller("residual", weights="posterior")
+    # the raw estimate (no noise-adaptive gain) reproduces θ(k) exactly
+    ctrl, plant = _controller("residual", weights="posterior", extra=("controller.disturbance_noise_scale=null",))
     m = ctrl.model
     for _ in range(5):
         th_prev_hist = list(ctrl.theta_hist)
@@ -177,3 +183,87 @@ def test_short_mass_change_run_with_the_option_on(tmp_path, disturbance):
     assert m["samples"] == 26 and m["settings"]["disturbance"] == disturbance
     assert json.loads((tmp_path / "metrics.json").read_text())["collisions"] == 0
     assert 0 <= m["tracking_rmse_m"] < 0.5 and np.isfinite(m["tracking_rmse_after_change_m"])
+
+
+# ---------------------------------------------------------------- noise-adaptive gain
+def _filter(W=8, q=1.0, beta=0.0):
+    ctrl, _ = _controller("input", duration=1, extra=(f"controller.disturbance_noise_scale={q}",
+                                                      f"controller.disturbance_window={W}",
+                                                      f"controller.disturbance_filter={beta}"))
+    return ctrl
+
+
+def _feed(ctrl, ys):
+    out = []
+    for y in ys:
+        ctrl._update_offset(y, True)
+        out.append(ctrl.offset.clone())
+    return torch.stack(out)
+
+
+def test_gain_is_about_one_for_a_clean_step():
+    ctrl = _filter(W=8, q=1.0)
+    level = torch.tensor([[0.5, -1.0, 2.0, 0.0]], dtype=F64)
+    d = _feed(ctrl, [level] * 8)
+    assert torch.allclose(d[-1], level, atol=1e-12, rtol=0)  # constant y: s = 0, K = 1
+    step = level + torch.tensor([[5.0, -8.0, 3.0, 10.0]], dtype=F64)
+    d = _feed(ctrl, [step])
+    assert torch.allclose(d[0], step, atol=1e-12, rtol=0)  # follows the step within one sample
+    assert torch.allclose(ctrl.offset_gain, torch.ones(1, 4, dtype=F64), atol=1e-12, rtol=0)
+    assert torch.allclose(_feed(ctrl, [step] * 3)[-1], step, atol=1e-12, rtol=0)
+
+
+def test_gain_is_small_for_zero_mean_noise_and_held_over_a_fault():
+    ctrl = _filter(W=10, q=1.0)
+    g = torch.Generator().manual_seed(1)
+    ys = [10.0 * torch.randn(1, 4, generator=g, dtype=F64) for _ in range(200)]
+    d = _feed(ctrl, ys)[20:]
+    y = torch.stack(ys)[20:]
+    assert float(ctrl.offset_gain.max()) < 0.05
+    assert float(d.var(dim=0).max()) < 0.02 * float(y.var(dim=0).min())
+    assert float(d[:, 0].abs().max()) < 5.0
+    # a skipped sample applies zero but holds the filter (no NaN enters it)
+    held = ctrl._offset_state.clone()
+    ctrl._update_offset(None, False)
+    assert torch.equal(ctrl.offset, torch.zeros(1, 4, dtype=F64)) and torch.equal(ctrl._offset_state, held)
+    ctrl._update_offset(torch.full((1, 4), float("nan"), dtype=F64), False)
+    assert torch.equal(ctrl._offset_state, held) and bool(torch.isfinite(ctrl._raw_window).all())
+    ctrl.reset()
+    assert ctrl.offset is None and ctrl._offset_state is None and ctrl._raw_window is None
+
+
+def test_filter_starts_at_zero_and_beta_still_filters():
+    ctrl = _filter(W=8, q=1.0)
+    y = torch.full((1, 4), 3.0, dtype=F64)
+    d = _feed(ctrl, [y] * 5)
+    assert torch.equal(d[:3], torch.zeros(3, 1, 4, dtype=F64)) and torch.allclose(d[3], y, atol=1e-12, rtol=0)
+    ctrl = _filter(W=8, q=1.0, beta=0.5)
+    d = _feed(ctrl, [y] * 5)
+    assert torch.allclose(d[3], 0.5 * y, atol=1e-12, rtol=0) and torch.allclose(d[4], 0.75 * y, atol=1e-12, rtol=0)
+
+
+def test_noise_adaptive_gain_batched_equals_looped():
+    from nnmpc.controller import noise_adaptive_gain
+
+    g = torch.Generator().manual_seed(2)
+    window = torch.randn(9, 5, 4, generator=g, dtype=F64) * torch.tensor([0.1, 1.0, 3.0, 10.0], dtype=F64)
+    window[4:, 2] += 7.0  # a step in one problem
+    batched = noise_adaptive_gain(window, 1.5)
+    assert batched.shape == (5, 4)
+    for b in range(5):
+        for j in range(4):
+            diffs = sorted(abs(float(window[k + 1, b, j] - window[k, b, j])) for k in range(8))
+            s = 1.4826 * diffs[3] / 2 ** 0.5  # lower median of 8, as torch.median
+            assert abs(float(batched[b, j]) - 1.5**2 / (1.5**2 + s * s)) < 1e-12
+        one = noise_adaptive_gain(window[:, b : b + 1], 1.5)
+        assert torch.equal(one[0], batched[b])
+
+
+def test_filter_update_batched_equals_looped():
+    g = torch.Generator().manual_seed(3)
+    scale = torch.tensor([[0.05], [2.0], [10.0]], dtype=F64)
+    ys = [scale * torch.randn(3, 4, generator=g, dtype=F64) + (k >= 12) * 4.0 for k in range(30)]
+    batched = _feed(_filter(W=8, q=1.0), ys)
+    for b in range(3):
+        looped = _feed(_filter(W=8, q=1.0), [y[b : b + 1] for y in ys])
+        assert torch.allclose(looped[:, 0], batched[:, b], atol=1e-13, rtol=0)

@@ -334,6 +334,8 @@ def main() -> None:
     ap.add_argument("--no-compile", action="store_true", help="skip the compiled solver (solver.compile=true)")
     ap.add_argument("--compile-horizons", type=int, nargs="+", default=[5, 10, 20],
                     help="N_P of the sweep that also run compiled (each compiles once, longer for larger N_P)")
+    ap.add_argument("--growth-only", action="store_true",
+                    help="sweep: N_C = 2 and the shooting solvers only (no SLSQP there)")
     ap.add_argument("--regen", action="store_true", help="re-record the S2 states")
     ap.add_argument("--profile-only", action="store_true", help="print the iteration profile only")
     args = ap.parse_args()
@@ -394,12 +396,14 @@ def main() -> None:
     # 2. N_P sweep, N_C = 2 and N_C = N_P
     sweep = Problems(states, model, sweep_idx)
     for n_p in horizons:
-        for n_c in sorted({2, n_p}):
+        for n_c in [2] if args.growth_only else sorted({2, n_p}):
             if n_p == 5 and n_c == 2 and sweep_idx == main_idx:
                 continue
             o = objective(n_p, n_c)
-            r_ref = run_solver(SLSQPSolver(o), sweep, n_p, n_c)
-            rows.append(summarize("slsqp", n_p, n_c, r_ref, None))
+            r_ref = None
+            if not args.growth_only:
+                r_ref = run_solver(SLSQPSolver(o), sweep, n_p, n_c)
+                rows.append(summarize("slsqp", n_p, n_c, r_ref, None))
             rows.append(
                 summarize(
                     "shooting-pnewton (default)",

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 from collections import deque
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -68,10 +69,11 @@ class RerunLogger:
 
     Memory over long runs (benchmarks/memory.py): the file sink keeps a few KB of metadata per chunk
     in memory for the RRD footer (the chunk manifest) until the file is closed, so resident memory
-    grows with the number of chunks written. With the SDK's default batching a chunk is closed per
-    entity on every 200 ms tick, i.e. every 2-3 samples at a real loop's 60-100 ms per sample (about 9
-    chunks per sample over the ~20 entities, ~7 KB/sample of footer state); with the tick off there is
-    one chunk per entity every ``flush_every`` samples (~0.2 chunks per sample at 100).
+    grows with the number of chunks written (~3 KB each). With the SDK's default batching a chunk is
+    closed per entity on every 200 ms tick, i.e. every 2-3 samples at a real loop's 60-100 ms per
+    sample: S2 wrote 6.3 chunks per sample and grew 18 MiB per 1,000 samples. With the tick off there
+    is one chunk per entity every ``flush_every`` samples (0.17 chunks per sample at 100; 1.3 MiB per
+    1,000 samples, of which 0.5 without the recording).
     """
 
     #: Batcher time tick (s) for file-only recordings: long enough never to fire, so that chunk
@@ -88,6 +90,10 @@ class RerunLogger:
         self._rec = None
         if not self.enabled:
             return
+        # rerun's allocator (mimalloc) keeps freed pages for a while by default, which reads as slow RSS
+        # growth on long runs; returning them at once measured 0.75 against ~2 MiB per 1,000 S2
+        # samples. Read when rerun's library loads, so it only applies if rerun is not imported yet.
+        os.environ.setdefault("MIMALLOC_PURGE_DELAY", "0")
         import rerun as rr
 
         self._rr = rr

@@ -72,7 +72,7 @@ class RerunLogger:
     grows with the number of chunks written (~3 KB each). With the SDK's default batching a chunk is
     closed per entity on every 200 ms tick, i.e. every 2-3 samples at a real loop's 60-100 ms per
     sample: S2 wrote 6.3 chunks per sample and grew 18 MiB per 1,000 samples. With the tick off there
-    is one chunk per entity every ``flush_every`` samples (0.17 chunks per sample at 100; 1.3 MiB per
+    is one chunk per entity every ``flush_every`` samples (0.17 chunks per sample at 100; 0.8 MiB per
     1,000 samples, of which 0.5 without the recording).
     """
 

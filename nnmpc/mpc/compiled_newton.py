@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING, Any
 import torch
 
 from nnmpc.mpc.objective import Evaluation
-from nnmpc.mpc.rollout import MPCProblem
+from nnmpc.mpc.rollout import MPCProblem, Obstacles
 from nnmpc.robot.plant import COMPILE_CACHE
 
 if TYPE_CHECKING:
@@ -46,6 +46,26 @@ __all__ = ["CompiledProjectedNewton"]
 _State = tuple[torch.Tensor, ...]
 # C++ wrapper code around the kernels: less Python per call (measured 9.3 -> 8.1 ms per solve).
 _OPTIONS: dict[str, str | int | bool | Callable[..., Any]] = {"cpp_wrapper": True}
+
+
+def _dense(t: torch.Tensor) -> torch.Tensor:
+    """A copy with row-major strides, also along size-1 dimensions (``contiguous`` keeps those)."""
+    return t.clone(memory_format=torch.contiguous_format)
+
+
+def _contiguous(problem: MPCProblem) -> MPCProblem:
+    """The problem with row-major tensors: compiled graphs guard on strides, and the problem's
+    tensors are often views (slices of the last plan, expanded desired points)."""
+    o = problem.obstacles
+
+    def c(t: torch.Tensor | None) -> torch.Tensor | None:
+        return None if t is None else _dense(t)
+
+    return MPCProblem(
+        _dense(problem.theta), _dense(problem.theta_prev), _dense(problem.desired),
+        Obstacles(c(o.sphere_centers), c(o.sphere_radii), c(o.box_centers), c(o.box_half_extents)),
+        c(problem.voltage_prev),
+    )
 
 
 class _DropEighShimWarning(logging.Filter):
@@ -76,7 +96,7 @@ class CompiledProjectedNewton:
         self.s = solver
         self._first = torch.compile(self._first_eval, dynamic=False, options=_OPTIONS)
         self._start = torch.compile(self._model, dynamic=False, options=_OPTIONS)
-        self.evaluate = torch.compile(self._evaluate, dynamic=False, options=_OPTIONS)
+        self._evaluate = torch.compile(self._evaluate_graph, dynamic=False, options=_OPTIONS)
         self._iterate = torch.compile(self._iteration, dynamic=False, options=_OPTIONS)
 
     # ------------------------------------------------------------------ pieces (traced)
@@ -109,7 +129,9 @@ class CompiledProjectedNewton:
         grad = grad.view(r, d + 1, d)
         g = grad[:, 0]
         hess = (grad[:, 1:] - g[:, None]) / step[..., None]
-        return total.view(r, d + 1)[:, 0], g, 0.5 * (hess + hess.transpose(-1, -2))
+        # contiguous outputs: the next graph's inputs keep one stride pattern (no recompiles)
+        f = _dense(total.view(r, d + 1)[:, 0])
+        return f, _dense(g), _dense(0.5 * (hess + hess.transpose(-1, -2)))
 
     def _free_model(
         self, x: torch.Tensor, f: torch.Tensor, g: torch.Tensor, hess: torch.Tensor
@@ -130,9 +152,12 @@ class CompiledProjectedNewton:
         )
         return gf, vec, curv, gt, gt2, done
 
-    def _evaluate(self, problem: MPCProblem, plan: torch.Tensor) -> Evaluation:
-        """The objective at ``plan`` (B, N_C, n) V (the solver's final evaluation)."""
+    def _evaluate_graph(self, problem: MPCProblem, plan: torch.Tensor) -> Evaluation:
         return self.s.objective(problem, plan)
+
+    def evaluate(self, problem: MPCProblem, plan: torch.Tensor) -> Evaluation:
+        """The objective at ``plan`` (B, N_C, n) V (the solver's final evaluation)."""
+        return self._evaluate(_contiguous(problem), _dense(plan))
 
     def _first_eval(self, x: torch.Tensor, stencil_problem: MPCProblem) -> _State:
         return self._fgh(x, stencil_problem)
@@ -204,6 +229,8 @@ class CompiledProjectedNewton:
         s = self.s
         r, d = x.shape
         k = s._radius_factors.shape[0] + int(s.gradient_candidate)
+        problem = _contiguous(problem)
+        x = _dense(x)
         stencil_problem = problem.repeat_interleave(d + 1)
         cand_problem = problem.repeat_interleave(k)
         x = x.clamp(-1.0, 1.0)

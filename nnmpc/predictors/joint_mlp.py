@@ -225,7 +225,8 @@ class JointMLPPredictor(nn.Module):
             return self._cache
         n = self.n_joints
         a, wv, wp, b = self._effective_hidden()
-        entry = (key if frozen else None, (a[:n] + a[n:], -a[n:], wv, wp, b), {})
+        maps: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
+        entry = (key if frozen else None, (a[:n] + a[n:], -a[n:], wv, wp, b), maps)
         self._cache = entry if frozen else None
         return entry
 
@@ -251,7 +252,7 @@ class JointMLPPredictor(nn.Module):
         s_own, s_prev = shift[:, 1:], shift[:, :-1]  # (H+1, H)
         g = torch.einsum("tj,ik->tijk", s_own, bd_v) + torch.einsum("tj,ik->tijk", s_prev, bd_p)
         out = (g.reshape((horizon + 1) * n, horizon * n * h), b.reshape(-1).repeat(horizon))
-        if self._cache is not None:
+        if not torch.compiler.is_compiling() and self._cache is not None:
             maps[horizon] = out
         return out
 
@@ -508,6 +509,7 @@ class JointMLPPredictor(nn.Module):
             voltages = voltages + v_off.unsqueeze(1)
             voltage_prev = None if voltage_prev is None else voltage_prev + v_off
         m1, m2, wv, wp, b = self._rollout_weights()
+        assert m1 is not None and m2 is not None and wv is not None and b is not None
         if wp is None:
             c = (voltages.unsqueeze(-1) * wv + b).reshape(batch, horizon, n * h)  # (B, H, n*h)
         else:

@@ -108,7 +108,8 @@ def test_same_config_and_seed_give_identical_metrics(tmp_path):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_interrupt_leaves_a_valid_recording_and_partial_metrics(tmp_path, sig):
     exe = Path(sys.executable).parent / "nnmpc-run"
-    proc = subprocess.Popen([str(exe), "scenario=rectangle_static", f"run_dir={tmp_path}", "progress=false"],
+    proc = subprocess.Popen([str(exe), "scenario=rectangle_static", f"run_dir={tmp_path}", "progress=false",
+                             f"hydra.run.dir={tmp_path}"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     while time.time() < deadline and not (tmp_path / "run.rrd").exists():

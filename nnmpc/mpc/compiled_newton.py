@@ -27,7 +27,6 @@ change in place (online adaptation) are read afresh at every call.
 from __future__ import annotations
 
 import logging
-import math
 import os
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
@@ -36,6 +35,7 @@ import torch
 
 from nnmpc.mpc.objective import Evaluation
 from nnmpc.mpc.rollout import MPCProblem, Obstacles
+from nnmpc.mpc.shooting import _finite_rows
 from nnmpc.robot.plant import COMPILE_CACHE
 
 if TYPE_CHECKING:
@@ -133,25 +133,6 @@ class CompiledProjectedNewton:
         f = _dense(total.view(r, d + 1)[:, 0])
         return f, _dense(g), _dense(0.5 * (hess + hess.transpose(-1, -2)))
 
-    def _free_model(
-        self, x: torch.Tensor, f: torch.Tensor, g: torch.Tensor, hess: torch.Tensor
-    ) -> _State:
-        """Free set, the saddle-free model on it and the stop test (see ``_pnewton``)."""
-        s = self.s
-        edge = 1.0 - 1e-12
-        free = (~(((x >= edge) & (g < 0)) | ((x <= -edge) & (g > 0)))).to(x.dtype)
-        gf = g * free
-        hf = hess * (free[:, :, None] * free[:, None, :]) + torch.diag_embed(1.0 - free)
-        lam, vec = torch.linalg.eigh(hf)
-        gt = (gf[:, None, :] @ vec)[:, 0]
-        lam = lam.abs()
-        curv = lam + s.damping * (1.0 + lam[:, -1:].clamp_min(lam[:, :1]))
-        gt2 = gt * gt
-        done = (0.5 * (gt2 / curv).sum(-1) <= s.tol * (1.0 + f.abs())) | (
-            gf.abs().amax(-1) <= s.gtol
-        )
-        return gf, vec, curv, gt, gt2, done
-
     def _evaluate_graph(self, problem: MPCProblem, plan: torch.Tensor) -> Evaluation:
         return self.s.objective(problem, plan)
 
@@ -165,7 +146,7 @@ class CompiledProjectedNewton:
     def _model(self, state: _State) -> _State:
         """Append the free-set model of the current point and apply its stop test."""
         x, f, g, hess, radius, active, converged, iterations = state
-        gf, vec, curv, gt, gt2, done = self._free_model(x, f, g, hess)
+        gf, vec, curv, gt, gt2, done = self.s._pn_model(x, f, g, hess)
         converged = converged | (active & done)
         active = active & ~converged
         return x, f, g, hess, radius, active, converged, iterations, gf, vec, curv, gt, gt2
@@ -175,45 +156,14 @@ class CompiledProjectedNewton:
         s = self.s
         x, f, g, hess, radius, active, converged, iterations, gf, vec, curv, gt, gt2 = state
         r, d = x.shape
-        factors = s._radius_factors
-        n_r = factors.shape[0]
-        radii = radius[:, None] * factors
-        mu = torch.zeros_like(radii)
-        gk2 = gt2[:, None, :]
-        ck = curv[:, None, :]
-        for _sec in range(3):  # secular equation for ‖p‖ = Δ (μ stays 0 inside the ball)
-            inv = 1.0 / (ck + mu[..., None])
-            w = gk2 * inv * inv
-            norm2 = w.sum(-1)
-            s3 = (w * inv).sum(-1).clamp_min(1e-300)
-            mu = mu + (norm2.sqrt() / radii - 1.0).clamp_min(0.0) * norm2 / s3
-        pt = -gt[:, None, :] / (ck + mu[..., None])
-        cand = (x[:, None] + pt @ vec.transpose(1, 2)).clamp(-1.0, 1.0)
-        if s.gradient_candidate:
-            x_grad = x - 2.0 * g / g.abs().amax(-1, keepdim=True).clamp_min(1e-300)
-            cand = torch.cat([cand, x_grad.clamp(-1.0, 1.0)[:, None]], 1)
-            radii = torch.cat([radii, radius[:, None]], 1)
-        cand = torch.where(active[:, None, None], cand, x[:, None])
+        cand, radii = s._pn_candidates(x, g, gt, gt2, curv, vec, radius, active)
         k = cand.shape[1]
         fc = self._value(cand.reshape(r * k, d), cand_problem).view(r, k)
-        s_n = cand - x[:, None]
-        st = s_n @ vec
-        pred = -((gf[:, None] * s_n).sum(-1) + 0.5 * (ck * st * st).sum(-1))
-        ratio = (f[:, None] - fc) / pred.clamp_min(1e-300)
-        good = torch.isfinite(fc) & (ratio > 1e-4) & (fc < f[:, None])
-        best = torch.where(good, fc, math.inf).argmin(1, keepdim=True)
-        acc = active & good.gather(1, best)[:, 0]
+        best, acc, radius = s._pn_select(x, f, gf, curv, vec, cand, fc, torch.isfinite(fc), radii, radius, active)
         pick = cand.gather(1, best[..., None].expand(-1, 1, d))[:, 0]
-        r_best = ratio.gather(1, best)[:, 0]
-        rad_best = radii.gather(1, best)[:, 0]
-        at_edge = s_n.norm(dim=-1).gather(1, best)[:, 0] >= 0.99 * rad_best
-        grow = ((r_best > 0.75) & at_edge & (best[:, 0] < n_r)).to(x.dtype)
-        factor = 1.0 + grow - 0.5 * (r_best < 0.25).to(x.dtype)
-        new_radius = torch.where(acc, rad_best * factor, 0.25 * radius * factors[0])
-        radius = torch.where(active, new_radius.clamp_max(4.0 * s.max_step), radius)
         x_new = torch.where(acc[:, None], pick, x)
         f2, g2, h2 = self._fgh(x_new, stencil_problem)
-        ok = acc & torch.isfinite(f2) & torch.isfinite(g2).all(-1) & torch.isfinite(h2).flatten(1).all(-1)
+        ok = acc & torch.isfinite(f2) & _finite_rows(g2) & _finite_rows(h2)
         x = torch.where(ok[:, None], x_new, x)
         f = torch.where(ok, f2, f)
         g = torch.where(ok[:, None], g2, g)
@@ -233,20 +183,13 @@ class CompiledProjectedNewton:
         x = _dense(x)
         stencil_problem = problem.repeat_interleave(d + 1)
         cand_problem = problem.repeat_interleave(k)
-        x = x.clamp(-1.0, 1.0)
         with torch.no_grad():
-            f, g, hess = self._first(x, stencil_problem)
-            counter[0] += 1
-            finite = torch.isfinite(f) & torch.isfinite(g).all(-1) & torch.isfinite(hess).flatten(1).all(-1)
-            if not bool(finite.all()):  # a start the model cannot evaluate: restart it at 0 V
-                x = torch.where(finite[:, None], x, torch.zeros_like(x))
-                f2, g2, h2 = self._first(x, stencil_problem)
+
+            def first(xx: torch.Tensor) -> _State:
                 counter[0] += 1
-                f, g = torch.where(finite, f, f2), torch.where(finite[:, None], g, g2)
-                hess = torch.where(finite[:, None, None], hess, h2)
-                finite = torch.isfinite(f) & torch.isfinite(g).all(-1) & torch.isfinite(hess).flatten(1).all(-1)
-            hess = torch.where(finite[:, None, None], hess, torch.zeros_like(hess))
-            g = torch.where(finite[:, None], g, torch.zeros_like(g))
+                return self._first(xx, stencil_problem)
+
+            x, f, g, hess, finite = s._pn_start(first, x)
             radius = torch.full_like(f, s.initial_step)
             iterations = torch.zeros(r, dtype=torch.long, device=x.device)
             state = self._start((x, f, g, hess, radius, finite.clone(), ~finite, iterations))

@@ -52,13 +52,16 @@ import logging
 import math
 import time
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
 
-from nnmpc.mpc.compiled_newton import CompiledProjectedNewton
 from nnmpc.mpc.objective import Evaluation, MPCObjective, SolveResult, fallback_plan
 from nnmpc.mpc.rollout import MPCProblem
+
+if TYPE_CHECKING:
+    from nnmpc.mpc.compiled_newton import CompiledProjectedNewton
 
 __all__ = ["ShootingSolver", "finalize_result"]
 
@@ -222,7 +225,7 @@ class ShootingSolver(nn.Module):
         if compile and optimizer != "pnewton":
             raise ValueError(f"solver.compile: only the 'pnewton' optimizer compiles, got {optimizer!r}")
         self.compiled = bool(compile)
-        self._compiled: CompiledProjectedNewton | None = None
+        self._compiled: CompiledProjectedNewton | None = None  # built at the first compiled solve
         self.register_buffer(
             "_radius_factors",
             torch.tensor(sorted(self.radius_factors), dtype=dtype),
@@ -496,6 +499,112 @@ class ShootingSolver(nn.Module):
 
         return fgh
 
+    # ------------------------------------------------------------------ pnewton steps
+    # Shared by the eager loop (:meth:`_pnewton`) and the compiled iteration
+    # (:mod:`nnmpc.mpc.compiled_newton`); R rows, d variables, K candidates per row.
+    def _pn_model(
+        self, x: torch.Tensor, f: torch.Tensor, g: torch.Tensor, hess: torch.Tensor
+    ) -> tuple[torch.Tensor, ...]:
+        """Free set, saddle-free model on it and stop test: gf (R, d) free gradient, vec (R, d, d)
+        eigenvectors, curv (R, d) |λ| + damping, gt, gt2 (R, d) gradient in the eigenbasis and
+        its square, done (R,) Newton decrement ≤ tol·(1 + |J|) or free gradient ≤ gtol."""
+        edge = 1.0 - 1e-12
+        free = (~(((x >= edge) & (g < 0)) | ((x <= -edge) & (g > 0)))).to(x.dtype)
+        gf = g * free
+        hf = hess * (free[:, :, None] * free[:, None, :]) + torch.diag_embed(1.0 - free)
+        lam, vec = torch.linalg.eigh(hf)
+        gt = (gf[:, None, :] @ vec)[:, 0]
+        lam = lam.abs()
+        curv = lam + self.damping * (1.0 + lam[:, -1:].clamp_min(lam[:, :1]))
+        gt2 = gt * gt
+        done = (0.5 * (gt2 / curv).sum(-1) <= self.tol * (1.0 + f.abs())) | (
+            gf.abs().amax(-1) <= self.gtol
+        )
+        return gf, vec, curv, gt, gt2, done
+
+    @staticmethod
+    def _pn_start(fgh: Callable, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """First evaluation at the starts x (R, d), clipped onto the box, through
+        ``fgh(x) -> f, g, H``; rows that cannot be evaluated restart at 0 V. Returns x, f, g, H
+        (g and H zeroed where still not finite) and the (R,) mask of finite rows."""
+        x = x.clamp(-1.0, 1.0)
+        f, g, hess = fgh(x)
+        ok0 = torch.isfinite(f) & _finite_rows(g) & _finite_rows(hess)
+        if not bool(ok0.all()):  # a start the model cannot evaluate: restart those at 0 V
+            x = torch.where(ok0[:, None], x, torch.zeros_like(x))
+            f2, g2, h2 = fgh(x)
+            f, g = torch.where(ok0, f, f2), torch.where(ok0[:, None], g, g2)
+            hess = torch.where(ok0[:, None, None], hess, h2)
+        finite = torch.isfinite(f) & _finite_rows(g) & _finite_rows(hess)
+        hess = torch.where(finite[:, None, None], hess, torch.zeros_like(hess))
+        g = torch.where(finite[:, None], g, torch.zeros_like(g))
+        return x, f, g, hess, finite
+
+    def _pn_candidates(
+        self,
+        x: torch.Tensor,
+        g: torch.Tensor,
+        gt: torch.Tensor,
+        gt2: torch.Tensor,
+        curv: torch.Tensor,
+        vec: torch.Tensor,
+        radius: torch.Tensor,
+        active: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Projected Newton steps for the K trust radii Δ·factors (and the long projected-gradient
+        step, last, when enabled): candidates (R, K, d) (frozen rows repeat x) and radii (R, K)."""
+        radii = radius[:, None] * self._radius_factors
+        mu = torch.zeros_like(radii)
+        gk2 = gt2[:, None, :]
+        ck = curv[:, None, :]
+        for _sec in range(3):  # secular equation for ‖p‖ = Δ (μ stays 0 inside the ball)
+            inv = 1.0 / (ck + mu[..., None])
+            w = gk2 * inv * inv
+            norm2 = w.sum(-1)
+            s3 = (w * inv).sum(-1).clamp_min(1e-300)
+            mu = mu + (norm2.sqrt() / radii - 1.0).clamp_min(0.0) * norm2 / s3
+        pt = -gt[:, None, :] / (ck + mu[..., None])  # (R, K, d) in the eigenbasis
+        cand = (x[:, None] + pt @ vec.transpose(1, 2)).clamp(-1.0, 1.0)
+        if self.gradient_candidate:
+            x_grad = x - 2.0 * g / g.abs().amax(-1, keepdim=True).clamp_min(1e-300)
+            cand = torch.cat([cand, x_grad.clamp(-1.0, 1.0)[:, None]], 1)
+            radii = torch.cat([radii, radius[:, None]], 1)  # it leaves Δ as it is
+        return torch.where(active[:, None, None], cand, x[:, None]), radii
+
+    def _pn_select(
+        self,
+        x: torch.Tensor,
+        f: torch.Tensor,
+        gf: torch.Tensor,
+        curv: torch.Tensor,
+        vec: torch.Tensor,
+        cand: torch.Tensor,
+        fc: torch.Tensor,
+        finite: torch.Tensor,
+        radii: torch.Tensor,
+        radius: torch.Tensor,
+        active: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Ratio test and radius update: the best acceptable candidate per row, best (R, 1);
+        acc (R,) whether it is taken; the new radius (R,). ``finite`` (R, K): the candidate's
+        evaluation is usable."""
+        s_n = cand - x[:, None]
+        st = s_n @ vec
+        pred = -((gf[:, None] * s_n).sum(-1) + 0.5 * (curv[:, None, :] * st * st).sum(-1))
+        ratio = (f[:, None] - fc) / pred.clamp_min(1e-300)
+        good = finite & (ratio > 1e-4) & (fc < f[:, None])
+        best = torch.where(good, fc, math.inf).argmin(1, keepdim=True)
+        acc = active & good.gather(1, best)[:, 0]
+        r_best = ratio.gather(1, best)[:, 0]
+        rad_best = radii.gather(1, best)[:, 0]
+        at_edge = s_n.norm(dim=-1).gather(1, best)[:, 0] >= 0.99 * rad_best
+        n_r = self._radius_factors.shape[0]
+        grow = ((r_best > 0.75) & at_edge & (best[:, 0] < n_r)).to(x.dtype)
+        factor = 1.0 + grow - 0.5 * (r_best < 0.25).to(x.dtype)
+        new_radius = torch.where(acc, rad_best * factor, 0.25 * radius * self._radius_factors[0])
+        radius = torch.where(active, new_radius.clamp_max(4.0 * self.max_step), radius)
+        return best, acc, radius
+
     def _pnewton(self, fgh, x: torch.Tensor):
         """Projected trust-region Newton on the box x ∈ [−1, 1]^d (x = u / V_max), per problem.
 
@@ -507,76 +616,24 @@ class ShootingSolver(nn.Module):
         Stops on a Newton decrement ≤ tol·(1 + |J|) (approximate KKT point), a projected gradient
         ≤ gtol, or a collapsed trust region. One batched evaluation per iteration."""
         batch, d = x.shape
-        x = x.clamp(-1.0, 1.0)
-        f, g, hess = (t[:, 0] for t in fgh(x[:, None]))
-        ok0 = torch.isfinite(f) & _finite_rows(g) & _finite_rows(hess)
-        if not bool(ok0.all()):  # a start the model cannot evaluate: restart those at 0 V
-            x = torch.where(ok0[:, None], x, torch.zeros_like(x))
-            f2, g2, h2 = (t[:, 0] for t in fgh(x[:, None]))
-            f, g = torch.where(ok0, f, f2), torch.where(ok0[:, None], g, g2)
-            hess = torch.where(ok0[:, None, None], hess, h2)
-        finite = torch.isfinite(f) & _finite_rows(g) & _finite_rows(hess)
-        hess = torch.where(finite[:, None, None], hess, torch.zeros_like(hess))
-        g = torch.where(finite[:, None], g, torch.zeros_like(g))
+        x, f, g, hess, finite = self._pn_start(lambda xx: tuple(t[:, 0] for t in fgh(xx[:, None])), x)
         converged = ~finite
         active = finite.clone()
         iterations = torch.zeros(batch, dtype=torch.long, device=x.device)
         radius = torch.full_like(f, self.initial_step)
-        edge = 1.0 - 1e-12
-        n_r = self._radius_factors.shape[0]
         for _ in range(self.max_iter + 1):
-            free = (~(((x >= edge) & (g < 0)) | ((x <= -edge) & (g > 0)))).to(x.dtype)
-            gf = g * free
-            hf = hess * (free[:, :, None] * free[:, None, :]) + torch.diag_embed(1.0 - free)
-            lam, vec = torch.linalg.eigh(hf)
-            gt = (gf[:, None, :] @ vec)[:, 0]  # g in the eigenbasis (B, d)
-            lam = lam.abs()
-            curv = lam + self.damping * (1.0 + lam[:, -1:].clamp_min(lam[:, :1]))
-            gt2 = gt * gt
-            done = (0.5 * (gt2 / curv).sum(-1) <= self.tol * (1.0 + f.abs())) | (
-                gf.abs().amax(-1) <= self.gtol
-            )
+            gf, vec, curv, gt, gt2, done = self._pn_model(x, f, g, hess)
             converged = converged | (active & done)
             active = active & ~converged
             if not bool(active.any()) or int(iterations.max()) >= self.max_iter:
                 break
-            # Newton steps for K trust radii at once (B, K, d), all evaluated in one call.
-            radii = radius[:, None] * self._radius_factors
-            mu = torch.zeros_like(radii)
-            gk2 = gt2[:, None, :]
-            ck = curv[:, None, :]
-            for _sec in range(3):  # secular equation for ‖p‖ = Δ (μ stays 0 inside the ball)
-                inv = 1.0 / (ck + mu[..., None])
-                w = gk2 * inv * inv
-                norm2 = w.sum(-1)
-                s3 = (w * inv).sum(-1).clamp_min(1e-300)
-                mu = mu + (norm2.sqrt() / radii - 1.0).clamp_min(0.0) * norm2 / s3
-            pt = -gt[:, None, :] / (ck + mu[..., None])  # (B, K, d) in the eigenbasis
-            cand = (x[:, None] + pt @ vec.transpose(1, 2)).clamp(-1.0, 1.0)
-            if self.gradient_candidate:  # the long projected-gradient step, last
-                x_grad = x - 2.0 * g / g.abs().amax(-1, keepdim=True).clamp_min(1e-300)
-                cand = torch.cat([cand, x_grad.clamp(-1.0, 1.0)[:, None]], 1)
-                radii = torch.cat([radii, radius[:, None]], 1)  # it leaves Δ as it is
-            cand = torch.where(active[:, None, None], cand, x[:, None])
+            cand, radii = self._pn_candidates(x, g, gt, gt2, curv, vec, radius, active)
             fc, gc, hc = fgh(cand)
             packed = torch.cat([cand, fc[..., None], gc, hc.flatten(2)], -1)  # (B, K, ·)
-            s_n = cand - x[:, None]
-            st = s_n @ vec
-            pred = -((gf[:, None] * s_n).sum(-1) + 0.5 * (ck * st * st).sum(-1))
-            ratio = (f[:, None] - fc) / pred.clamp_min(1e-300)
-            good = torch.isfinite(packed).all(-1) & (ratio > 1e-4) & (fc < f[:, None])
-            best = torch.where(good, fc, math.inf).argmin(1, keepdim=True)  # (B, 1)
-            acc = active & good.gather(1, best)[:, 0]
-            pick = packed.gather(1, best[..., None].expand(-1, 1, packed.shape[-1]))[:, 0]
-            r_best = ratio.gather(1, best)[:, 0]
-            rad_best = radii.gather(1, best)[:, 0]
-            at_edge = s_n.norm(dim=-1).gather(1, best)[:, 0] >= 0.99 * rad_best
-            grow = ((r_best > 0.75) & at_edge & (best[:, 0] < n_r)).to(x.dtype)
-            factor = 1.0 + grow - 0.5 * (r_best < 0.25).to(x.dtype)
-            new_radius = torch.where(
-                acc, rad_best * factor, 0.25 * radius * self._radius_factors[0]
+            best, acc, radius = self._pn_select(
+                x, f, gf, curv, vec, cand, fc, torch.isfinite(packed).all(-1), radii, radius, active
             )
-            radius = torch.where(active, new_radius.clamp_max(4.0 * self.max_step), radius)
+            pick = packed.gather(1, best[..., None].expand(-1, 1, packed.shape[-1]))[:, 0]
             x = torch.where(acc[:, None], pick[:, :d], x)
             f = torch.where(acc, pick[:, d], f)
             g = torch.where(acc[:, None], pick[:, d + 1 : 2 * d + 1], g)
@@ -664,6 +721,8 @@ class ShootingSolver(nn.Module):
         counter = [0]
         if self.optimizer == "pnewton" and self.compiled:
             if self._compiled is None:
+                from nnmpc.mpc.compiled_newton import CompiledProjectedNewton
+
                 self._compiled = CompiledProjectedNewton(self)
             z, f, iters, conv = self._compiled.solve(z0, big, counter)
         elif self.optimizer == "pnewton":

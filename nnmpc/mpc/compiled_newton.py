@@ -189,7 +189,7 @@ class CompiledProjectedNewton:
                 counter[0] += 1
                 return self._first(xx, stencil_problem)
 
-            x, f, g, hess, finite = s._pn_start(first, x)
+            x, f, g, hess, finite = s._first_point(first, x.clamp(-1.0, 1.0))
             radius = torch.full_like(f, s.initial_step)
             iterations = torch.zeros(r, dtype=torch.long, device=x.device)
             state = self._start((x, f, g, hess, radius, finite.clone(), ~finite, iterations))

@@ -403,16 +403,7 @@ class ShootingSolver(nn.Module):
         its Newton decrement ½ gᵀ|H|⁻¹g is below tol·(1 + |J|), or when Δ < 1e-9.
         One batched evaluation per iteration."""
         batch = z.shape[0]
-        f, g, hess = fgh(z)
-        ok0 = torch.isfinite(f) & _finite_rows(g) & _finite_rows(hess)
-        if not bool(ok0.all()):  # a start the model cannot evaluate: restart those at 0 V
-            z = torch.where(ok0[:, None], z, torch.zeros_like(z))
-            f2, g2, h2 = fgh(z)
-            f, g = torch.where(ok0, f, f2), torch.where(ok0[:, None], g, g2)
-            hess = torch.where(ok0[:, None, None], hess, h2)
-        finite = torch.isfinite(f) & _finite_rows(g) & _finite_rows(hess)
-        hess = torch.where(finite[:, None, None], hess, torch.zeros_like(hess))
-        g = torch.where(finite[:, None], g, torch.zeros_like(g))
+        z, f, g, hess, finite = self._first_point(fgh, z)
         converged = finite & (g.abs().amax(-1) <= self.gtol)
         active = finite & ~converged
         iterations = torch.zeros(batch, dtype=torch.long, device=z.device)
@@ -523,11 +514,10 @@ class ShootingSolver(nn.Module):
         return gf, vec, curv, gt, gt2, done
 
     @staticmethod
-    def _pn_start(fgh: Callable, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """First evaluation at the starts x (R, d), clipped onto the box, through
-        ``fgh(x) -> f, g, H``; rows that cannot be evaluated restart at 0 V. Returns x, f, g, H
-        (g and H zeroed where still not finite) and the (R,) mask of finite rows."""
-        x = x.clamp(-1.0, 1.0)
+    def _first_point(fgh: Callable, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """First evaluation of the Newton methods at the starts x (R, d) through
+        ``fgh(x) -> f, g, H``; rows that cannot be evaluated restart at x = 0 (0 V). Returns x,
+        f, g, H (g and H zeroed where still not finite) and the (R,) mask of finite rows."""
         f, g, hess = fgh(x)
         ok0 = torch.isfinite(f) & _finite_rows(g) & _finite_rows(hess)
         if not bool(ok0.all()):  # a start the model cannot evaluate: restart those at 0 V
@@ -616,7 +606,9 @@ class ShootingSolver(nn.Module):
         Stops on a Newton decrement ≤ tol·(1 + |J|) (approximate KKT point), a projected gradient
         ≤ gtol, or a collapsed trust region. One batched evaluation per iteration."""
         batch, d = x.shape
-        x, f, g, hess, finite = self._pn_start(lambda xx: tuple(t[:, 0] for t in fgh(xx[:, None])), x)
+        x, f, g, hess, finite = self._first_point(
+            lambda xx: tuple(t[:, 0] for t in fgh(xx[:, None])), x.clamp(-1.0, 1.0)
+        )
         converged = ~finite
         active = finite.clone()
         iterations = torch.zeros(batch, dtype=torch.long, device=x.device)

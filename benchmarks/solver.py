@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import time
 
 import numpy as np
@@ -338,6 +339,9 @@ def main() -> None:
                     help="sweep: N_C = 2 and the shooting solvers only (no SLSQP there)")
     ap.add_argument("--regen", action="store_true", help="re-record the S2 states")
     ap.add_argument("--profile-only", action="store_true", help="print the iteration profile only")
+    ap.add_argument("--casadi", action="store_true",
+                    help="also the CasADi IPOPT/SQP rows (benchmarks/_casadi_rows.py; pip install -e '.[bench]')")
+    ap.add_argument("--casadi-only", action="store_true", help="only the CasADi rows")
     args = ap.parse_args()
     setup(1)
     robot = build_robot()
@@ -352,6 +356,13 @@ def main() -> None:
     print(f"model: {model_name}; {n_main} problems at N_P = 5, N_C = 2; {n_sweep} per sweep point")
     cost = build_cost(T)
     rows: list[dict[str, object]] = []
+    if args.casadi or args.casadi_only:
+        from _casadi_rows import casadi_rows
+
+        casadi_rows(robot, model, states, Problems, n_main, n_sweep, compile=not args.no_compile,
+                    command="python benchmarks/solver.py " + " ".join(sys.argv[1:]))
+        if args.casadi_only:
+            return
     if args.profile_only:
         probs = Problems(states, model, main_idx)
         i = main_idx[len(main_idx) // 2]

@@ -34,17 +34,20 @@ whose solve fails (non-finite problem, solver exception, non-finite result) fall
 shifted previous plan through :func:`~nnmpc.mpc.shooting.finalize_result`, and a solution worse
 than its start is replaced by the start (J never exceeds the warm start's J).
 
-casadi is an optional dependency (``pip install -e '.[bench]'``); it is imported at the first
-build, not at import time.
+casadi is an optional dependency (``pip install -e '.[bench]'``); it is imported when a solver
+is constructed, not when this module is.
 """
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import logging
 import math
+import os
+import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -464,6 +467,24 @@ def _rows(v: np.ndarray, batch: int) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- the solver
+@contextlib.contextmanager
+def _quiet_stdout(active: bool) -> Iterator[None]:
+    """Send the process's C-level stdout to /dev/null (qpOASES prints its licence banner on
+    construction whatever its printLevel)."""
+    if not active:
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 class CasadiSolver(nn.Module):
     """NMPC solver over CasADi's ``nlpsol`` (IPOPT or ``sqpmethod``), problems one at a time.
 
@@ -520,6 +541,7 @@ class CasadiSolver(nn.Module):
             raise ValueError(f"solver.convexify: must be one of {CONVEXIFY}, got {convexify!r}")
         if int(max_line_search) != max_line_search or max_line_search < 0:
             raise ValueError(f"solver.max_line_search: must be an integer >= 0, got {max_line_search}")
+        import_casadi()  # fail at construction, before a run starts, when casadi is missing
         n = objective.n_joints
         u_max = np.broadcast_to(
             np.asarray(v_max.detach().cpu() if isinstance(v_max, torch.Tensor) else v_max, dtype=np.float64), (n,)
@@ -588,7 +610,8 @@ class CasadiSolver(nn.Module):
         t0 = time.perf_counter()
         nmpc = CasadiNMPC(self.objective, self.u_max, S, K)
         nlp = {"x": nmpc.x, "p": nmpc.p, "f": nmpc.total}
-        solver = ca.nlpsol("nnmpc_" + self.method, self.method, nlp, self.nlpsol_options())
+        with _quiet_stdout(self.method == "sqpmethod" and self.qpsol == "qpoases"):
+            solver = ca.nlpsol("nnmpc_" + self.method, self.method, nlp, self.nlpsol_options())
         self.build_time = time.perf_counter() - t0
         self.builds += 1
         log.info("casadi: built %s for S=%d, K=%d, N_P=%d, N_C=%d in %.2f s", self.method, S, K,

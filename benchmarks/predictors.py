@@ -175,7 +175,7 @@ def _adapt_run(
 ) -> dict[str, Any]:
     b = data.n_traj
     model = _load(ckpt, robot, n_instances=b)
-    opt = make_adaptation(name, model.output_parameters(), **kw)
+    opt = make_adaptation(name, model.adaptable_parameters(), **kw)
     th, v = data.theta, data.voltage
     k_end = change_at + window
     errs, ete = [], []

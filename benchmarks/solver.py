@@ -27,13 +27,12 @@ import numpy as np
 import torch
 from _common import RESULTS, print_table, setup, write_json
 
-from nnmpc.mpc.costs import build_cost
+from nnmpc.mpc.costs import CostContext, paper_cost
 from nnmpc.mpc.models import FirstOrderJointModel
 from nnmpc.mpc.objective import MPCObjective
 from nnmpc.mpc.oracle import OraclePredictor
 from nnmpc.mpc.rollout import MPCProblem, Obstacles, hold_plan
-from nnmpc.mpc.shooting import ShootingSolver
-from nnmpc.mpc.slsqp import SLSQPSolver
+from nnmpc.mpc.solvers import BFGS, LBFGS, SLSQP, Adam, CompiledProjectedNewton, ProjectedNewton, SquashedNewton
 from nnmpc.robot import Plant, build_robot
 from nnmpc.scenarios.trajectories import (
     CUBE_A,
@@ -45,7 +44,8 @@ from nnmpc.scenarios.trajectories import (
 F64 = torch.float64
 T = 0.5
 STATES = RESULTS / "solver_s2_states.pt"
-COMPILED = "shooting-pnewton compiled"
+COMPILED = "pnewton_compiled"
+V_MAX = 24.0
 
 
 # ----------------------------------------------------------------------------- problems
@@ -66,7 +66,8 @@ def record_states(robot, seconds: float = 110.0) -> dict[str, torch.Tensor]:
     """Closed loop on S2 with the oracle model (N_P = 5, N_C = 2, pnewton ≤ 8 iterations)."""
     plant = Plant(robot, T, 10)
     oracle = OraclePredictor(robot, T, substeps=1, plant=plant)
-    solver = ShootingSolver(MPCObjective(oracle, robot.kinematics, build_cost(T), 5, 2), max_iter=8)
+    cost = paper_cost(CostContext.of(robot, T))
+    solver = ProjectedNewton(MPCObjective(oracle, robot.kinematics, cost, 5, 2), robot.u_max, max_iter=8)
     theta = plant.reset()
     prev, plan = theta.clone(), None
     rows: dict[str, list] = {k: [] for k in ("t", "theta", "theta_prev", "theta_dot", "warm")}
@@ -83,7 +84,7 @@ def record_states(robot, seconds: float = 110.0) -> dict[str, torch.Tensor]:
             rows[key].append(v)
         res = solver.solve(s2_problem(theta, prev, t, 5, warm[:, 0]), plan)
         plan, prev = res.plan, theta
-        theta = plant.step(res.voltage)
+        theta = plant.step(res.u)
     return {k: torch.cat(v) for k, v in rows.items()}
 
 
@@ -197,7 +198,7 @@ def summarize(name: str, n_p: int, n_c: int, r: dict, ref: dict | None) -> dict[
 # ----------------------------------------------------------------------------- profile
 def profile_iteration(
     objective: MPCObjective,
-    solver: ShootingSolver,
+    solver: ProjectedNewton,
     problem: MPCProblem,
     warm: torch.Tensor,
     repeats: int = 30,
@@ -210,28 +211,28 @@ def profile_iteration(
 
     n_c, n = objective.control_horizon, objective.n_joints
     d = n_c * n
-    cand = len(solver.radius_factors) + int(solver.gradient_candidate)
+    cand = solver.n_candidates
     rows = solver.multi_start * cand * (d + 1)  # what one iteration of this solver evaluates
     big = problem.repeat_interleave(rows)
-    x = (warm / solver.v_max).repeat_interleave(rows, 0)  # (rows, N_C, n)
+    x = (warm / V_MAX).repeat_interleave(rows, 0)  # (rows, N_C, n)
     kin, model = objective.rollout.kinematics, objective.model
-    volts = hold_plan(solver.v_max * x, objective.horizon)
-    kw = {"voltage_prev": big.voltage_prev} if getattr(model, "uses_voltage_prev", False) else {}
+    volts = hold_plan(V_MAX * x, objective.horizon)
+    kw = {"u_prev": big.u_prev} if model.uses_previous_input else {}
     with torch.no_grad():
         theta = model.rollout(big.theta, big.theta_prev, volts, **kw)
         q = theta.reshape(-1, n)
         seg = kin.capsule_segments(q)
-        pred = objective.rollout(big, solver.v_max * x)
+        pred = objective.rollout(big, V_MAX * x)
     obs = big.obstacles
     sph = obs.sphere_centers.expand(rows, -1, -1, -1).reshape(-1, obs.sphere_centers.shape[2], 3)
 
     def fwd_bwd():
         xx = x.clone().requires_grad_(True)
-        objective(big, solver.v_max * xx).total.sum().backward()
+        objective(big, V_MAX * xx).total.sum().backward()
 
     def fwd():
         with torch.no_grad():
-            objective(big, solver.v_max * x)
+            objective(big, V_MAX * x)
 
     out = {"rows_per_iteration": float(rows)}
     with torch.no_grad():
@@ -244,7 +245,7 @@ def profile_iteration(
         out["distances_ms"] = 1e3 * median_time(
             lambda: link_obstacle_distances(
                 seg,
-                kin.capsule_radius,
+                kin.capsule_radii,
                 sph,
                 obs.sphere_radii,
                 obs.box_centers,
@@ -257,8 +258,8 @@ def profile_iteration(
     out["forward_backward_ms"] = 1e3 * median_time(fwd_bwd, repeats)
     out["backward_ms"] = out["forward_backward_ms"] - out["forward_ms"]
     # a whole solve with k and k + 4 iterations: the difference / 4 is one iteration
-    s_lo = ShootingSolver(objective, max_iter=2, tol=0.0, gtol=0.0)
-    s_hi = ShootingSolver(objective, max_iter=6, tol=0.0, gtol=0.0)
+    s_lo = ProjectedNewton(objective, V_MAX, max_iter=2, tol=0.0, gtol=0.0)
+    s_hi = ProjectedNewton(objective, V_MAX, max_iter=6, tol=0.0, gtol=0.0)
     t_lo = median_time(lambda: s_lo.solve(problem, warm), max(5, repeats // 3))
     t_hi = median_time(lambda: s_hi.solve(problem, warm), max(5, repeats // 3))
     out["iteration_ms"] = 1e3 * (t_hi - t_lo) / 4
@@ -267,42 +268,40 @@ def profile_iteration(
         1e3 * t_lo - 2 * out["iteration_ms"]
     )  # set-up, first and final evaluation
     single = problem
-    xs = (warm / solver.v_max).clone()
+    xs = (warm / V_MAX).clone()
 
     def fwd_bwd_one():
         xx = xs.clone().requires_grad_(True)
-        objective(single, solver.v_max * xx).total.sum().backward()
+        objective(single, V_MAX * xx).total.sum().backward()
 
     out["forward_backward_one_row_ms"] = 1e3 * median_time(fwd_bwd_one, repeats)
     return out
 
 
-def profile_compiled(solver: ShootingSolver, problem: MPCProblem, warm: torch.Tensor,
+def profile_compiled(solver: CompiledProjectedNewton, problem: MPCProblem, warm: torch.Tensor,
                      repeats: int = 30) -> dict[str, float]:
     """Median ms of the compiled solver's parts (B = 1): the whole solve, one iteration graph
     (K candidates without gradient + d + 1 gradient rows at the accepted point + the next
     eigendecomposition), the first evaluation, the final evaluation, and the eager rest."""
     from _common import median_time
 
-    cp = solver._compiled
-    assert cp is not None
+    fgh, start, _, iterate = solver._compiled()
     res = solver.solve(problem, warm)
     n_iter = float(res.evaluations)
     big = problem.to(dtype=solver.dtype).repeat_interleave(solver.multi_start)
-    x0 = solver._initial_z(solver.decision(res.plan), problem.batch_size)
+    x0 = solver.starts(res.plan)
     d = x0.shape[1]
-    k = solver._radius_factors.shape[0] + int(solver.gradient_candidate)
-    stencil, cand = big.repeat_interleave(d + 1), big.repeat_interleave(k)
+    stencil, cand = big.repeat_interleave(d + 1), big.repeat_interleave(solver.n_candidates)
     with torch.no_grad():
-        f, g, h = cp._first(x0, stencil)
-        state = cp._start((x0, f, g, h, torch.full_like(f, solver.initial_step), torch.ones_like(f, dtype=torch.bool),
-                           torch.zeros_like(f, dtype=torch.bool), torch.zeros_like(f, dtype=torch.long)))
+        f, g, h = fgh(x0, stencil)
+        state = start((x0, f, g, h, torch.full_like(f, solver.initial_step), torch.ones_like(f, dtype=torch.bool),
+                       torch.zeros_like(f, dtype=torch.bool), torch.zeros_like(f, dtype=torch.long)))
         out = {
             "compiled_solve_ms": 1e3 * median_time(lambda: solver.solve(problem, warm), repeats),
             "compiled_evaluations": n_iter,
-            "compiled_iteration_ms": 1e3 * median_time(lambda: cp._iterate(state, cand, stencil), repeats),
-            "compiled_first_eval_ms": 1e3 * median_time(lambda: cp._first(x0, stencil), repeats),
-            "compiled_final_eval_ms": 1e3 * median_time(lambda: cp.evaluate(problem, res.plan), repeats),
+            "compiled_iteration_ms": 1e3 * median_time(lambda: iterate(state, cand, stencil), repeats),
+            "compiled_first_eval_ms": 1e3 * median_time(lambda: fgh(x0, stencil), repeats),
+            "compiled_final_eval_ms": 1e3 * median_time(lambda: solver.final_evaluation(problem, res.plan), repeats),
         }
     out["compiled_rest_ms"] = out["compiled_solve_ms"] - (
         (n_iter - 1) * out["compiled_iteration_ms"] + out["compiled_first_eval_ms"] + out["compiled_final_eval_ms"])
@@ -331,7 +330,7 @@ def main() -> None:
     ap.add_argument(
         "--quick", action="store_true", help="N_P = 5 only, 20 problems, no optimizer comparison"
     )
-    ap.add_argument("--no-compile", action="store_true", help="skip the compiled solver (solver.compile=true)")
+    ap.add_argument("--no-compile", action="store_true", help="skip the compiled solver (solver=pnewton_compiled)")
     ap.add_argument("--compile-horizons", type=int, nargs="+", default=[5, 10, 20],
                     help="N_P of the sweep that also run compiled (each compiles once, longer for larger N_P)")
     ap.add_argument("--growth-only", action="store_true",
@@ -350,13 +349,13 @@ def main() -> None:
     sweep_idx = np.linspace(0, n_states - 1, n_sweep).round().astype(int).tolist()
     horizons = [5] if args.quick else args.horizons
     print(f"model: {model_name}; {n_main} problems at N_P = 5, N_C = 2; {n_sweep} per sweep point")
-    cost = build_cost(T)
+    cost = paper_cost(CostContext.of(robot, T))
     rows: list[dict[str, object]] = []
     if args.profile_only:
         probs = Problems(states, model, main_idx)
         i = main_idx[len(main_idx) // 2]
         obj = MPCObjective(model, robot.kinematics, cost, 5, 2)
-        prof = profile_iteration(obj, ShootingSolver(obj), probs.problem(i, 5), probs.warm(i, 2))
+        prof = profile_iteration(obj, ProjectedNewton(obj, V_MAX), probs.problem(i, 5), probs.warm(i, 2))
         print_table([prof], list(prof))
         return
 
@@ -366,33 +365,28 @@ def main() -> None:
     # 1. N_P = 5, N_C = 2: the default shooting solver, the other optimizers, SLSQP
     obj = objective(5, 2)
     probs = Problems(states, model, main_idx)
-    ref = run_solver(SLSQPSolver(obj), probs, 5, 2)
+    ref = run_solver(SLSQP(obj, V_MAX), probs, 5, 2)
     rows.append(summarize("slsqp", 5, 2, ref, None))
-    shoot = run_solver(ShootingSolver(obj), probs, 5, 2)
-    rows.append(summarize("shooting-pnewton (default)", 5, 2, shoot, ref))
+    shoot = run_solver(ProjectedNewton(obj, V_MAX), probs, 5, 2)
+    rows.append(summarize("pnewton (default)", 5, 2, shoot, ref))
     compiled = None
     if not args.no_compile:
         t0 = time.perf_counter()
-        compiled = ShootingSolver(obj, compile=True)
+        compiled = CompiledProjectedNewton(obj, V_MAX)
         compiled.solve(probs.problem(main_idx[0], 5), probs.warm(main_idx[0], 2))
         compile_s = time.perf_counter() - t0
         rows.append(summarize(COMPILED, 5, 2, run_solver(compiled, probs, 5, 2), ref))
         rows[-1]["compile_s"] = compile_s
     if not args.quick:
-        for name, kw in [
-            ("shooting-pnewton ms=1", {"multi_start": 1, "max_iter": 10}),
-            ("shooting-pnewton ms=3", {"multi_start": 3, "max_iter": 10}),
-            ("shooting-newton (tanh)", {"optimizer": "newton", "max_iter": 15, "multi_start": 1}),
-            ("shooting-bfgs (tanh)", {"optimizer": "bfgs", "max_iter": 30, "multi_start": 1}),
-            ("shooting-lbfgs (tanh)", {"optimizer": "lbfgs", "max_iter": 30, "multi_start": 1}),
-            (
-                "shooting-adam (tanh)",
-                {"optimizer": "adam", "max_iter": 50, "lr": 0.2, "multi_start": 1},
-            ),
+        for name, cls, kw in [
+            ("pnewton ms=1", ProjectedNewton, {"multi_start": 1, "max_iter": 10}),
+            ("pnewton ms=3", ProjectedNewton, {"multi_start": 3, "max_iter": 10}),
+            ("newton (tanh)", SquashedNewton, {"max_iter": 15, "multi_start": 1}),
+            ("bfgs (tanh)", BFGS, {"max_iter": 30, "multi_start": 1}),
+            ("lbfgs (tanh)", LBFGS, {"max_iter": 30, "multi_start": 1}),
+            ("adam (tanh)", Adam, {"max_iter": 50, "lr": 0.2, "multi_start": 1}),
         ]:
-            rows.append(
-                summarize(name, 5, 2, run_solver(ShootingSolver(obj, **kw), probs, 5, 2), ref)
-            )
+            rows.append(summarize(name, 5, 2, run_solver(cls(obj, V_MAX, **kw), probs, 5, 2), ref))
     # 2. N_P sweep, N_C = 2 and N_C = N_P
     sweep = Problems(states, model, sweep_idx)
     for n_p in horizons:
@@ -402,20 +396,20 @@ def main() -> None:
             o = objective(n_p, n_c)
             r_ref = None
             if not args.growth_only:
-                r_ref = run_solver(SLSQPSolver(o), sweep, n_p, n_c)
+                r_ref = run_solver(SLSQP(o, V_MAX), sweep, n_p, n_c)
                 rows.append(summarize("slsqp", n_p, n_c, r_ref, None))
             rows.append(
                 summarize(
-                    "shooting-pnewton (default)",
+                    "pnewton (default)",
                     n_p,
                     n_c,
-                    run_solver(ShootingSolver(o), sweep, n_p, n_c),
+                    run_solver(ProjectedNewton(o, V_MAX), sweep, n_p, n_c),
                     r_ref,
                 )
             )
             if not args.no_compile and n_p in args.compile_horizons and n_c == 2:
                 t0 = time.perf_counter()
-                cs = ShootingSolver(o, compile=True)
+                cs = CompiledProjectedNewton(o, V_MAX)
                 cs.solve(sweep.problem(sweep_idx[0], n_p), sweep.warm(sweep_idx[0], n_c))
                 compile_s = time.perf_counter() - t0
                 rows.append(summarize(COMPILED, n_p, n_c, run_solver(cs, sweep, n_p, n_c), r_ref))
@@ -423,7 +417,7 @@ def main() -> None:
     # 3. one batched call, B problems (the recorded states, repeated)
     batch_rows = [main_idx[i % len(main_idx)] for i in range(args.batch)]
     problem, warm = probs.batch(batch_rows, 5, 2)
-    solver = ShootingSolver(obj)
+    solver = ProjectedNewton(obj, V_MAX)
     solver.solve(problem, warm)
     t0 = time.perf_counter()
     res = solver.solve(problem, warm)
@@ -431,7 +425,7 @@ def main() -> None:
     ref_cost = {i: c for i, c in zip(main_idx, ref["cost"], strict=True)}
     ratio = res.cost.numpy() / np.asarray([ref_cost[i] for i in batch_rows])
     batch_row = {
-        "solver": f"shooting-pnewton batched B={args.batch}",
+        "solver": f"pnewton batched B={args.batch}",
         "N_P": 5,
         "N_C": 2,
         "n": args.batch,
@@ -457,7 +451,7 @@ def main() -> None:
         med = {r["N_P"]: r["median_ms"] for r in rows if r["solver"] == name and r["N_C"] == 2}
         return {str(k): med[k] / med[5] for k in sorted(med)} if 5 in med else {}
 
-    growth = growth_of("shooting-pnewton (default)")
+    growth = growth_of("pnewton (default)")
     growth_compiled = growth_of(COMPILED)
 
     cols = [

@@ -29,7 +29,7 @@ import torch
 from nnmpc.adaptation.lyapunov import LyapunovOptimizer
 from nnmpc.mpc.objective import MPCObjective, SolveResult
 from nnmpc.mpc.rollout import MPCProblem, Obstacles
-from nnmpc.predictors.base import JointPredictionModel
+from nnmpc.predictors.base import JointPredictionModel, OffsetModel
 from nnmpc.predictors.moving_object import ObjectPredictor
 from nnmpc.robot.kinematics import SerialChainKinematics
 
@@ -66,7 +66,7 @@ class Measurement:
 class ControlStep:
     """The controller's output and diagnostics for one sample (batch rows = robots)."""
 
-    voltage: torch.Tensor
+    u: torch.Tensor
     solve: SolveResult
     desired: torch.Tensor
     object_forecast: torch.Tensor | None
@@ -156,7 +156,7 @@ class NeuroPredictiveController:
                              "allowed > 0 (or null: off)")
         if int(disturbance_window) < 3:
             raise ValueError(f"controller.disturbance_window={disturbance_window!r} is invalid: allowed >= 3")
-        if disturbance != "none" and not getattr(model, "supports_output_offset", False):
+        if disturbance != "none" and not isinstance(model, OffsetModel):
             log.warning("controller.disturbance=%s: the %s model takes no output offset; ignored (none)",
                         disturbance, type(model).__name__)
             disturbance = "none"
@@ -188,7 +188,7 @@ class NeuroPredictiveController:
         self.box_half = torch.as_tensor(box_half_extents, dtype=dtype) if len(box_half_extents) else None
         self.sphere_radii = torch.as_tensor(sphere_radii, dtype=dtype) if len(sphere_radii) else None
         self.horizon = objective.horizon
-        self._params = [p for p in getattr(model, "output_parameters", lambda: [])()]
+        self._params = list(model.adaptable_parameters())
         self.reset()
 
     def reset(self) -> None:
@@ -213,19 +213,19 @@ class NeuroPredictiveController:
             self.object_predictor.reset()
 
     def _vprev(self, v: torch.Tensor | None) -> dict[str, torch.Tensor]:
-        """``voltage_prev`` keyword for models that take V(k−1) (zeros before the first sample)."""
-        if not getattr(self.model, "uses_voltage_prev", False):
+        """``u_prev`` keyword for models that take u(k−1) (zeros before the first sample)."""
+        if not self.model.uses_previous_input:
             return {}
-        return {"voltage_prev": v if v is not None else torch.zeros(self.batch_size, self.kinematics.n_joints,
+        return {"u_prev": v if v is not None else torch.zeros(self.batch_size, self.kinematics.n_joints,
                                                                      dtype=self.dtype)}
 
     # ------------------------------------------------------------------ disturbance estimate
     def _set_offset(self, d: torch.Tensor | None) -> None:
         self.offset = d
         if self.disturbance == "residual":
-            self.model.output_offset = d  # type: ignore[attr-defined]
+            setattr(self.model, "output_offset", d)  # noqa: B010 - nn.Module attribute typing
         elif self.disturbance == "input":
-            self.model.input_offset = d  # type: ignore[attr-defined]
+            setattr(self.model, "input_offset", d)  # noqa: B010
 
     def _estimate_offset(self, theta: torch.Tensor) -> torch.Tensor | None:
         """The raw disturbance estimate at the last transition θ(k−1) → θ(k) with the weights in
@@ -240,7 +240,7 @@ class NeuroPredictiveController:
             if self.disturbance == "residual":
                 d = model.target_of(theta, th1) - model.output(th1, th2, v1, **self._vprev(v2))  # type: ignore
             else:
-                d = model.input_offset_for(theta, th1, th2, v1, self._vprev(v2).get("voltage_prev"),  # type: ignore
+                d = model.input_offset_for(theta, th1, th2, v1, self._vprev(v2).get("u_prev"),  # type: ignore
                                            start=self.offset, bound=self.v_max)
         return d if bool(torch.isfinite(d).all()) else None
 
@@ -288,7 +288,7 @@ class NeuroPredictiveController:
             log.warning("adaptation: identification error %.3g rad at sample %d is non-finite or above "
                         "max_error=%g; update skipped", float(e.abs().max()), self.k, self.max_error)
             return ete, int(e.numel())
-        loss = self.model.one_step_loss(theta, th1, th2, v1, **self._vprev(v2))  # type: ignore[attr-defined]
+        loss = self.model.one_step_loss(theta, th1, th2, v1, **self._vprev(v2))
         if not torch.isfinite(loss):
             log.warning("adaptation: non-finite one-step loss at sample %d, update skipped", self.k)
             return ete, int(e.numel())
@@ -375,12 +375,12 @@ class NeuroPredictiveController:
         vprev = self._vprev(self.last_voltage)
         problem = MPCProblem(theta, theta_prev, desired,
                              Obstacles(spheres, self.sphere_radii if spheres is not None else None,
-                                       self.box_centers, self.box_half), vprev.get("voltage_prev"))
+                                       self.box_centers, self.box_half), vprev.get("u_prev"))
         result = self.solver.solve(problem, self.plan)
         if bool(result.fallback.any()):
             events.append("solver failed: applying the shifted previous plan")
         self.plan = result.plan.detach()
-        voltage = result.voltage.detach()
+        voltage = result.u.detach()
         with torch.no_grad():
             self.prediction = self.model.step(theta, theta_prev, voltage, **vprev)
         self.voltage_before_last, self.last_voltage = self.last_voltage, voltage

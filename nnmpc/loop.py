@@ -26,6 +26,7 @@ from omegaconf import DictConfig
 from nnmpc.controller import FAR_AWAY, ControlStep, Measurement, NeuroPredictiveController
 from nnmpc.geometry import link_obstacle_distances
 from nnmpc.io import atomic_write_bytes, write_json_atomic
+from nnmpc.mpc.costs import CostContext, build_cost
 from nnmpc.mpc.objective import MPCObjective
 from nnmpc.mpc.oracle import OraclePredictor
 from nnmpc.predictors.checkpoint import default_checkpoint_path, load_checkpoint
@@ -181,14 +182,12 @@ def build_controller(cfg: DictConfig, robot: ActuatedArm, scenario: Scenario, pl
     desc = load_description(cfg.robot.urdf, cfg.robot.get("ee_link"))
     kin = SerialChainKinematics(desc, float(cfg.robot.link_radius))
     model = instantiate(cfg.model)(robot=robot, sample_time=T, plant=plant)
-    params = list(getattr(model, "output_parameters", lambda: [])())
+    params = list(model.adaptable_parameters())
     adaptation = instantiate(cfg.adaptation)(params=params) if params else None
     object_predictor = instantiate(cfg.object_predictor) if scenario.n_objects else None
-    lim = torch.maximum(desc.upper.abs(), desc.lower.abs())
-    cost = instantiate(cfg.cost, sample_time=T, n_joints=desc.n_joints,
-                       joint_limit_deg=float(torch.rad2deg(lim).min()))
+    cost = build_cost(cfg.cost, CostContext.of(robot, T))
     objective = MPCObjective(model, kin, cost, int(cfg.mpc.horizon), int(cfg.mpc.control_horizon))
-    solver = instantiate(cfg.solver)(objective, v_max=robot.v_max)
+    solver = instantiate(cfg.solver)(objective, u_max=robot.u_max)
     target_index = scenario.n_objects - 1 if scenario.target_is_moving_object else None
     reference = None if scenario.target_is_moving_object else scenario.reference_at
     bc, bh = scenario.box_arrays()
@@ -262,7 +261,7 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
             theta_before = world.plant.theta[0].clone()
             qd_before = world.plant.theta_dot[0].clone()
             t1 = time.perf_counter()
-            clearance_period = world.step(step.voltage)
+            clearance_period = world.step(step.u)
             t2 = time.perf_counter()
             timing["plant"] += t1 - t0 + (t2 - t1)
             t0 = time.perf_counter()
@@ -273,7 +272,7 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
             dp = float(torch.linalg.vector_norm(ee - ref))
             timing["monitor"] += time.perf_counter() - t0
             t0 = time.perf_counter()
-            hist.add(t=t, theta=theta_before, theta_dot=qd_before, voltage=step.voltage[0], ee=ee, desired=ref,
+            hist.add(t=t, theta=theta_before, theta_dot=qd_before, voltage=step.u[0], ee=ee, desired=ref,
                      tracking_error=dp, clearance=clearance, clearance_period=clearance_period,
                      solve_time=step.solve.solve_time, iterations=float(step.solve.iterations.float().mean()),
                      cost=float(step.solve.cost.sum()), ete=step.ete, v_star=step.v_star,
@@ -295,7 +294,7 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
             timing["log"] += time.perf_counter() - t0
             clearance = clearance_period
             measured.append(theta_before)
-            applied.append(step.voltage[0])
+            applied.append(step.u[0])
             hist.add(horizon_error=_horizon_error(controller.model, measured, applied, n_p))
             bar.update(k + 1, dp, clearance)
             if on_sample is not None:
@@ -342,7 +341,7 @@ def _horizon_error(model, measured: deque[torch.Tensor], applied: deque[torch.Te
         return np.full(n, np.nan)
     m, a = list(measured), list(applied)  # the last N_P + 2 samples; index k is the newest
     k = len(m) - 1
-    kw = {"voltage_prev": a[k - n_p - 1][None]} if getattr(model, "uses_voltage_prev", False) else {}
+    kw = {"u_prev": a[k - n_p - 1][None]} if model.uses_previous_input else {}
     with torch.no_grad():
         pred = model.rollout(m[k - n_p][None], m[k - n_p - 1][None], torch.stack(a[k - n_p:k])[None], **kw)
     return (measured[k] - pred[0, -1]).abs().numpy()
@@ -411,7 +410,7 @@ def _log_sample(logger, k, t, kin, theta, qd, ee, ref, dp, clearance, step: Cont
     logger.log_scalars("tracking", {"D_P": dp})
     logger.log_scalars("clearance", {"true": clearance if math.isfinite(clearance) else np.nan,
                                      "predicted_min": float(step.solve.prediction.clearance[0].min())})
-    logger.log_scalars("voltage", {"u": step.voltage[0]})
+    logger.log_scalars("voltage", {"u": step.u[0]})
     logger.log_scalars("joints", {"theta": theta})
     logger.log_scalars("joint_velocity", {"theta_dot": qd})
     logger.log_scalars("solver", {"solve_ms": 1e3 * step.solve.solve_time})
@@ -468,7 +467,7 @@ def _metrics(a: dict[str, np.ndarray], scenario: Scenario, controller, world: Wo
         "settings": {"model": cfg.model.kind, "adaptation": cfg.adaptation.get("name", "?"),
                      "object_predictor": str(cfg.object_predictor.get("_target_", "")).rsplit(".", 1)[-1],
                      "solver": str(cfg.solver.get("_target_", "")).rsplit(".", 1)[-1],
-                     "clearance_penalty": bool(cfg.cost.get("clearance", True)),
+                     "cost_terms": sorted(k for k, v in cfg.cost.terms.items() if v is not None),
                      "horizon": int(cfg.mpc.horizon), "control_horizon": int(cfg.mpc.control_horizon),
                      "disturbance": controller.disturbance,
                      "disturbance_weights": controller.disturbance_weights,

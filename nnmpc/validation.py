@@ -76,18 +76,18 @@ RULES: list[Rule] = [
     ("robot.friction.D_d", _per_joint(ge(0)), ">= 0 N m"),
     ("robot.friction.smoothing", gt(0), "> 0 rad/s"),
     ("robot.link_masses", _per_joint(gt(0)), "> 0 kg per link (or null for the URDF's)"),
-    ("cost.Q", ge(0), ">= 0"),
-    ("cost.R", ge(0), ">= 0"),
-    ("cost.d_p_min", ge(0), ">= 0 m"),
-    ("cost.d_o_min", ge(0), ">= 0 m"),
-    ("cost.epsilon", ge(0), ">= 0 m"),
-    ("cost.d_o_smoothing", ge(0), ">= 0 m"),
-    ("cost.velocity_limit_deg", gt(0), "> 0 deg/s (or null)"),
-    ("cost.velocity_weight", ge(0), ">= 0"),
-    ("cost.joint_limit_deg", lambda x: _num(x) and 0 < x <= 180, "in (0, 180] deg (or null)"),
-    ("cost.joint_limit_weight", ge(0), ">= 0"),
-    ("cost.d_safe", ge(0), ">= 0 m"),
-    ("cost.clearance_weight", ge(0), ">= 0"),
+    ("cost.terms.tracking.weight", ge(0), ">= 0 (Q)"),
+    ("cost.terms.tracking.d_min", ge(0), ">= 0 m"),
+    ("cost.terms.tracking.epsilon", ge(0), ">= 0 m"),
+    ("cost.terms.obstacle.weight", ge(0), ">= 0 (R)"),
+    ("cost.terms.obstacle.d_min", ge(0), ">= 0 m"),
+    ("cost.terms.obstacle.smoothing", ge(0), ">= 0 m"),
+    ("cost.terms.joint_velocity.limit_deg", gt(0), "> 0 deg/s (or null: the robot's)"),
+    ("cost.terms.joint_velocity.weight", ge(0), ">= 0"),
+    ("cost.terms.joint_limits.weight", ge(0), ">= 0"),
+    ("cost.terms.joint_limits.margin", ge(0), ">= 0 rad"),
+    ("cost.terms.clearance.d_safe", ge(0), ">= 0 m"),
+    ("cost.terms.clearance.weight", ge(0), ">= 0"),
     ("adaptation.lam", _per_joint(open_interval(0, 1)), "0 < lambda < 1"),
     ("adaptation.eta", _per_joint(gt(0)), "> 0"),
     ("adaptation.max_error", gt(0), "> 0 rad"),
@@ -156,7 +156,8 @@ def validate_config(cfg: DictConfig, n_joints: int = 4) -> None:
     if n_c is not None and _int(n_p) and n_p >= 1 and not (_int(n_c) and 1 <= n_c <= n_p):
         errors.append(f"mpc.control_horizon={n_c!r} is invalid: allowed an integer with 1 <= N_C <= N_P "
                       f"(mpc.horizon={n_p})")
-    for lo, hi in (("cost.d_p_min", "cost.d_p_max"), ("cost.d_o_min", "cost.d_o_max")):
+    for lo, hi in (("cost.terms.tracking.d_min", "cost.terms.tracking.d_max"),
+                   ("cost.terms.obstacle.d_min", "cost.terms.obstacle.d_max")):
         a, b = get(lo), get(hi)
         if a is not None and b is not None and _num(a) and not (_num(b) and b > a):
             errors.append(f"{hi}={b!r} is invalid: allowed > {lo}={a}")

@@ -43,7 +43,7 @@ def test_prev_voltage_round_trip(tmp_path, robot):
     raw = torch.load(path, weights_only=True)
     assert raw["model"]["inputs"] == PREV
     loaded, _ = load_checkpoint(path, robot, 0.5, inputs=PREV, n_instances=2)
-    assert loaded.uses_voltage_prev and loaded.n_instances == 2
+    assert loaded.uses_previous_input and loaded.n_instances == 2
     torch.testing.assert_close(loaded.in_scale, torch.full((4, 10), 3.0, dtype=F64))
     th, tp, v, vp = _inputs()
     with torch.no_grad():
@@ -78,13 +78,13 @@ def test_checkpoint_without_inputs_field_is_paper(tmp_path, robot):
     del raw["model"]["inputs"]
     torch.save(raw, tmp_path / "legacy.pt")
     model, _ = load_checkpoint(tmp_path / "legacy.pt", robot, 0.5, inputs="paper")
-    assert not model.uses_voltage_prev and model.n_inputs == 9
+    assert not model.uses_previous_input and model.n_inputs == 9
 
 
 def test_packaged_checkpoints(robot):
     default = load_default_predictor(robot=robot, sample_time=0.5)
     paper = load_default_predictor(robot=robot, sample_time=0.5, name=PAPER_INPUTS_NAME)
-    assert not paper.uses_voltage_prev and paper.target == default.target
+    assert not paper.uses_previous_input and paper.target == default.target
     raw = torch.load(packaged_checkpoint_path(DEFAULT_NAME), weights_only=True)
     assert raw["model"]["inputs"] == default.inputs
     # a bare name selects a packaged checkpoint (``model.checkpoint=paper4dof_paper_inputs.pt``)

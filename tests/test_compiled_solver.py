@@ -1,7 +1,7 @@
-"""The compiled projected Newton (``solver.compile=true``, :mod:`nnmpc.mpc.compiled_newton`).
+"""The compiled projected Newton (``solver=pnewton_compiled``, :mod:`nnmpc.mpc.solvers.compiled`).
 
 Same algorithm as the eager ``pnewton`` with a different evaluation schedule, so it must reach
-the same plans (up to rounding), stay within ±V_max from any start and reject other optimizers.
+the same plans (up to rounding) and stay within ±V_max from any start.
 Compiling needs a C++ compiler; without one the tests are skipped with that reason."""
 
 import shutil
@@ -10,7 +10,7 @@ import pytest
 import torch
 from test_mpc_solver import F64, objective, random_problems, robot  # noqa: F401  (fixtures)
 
-from nnmpc.mpc.shooting import ShootingSolver
+from nnmpc.mpc.solvers import CompiledProjectedNewton, ProjectedNewton
 
 pytestmark = pytest.mark.skipif(
     shutil.which("g++") is None and shutil.which("c++") is None,
@@ -20,7 +20,7 @@ pytestmark = pytest.mark.skipif(
 
 @pytest.fixture(scope="module")
 def solvers(objective):  # noqa: F811
-    return ShootingSolver(objective), ShootingSolver(objective, compile=True)
+    return ProjectedNewton(objective, 24.0), CompiledProjectedNewton(objective, 24.0)
 
 
 def test_compiled_matches_eager_pnewton(robot, solvers):  # noqa: F811
@@ -29,7 +29,7 @@ def test_compiled_matches_eager_pnewton(robot, solvers):  # noqa: F811
     for b in range(4):
         p, w = problems.select(b), warm[b : b + 1]
         r_e, r_c = eager.solve(p, w), compiled.solve(p, w)
-        assert r_c.method == "shooting-pnewton"
+        assert r_c.method == "pnewton_compiled"
         assert torch.isfinite(r_c.plan).all() and r_c.plan.abs().max() <= 24.0
         # the same trust-region iterates; the schedule of evaluations differs, not the maths
         assert abs(float(r_c.cost) - float(r_e.cost)) <= 1e-6 * (1 + abs(float(r_e.cost)))
@@ -41,10 +41,6 @@ def test_compiled_bounds_from_adversarial_starts(robot, solvers):  # noqa: F811
     problems, _ = random_problems(robot, 1, seed=5)
     for warm in (torch.full((1, 2, 4), 1e9, dtype=F64), torch.full((1, 2, 4), float("nan"), dtype=F64)):
         res = compiled.solve(problems, warm)
-        assert torch.isfinite(res.voltage).all() and res.voltage.abs().max() <= 24.0
+        assert torch.isfinite(res.u).all() and res.u.abs().max() <= 24.0
         assert torch.isfinite(res.cost).all()
 
-
-def test_compile_only_for_pnewton(objective):  # noqa: F811
-    with pytest.raises(ValueError, match="solver.compile"):
-        ShootingSolver(objective, optimizer="bfgs", compile=True)

@@ -31,7 +31,7 @@ def _model(inputs="paper+prev_voltage", target="increment", batch=3, seed=0):
 
 
 def _kw(m, vp):
-    return {"voltage_prev": vp} if m.uses_voltage_prev else {}
+    return {"u_prev": vp} if m.uses_previous_input else {}
 
 
 @pytest.mark.parametrize("target", ["angle", "increment"])
@@ -51,45 +51,45 @@ def test_input_offset_reproduces_the_last_transition(inputs):
     m, g, th, tp, v, vp = _model(inputs)
     true = torch.tensor([[3.0, -2.0, 5.0, -1.0]], dtype=F64).expand(3, -1)
     th_next = m.step(th, tp, v[:, 0], **_kw(m, vp), input_offset=true)
-    est = m.input_offset_for(th_next, th, tp, v[:, 0], vp if m.uses_voltage_prev else None, iterations=20,
+    est = m.input_offset_for(th_next, th, tp, v[:, 0], vp if m.uses_previous_input else None, iterations=20,
                              bound=100.0)
     assert torch.allclose(m.step(th, tp, v[:, 0], **_kw(m, vp), input_offset=est), th_next, atol=1e-9, rtol=0)
     # and the offset is the one voltages plus v give, V(k−1) included
-    shifted = m.rollout(th, tp, v + true[:, None], **({"voltage_prev": vp + true} if m.uses_voltage_prev else {}))
+    shifted = m.rollout(th, tp, v + true[:, None], **({"u_prev": vp + true} if m.uses_previous_input else {}))
     assert torch.allclose(m.rollout(th, tp, v, **_kw(m, vp), input_offset=true), shifted, atol=1e-12, rtol=0)
 
 
 def test_no_or_zero_offset_is_bit_identical():
     m, g, th, tp, v, vp = _model()
-    ref = m.rollout(th, tp, v, voltage_prev=vp)
-    ref_step = m.step(th, tp, v[:, 0], voltage_prev=vp)
-    assert torch.equal(m.rollout(th, tp, v, voltage_prev=vp, offset=None, input_offset=None), ref)
+    ref = m.rollout(th, tp, v, u_prev=vp)
+    ref_step = m.step(th, tp, v[:, 0], u_prev=vp)
+    assert torch.equal(m.rollout(th, tp, v, u_prev=vp, offset=None, input_offset=None), ref)
     z = torch.zeros(3, 4, dtype=F64)
-    assert torch.equal(m.rollout(th, tp, v, voltage_prev=vp, offset=z, input_offset=z), ref)
+    assert torch.equal(m.rollout(th, tp, v, u_prev=vp, offset=z, input_offset=z), ref)
     m.output_offset, m.input_offset = z, z
-    assert torch.equal(m.rollout(th, tp, v, voltage_prev=vp), ref)
-    assert torch.equal(m.step(th, tp, v[:, 0], voltage_prev=vp), ref_step)
+    assert torch.equal(m.rollout(th, tp, v, u_prev=vp), ref)
+    assert torch.equal(m.step(th, tp, v[:, 0], u_prev=vp), ref_step)
 
 
 def test_batched_offsets_equal_looped_and_repeat_problem_major():
     m, g, th, tp, v, vp = _model()
     d = 0.01 * torch.randn(3, 4, generator=g, dtype=F64)
     u = torch.randn(3, 4, generator=g, dtype=F64)
-    out = m.rollout(th, tp, v, voltage_prev=vp, offset=d, input_offset=u)
+    out = m.rollout(th, tp, v, u_prev=vp, offset=d, input_offset=u)
     for b in range(3):
         one = m.expand(3)
         with torch.no_grad():
             one.w_out.copy_(m.w_out[b : b + 1].expand(3, -1, -1))
         ref = one.rollout(th[b : b + 1].expand(3, -1), tp[b : b + 1].expand(3, -1), v[b : b + 1].expand(3, -1, -1),
-                          voltage_prev=vp[b : b + 1].expand(3, -1), offset=d[b : b + 1], input_offset=u[b : b + 1])
+                          u_prev=vp[b : b + 1].expand(3, -1), offset=d[b : b + 1], input_offset=u[b : b + 1])
         assert torch.allclose(out[b], ref[0], atol=1e-13, rtol=0)
     # a multi-start batch of 2·3 rows takes row b's offset for rows 2b, 2b+1
     m.output_offset, m.input_offset = d, u
     rep = m.rollout(th.repeat_interleave(2, 0), tp.repeat_interleave(2, 0), v.repeat_interleave(2, 0),
-                    voltage_prev=vp.repeat_interleave(2, 0))
+                    u_prev=vp.repeat_interleave(2, 0))
     assert torch.allclose(rep[::2], out, atol=1e-13, rtol=0) and torch.allclose(rep[1::2], out, atol=1e-13, rtol=0)
     with pytest.raises(ValueError, match="offset"):
-        m.rollout(th, tp, v, voltage_prev=vp, offset=torch.zeros(2, 4, dtype=F64))
+        m.rollout(th, tp, v, u_prev=vp, offset=torch.zeros(2, 4, dtype=F64))
 
 
 def test_gradient_in_voltages_matches_finite_differences_with_offsets():
@@ -98,7 +98,7 @@ def test_gradient_in_voltages_matches_finite_differences_with_offsets():
     u = torch.randn(1, 4, generator=g, dtype=F64)
     volts = v.clone().requires_grad_(True)
     assert torch.autograd.gradcheck(
-        lambda x: m.rollout(th, tp, x, voltage_prev=vp, offset=d, input_offset=u), (volts,), eps=1e-6, atol=1e-6)
+        lambda x: m.rollout(th, tp, x, u_prev=vp, offset=d, input_offset=u), (volts,), eps=1e-6, atol=1e-6)
 
 
 @pytest.mark.parametrize(("override", "key"), [
@@ -141,7 +141,7 @@ def test_controller_sets_the_offset_and_zeroes_it_on_a_missing_measurement(distu
     state = "input_offset" if disturbance == "input" else "output_offset"
     for _ in range(8):  # the noise-adaptive filter holds zero until 4 raw estimates exist
         step = ctrl.step(Measurement(plant.time, plant.theta.clone()))
-        plant.step(step.voltage)
+        plant.step(step.u)
     d = getattr(ctrl.model, state)
     assert d is not None and d.shape == (1, 4) and bool(torch.isfinite(d).all()) and float(d.abs().max()) > 0
     ctrl.step(Measurement(plant.time, torch.full((1, 4), float("nan"), dtype=F64)))
@@ -159,11 +159,11 @@ def test_posterior_residual_reproduces_the_measurement_in_the_loop():
         v_last, v_before = ctrl.last_voltage, ctrl.voltage_before_last
         theta = plant.theta.clone()
         step = ctrl.step(Measurement(plant.time, theta))
-        plant.step(step.voltage)
+        plant.step(step.u)
     th1, th2 = th_prev_hist
     vp = v_before if v_before is not None else torch.zeros(1, 4, dtype=F64)
     with torch.no_grad():
-        again = m.step(th1, th2, v_last, voltage_prev=vp)  # adapted weights + the offset set this sample
+        again = m.step(th1, th2, v_last, u_prev=vp)  # adapted weights + the offset set this sample
     assert torch.allclose(again, theta, atol=1e-12, rtol=0)
 
 

@@ -140,7 +140,7 @@ def test_instances_adapt_independently():
     with torch.no_grad():
         nxt = m.step(th, tp, v[:, 0])
     nxt[0] += 0.05  # instance 0 mispredicts
-    opt = LyapunovOptimizer(m.output_parameters())
+    opt = LyapunovOptimizer(m.adaptable_parameters())
     gamma = m.target_of(nxt, th) - m.output(th, tp, v[:, 0])
     (0.5 * gamma[0].square().sum()).backward()  # only instance 0 has data this sample
     assert torch.equal(m.w_out.grad[1], torch.zeros(4, 11, dtype=F64))
@@ -151,13 +151,13 @@ def test_instances_adapt_independently():
     # and with both mispredicting, each instance's update is what it would get alone
     nxt[1] -= 0.03
     m2, _ = _model(seed=4, batch=2)
-    opt2 = LyapunovOptimizer(m2.output_parameters())
+    opt2 = LyapunovOptimizer(m2.adaptable_parameters())
     m2.one_step_loss(nxt, th, tp, v[:, 0]).backward()
     opt2.step()
     for b in range(2):
         alone = m2.expand(2)
         alone.w_out = torch.nn.Parameter(w0[b : b + 1].clone())
-        o = LyapunovOptimizer(alone.output_parameters())
+        o = LyapunovOptimizer(alone.adaptable_parameters())
         alone.one_step_loss(
             nxt[b : b + 1], th[b : b + 1], tp[b : b + 1], v[b : b + 1, 0]
         ).backward()
@@ -218,7 +218,7 @@ def test_input_validation():
         m.step(torch.zeros(2, 3), z, z)
     with pytest.raises(ValueError, match="theta_prev"):
         m.step(z, torch.zeros(1, 4), z)
-    with pytest.raises(ValueError, match="voltages"):
+    with pytest.raises(ValueError, match="inputs"):
         m.rollout(z, z, torch.zeros(2, 4))
     with pytest.raises(ValueError, match="in_scale"):
         JointMLPPredictor(in_scale=torch.zeros(9))
@@ -275,7 +275,7 @@ def _reference_step_prev(m, b, th, tp, v, vp):
 def test_prev_voltage_shapes_and_flag():
     m, g = _prev_model()
     assert isinstance(m, JointPredictionModel)
-    assert m.uses_voltage_prev and not JointMLPPredictor().uses_voltage_prev
+    assert m.uses_previous_input and not JointMLPPredictor().uses_previous_input
     assert m.n_inputs == 10 and m.W1.shape == (4, 10, 10) and m.in_scale.shape == (4, 10)
     assert JointMLPPredictor().n_inputs == 9
     th, tp, v = _inputs(g)
@@ -334,9 +334,9 @@ def test_prev_voltage_required_and_paper_ignores_it():
         lambda: m.output(th, tp, v[:, 0]),
         lambda: m.one_step_loss(th, th, tp, v[:, 0]),
     ):
-        with pytest.raises(ValueError, match="voltage_prev"):
+        with pytest.raises(ValueError, match="u_prev"):
             call()
-    with pytest.raises(ValueError, match=r"voltage_prev must be \(B, n\)"):
+    with pytest.raises(ValueError, match=r"u_prev must be \(B, n\)"):
         m.step(th, tp, v[:, 0], torch.zeros(3, 3, dtype=F64))
     paper, g = _model()
     junk = torch.full((3, 4), 1e6, dtype=F64)
@@ -395,7 +395,7 @@ def test_lyapunov_on_prev_voltage_model_meets_the_bound():
     with torch.no_grad():
         nxt = m.step(th, tp, v[:, 0], vp) + 0.05 * torch.randn(2, 4, generator=g, dtype=F64)
         e = nxt - m.step(th, tp, v[:, 0], vp)
-    opt = LyapunovOptimizer(m.output_parameters(), lam=0.9, eta=0.01)
+    opt = LyapunovOptimizer(m.adaptable_parameters(), lam=0.9, eta=0.01)
     m.one_step_loss(nxt, th, tp, v[:, 0], vp).backward()
     opt.step()
     with torch.no_grad():

@@ -153,7 +153,7 @@ def test_optimizer_matches_pure_law_from_gradient_alone():
     w0 = model.w_out.detach().clone()
     phi = model.features(th, tp, v)
     expected, info = lyapunov_update(w0, phi, x, None, lam=0.7, eta=0.05)
-    opt = LyapunovOptimizer(model.output_parameters(), lam=0.7, eta=0.05)
+    opt = LyapunovOptimizer(model.adaptable_parameters(), lam=0.7, eta=0.05)
     opt.zero_grad()
     model.one_step_loss(x, th, tp, v).backward()
     opt.step()
@@ -176,7 +176,7 @@ def test_optimizer_context_e_and_phi():
     phi = model.features(th, tp, v)
     pred = x - 0.1 * _rand(*x.shape, g=g)  # a prediction made by other weights: e ≠ Γ
     expected, _ = lyapunov_update(w0, phi, x, pred, lam=0.9, eta=0.01)
-    opt = LyapunovOptimizer(model.output_parameters())
+    opt = LyapunovOptimizer(model.adaptable_parameters())
     model.one_step_loss(x, th, tp, v).backward()
     opt.set_context(e=x - pred)
     opt.step()
@@ -203,7 +203,7 @@ def test_mean_loss_with_grad_scale():
     model, th, tp, v, x = _model_and_data(g)
     phi = model.features(th, tp, v)
     expected, _ = lyapunov_update(model.w_out.detach().clone(), phi, x, None)
-    opt = LyapunovOptimizer(model.output_parameters(), grad_scale=1 / 12)
+    opt = LyapunovOptimizer(model.adaptable_parameters(), grad_scale=1 / 12)
     gamma = x - model.output(th, tp, v)
     (0.5 * (gamma**2).mean()).backward()
     opt.step()
@@ -258,7 +258,7 @@ def _fresh_error(student, teacher, g, n=200):
 def test_teacher_net_lyapunov_converges_to_teacher():
     g, teacher, student = _teacher_setup()
     w_hidden = student.W1.detach().clone()
-    opt = make_adaptation("lyapunov", student.output_parameters())  # paper λ = 0.9, η = 0.01
+    opt = make_adaptation("lyapunov", student.adaptable_parameters())  # paper λ = 0.9, η = 0.01
     err = _adaptation_loop(opt, student, teacher, g, steps=3000)
     assert err < 1e-6
     torch.testing.assert_close(student.w_out.detach(), teacher.w_out.detach(), rtol=0, atol=1e-6)
@@ -270,7 +270,7 @@ def test_teacher_net_lyapunov_converges_to_teacher():
 def test_baselines_run_in_the_same_loop(name, kw):
     g, teacher, student = _teacher_setup(seed=1)
     before = _fresh_error(student, teacher, torch.Generator().manual_seed(9))
-    opt = make_adaptation(name, student.output_parameters(), **kw)
+    opt = make_adaptation(name, student.adaptable_parameters(), **kw)
     assert isinstance(opt, torch.optim.Optimizer)
     _adaptation_loop(opt, student, teacher, g, steps=600)
     after = _fresh_error(student, teacher, torch.Generator().manual_seed(9))
@@ -281,7 +281,7 @@ def test_baselines_run_in_the_same_loop(name, kw):
 def test_none_leaves_weights_unchanged():
     g, teacher, student = _teacher_setup(seed=2)
     w0 = student.w_out.detach().clone()
-    opt = make_adaptation("none", student.output_parameters())
+    opt = make_adaptation("none", student.adaptable_parameters())
     assert isinstance(opt, FrozenOptimizer)
     _adaptation_loop(opt, student, teacher, g, steps=5)
     assert torch.equal(student.w_out.detach(), w0)
@@ -306,7 +306,7 @@ def test_per_joint_lambda_sequence():
     g = torch.Generator().manual_seed(6)
     model, th, tp, v, x = _model_and_data(g)
     lam = [0.1, 0.3, 0.6, 0.9]
-    opt = LyapunovOptimizer(model.output_parameters(), lam=lam)
+    opt = LyapunovOptimizer(model.adaptable_parameters(), lam=lam)
     gamma = (x - model.output(th, tp, v)).detach()
     model.one_step_loss(x, th, tp, v).backward()
     opt.step()
@@ -320,7 +320,7 @@ def test_per_joint_lambda_sequence():
 def test_state_dict_round_trip():
     g = torch.Generator().manual_seed(7)
     model, th, tp, v, x = _model_and_data(g)
-    opt = LyapunovOptimizer(model.output_parameters(), lam=0.6, eta=0.02)
+    opt = LyapunovOptimizer(model.adaptable_parameters(), lam=0.6, eta=0.02)
     for _ in range(3):
         opt.zero_grad()
         model.one_step_loss(x, th, tp, v).backward()
@@ -330,7 +330,7 @@ def test_state_dict_round_trip():
     buf.seek(0)
     sd = torch.load(buf, weights_only=True)
     model2 = model.expand(model.n_instances)
-    opt2 = LyapunovOptimizer(model2.output_parameters())  # defaults differ: restored by load
+    opt2 = LyapunovOptimizer(model2.adaptable_parameters())  # defaults differ: restored by load
     opt2.load_state_dict(sd)
     assert opt2.param_groups[0]["lam"] == 0.6 and opt2.param_groups[0]["eta"] == 0.02
     s1, s2 = opt.state[model.w_out], opt2.state[model2.w_out]
@@ -353,7 +353,7 @@ def test_non_finite_error_skipped_weights_finite(caplog):
     x[0, 1] = float("nan")  # a dropped measurement of instance 0, joint 2
     x[2, 3] = 1e8  # an absurd one
     w0 = model.w_out.detach().clone()
-    opt = LyapunovOptimizer(model.output_parameters(), max_error=10.0)
+    opt = LyapunovOptimizer(model.adaptable_parameters(), max_error=10.0)
     model.one_step_loss(x, th, tp, v).backward()
     assert not bool(torch.isfinite(model.w_out.grad[0, 1]).all())
     with caplog.at_level("WARNING", logger="nnmpc.adaptation.lyapunov"):

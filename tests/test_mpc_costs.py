@@ -8,12 +8,14 @@ import torch
 from nnmpc.geometry import link_obstacle_distances
 from nnmpc.mpc.costs import (
     ClearancePenalty,
+    CostContext,
     JointLimitPenalty,
     JointVelocityPenalty,
     MPCCost,
     ObstacleCost,
     TrackingCost,
     build_cost,
+    paper_cost,
 )
 from nnmpc.mpc.models import FirstOrderJointModel
 from nnmpc.mpc.objective import MPCObjective, fallback_plan, shift_plan
@@ -27,6 +29,15 @@ THETA0 = torch.tensor([[0.0, 0.6, -1.2, 0.6]], dtype=F64)
 @pytest.fixture(scope="module")
 def robot():
     return build_robot()
+
+
+LIM, VEL = math.radians(170.0), math.radians(400.0)
+
+
+def _context(n=4, sample_time=0.5, lower=-LIM, upper=LIM, velocity=VEL):
+    """A CostContext with the same limits on every joint."""
+    return CostContext(sample_time, torch.full((n,), lower, dtype=F64), torch.full((n,), upper, dtype=F64),
+                       torch.full((n,), velocity, dtype=F64))
 
 
 def _prediction(theta=None, theta_now=None, ee=None, desired=None, distances=None):
@@ -80,7 +91,7 @@ def test_tracking_term_is_eq4_with_smoothed_distance():
 def test_obstacle_term_is_eq4_and_clamped():
     d = torch.tensor([0.0, 0.3, 2.0], dtype=F64)
     dist = d[None, :, None, None].expand(1, 3, 4, 2).clone()
-    out = ObstacleCost(weight=0.9, d_min=0.0, d_max=1.2)(_prediction(distances=dist))
+    out = ObstacleCost(weight=0.9, d_min=0.0, d_max=1.2, smoothing=0.0)(_prediction(distances=dist))
     dc = d.clamp(0.0, 1.2)
     expected = 0.9 * ((-dc).exp() - math.exp(-1.2)) / (1.0 - math.exp(-1.2))
     assert torch.allclose(out[0], expected, atol=1e-12)
@@ -105,7 +116,8 @@ def test_obstacle_soft_min_is_close_below_the_exact_min():
 # ----------------------------------------------------------------------------- penalties
 def test_joint_velocity_penalty_zero_inside_positive_outside():
     T, limit = 0.5, math.radians(400.0)
-    term = JointVelocityPenalty(sample_time=T, limit_deg=400.0, weight=10.0)
+    term = JointVelocityPenalty(limit_deg=400.0, weight=10.0)
+    term.bind(_context(sample_time=T, velocity=1.0))  # limit_deg overrides the robot's
     inside = 0.999 * limit * T * torch.arange(1, 4, dtype=F64)[None, :, None].expand(1, 3, 4)
     assert torch.equal(term(_prediction(theta=inside)), torch.zeros(1, 3, dtype=F64))
     # the first difference is taken from θ(k): a jump there violates at step 1 only
@@ -116,11 +128,18 @@ def test_joint_velocity_penalty_zero_inside_positive_outside():
     assert out[0, 0] > 0 and out[0, 1] == 0 and out[0, 2] == 0
     excess = 0.01 * limit
     assert abs(float(out[0, 0]) - 10.0 * excess**2) < 1e-9
+    robots = JointVelocityPenalty(weight=10.0)  # per joint, from the robot
+    robots.bind(_context(sample_time=T, velocity=limit))
+    assert torch.equal(robots(_prediction(theta=theta, theta_now=now)), out)
+    unbound = JointVelocityPenalty()
+    with pytest.raises(RuntimeError, match="bind"):
+        unbound(_prediction())
 
 
 def test_joint_limit_penalty_zero_inside_positive_outside():
     lim = torch.full((4,), math.radians(170.0), dtype=F64)
-    term = JointLimitPenalty(-lim, lim, weight=1000.0)
+    term = JointLimitPenalty(weight=1000.0)
+    term.bind(_context())
     inside = (0.999 * lim).expand(1, 3, 4).clone()
     inside[0, 1] *= -1
     assert torch.equal(term(_prediction(theta=inside)), torch.zeros(1, 3, dtype=F64))
@@ -130,6 +149,19 @@ def test_joint_limit_penalty_zero_inside_positive_outside():
     out = term(_prediction(theta=outside))
     assert out[0, 0] == 0 and out[0, 1] > 0 and out[0, 2] > 0
     assert abs(float(out[0, 2]) - 1000.0 * (0.02 * float(lim[0])) ** 2) < 1e-9
+    # asymmetric limits per joint (e.g. Panda's joint 4 in [-3.07, -0.07] rad), with a margin
+    asym = JointLimitPenalty(weight=1.0, margin=0.01)
+    asym.bind(CostContext(0.5, torch.tensor([-1.0, -3.0718], dtype=F64), torch.tensor([1.0, -0.0698], dtype=F64),
+                          torch.ones(2, dtype=F64)))
+    theta = torch.tensor([[[0.0, -1.0], [0.0, -0.065], [0.0, -3.08]]], dtype=F64)
+    pred = Prediction(theta, theta[:, 0], theta, theta[..., :1].expand(1, 3, 3), theta[..., :1].expand(1, 3, 3),
+                      torch.zeros(1, 3, 1, 0, dtype=F64), torch.full((1, 3), math.inf, dtype=F64))
+    out = asym(pred)
+    assert out[0, 0] == 0
+    assert abs(float(out[0, 1]) - (-0.065 + 0.0798) ** 2) < 1e-12  # above upper − margin
+    assert abs(float(out[0, 2]) - (-3.0618 + 3.08) ** 2) < 1e-12
+    with pytest.raises(ValueError, match="lower < upper"):
+        JointLimitPenalty(margin=3.0).bind(_context())
 
 
 def test_clearance_penalty_zero_inside_positive_outside():
@@ -148,8 +180,8 @@ def test_clearance_penalty_zero_inside_positive_outside():
     )
 
 
-def test_build_cost_terms_and_breakdown_sum():
-    cost = build_cost(sample_time=0.5)
+def test_paper_cost_terms_and_breakdown_sum():
+    cost = paper_cost(_context())
     assert set(cost.terms) == {
         "tracking",
         "obstacle",
@@ -157,7 +189,7 @@ def test_build_cost_terms_and_breakdown_sum():
         "joint_limits",
         "clearance",
     }
-    pure = build_cost(sample_time=0.5, clearance=False)
+    pure = paper_cost(_context(), clearance=False)
     assert "clearance" not in pure.terms
     dist = torch.full((1, 3, 4, 2), 0.03, dtype=F64)
     pred = _prediction(
@@ -170,16 +202,19 @@ def test_build_cost_terms_and_breakdown_sum():
     assert torch.allclose(total, sum(p.sum(-1) for p in parts.values()))
     assert all(float(p.sum()) > 0 for k, p in parts.items() if k != "joint_velocity")
     assert float(pure(pred)[0]) < float(total)
-    with pytest.raises(ValueError, match="d_safe"):
-        build_cost(d_safe=-1.0)
-    with pytest.raises(ValueError, match="d_p"):
-        build_cost(d_p_max=-1.0)
+    with pytest.raises(ValueError, match="d_safe=-1.0 is invalid"):
+        ClearancePenalty(d_safe=-1.0)
+    with pytest.raises(ValueError, match="d_max=-1.0 is invalid"):
+        TrackingCost(d_max=-1.0)
     with pytest.raises(ValueError, match="at least one"):
-        MPCCost({})
+        MPCCost({"clearance": None})
+    with pytest.raises(ValueError, match="cost.terms.obstacle: smoothing=-1 is invalid"):
+        build_cost({"terms": {"obstacle": {"_target_": "nnmpc.mpc.costs.ObstacleCost", "smoothing": -1}}},
+                   _context())
 
 
 def test_cost_buffers_follow_to():
-    cost = build_cost().to(torch.float32)
+    cost = paper_cost(_context()).to(torch.float32)
     lim = cost.terms["joint_limits"]
     assert lim.upper.dtype == torch.float32 and lim.lower.dtype == torch.float32
 
@@ -220,7 +255,7 @@ def test_rollout_shapes_one_kinematics_call_and_distances(robot, monkeypatch):
     assert torch.allclose(pred.ee[b, j], frames(q).ee[0])
     direct = link_obstacle_distances(
         kin.capsule_segments(q, frames(q)),
-        kin.capsule_radius,
+        kin.capsule_radii,
         problem.obstacles.sphere_centers[b, j][None],
         problem.obstacles.sphere_radii,
         problem.obstacles.box_centers,
@@ -237,7 +272,7 @@ def test_rollout_shapes_one_kinematics_call_and_distances(robot, monkeypatch):
 def test_objective_gradient_matches_finite_differences(robot):
     """∂J/∂plan by autograd vs central differences (float64), every term active somewhere."""
     model = FirstOrderJointModel.paper_motors()
-    cost = build_cost(sample_time=0.5, velocity_limit_deg=20.0, joint_limit_deg=60.0)
+    cost = paper_cost(_context(lower=-math.radians(60.0), upper=math.radians(60.0), velocity=math.radians(20.0)))
     obj = MPCObjective(model, robot.kinematics, cost, horizon=4, control_horizon=2)
     problem = _problem(robot, n_p=4, batch=2, seed=3)
     plan = (torch.rand(2, 2, 4, generator=torch.Generator().manual_seed(5), dtype=F64) * 2 - 1) * 20

@@ -8,18 +8,29 @@ from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
 from nnmpc.geometry import link_obstacle_distances
-from nnmpc.mpc.costs import MPCCost, build_cost
+from nnmpc.mpc.costs import CostContext, MPCCost, build_cost, paper_cost
 from nnmpc.mpc.models import FirstOrderJointModel
 from nnmpc.mpc.objective import MPCObjective
 from nnmpc.mpc.oracle import OraclePredictor
 from nnmpc.mpc.rollout import MPCProblem, Obstacles
-from nnmpc.mpc.shooting import ShootingSolver
-from nnmpc.mpc.slsqp import SLSQPSolver
+from nnmpc.mpc.solvers import BFGS, LBFGS, SLSQP, Adam, ProjectedNewton, Solver, SquashedNewton
+from nnmpc.predictors.base import JointPredictionModel
 from nnmpc.robot import Plant, build_robot
 
 F64 = torch.float64
 THETA0 = torch.tensor([[0.0, 0.6, -1.2, 0.6]], dtype=F64)
+SOLVERS = {"pnewton": ProjectedNewton, "newton": SquashedNewton, "bfgs": BFGS, "lbfgs": LBFGS, "adam": Adam,
+           "slsqp": SLSQP}
 OPTIMIZERS = ["pnewton", "newton", "bfgs", "lbfgs", "adam"]
+
+
+def make(objective, name: str, **kw) -> Solver:
+    """The solver ``name`` on ``objective`` with the paper arm's ±24 V."""
+    return SOLVERS[name](objective, 24.0, **kw)
+
+
+def paper(robot, clearance=True):
+    return paper_cost(CostContext.of(robot, 0.5), clearance=clearance)
 
 
 @pytest.fixture(scope="module")
@@ -29,9 +40,7 @@ def robot():
 
 @pytest.fixture(scope="module")
 def objective(robot):
-    return MPCObjective(
-        FirstOrderJointModel.paper_motors(), robot.kinematics, build_cost(0.5), 5, 2
-    )
+    return MPCObjective(FirstOrderJointModel.paper_motors(), robot.kinematics, paper(robot), 5, 2)
 
 
 def random_problems(robot, n, seed=0, n_p=5):
@@ -78,21 +87,21 @@ def free_space_problem(target=(0.5, 0.3, 0.4), n_p=5):
 @pytest.mark.parametrize("optimizer", OPTIMIZERS)
 def test_free_space_first_voltage_reduces_predicted_distance(robot, objective, optimizer):
     problem = free_space_problem()
-    solver = ShootingSolver(objective, optimizer=optimizer, max_iter=30)
+    solver = make(objective, optimizer, max_iter=30)
     res = solver.solve(problem)
     kin, model = robot.kinematics, objective.model
     target = problem.desired[:, 0]
     now = (kin.ee_position(problem.theta) - target).norm()
     after = (
-        kin.ee_position(model.step(problem.theta, problem.theta_prev, res.voltage)) - target
+        kin.ee_position(model.step(problem.theta, problem.theta_prev, res.u)) - target
     ).norm()
     assert float(after) < float(now) - 1e-3
     zero = objective(problem, torch.zeros(1, 2, 4, dtype=F64))
     assert float(res.cost) < float(zero.total)
     d_p = (res.prediction.ee - res.prediction.desired).norm(dim=-1)[0]
     assert float(d_p[-1]) < float(now) - 0.01
-    assert res.voltage.shape == (1, 4) and res.plan.shape == (1, 2, 4)
-    assert torch.equal(res.voltage, res.plan[:, 0])
+    assert res.u.shape == (1, 4) and res.plan.shape == (1, 2, 4)
+    assert torch.equal(res.u, res.plan[:, 0])
     assert res.iterations.shape == (1,) and res.evaluations >= 1 and res.solve_time > 0
     assert not bool(res.fallback.any())
     assert set(res.breakdown) == set(objective.cost.terms)
@@ -111,10 +120,8 @@ def _compare_with_slsqp(robot, objective, n, seed):
     """Per problem: J_shooting ≤ 1.01 J_SLSQP, both from the same warm start (nonconvex problems:
     the shooting solver uses its batched multi-start, which is part of the method)."""
     problems, warm = random_problems(robot, n, seed)
-    ref = SLSQPSolver(objective, max_iter=200, ftol=1e-9).solve(problems, warm)
-    res = ShootingSolver(
-        objective, optimizer="pnewton", max_iter=30, multi_start=4, initial_step=2.0
-    ).solve(problems, warm)
+    ref = make(objective, "slsqp", max_iter=200, ftol=1e-9).solve(problems, warm)
+    res = make(objective, "pnewton", max_iter=30, multi_start=4, initial_step=2.0).solve(problems, warm)
     ratio = res.cost / ref.cost
     assert bool((ratio <= 1.01).all()), (
         f"worst ratio {float(ratio.max()):.4f} at {int(ratio.argmax())}"
@@ -125,7 +132,7 @@ def _compare_with_slsqp(robot, objective, n, seed):
 @pytest.mark.parametrize("optimizer", ["pnewton", "bfgs"])
 def test_batch_solves_problems_independently(robot, objective, optimizer):
     problems, warm = random_problems(robot, 3, seed=4)
-    solver = ShootingSolver(objective, optimizer=optimizer, max_iter=8)
+    solver = make(objective, optimizer, max_iter=8)
     batched = solver.solve(problems, warm)
     for b in range(3):
         single = solver.solve(problems.select(b), warm[b : b + 1])
@@ -136,17 +143,15 @@ def test_batch_solves_problems_independently(robot, objective, optimizer):
 
 def test_multi_start_never_worse_than_warm_start_alone(robot, objective):
     problems, warm = random_problems(robot, 4, seed=5)
-    one = ShootingSolver(objective, optimizer="pnewton", max_iter=8).solve(problems, warm)
-    many = ShootingSolver(objective, optimizer="pnewton", max_iter=8, multi_start=4).solve(
-        problems, warm
-    )
+    one = make(objective, "pnewton", max_iter=8).solve(problems, warm)
+    many = make(objective, "pnewton", max_iter=8, multi_start=4).solve(problems, warm)
     assert bool((many.cost <= one.cost * (1 + 1e-9)).all())
 
 
 def test_warm_start_is_the_shifted_previous_plan(robot, objective):
     problem = free_space_problem()
-    first = ShootingSolver(objective, optimizer="pnewton", max_iter=20).solve(problem)
-    zero_iter = ShootingSolver(objective, optimizer="pnewton", max_iter=0)
+    first = make(objective, "pnewton", max_iter=20).solve(problem)
+    zero_iter = make(objective, "pnewton", max_iter=0)
     again = zero_iter.solve(problem, first.plan)
     shifted = torch.cat([first.plan[:, 1:], first.plan[:, -1:]], 1)
     assert torch.allclose(again.plan, shifted)
@@ -154,7 +159,7 @@ def test_warm_start_is_the_shifted_previous_plan(robot, objective):
 
 
 # ----------------------------------------------------------------------------- robustness
-class NaNModel(torch.nn.Module):
+class NaNModel(JointPredictionModel):
     """Returns NaN predictions where any voltage exceeds ``threshold`` (all, with threshold < 0)."""
 
     def __init__(self, threshold: float):
@@ -162,12 +167,12 @@ class NaNModel(torch.nn.Module):
         self.inner = FirstOrderJointModel.paper_motors()
         self.threshold = threshold
 
-    def step(self, theta, theta_prev, voltage):
-        return self.rollout(theta, theta_prev, voltage[:, None])[:, 0]
+    def step(self, theta, theta_prev, u, u_prev=None):
+        return self.rollout(theta, theta_prev, u[:, None])[:, 0]
 
-    def rollout(self, theta, theta_prev, voltages):
-        out = self.inner.rollout(theta, theta_prev, voltages)
-        bad = (voltages.abs() > self.threshold).flatten(1).any(-1)
+    def rollout(self, theta, theta_prev, inputs, u_prev=None):
+        out = self.inner.rollout(theta, theta_prev, inputs)
+        bad = (inputs.abs() > self.threshold).flatten(1).any(-1)
         return torch.where(bad[:, None, None], torch.full_like(out, float("nan")), out)
 
 
@@ -178,23 +183,20 @@ ADVERSARIAL = torch.tensor(
 
 
 def _check_safe(res, v_max=24.0):
-    assert bool(torch.isfinite(res.plan).all()) and bool(torch.isfinite(res.voltage).all())
+    assert bool(torch.isfinite(res.plan).all()) and bool(torch.isfinite(res.u).all())
     assert float(res.plan.abs().max()) <= v_max
 
 
 @pytest.mark.parametrize("optimizer", OPTIMIZERS + ["slsqp"])
 def test_voltages_within_bounds_from_adversarial_starts(robot, objective, optimizer):
     problem = free_space_problem()
-    solver = (
-        SLSQPSolver(objective, max_iter=20)
-        if optimizer == "slsqp"
-        else ShootingSolver(objective, optimizer=optimizer, max_iter=10, multi_start=2)
-    )
+    solver = make(objective, optimizer, max_iter=20) if optimizer == "slsqp" else make(
+        objective, optimizer, max_iter=10, multi_start=2)
     res = solver.solve(problem, ADVERSARIAL)
     _check_safe(res)
     assert not bool(res.fallback.any())
     # a model that fails beyond 20 V: the solver must still come back finite and bounded
-    obj = MPCObjective(NaNModel(20.0), robot.kinematics, build_cost(0.5), 5, 2)
+    obj = MPCObjective(NaNModel(20.0), robot.kinematics, paper(robot), 5, 2)
     solver.objective = obj
     res = solver.solve(problem, ADVERSARIAL)
     _check_safe(res)
@@ -203,12 +205,8 @@ def test_voltages_within_bounds_from_adversarial_starts(robot, objective, optimi
 
 @pytest.mark.parametrize("optimizer", OPTIMIZERS + ["slsqp"])
 def test_total_failure_falls_back_to_shifted_previous_plan(robot, optimizer):
-    obj = MPCObjective(NaNModel(-1.0), robot.kinematics, build_cost(0.5), 5, 2)
-    solver = (
-        SLSQPSolver(obj, max_iter=5)
-        if optimizer == "slsqp"
-        else ShootingSolver(obj, optimizer=optimizer, max_iter=5)
-    )
+    obj = MPCObjective(NaNModel(-1.0), robot.kinematics, paper(robot), 5, 2)
+    solver = make(obj, optimizer, max_iter=5)
     res = solver.solve(free_space_problem(), ADVERSARIAL)
     _check_safe(res)
     assert bool(res.fallback.all()) and res.status == "fallback"
@@ -218,12 +216,16 @@ def test_total_failure_falls_back_to_shifted_previous_plan(robot, optimizer):
 
 
 def test_solver_rejects_bad_settings(objective):
-    with pytest.raises(ValueError, match="optimizer"):
-        ShootingSolver(objective, optimizer="newtonian")
+    with pytest.raises(ValueError, match="radius_factors"):
+        make(objective, "pnewton", radius_factors=[0.0, 1.0])
     with pytest.raises(ValueError, match="multi_start"):
-        ShootingSolver(objective, multi_start=0)
-    with pytest.raises(ValueError, match="v_max"):
-        SLSQPSolver(objective, v_max=-1.0)
+        make(objective, "pnewton", multi_start=0)
+    with pytest.raises(ValueError, match="squash"):
+        make(objective, "bfgs", squash="cube")
+    with pytest.raises(ValueError, match=r"u_max=\[-1\.0"):
+        SLSQP(objective, -1.0)
+    with pytest.raises(ValueError, match="4 finite bounds"):
+        ProjectedNewton(objective, [24.0, 24.0])
 
 
 # ----------------------------------------------------------------------------- oracle
@@ -266,15 +268,15 @@ def _reach(robot, offset, steps, tol=0.02):
     oracle = OraclePredictor(robot, 0.5, substeps=1, plant=plant)
     kin = robot.kinematics
     target = kin.ee_position(THETA0 + torch.tensor([offset], dtype=F64))
-    obj = MPCObjective(oracle, kin, build_cost(0.5), 3, 1)
-    solver = ShootingSolver(obj, optimizer="pnewton", max_iter=6)
+    obj = MPCObjective(oracle, kin, paper(robot), 3, 1)
+    solver = make(obj, "pnewton", max_iter=6)
     theta = plant.reset()
     prev, plan, errors = theta.clone(), None, []
     for _ in range(steps):
         res = solver.solve(MPCProblem(theta, prev, target[:, None].expand(1, 3, 3)), plan)
         _check_safe(res)
         plan, prev = res.plan, theta
-        theta = plant.step(res.voltage)
+        theta = plant.step(res.u)
         errors.append(float((kin.ee_position(theta) - target).norm()))
         if errors[-1] < tol:
             break
@@ -293,34 +295,42 @@ def test_closed_loop_with_oracle_reaches_s0_target(robot):
     oracle = OraclePredictor(robot, 0.5, substeps=1, plant=plant)
     kin = robot.kinematics
     target = torch.tensor([[0.5, 0.3, 0.4]], dtype=F64)
-    solver = ShootingSolver(MPCObjective(oracle, kin, build_cost(0.5), 5, 2), max_iter=8)
+    solver = make(MPCObjective(oracle, kin, paper(robot), 5, 2), "pnewton", max_iter=8)
     theta = plant.reset()
     prev, plan = theta.clone(), None
     for _ in range(40):
         res = solver.solve(MPCProblem(theta, prev, target[:, None].expand(1, 5, 3)), plan)
         plan, prev = res.plan, theta
-        theta = plant.step(res.voltage)
+        theta = plant.step(res.u)
     assert float((kin.ee_position(theta) - target).norm()) < 0.02
 
 
 # ----------------------------------------------------------------------------- configs
-@pytest.mark.parametrize("name", ["shooting", "slsqp"])
+@pytest.mark.parametrize("name", sorted(SOLVERS))
 def test_solver_configs_instantiate(objective, name):
     cfg = OmegaConf.load(f"conf/solver/{name}.yaml")
-    solver = instantiate(cfg)(objective, v_max=24.0)
-    assert isinstance(solver, ShootingSolver if name == "shooting" else SLSQPSolver)
+    solver = instantiate(cfg)(objective, u_max=torch.full((4,), 24.0, dtype=F64))
+    assert type(solver) is SOLVERS[name]
     res = solver.solve(free_space_problem())
     _check_safe(res)
+    assert res.method == name
 
 
-def test_cost_config_instantiates():
+def test_cost_config_instantiates_every_term_bound_to_the_robot(robot):
     cfg = OmegaConf.load("conf/cost/paper.yaml")
-    cost = instantiate(cfg, sample_time=0.5)
+    cost = build_cost(cfg, CostContext.of(robot, 0.5))
     assert isinstance(cost, MPCCost) and "clearance" in cost.terms
-    pure = instantiate(cfg, sample_time=0.5, clearance=False)
+    cfg.terms.clearance = None
+    pure = build_cost(cfg, CostContext.of(robot, 0.5))
     assert "clearance" not in pure.terms
     assert math.isclose(cost.terms["tracking"].weight, 10.0)
     assert math.isclose(cost.terms["obstacle"].weight, 0.9)
+    lim = cost.terms["joint_limits"]
+    assert torch.allclose(lim.upper, torch.full((4,), math.radians(170.0), dtype=F64))
+    assert torch.allclose(cost.terms["joint_velocity"].limit, torch.full((4,), math.radians(400.0), dtype=F64))
+    cfg.terms.tracking.weight = -1.0
+    with pytest.raises(ValueError, match=r"cost.terms.tracking: weight=-1.0 is invalid"):
+        build_cost(cfg, CostContext.of(robot, 0.5))
 
 
 @pytest.mark.parametrize("optimizer", ["pnewton", "bfgs"])
@@ -334,15 +344,15 @@ def test_per_instance_models_batched_equals_looped(robot, optimizer):
     with torch.no_grad():
         multi.w_out.add_(0.05 * torch.randn(multi.w_out.shape, generator=g, dtype=F64))
     problems, warm = random_problems(robot, 3, seed=1)
-    problems.voltage_prev = torch.zeros(3, 4, dtype=F64)
-    cost = build_cost(0.5)
-    batched = ShootingSolver(MPCObjective(multi, robot.kinematics, cost, 5, 2), optimizer=optimizer)
+    problems.u_prev = torch.zeros(3, 4, dtype=F64)
+    cost = paper(robot)
+    batched = make(MPCObjective(multi, robot.kinematics, cost, 5, 2), optimizer)
     res = batched.solve(problems, warm)
     for b in range(3):
         single = base.expand(1)
         with torch.no_grad():
             single.w_out.copy_(multi.w_out[b : b + 1])
-        alone = ShootingSolver(MPCObjective(single, robot.kinematics, cost, 5, 2), optimizer=optimizer)
+        alone = make(MPCObjective(single, robot.kinematics, cost, 5, 2), optimizer)
         r1 = alone.solve(problems.select(b), warm[b : b + 1])
         assert torch.allclose(res.plan[b], r1.plan[0], atol=1e-9)
         assert abs(float(res.cost[b]) - float(r1.cost)) < 1e-9

@@ -149,7 +149,7 @@ def test_pretrain_writes_checkpoint_and_metrics(tiny_run, robot):
     model, raw = load_checkpoint(ckpt, robot, 0.5, inputs=trained.inputs)
     assert raw["versions"]["torch"] == torch.__version__
     assert raw["config"]["model"]["hidden"] == 10
-    assert model.uses_voltage_prev == (raw["config"]["model"]["inputs"] == "paper+prev_voltage")
+    assert model.uses_previous_input == (raw["config"]["model"]["inputs"] == "paper+prev_voltage")
     # the loaded model reproduces the trained one
     g = torch.Generator().manual_seed(0)
     th = torch.randn(5, 4, generator=g, dtype=F64)

@@ -28,11 +28,11 @@ BAD = [
     ("robot.motors.R_a=-6.5", "robot.motors.R_a", "-6.5", "> 0 ohm"),
     ("robot.link_masses=[1,-0.5,0.4,0.3]", "robot.link_masses", "-0.5", "> 0 kg"),
     ("robot.friction.smoothing=0", "robot.friction.smoothing", "0", "> 0"),
-    ("cost.Q=-1", "cost.Q", "-1", ">= 0"),
-    ("cost.R=-0.9", "cost.R", "-0.9", ">= 0"),
-    ("cost.d_p_max=0", "cost.d_p_max", "0", "> cost.d_p_min"),
-    ("cost.d_o_max=-1", "cost.d_o_max", "-1", "> cost.d_o_min"),
-    ("cost.d_safe=-0.05", "cost.d_safe", "-0.05", ">= 0 m"),
+    ("cost.terms.tracking.weight=-1", "cost.terms.tracking.weight", "-1", ">= 0"),
+    ("cost.terms.obstacle.weight=-0.9", "cost.terms.obstacle.weight", "-0.9", ">= 0"),
+    ("cost.terms.tracking.d_max=0", "cost.terms.tracking.d_max", "0", "> cost.terms.tracking.d_min"),
+    ("cost.terms.obstacle.d_max=-1", "cost.terms.obstacle.d_max", "-1", "> cost.terms.obstacle.d_min"),
+    ("cost.terms.clearance.d_safe=-0.05", "cost.terms.clearance.d_safe", "-0.05", ">= 0 m"),
     ("adaptation.lam=1.0", "adaptation.lam", "1.0", "0 < lambda < 1"),
     ("adaptation.lam=0", "adaptation.lam", "0", "0 < lambda < 1"),
     ("adaptation.eta=0", "adaptation.eta", "0", "> 0"),
@@ -69,11 +69,11 @@ def test_at_least_twenty_distinct_keys_are_covered():
 
 
 def test_several_bad_keys_give_one_line_each():
-    cfg = cfg_for("sample_time=0", "cost.Q=-1", "adaptation.eta=0")
+    cfg = cfg_for("sample_time=0", "cost.terms.tracking.weight=-1", "adaptation.eta=0")
     with pytest.raises(ConfigError) as info:
         validate_config(cfg)
     keys = [ln.strip().split("=")[0] for ln in str(info.value).splitlines()[1:]]
-    assert keys == ["sample_time", "cost.Q", "adaptation.eta"]
+    assert keys == ["sample_time", "cost.terms.tracking.weight", "adaptation.eta"]
 
 
 def test_the_default_config_and_every_experiment_are_valid():
@@ -83,6 +83,6 @@ def test_the_default_config_and_every_experiment_are_valid():
 
 
 def test_run_refuses_before_writing_anything(tmp_path):
-    with pytest.raises(ConfigError, match="cost.Q"):
-        run(cfg_for("cost.Q=-1", f"run_dir={tmp_path}"))
+    with pytest.raises(ConfigError, match="cost.terms.tracking.weight"):
+        run(cfg_for("cost.terms.tracking.weight=-1", f"run_dir={tmp_path}"))
     assert list(tmp_path.iterdir()) == []

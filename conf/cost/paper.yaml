@@ -1,20 +1,29 @@
-# NMPC cost (SPEC §8): eq. [4] plus penalty forms of [6], the joint limits and (beyond the
-# paper, on by default) the clearance D_O >= d_safe. `cost.clearance=false` is the paper-pure
-# cost. The caller passes sample_time (and may pass n_joints, joint_limit_deg) at run time.
-_target_: nnmpc.mpc.costs.build_cost
-Q: 10.0                   # tracking weight
-R: 0.9                    # obstacle weight
-d_p_min: 0.0              # D_Pmin, m
-d_p_max: 2.4              # D_Pmax, m
-d_o_min: 0.0              # D_Omin, m
-d_o_max: 1.2              # D_Omax, m
-epsilon: 1.0e-3           # D_P = sqrt(|p - p_d|^2 + eps^2) - eps, m (0: the paper's kinked cost)
-d_o_smoothing: 1.0e-3     # soft-min temperature of D_O over link-obstacle pairs, m (0: exact min)
-velocity_limit_deg: 400.0 # |joint velocity| <= 400 deg/s [6] (null: no penalty)
-velocity_weight: 10.0     # (rad/s)^-2
-joint_limit_deg: 170.0    # |theta_i| <= 170 deg (null: no penalty)
-joint_limit_weight: 1000.0  # rad^-2
-n_joints: 4
-clearance: true           # D_O >= d_safe penalty (beyond the paper)
-d_safe: 0.05              # m
-clearance_weight: 1.0e4   # m^-2
+# NMPC cost (SPEC §8): eq. [4] plus penalty forms of [6], the joint limits and (beyond the paper,
+# on by default) the clearance D_O >= d_safe. Each term is a class with its weight and constants;
+# the robot's joint and velocity limits and the sample time are bound at run time.
+# `cost.terms.clearance=null` is the paper-pure cost; `cost.terms.<name>=null` drops any term.
+terms:
+  tracking:                 # Q (e^D_P - e^D_Pmin) / (e^D_Pmax - e^D_Pmin)
+    _target_: nnmpc.mpc.costs.TrackingCost
+    weight: 10.0            # Q
+    d_min: 0.0              # D_Pmin, m
+    d_max: 2.4              # D_Pmax, m
+    epsilon: 1.0e-3         # D_P = sqrt(|p - p_d|^2 + eps^2) - eps, m (0: the paper's kinked cost)
+  obstacle:                 # R (e^-D_O - e^-D_Omax) / (e^-D_Omin - e^-D_Omax)
+    _target_: nnmpc.mpc.costs.ObstacleCost
+    weight: 0.9             # R
+    d_min: 0.0              # D_Omin, m
+    d_max: 1.2              # D_Omax, m
+    smoothing: 1.0e-3       # soft-min temperature of D_O over capsule-obstacle pairs, m (0: exact min)
+  joint_velocity:           # |joint velocity| <= limit [6]
+    _target_: nnmpc.mpc.costs.JointVelocityPenalty
+    limit_deg: null         # deg/s for every joint; null: the robot's URDF limits (400 deg/s for paper4dof)
+    weight: 10.0            # (rad/s)^-2
+  joint_limits:             # the robot's joint limits (URDF), per joint
+    _target_: nnmpc.mpc.costs.JointLimitPenalty
+    weight: 1000.0          # rad^-2
+    margin: 0.0             # rad kept inside each limit
+  clearance:                # D_O >= d_safe (beyond the paper)
+    _target_: nnmpc.mpc.costs.ClearancePenalty
+    d_safe: 0.05            # m
+    weight: 1.0e4           # m^-2

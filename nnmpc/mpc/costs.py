@@ -1,8 +1,11 @@
 """The NMPC cost: eq. [4] of the paper plus penalty forms of its constraints (SPEC §8).
 
-Each term is one module whose ``forward(prediction)`` returns an **unreduced** (B, N_P) tensor,
-already multiplied by its weight; the objective :class:`MPCCost` sums the terms over the horizon
-and returns a per-term breakdown for logging. Constants are buffers, so ``.to(device)`` works.
+Each term is one class whose ``forward(prediction)`` returns an **unreduced** (B, N_P) tensor,
+already multiplied by its weight; :class:`MPCCost` sums the terms over the horizon and returns a
+per-term breakdown for logging. Constants are buffers, so ``.to(device)`` works. The cost config
+(``conf/cost/*.yaml``) is a dict of terms, each a ``_target_`` with its weight and constants;
+:func:`build_cost` instantiates them in a loop and binds each to the robot (a term needs one
+class and one YAML entry; ``cost.terms.<name>=null`` drops a term).
 
 Terms (j = 1 … N_P, all distances in m):
 
@@ -10,14 +13,15 @@ Terms (j = 1 … N_P, all distances in m):
   D_P = √(‖p − p_d‖² + ε²) − ε (ε = 1 mm; ε = 0 is the paper's exact, kinked cost), clamped to
   [D_Pmin, D_Pmax] = [0, 2.4].
 - :class:`ObstacleCost`, eq. [4] second part:
-  R (e^{−D_O} − e^{−D_Omax}) / (e^{−D_Omin} − e^{−D_Omax}), D_O the smallest link–obstacle
+  R (e^{−D_O} − e^{−D_Omax}) / (e^{−D_Omin} − e^{−D_Omax}), D_O the smallest capsule–obstacle
   surface distance (or its soft minimum), clamped to [D_Omin, D_Omax] = [0, 1.2]. Zero without
   obstacles.
-- :class:`JointVelocityPenalty`, constraint [6]: |θ̇_i| ≤ 400°/s with θ̇(k+j) ≈ (θ̂(k+j) − θ̂(k+j−1))/T
-  and θ̂(k) = θ(k).
-- :class:`JointLimitPenalty`: lower_i ≤ θ̂_i ≤ upper_i (±170°, SPEC §2).
+- :class:`JointVelocityPenalty`, constraint [6]: |θ̇_i| ≤ θ̇_max,i (400°/s for the paper's arm;
+  the URDF's velocity limits by default) with θ̇(k+j) ≈ (θ̂(k+j) − θ̂(k+j−1))/T and θ̂(k) = θ(k).
+- :class:`JointLimitPenalty`: lower_i ≤ θ̂_i ≤ upper_i, per joint from the robot (±170° for the
+  paper's arm, SPEC §2; asymmetric where the URDF says so).
 - :class:`ClearancePenalty` (beyond the paper, on by default): D_O ≥ d_safe = 0.05 m, applied to
-  every link–obstacle pair (the feasible set is the same as for D_O itself).
+  every capsule–obstacle pair (the feasible set is the same as for D_O itself).
 
 Every penalty has the form weight · Σ relu(violation)²: exactly zero strictly inside its
 constraint (and on its boundary), positive outside, C¹ everywhere.
@@ -27,6 +31,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import nn
@@ -35,6 +41,7 @@ from nnmpc.mpc.rollout import Prediction
 
 __all__ = [
     "ClearancePenalty",
+    "CostContext",
     "CostTerm",
     "JointLimitPenalty",
     "JointVelocityPenalty",
@@ -42,19 +49,51 @@ __all__ = [
     "ObstacleCost",
     "TrackingCost",
     "build_cost",
+    "paper_cost",
 ]
 
 
+@dataclass(frozen=True)
+class CostContext:
+    """What cost terms may need from the robot and the sampling, given at build time.
+
+    sample_time: T, s. lower, upper: (n,) joint position limits, rad. velocity_limits: (n,)
+    rad/s (inf where the URDF gives none).
+    """
+
+    sample_time: float
+    lower: torch.Tensor
+    upper: torch.Tensor
+    velocity_limits: torch.Tensor
+
+    @classmethod
+    def of(cls, robot: Any, sample_time: float) -> CostContext:
+        """The context of a robot (anything with a ``description``: see :mod:`nnmpc.robot`)."""
+        d = robot.description
+        return cls(float(sample_time), d.lower.clone(), d.upper.clone(), d.velocity_limits.clone())
+
+
 class CostTerm(nn.Module):
-    """Base class: ``forward(prediction) -> (B, N_P)`` weighted, unreduced values."""
+    """Base class: ``forward(prediction) -> (B, N_P)`` weighted, unreduced values.
+
+    :meth:`bind` receives the :class:`CostContext` once, after construction (terms that need the
+    robot's limits or the sample time read them there)."""
+
+    def bind(self, context: CostContext) -> None:  # noqa: B027 - optional hook
+        """Take what the term needs from the robot and the sampling (default: nothing)."""
 
     def forward(self, prediction: Prediction) -> torch.Tensor:  # pragma: no cover - interface
         raise NotImplementedError
 
 
-def _check_range(name: str, lo: float, hi: float) -> None:
+def _check_range(lo: float, hi: float) -> None:
     if not (math.isfinite(lo) and math.isfinite(hi) and hi > lo):
-        raise ValueError(f"cost.{name}: need finite min < max, got [{lo}, {hi}]")
+        raise ValueError(f"d_max={hi!r} is invalid: allowed finite and > d_min={lo!r}")
+
+
+def _check_weight(weight: float) -> None:
+    if not (math.isfinite(weight) and weight >= 0):
+        raise ValueError(f"weight={weight!r} is invalid: allowed a finite number >= 0")
 
 
 class TrackingCost(CostTerm):
@@ -70,9 +109,10 @@ class TrackingCost(CostTerm):
         self, weight: float = 10.0, d_min: float = 0.0, d_max: float = 2.4, epsilon: float = 1e-3
     ):
         super().__init__()
-        _check_range("d_p", d_min, d_max)
+        _check_weight(weight)
+        _check_range(d_min, d_max)
         if not epsilon >= 0:
-            raise ValueError(f"cost.epsilon: must be >= 0, got {epsilon}")
+            raise ValueError(f"epsilon={epsilon!r} is invalid: allowed >= 0 m")
         self.weight, self.d_min, self.d_max, self.epsilon = (
             float(weight),
             float(d_min),
@@ -103,19 +143,20 @@ class ObstacleCost(CostTerm):
         weight: R (SPEC §8: 0.9).
         d_min, d_max: D_Omin, D_Omax in m (0, 1.2); D_O is clamped to this range, so the term is
             0 beyond D_Omax (and without obstacles) and R at contact or penetration.
-        smoothing: τ in m. 0 (default): D_O is the exact minimum over all link–obstacle pairs.
+        smoothing: τ in m (1 mm). 0: D_O is the exact minimum over all capsule–obstacle pairs.
             τ > 0: the soft minimum −τ log Σ exp(−d/τ), which is smooth where two pairs tie (the
             exact minimum has a kink there that stalls gradient solvers, like the kink of D_P at
-            0) and lies below the exact minimum by at most τ log(L·M).
+            0) and lies below the exact minimum by at most τ log(C·M).
     """
 
     def __init__(
-        self, weight: float = 0.9, d_min: float = 0.0, d_max: float = 1.2, smoothing: float = 0.0
+        self, weight: float = 0.9, d_min: float = 0.0, d_max: float = 1.2, smoothing: float = 1e-3
     ):
         super().__init__()
-        _check_range("d_o", d_min, d_max)
+        _check_weight(weight)
+        _check_range(d_min, d_max)
         if not smoothing >= 0:
-            raise ValueError(f"cost.d_o_smoothing: must be >= 0, got {smoothing}")
+            raise ValueError(f"smoothing={smoothing!r} is invalid: allowed >= 0 m")
         self.weight, self.d_min, self.d_max = float(weight), float(d_min), float(d_max)
         self.smoothing = float(smoothing)
         self.scale = self.weight / (math.exp(-self.d_min) - math.exp(-self.d_max))
@@ -136,22 +177,35 @@ class ObstacleCost(CostTerm):
 
 
 class JointVelocityPenalty(CostTerm):
-    """weight · Σ_i relu(|θ̇_i| − θ̇_max)² per step, constraint [6] (B, N_P); θ̇ in rad/s.
+    """weight · Σ_i relu(|θ̇_i| − θ̇_max,i)² per step, constraint [6] (B, N_P); θ̇ in rad/s.
 
     Args:
-        sample_time: T in s (θ̇(k+j) ≈ (θ̂(k+j) − θ̂(k+j−1)) / T, θ̂(k) = θ(k)).
-        limit_deg: θ̇_max in °/s (400).
+        limit_deg: θ̇_max in °/s for every joint (the paper: 400), or None: the robot's
+            per-joint velocity limits (the URDF's).
         weight: in (rad/s)⁻².
+
+    The sample time T (θ̇(k+j) ≈ (θ̂(k+j) − θ̂(k+j−1)) / T, θ̂(k) = θ(k)) and the robot's limits
+    come from :meth:`bind`.
     """
 
-    def __init__(self, sample_time: float = 0.5, limit_deg: float = 400.0, weight: float = 10.0):
+    limit: torch.Tensor
+
+    def __init__(self, limit_deg: float | None = None, weight: float = 10.0):
         super().__init__()
-        if not sample_time > 0:
-            raise ValueError(f"cost.sample_time: must be > 0, got {sample_time}")
-        if not limit_deg > 0:
-            raise ValueError(f"cost.velocity_limit_deg: must be > 0, got {limit_deg}")
-        self.sample_time, self.weight = float(sample_time), float(weight)
-        self.limit = math.radians(limit_deg)
+        _check_weight(weight)
+        if limit_deg is not None and not (math.isfinite(limit_deg) and limit_deg > 0):
+            raise ValueError(f"limit_deg={limit_deg!r} is invalid: allowed > 0 deg/s (or null: the robot's)")
+        self.limit_deg, self.weight = limit_deg, float(weight)
+        self.sample_time = 0.0
+        self.register_buffer("limit", torch.zeros(0, dtype=torch.float64))
+
+    def bind(self, context: CostContext) -> None:
+        self.sample_time = float(context.sample_time)
+        if self.limit_deg is None:
+            limit = context.velocity_limits.to(torch.float64)
+        else:
+            limit = torch.full_like(context.velocity_limits, math.radians(self.limit_deg), dtype=torch.float64)
+        self.limit = limit.to(device=self.limit.device)
 
     def velocity(self, prediction: Prediction) -> torch.Tensor:
         """Finite-difference joint velocities (B, N_P, n) rad/s."""
@@ -160,6 +214,8 @@ class JointVelocityPenalty(CostTerm):
         return (th - prev) / self.sample_time
 
     def forward(self, prediction: Prediction) -> torch.Tensor:
+        if not self.sample_time > 0:
+            raise RuntimeError("JointVelocityPenalty: bind() it to a CostContext first")
         v = (self.velocity(prediction).abs() - self.limit).clamp_min(0.0)
         return self.weight * (v * v).sum(-1)
 
@@ -168,22 +224,40 @@ class JointLimitPenalty(CostTerm):
     """weight · Σ_i (relu(θ̂_i − upper_i)² + relu(lower_i − θ̂_i)²) per step (B, N_P); rad.
 
     Args:
-        lower, upper: (n,) joint limits in rad (buffers).
         weight: in rad⁻².
+        margin: rad kept inside each limit (lower + margin, upper − margin).
+        lower, upper: (n,) joint limits in rad; None (default): the robot's, from :meth:`bind`.
     """
 
     lower: torch.Tensor
     upper: torch.Tensor
 
-    def __init__(self, lower: torch.Tensor, upper: torch.Tensor, weight: float = 1000.0):
+    def __init__(self, weight: float = 1000.0, margin: float = 0.0, lower: torch.Tensor | None = None,
+                 upper: torch.Tensor | None = None):
         super().__init__()
-        lower = torch.as_tensor(lower, dtype=torch.float64)
-        upper = torch.as_tensor(upper, dtype=torch.float64)
+        _check_weight(weight)
+        if not (math.isfinite(margin) and margin >= 0):
+            raise ValueError(f"margin={margin!r} is invalid: allowed >= 0 rad")
+        self.weight, self.margin = float(weight), float(margin)
+        self.register_buffer("lower", torch.zeros(0, dtype=torch.float64))
+        self.register_buffer("upper", torch.zeros(0, dtype=torch.float64))
+        if lower is not None or upper is not None:
+            if lower is None or upper is None:
+                raise ValueError("lower and upper: give both or neither (neither: the robot's limits)")
+            self._set(torch.as_tensor(lower, dtype=torch.float64), torch.as_tensor(upper, dtype=torch.float64))
+        self._given = lower is not None
+
+    def _set(self, lower: torch.Tensor, upper: torch.Tensor) -> None:
+        lower, upper = lower + self.margin, upper - self.margin
         if lower.shape != upper.shape or lower.dim() != 1 or not bool((upper > lower).all()):
-            raise ValueError(f"cost.joint_limits: need (n,) lower < upper, got {lower} and {upper}")
-        self.weight = float(weight)
-        self.register_buffer("lower", lower)
-        self.register_buffer("upper", upper)
+            raise ValueError(f"joint limits: need (n,) lower < upper (after margin={self.margin}), got "
+                             f"{lower.tolist()} and {upper.tolist()}")
+        self.lower = lower.to(device=self.lower.device, dtype=self.lower.dtype)
+        self.upper = upper.to(device=self.upper.device, dtype=self.upper.dtype)
+
+    def bind(self, context: CostContext) -> None:
+        if not self._given:
+            self._set(context.lower.to(torch.float64), context.upper.to(torch.float64))
 
     def forward(self, prediction: Prediction) -> torch.Tensor:
         th = prediction.theta
@@ -202,8 +276,9 @@ class ClearancePenalty(CostTerm):
 
     def __init__(self, d_safe: float = 0.05, weight: float = 1.0e4):
         super().__init__()
+        _check_weight(weight)
         if not d_safe >= 0:
-            raise ValueError(f"cost.d_safe: must be >= 0, got {d_safe}")
+            raise ValueError(f"d_safe={d_safe!r} is invalid: allowed >= 0 m")
         self.d_safe, self.weight = float(d_safe), float(weight)
 
     def forward(self, prediction: Prediction) -> torch.Tensor:
@@ -218,16 +293,23 @@ class MPCCost(nn.Module):
     """The NMPC objective J: the sum of its terms over the horizon (SPEC §8).
 
     Args:
-        terms: name → :class:`CostTerm` (each already weighted).
+        terms: name → :class:`CostTerm` (each already weighted); None entries are left out.
 
     ``forward(prediction)`` returns (total (B,), breakdown {name: (B, N_P)}).
     """
 
-    def __init__(self, terms: Mapping[str, CostTerm]):
+    def __init__(self, terms: Mapping[str, CostTerm | None]):
         super().__init__()
-        if not terms:
-            raise ValueError("cost: needs at least one term")
-        self.terms = nn.ModuleDict(dict(terms))
+        kept = {name: term for name, term in dict(terms).items() if term is not None}
+        if not kept:
+            raise ValueError("cost.terms: needs at least one term")
+        self.terms = nn.ModuleDict(kept)
+
+    def bind(self, context: CostContext) -> MPCCost:
+        """Bind every term to the robot and sampling; returns self."""
+        for term in self.terms.values():
+            term.bind(context)  # type: ignore[operator]
+        return self
 
     def forward(self, prediction: Prediction) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         parts = {name: term(prediction) for name, term in self.terms.items()}
@@ -238,42 +320,39 @@ class MPCCost(nn.Module):
         return per_step.sum(-1), parts
 
 
-def build_cost(
-    sample_time: float = 0.5,
-    Q: float = 10.0,
-    R: float = 0.9,
-    d_p_min: float = 0.0,
-    d_p_max: float = 2.4,
-    d_o_min: float = 0.0,
-    d_o_max: float = 1.2,
-    epsilon: float = 1e-3,
-    d_o_smoothing: float = 1e-3,
-    velocity_limit_deg: float | None = 400.0,
-    velocity_weight: float = 10.0,
-    joint_limit_deg: float | None = 170.0,
-    joint_limit_weight: float = 1000.0,
-    n_joints: int = 4,
-    clearance: bool = True,
-    d_safe: float = 0.05,
-    clearance_weight: float = 1.0e4,
-) -> MPCCost:
-    """The SPEC §8 cost (the ``cost`` Hydra group's target; ``sample_time`` comes at run time).
+def build_cost(cfg: Mapping[str, Any], context: CostContext) -> MPCCost:
+    """The cost of a ``cost`` config: ``terms`` is a dict name → ``{_target_: <CostTerm>, …}``
+    (or null, to leave the term out), instantiated in a loop and bound to ``context``. Errors
+    name the term's key (``cost.terms.<name>``)."""
+    from hydra.utils import instantiate
 
-    ``clearance=False`` gives the paper-pure cost [4] with its constraints [6] and joint limits;
-    ``velocity_limit_deg=None`` / ``joint_limit_deg=None`` drop those penalties. Joint limits are
-    symmetric, ±``joint_limit_deg`` for each of ``n_joints`` joints.
-    """
-    terms: dict[str, CostTerm] = {
-        "tracking": TrackingCost(Q, d_p_min, d_p_max, epsilon),
-        "obstacle": ObstacleCost(R, d_o_min, d_o_max, d_o_smoothing),
-    }
-    if velocity_limit_deg is not None:
-        terms["joint_velocity"] = JointVelocityPenalty(
-            sample_time, velocity_limit_deg, velocity_weight
-        )
-    if joint_limit_deg is not None:
-        lim = torch.full((n_joints,), math.radians(joint_limit_deg), dtype=torch.float64)
-        terms["joint_limits"] = JointLimitPenalty(-lim, lim, joint_limit_weight)
-    if clearance:
-        terms["clearance"] = ClearancePenalty(d_safe, clearance_weight)
+    terms_cfg = cfg.get("terms") if hasattr(cfg, "get") else None
+    if not terms_cfg:
+        raise ValueError("cost.terms: needs a dict of terms, each {_target_: ..., weight: ...}")
+    terms: dict[str, CostTerm] = {}
+    for name, term_cfg in terms_cfg.items():
+        if term_cfg is None:
+            continue
+        try:
+            term = instantiate(term_cfg)
+            if not isinstance(term, CostTerm):
+                raise TypeError(f"{type(term).__name__} is not a CostTerm")
+            term.bind(context)
+        except Exception as exc:  # Hydra wraps constructor errors; name the key either way
+            cause = exc.__cause__ or exc
+            raise ValueError(f"cost.terms.{name}: {cause}") from exc
+        terms[name] = term
     return MPCCost(terms)
+
+
+def paper_cost(context: CostContext, clearance: bool = True) -> MPCCost:
+    """SPEC §8's cost with its default constants (as ``conf/cost/paper.yaml``), bound to
+    ``context``; ``clearance=False`` is the paper-pure cost (for scripts and tests)."""
+    terms: dict[str, CostTerm | None] = {
+        "tracking": TrackingCost(),
+        "obstacle": ObstacleCost(),
+        "joint_velocity": JointVelocityPenalty(),
+        "joint_limits": JointLimitPenalty(),
+        "clearance": ClearancePenalty() if clearance else None,
+    }
+    return MPCCost(terms).bind(context)

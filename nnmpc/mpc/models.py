@@ -1,13 +1,13 @@
 """A first-order joint model: the simplest :class:`JointPredictionModel` (test double, baseline).
 
-Per joint i, the increment relaxes towards a voltage-proportional value, as a geared DC motor
+Per joint i, the increment relaxes towards a u-proportional value, as a geared DC motor
 without load does (SPEC §3 with the rigid body ignored):
 
     Δθ̂_i(k+1) = a_i Δθ_i(k) + b_i V_i(k),     θ̂(k+1) = θ(k) + Δθ̂(k+1)
 
 With a = exp(−T/τ_m) and b = (1 − a) ω_ss T / V_max it has the paper motors' time constant τ_m
 and steady speed ω_ss at V_max (:meth:`FirstOrderJointModel.paper_motors`). It is linear in the
-voltages and cheap, so the solver tests use it where the true dynamics (the oracle) are too slow.
+inputs and cheap, so the solver tests use it where the true dynamics (the oracle) are too slow.
 """
 
 from __future__ import annotations
@@ -16,17 +16,18 @@ import math
 from collections.abc import Sequence
 
 import torch
-from torch import nn
+
+from nnmpc.predictors.base import JointPredictionModel
 
 __all__ = ["FirstOrderJointModel"]
 
 
-class FirstOrderJointModel(nn.Module):
-    """Δθ̂(k+1) = a ⊙ Δθ(k) + b ⊙ V(k) per joint (B, n); a, b are (n,) buffers.
+class FirstOrderJointModel(JointPredictionModel):
+    """Δθ̂(k+1) = a ⊙ Δθ(k) + b ⊙ u(k) per joint (B, n); a, b are (n,) buffers.
 
     Args:
         a: per-joint increment decay (dimensionless), 0 ≤ a < 1.
-        b: per-joint gain in rad per V per sample.
+        b: per-joint gain in rad per input unit per sample.
         dtype: buffer dtype.
     """
 
@@ -66,28 +67,28 @@ class FirstOrderJointModel(nn.Module):
         self,
         theta: torch.Tensor,
         theta_prev: torch.Tensor,
-        voltage: torch.Tensor,
-        voltage_prev: torch.Tensor | None = None,
+        u: torch.Tensor,
+        u_prev: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """θ̂(k+1) (B, n) rad from θ(k), θ(k−1) (B, n) rad and V(k) (B, n) V (``voltage_prev``,
-        V(k−1), is accepted and not used: the state is (θ, θ̇))."""
-        return theta + self.a * (theta - theta_prev) + self.b * voltage
+        """θ̂(k+1) (B, n) rad from θ(k), θ(k−1) (B, n) rad and u(k) (B, n) (``u_prev``,
+        u(k−1), is accepted and not used: the state is (θ, θ̇))."""
+        return theta + self.a * (theta - theta_prev) + self.b * u
 
     def rollout(
         self,
         theta: torch.Tensor,
         theta_prev: torch.Tensor,
-        voltages: torch.Tensor,
-        voltage_prev: torch.Tensor | None = None,
+        inputs: torch.Tensor,
+        u_prev: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """θ̂(k+1 … k+H) (B, H, n) rad for voltages (B, H, n) V (differentiable;
-        ``voltage_prev`` is accepted and not used)."""
-        if voltages.dim() != 3:
-            raise ValueError(f"voltages must be (B, H, n), got {tuple(voltages.shape)}")
+        """θ̂(k+1 … k+H) (B, H, n) rad for inputs (B, H, n) (differentiable;
+        ``u_prev`` is accepted and not used)."""
+        if inputs.dim() != 3:
+            raise ValueError(f"inputs must be (B, H, n), got {tuple(inputs.shape)}")
         cur, prev = theta, theta_prev
         out = []
-        bv = self.b * voltages
-        for j in range(voltages.shape[1]):
+        bv = self.b * inputs
+        for j in range(inputs.shape[1]):
             nxt = cur + self.a * (cur - prev) + bv[:, j]
             out.append(nxt)
             prev, cur = cur, nxt

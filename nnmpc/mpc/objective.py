@@ -1,7 +1,7 @@
 """The NMPC objective as the solvers see it, and what every solver returns.
 
 :class:`MPCObjective` = :class:`~nnmpc.mpc.rollout.HorizonRollout` +
-:class:`~nnmpc.mpc.costs.MPCCost`: a plan of voltages (B, N_C, n) → cost J (B,) of eq. [4] plus
+:class:`~nnmpc.mpc.costs.MPCCost`: a plan of inputs u (B, N_C, n) → cost J (B,) of eq. [4] plus
 penalties (SPEC §8). Solvers only call it; they never look at the model, the kinematics or the
 cost terms.
 """
@@ -36,7 +36,7 @@ class MPCObjective(nn.Module):
     Args:
         model: joint prediction model (:class:`JointPredictionModel`).
         kinematics: the arm's kinematics.
-        cost: the cost (:func:`nnmpc.mpc.costs.build_cost`).
+        cost: the cost (:class:`nnmpc.mpc.costs.MPCCost`, bound to the robot).
         horizon: N_P (SPEC §8: 5).
         control_horizon: N_C (SPEC §8: 2), 1 ≤ N_C ≤ N_P.
     """
@@ -70,7 +70,7 @@ class MPCObjective(nn.Module):
         return self.rollout.model
 
     def forward(self, problem: MPCProblem, plan: torch.Tensor) -> Evaluation:
-        """Evaluate ``plan`` (B, N_C, n) V for ``problem`` (B problems)."""
+        """Evaluate ``plan`` (B, N_C, n) of inputs u for ``problem`` (B problems)."""
         prediction = self.rollout(problem, plan)
         total, terms = self.cost(prediction)
         return Evaluation(total, terms, prediction)
@@ -78,11 +78,11 @@ class MPCObjective(nn.Module):
 
 @dataclass
 class SolveResult:
-    """What a solver returns for B problems (shooting and SLSQP alike).
+    """What a solver returns for B problems (every solver alike).
 
     Attributes:
-        voltage: u_0 (B, n) V, the voltage to apply now; always finite and within ±V_max.
-        plan: (B, N_C, n) V, the whole solved plan (pass it back as ``previous_plan``).
+        u: u_0 (B, n), the input to apply now (V or N m); always finite and within ±u_max.
+        plan: (B, N_C, n), the whole solved plan (pass it back as ``previous_plan``).
         prediction: the predicted horizon of ``plan`` (detached :class:`Prediction`).
         cost: J (B,) at ``plan``.
         terms: per-term cost {name: (B, N_P)} at ``plan`` (weighted, unreduced).
@@ -91,13 +91,13 @@ class SolveResult:
         solve_time: wall-clock seconds of the whole call.
         converged: (B,) the tolerance was met before the iteration cap.
         fallback: (B,) the solve failed (non-finite cost or plan) and ``plan`` is the shifted
-            previous plan (sanitised), or zero volts without one.
+            previous plan (sanitised), or zero input without one.
         status: ``"ok"`` (all converged), ``"max_iter"`` (some hit the cap), ``"fallback"``
             (some fell back).
         method: solver name.
     """
 
-    voltage: torch.Tensor
+    u: torch.Tensor
     plan: torch.Tensor
     prediction: Prediction
     cost: torch.Tensor
@@ -117,7 +117,7 @@ class SolveResult:
 
 
 def shift_plan(plan: torch.Tensor) -> torch.Tensor:
-    """Warm start: the previous plan shifted by one sample, last voltage repeated (B, N_C, n)."""
+    """Warm start: the previous plan shifted by one sample, last input repeated (B, N_C, n)."""
     if plan.shape[1] == 1:
         return plan.clone()
     return torch.cat([plan[:, 1:], plan[:, -1:]], 1)
@@ -126,14 +126,17 @@ def shift_plan(plan: torch.Tensor) -> torch.Tensor:
 def fallback_plan(
     previous_plan: torch.Tensor | None,
     shape: tuple[int, int, int],
-    v_max: float,
+    u_max: float | torch.Tensor,
     dtype: torch.dtype,
     device: torch.device | None = None,
 ) -> torch.Tensor:
-    """The shifted previous plan made safe: NaN → 0 V, ±inf and anything beyond → ±V_max.
+    """The shifted previous plan made safe: NaN → 0, ±inf and anything beyond → ±u_max
+    (``u_max`` one bound or one per joint, (n,)).
 
-    Zero volts when there is no previous plan (or its shape does not match ``shape``)."""
+    Zero input when there is no previous plan (or its shape does not match ``shape``)."""
     if previous_plan is None or tuple(previous_plan.shape) != tuple(shape):
         return torch.zeros(shape, dtype=dtype, device=device)
     p = shift_plan(previous_plan.detach().to(dtype=dtype, device=device))
-    return torch.nan_to_num(p, nan=0.0, posinf=v_max, neginf=-v_max).clamp(-v_max, v_max)
+    bound = torch.as_tensor(u_max, dtype=dtype, device=device)
+    p = torch.where(torch.isnan(p), torch.zeros_like(p), p)
+    return torch.maximum(torch.minimum(p, bound), -bound)

@@ -3,7 +3,7 @@
 It implements :class:`~nnmpc.predictors.base.JointPredictionModel` so it drops into the NMPC in
 place of the learned joint MLPs; with it, what remains of a tracking error is control error, not
 model error (issue 4). It integrates eq. [12] (``ActuatedArm.joint_acceleration``) with
-fixed-step RK4 under zero-order hold, in torch, so its rollout is differentiable in the voltages.
+fixed-step RK4 under zero-order hold, in torch, so its rollout is differentiable in the inputs.
 It may use fewer RK4 substeps than the plant (the dynamics are not stiff: the motor time constant
 is about 3.3 s against T = 0.5 s), trading a small integration error for speed.
 
@@ -20,16 +20,16 @@ from __future__ import annotations
 import copy
 
 import torch
-from torch import nn
 
+from nnmpc.predictors.base import JointPredictionModel
 from nnmpc.robot.motors import ActuatedArm
 from nnmpc.robot.plant import Plant, rk4_step
 
 __all__ = ["OraclePredictor"]
 
 
-class OraclePredictor(nn.Module):
-    """θ̂(k+1) = RK4 of the true dynamics from (θ(k), θ̇(k)) with V(k) held over T.
+class OraclePredictor(JointPredictionModel):
+    """θ̂(k+1) = RK4 of the true dynamics from (θ(k), θ̇(k)) with u(k) held over T.
 
     Args:
         robot: the true robot (a deep copy is kept, so later changes to ``robot`` do not leak in).
@@ -55,7 +55,6 @@ class OraclePredictor(nn.Module):
         self.robot = copy.deepcopy(robot).to(dtype=dtype)
         self.sample_time = float(sample_time)
         self.substeps = int(substeps)
-        self.v_max = self.robot.v_max
         self.plant = plant
         self.theta_dot: torch.Tensor | None = None
         self.link_masses: torch.Tensor | None = None
@@ -105,7 +104,7 @@ class OraclePredictor(nn.Module):
         )
 
     def _advance(self, q, qd, v, masses, gain):
-        """One sample period of RK4 from (q, qd) with voltage v held."""
+        """One sample period of RK4 from (q, qd) with u v held."""
         h = self.sample_time / self.substeps
 
         def acc(q_: torch.Tensor, qd_: torch.Tensor) -> torch.Tensor:
@@ -115,36 +114,37 @@ class OraclePredictor(nn.Module):
             q, qd = rk4_step(acc, q, qd, h)
         return q, qd
 
-    def _clip(self, v: torch.Tensor) -> torch.Tensor:
-        return v.clamp(-self.v_max, self.v_max)  # what the plant applies
+    def _clip(self, u: torch.Tensor) -> torch.Tensor:
+        bound = self.robot.u_max.to(u.dtype)
+        return torch.maximum(torch.minimum(u, bound), -bound)  # what the plant applies
 
     def step(
         self,
         theta: torch.Tensor,
         theta_prev: torch.Tensor,
-        voltage: torch.Tensor,
-        voltage_prev: torch.Tensor | None = None,
+        u: torch.Tensor,
+        u_prev: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """θ̂(k+1) (B, n) rad from θ(k), θ(k−1) (B, n) rad and V(k) (B, n) V (``voltage_prev``,
-        V(k−1), is accepted and not used: the state is (θ, θ̇))."""
+        """θ̂(k+1) (B, n) rad from θ(k), θ(k−1) (B, n) rad and u(k) (B, n) (``u_prev``,
+        u(k−1), is accepted and not used: the state is (θ, θ̇))."""
         qd, m, gain = self._state(theta, theta_prev)
-        return self._advance(theta, qd, self._clip(voltage), m, gain)[0]
+        return self._advance(theta, qd, self._clip(u), m, gain)[0]
 
     def rollout(
         self,
         theta: torch.Tensor,
         theta_prev: torch.Tensor,
-        voltages: torch.Tensor,
-        voltage_prev: torch.Tensor | None = None,
+        inputs: torch.Tensor,
+        u_prev: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """θ̂(k+1 … k+H) (B, H, n) rad for voltages (B, H, n) V; differentiable in the voltages
-        (``voltage_prev`` is accepted and not used)."""
-        if voltages.dim() != 3:
-            raise ValueError(f"voltages must be (B, H, n), got {tuple(voltages.shape)}")
+        """θ̂(k+1 … k+H) (B, H, n) rad for inputs (B, H, n); differentiable in the inputs
+        (``u_prev`` is accepted and not used)."""
+        if inputs.dim() != 3:
+            raise ValueError(f"inputs must be (B, H, n), got {tuple(inputs.shape)}")
         qd, m, gain = self._state(theta, theta_prev)
         q = theta
         out = []
-        for j in range(voltages.shape[1]):
-            q, qd = self._advance(q, qd, self._clip(voltages[:, j]), m, gain)
+        for j in range(inputs.shape[1]):
+            q, qd = self._advance(q, qd, self._clip(inputs[:, j]), m, gain)
             out.append(q)
         return torch.stack(out, 1)

@@ -1,14 +1,14 @@
 """Differentiable prediction over the NMPC horizon (SPEC §8, paper eqs. [2]–[3]).
 
-From the measured θ(k), θ(k−1) and the decision voltages u_0 … u_{N_C−1} (the last one held
-for j ≥ N_C, eq. [3]), a joint prediction model (any :class:`JointPredictionModel`) gives the
-predicted angles θ̂(k+1 … k+N_P). All B·N_P predicted configurations then go through **one**
-kinematics call (end effector and link capsules) and one distance call against the forecast
-obstacle positions. The result is a :class:`Prediction`, which is everything the cost terms of
-:mod:`nnmpc.mpc.costs` read.
+From the measured θ(k), θ(k−1) and the decision inputs u_0 … u_{N_C−1} (voltages for DC motors,
+torques for torque-driven arms; the last one held for j ≥ N_C, eq. [3]), a joint prediction model
+(any :class:`JointPredictionModel`) gives the predicted angles θ̂(k+1 … k+N_P). All B·N_P
+predicted configurations then go through **one** kinematics call (end effector and link capsules)
+and one distance call against the forecast obstacle positions. The result is a
+:class:`Prediction`, which is everything the cost terms of :mod:`nnmpc.mpc.costs` read.
 
-Shapes (batch-first): B problems, n joints, N_C decision steps, N_P prediction steps, L links,
-S spheres, K boxes, M = S + K obstacles.
+Shapes (batch-first): B problems, n joints, N_C decision steps, N_P prediction steps, C link
+capsules, S spheres, K boxes, M = S + K obstacles.
 """
 
 from __future__ import annotations
@@ -98,15 +98,15 @@ class MPCProblem:
         theta_prev: θ(k−1) (B, n) rad, measured.
         desired: (B, N_P, 3) m, the desired EE point at k+1 … k+N_P (path or predicted target).
         obstacles: forecast obstacle positions (:class:`Obstacles`).
-        voltage_prev: V(k−1) (B, n) V, the voltage applied over the last period, for models that
-            take it (``model.uses_voltage_prev``); None otherwise.
+        u_prev: u(k−1) (B, n), the input applied over the last period, for models that take it
+            (``model.uses_previous_input``); None otherwise.
     """
 
     theta: torch.Tensor
     theta_prev: torch.Tensor
     desired: torch.Tensor
     obstacles: Obstacles = field(default_factory=Obstacles)
-    voltage_prev: torch.Tensor | None = None
+    u_prev: torch.Tensor | None = None
 
     @property
     def batch_size(self) -> int:
@@ -122,7 +122,7 @@ class MPCProblem:
             if self.desired.shape[0] == 1
             else self.desired.repeat_interleave(times, 0),
             self.obstacles.repeat_interleave(times),
-            None if self.voltage_prev is None else self.voltage_prev.repeat_interleave(times, 0),
+            None if self.u_prev is None else self.u_prev.repeat_interleave(times, 0),
         )
 
     def select(self, index: int | slice) -> MPCProblem:
@@ -131,7 +131,7 @@ class MPCProblem:
         desired = self.desired if self.desired.shape[0] == 1 else self.desired[sl]
         return MPCProblem(
             self.theta[sl], self.theta_prev[sl], desired, self.obstacles.select(index),
-            None if self.voltage_prev is None else self.voltage_prev[sl],
+            None if self.u_prev is None else self.u_prev[sl],
         )
 
     def to(
@@ -142,7 +142,7 @@ class MPCProblem:
             self.theta_prev.to(device=device, dtype=dtype),
             self.desired.to(device=device, dtype=dtype),
             self.obstacles.to(dtype, device),
-            None if self.voltage_prev is None else self.voltage_prev.to(device=device, dtype=dtype),
+            None if self.u_prev is None else self.u_prev.to(device=device, dtype=dtype),
         )
 
 
@@ -153,16 +153,16 @@ class Prediction:
     Attributes:
         theta: θ̂(k+1 … k+N_P) (B, N_P, n) rad.
         theta_now: θ(k) (B, n) rad (the start of the joint-velocity differences).
-        voltages: the applied sequence (B, N_P, n) V (plan held after N_C).
+        inputs: the applied input sequence u (B, N_P, n) (plan held after N_C).
         ee: predicted end-effector positions (B, N_P, 3) m.
         desired: desired points (B, N_P, 3) m.
-        distances: signed link–obstacle surface distances (B, N_P, L, M) m (spheres first).
+        distances: signed capsule–obstacle surface distances (B, N_P, C, M) m (spheres first).
         clearance: D_O, the smallest of them per step (B, N_P) m; +inf without obstacles.
     """
 
     theta: torch.Tensor
     theta_now: torch.Tensor
-    voltages: torch.Tensor
+    inputs: torch.Tensor
     ee: torch.Tensor
     desired: torch.Tensor
     distances: torch.Tensor
@@ -177,9 +177,9 @@ class Prediction:
 
 
 def hold_plan(plan: torch.Tensor, horizon: int) -> torch.Tensor:
-    """Voltage sequence over the horizon: u_0 … u_{N_C−1}, then u_{N_C−1} held (eq. [3]).
+    """Input sequence over the horizon: u_0 … u_{N_C−1}, then u_{N_C−1} held (eq. [3]).
 
-    plan (B, N_C, n) V → (B, N_P, n) V; requires 1 ≤ N_C ≤ N_P (SPEC §11)."""
+    plan (B, N_C, n) → (B, N_P, n); requires 1 ≤ N_C ≤ N_P (SPEC §11)."""
     n_c = plan.shape[1]
     if n_c == horizon:
         return plan
@@ -213,9 +213,7 @@ class HorizonRollout(nn.Module):
                 f"mpc.control_horizon: N_C must be in 1..N_P={horizon}, got {control_horizon}"
             )
         if not isinstance(model, JointPredictionModel):
-            raise TypeError(
-                f"model must implement JointPredictionModel (step, rollout), got {type(model)}"
-            )
+            raise TypeError(f"model must be a JointPredictionModel, got {type(model)}")
         self.model = model
         self.kinematics = kinematics
         self.horizon = int(horizon)
@@ -223,7 +221,7 @@ class HorizonRollout(nn.Module):
         self.n_joints = kinematics.n_joints
 
     def forward(self, problem: MPCProblem, plan: torch.Tensor) -> Prediction:
-        """Predict the horizon for ``plan`` (B, N_C, n) V (already within ±V_max)."""
+        """Predict the horizon for ``plan`` (B, N_C, n) (already within ±u_max)."""
         B, n_p, n = problem.theta.shape[0], self.horizon, self.n_joints
         if plan.shape != (B, self.control_horizon, n):
             raise ValueError(
@@ -231,21 +229,17 @@ class HorizonRollout(nn.Module):
             )
         if problem.desired.shape[1:] != (n_p, 3):
             raise ValueError(f"desired: expected (B, {n_p}, 3), got {tuple(problem.desired.shape)}")
-        volts = hold_plan(plan, n_p)
-        if getattr(self.model, "uses_voltage_prev", False):
-            if problem.voltage_prev is None:
-                raise ValueError("problem.voltage_prev: the model takes V(k-1); give the last applied voltage")
-            theta = self.model.rollout(problem.theta, problem.theta_prev, volts,
-                                       voltage_prev=problem.voltage_prev)  # (B, N_P, n)
-        else:
-            theta = self.model.rollout(problem.theta, problem.theta_prev, volts)  # (B, N_P, n)
+        inputs = hold_plan(plan, n_p)
+        if self.model.uses_previous_input and problem.u_prev is None:
+            raise ValueError("problem.u_prev: the model takes u(k-1); give the last applied input")
+        theta = self.model.rollout(problem.theta, problem.theta_prev, inputs, u_prev=problem.u_prev)  # (B, N_P, n)
         q = theta.reshape(B * n_p, n)
         kin = self.kinematics
         frames = kin.frames(q)
         ee = frames.ee.view(B, n_p, 3)
         obs = problem.obstacles
         if obs.count:
-            segments = kin.capsule_segments(q, frames)  # (B·N_P, L, 2, 3)
+            segments = kin.capsule_segments(q, frames)  # (B·N_P, C, 2, 3)
             sph = obs.sphere_centers
             if sph is not None:
                 if sph.shape[1] != n_p:
@@ -257,12 +251,12 @@ class HorizonRollout(nn.Module):
             if box is not None and box.shape[0] != 1:
                 box = box[:, None].expand(-1, n_p, -1, -1).reshape(B * n_p, box.shape[1], 3)
             dist = link_obstacle_distances(
-                segments, kin.capsule_radius, sph, obs.sphere_radii, box, obs.box_half_extents
+                segments, kin.capsule_radii, sph, obs.sphere_radii, box, obs.box_half_extents
             )
             dist = dist.view(B, n_p, dist.shape[1], dist.shape[2])
             clearance = dist.flatten(2).amin(-1)
         else:
-            dist = theta.new_zeros(B, n_p, n, 0)
+            dist = theta.new_zeros(B, n_p, kin.capsule_radii.shape[0], 0)
             clearance = theta.new_full((B, n_p), float("inf"))
         desired = problem.desired.expand(B, -1, -1)
-        return Prediction(theta, problem.theta, volts, ee, desired, dist, clearance)
+        return Prediction(theta, problem.theta, inputs, ee, desired, dist, clearance)

@@ -1,59 +1,89 @@
-"""Interfaces shared by the prediction models the NMPC rolls out.
+"""The contract of the joint prediction models the NMPC rolls out.
 
 Any joint-space prediction model the controller uses (the learned joint MLPs of SPEC §5, the
-oracle that steps a copy of the true plant, a test double) implements
-:class:`JointPredictionModel`. Shapes are batch-first: B independent robots, n joints,
-H prediction steps.
+oracle that steps a copy of the true plant, a test double) subclasses
+:class:`JointPredictionModel`. Shapes are batch-first: B independent robots, n joints, H
+prediction steps; u is the actuator input (V for DC motors, N m for torque-driven arms).
+
+Optional abilities are declared, not probed:
+
+- :attr:`JointPredictionModel.uses_previous_input`: the model needs u(k−1) (``u_prev``);
+- :meth:`JointPredictionModel.adaptable_parameters`: the parameters online adaptation updates
+  (none: the model is not adapted), with :meth:`JointPredictionModel.one_step_loss`;
+- :class:`OffsetModel`: the model holds a disturbance offset (offset-free MPC, see
+  :mod:`nnmpc.estimation.disturbance`).
+
+Batches: a model with per-instance parameters (B robots, each adapted on its own) reads a batch
+of r·B rows problem-major (rows b·r … b·r + r − 1 use instance b), as multi-start solvers repeat
+them; a single-instance model broadcasts over any batch.
 """
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from abc import ABC, abstractmethod
 
 import torch
+from torch import nn
+
+__all__ = ["JointPredictionModel", "OffsetModel"]
 
 
-@runtime_checkable
-class JointPredictionModel(Protocol):
-    """One-step joint-angle predictor, x̂(k+1) = f(θ(k), Δθ(k), V(k)[, V(k−1)]) (paper eqs.
-    [13]–[15]).
+class JointPredictionModel(nn.Module, ABC):
+    """One-step joint-angle predictor x̂(k+1) = f(θ(k), Δθ(k), u(k)[, u(k−1)]) (paper eqs.
+    [13]–[15]), fed back over a horizon."""
 
-    ``step(theta, theta_prev, voltage, voltage_prev=None)``: θ(k) (B, n) rad, θ(k−1) (B, n) rad,
-    V(k) (B, n) volt, optionally V(k−1) (B, n) volt → θ̂(k+1) (B, n) rad.
+    @property
+    def uses_previous_input(self) -> bool:
+        """Whether :meth:`step` and :meth:`rollout` need ``u_prev`` = u(k−1) (then they raise
+        ``ValueError`` without it)."""
+        return False
 
-    ``rollout(theta, theta_prev, voltages, voltage_prev=None)``: feeds predictions back for
-    H = voltages.shape[1] steps; voltages V(k…k+H−1) (B, H, n) volt → predicted angles
-    θ̂(k+1..k+H) (B, H, n) rad; step j > 0 takes voltages[:, j−1] as its previous voltage and
-    step 0 takes ``voltage_prev``. It must be differentiable in ``voltages`` (the shooting solver
-    backpropagates through it).
+    @abstractmethod
+    def step(self, theta: torch.Tensor, theta_prev: torch.Tensor, u: torch.Tensor,
+             u_prev: torch.Tensor | None = None) -> torch.Tensor:
+        """θ̂(k+1) (B, n) rad from θ(k), θ(k−1) (B, n) rad, u(k) (B, n) and u(k−1) (B, n)."""
 
-    ``voltage_prev`` is the voltage applied over the previous sample, V(k−1). Models that do not
-    use it accept and ignore it; models that need it (:attr:`uses_voltage_prev` true, e.g. a
-    :class:`~nnmpc.predictors.joint_mlp.JointMLPPredictor` with
-    ``inputs="paper+prev_voltage"``) raise ``ValueError`` when it is missing. Callers should
-    always pass it when they have it; ``getattr(model, "uses_voltage_prev", False)`` says whether
-    a model depends on it.
+    @abstractmethod
+    def rollout(self, theta: torch.Tensor, theta_prev: torch.Tensor, inputs: torch.Tensor,
+                u_prev: torch.Tensor | None = None) -> torch.Tensor:
+        """θ̂(k+1 … k+H) (B, H, n) rad, feeding predictions back, for inputs u(k … k+H−1)
+        (B, H, n); step j > 0 takes inputs[:, j−1] as its previous input and step 0 ``u_prev``.
+        Differentiable in ``inputs`` (the shooting solvers backpropagate through it)."""
 
-    Optional capability (offset-free MPC, ``controller.disturbance``): a model with
-    ``supports_output_offset = True`` holds ``output_offset`` (B, n) in its output's units and
-    ``input_offset`` (B, n) volt as state (None: none), which ``step`` and ``rollout`` apply (the
-    NMPC's rollout passes no offset itself), and has ``input_offset_for`` and ``target_of``
-    (:class:`~nnmpc.predictors.joint_mlp.JointMLPPredictor`). The controller ignores the option,
-    with a warning, for models without it (the oracle).
-    """
+    def adaptable_parameters(self) -> list[nn.Parameter]:
+        """The parameters online adaptation updates (default: none)."""
+        return []
 
-    def step(
-        self,
-        theta: torch.Tensor,
-        theta_prev: torch.Tensor,
-        voltage: torch.Tensor,
-        voltage_prev: torch.Tensor | None = None,
-    ) -> torch.Tensor: ...
+    def one_step_loss(self, theta_next: torch.Tensor, theta: torch.Tensor, theta_prev: torch.Tensor,
+                      u: torch.Tensor, u_prev: torch.Tensor | None = None) -> torch.Tensor:
+        """½ Σ Γ² of the one-step prediction of θ(k+1) = ``theta_next`` (scalar), the loss online
+        adaptation differentiates; needed when :meth:`adaptable_parameters` is not empty."""
+        raise NotImplementedError(f"{type(self).__name__} is not adaptable")
 
-    def rollout(
-        self,
-        theta: torch.Tensor,
-        theta_prev: torch.Tensor,
-        voltages: torch.Tensor,
-        voltage_prev: torch.Tensor | None = None,
-    ) -> torch.Tensor: ...
+
+class OffsetModel(JointPredictionModel):
+    """A model that carries a disturbance offset over the horizon (offset-free MPC).
+
+    ``input_offset`` (B, n) in input units is added to u(k) and u(k−1) of every one-step
+    prediction; ``output_offset`` (B, n) in target units to every one-step output; None: none.
+    The controller's disturbance estimator sets them once per sample (the NMPC rollout passes no
+    offset itself)."""
+
+    input_offset: torch.Tensor | None
+    output_offset: torch.Tensor | None
+
+    @abstractmethod
+    def output(self, theta: torch.Tensor, theta_prev: torch.Tensor, u: torch.Tensor,
+               u_prev: torch.Tensor | None = None) -> torch.Tensor:
+        """The raw one-step output (B, n) in target units, without any offset."""
+
+    @abstractmethod
+    def target_of(self, theta_next: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
+        """The output's target (B, n) for a measured transition θ(k) → θ(k+1)."""
+
+    @abstractmethod
+    def input_offset_for(self, theta_next: torch.Tensor, theta: torch.Tensor, theta_prev: torch.Tensor,
+                         u: torch.Tensor, u_prev: torch.Tensor | None = None, start: torch.Tensor | None = None,
+                         bound: float | torch.Tensor = 1.0) -> torch.Tensor:
+        """The constant input offset (B, n) that makes the model reproduce the transition,
+        within ±``bound``."""

@@ -1,9 +1,9 @@
 """Learned joint-space prediction model: one small MLP per joint (SPEC §5, paper eqs. [13]–[15]).
 
-Joint ``i``'s net maps z_i(k) = (θ(k), Δθ(k), V_i(k)) ∈ R^{2n+1} (9 inputs for n = 4, the paper's
-``inputs="paper"``), with Δθ(k) = θ(k) − θ(k−1), or, with ``inputs="paper+prev_voltage"``,
-z_i(k) = (θ(k), Δθ(k), V_i(k), V_i(k−1)) ∈ R^{2n+2} (10 inputs), through ``hidden`` tanh units to
-one linear output
+Joint ``i``'s net maps z_i(k) = (θ(k), Δθ(k), u_i(k)) ∈ R^{2n+1} (9 inputs for n = 4, the paper's
+``inputs="paper"``, where u is the motor voltage V), with Δθ(k) = θ(k) − θ(k−1), or, with
+``inputs="paper+prev_voltage"``, z_i(k) = (θ(k), Δθ(k), u_i(k), u_i(k−1)) ∈ R^{2n+2} (10 inputs),
+through ``hidden`` tanh units to one linear output
 
     x̂_i(k+1) = w_i φ_i(k),     φ_i(k) = [tanh(W1_i s_i(z_i(k)) + b1_i), 1] ∈ R^{hidden+1}
 
@@ -12,30 +12,32 @@ x_i is either the next angle θ_i(k+1) (``target="angle"``, the paper's eq. [15]
 increment θ_i(k+1) − θ_i(k) (``target="increment"``, allowed by SPEC §5); the Lyapunov law of
 SPEC §6 applies to w_i unchanged in both cases because the output is linear in w_i.
 
-Why V_i(k−1): the motors' mechanical time constant (≈ 3.3 s) is long against T = 0.5 s, so the
-joint velocity at sample k is not determined by (θ(k), Δθ(k)) alone: Δθ(k) is the mean speed
-over [k−1, k] under V(k−1), and the speed at k depends on that voltage too. The paper's inputs
-leave an error at every voltage switch that no fit removes; the previous voltage removes most
-of it. Every method takes an optional ``voltage_prev`` = V(k−1) (B, n) volt: a "paper" model
+Why u_i(k−1): the paper's motors have a mechanical time constant (≈ 3.3 s) long against
+T = 0.5 s, so the joint velocity at sample k is not determined by (θ(k), Δθ(k)) alone: Δθ(k) is
+the mean speed over [k−1, k] under V(k−1), and the speed at k depends on that voltage too. The
+paper's inputs leave an error at every voltage switch that no fit removes; the previous input
+removes most of it. Every method takes an optional ``u_prev`` = u(k−1) (B, n): a "paper" model
 ignores it, a "paper+prev_voltage" model raises ``ValueError`` without it
-(:attr:`JointMLPPredictor.uses_voltage_prev`).
+(:attr:`JointMLPPredictor.uses_previous_input`).
 
-All n joints are evaluated in one batched call. The hidden layer (W1 (n, h, 2n+1), b1 (n, h))
+All n joints are evaluated in one batched call. The hidden layer (W1 (n, h, n_in), b1 (n, h))
 is shared by every instance: it is pretrained offline and frozen online. The output layer is
 one row per joint *per instance*: ``w_out`` has shape (n_instances, n, h+1) with the bias last,
 so B robots can adapt their models independently (the shape a ``LyapunovOptimizer`` expects).
 An ``n_instances == 1`` model broadcasts over any batch size; a batch of r·n_instances rows is
 read problem-major (rows b·r … b·r + r − 1 use instance b), as multi-start solvers repeat them.
 
-Output offset (offset-free MPC): :meth:`JointMLPPredictor.step` and
-:meth:`JointMLPPredictor.rollout` add an optional per-row offset d (B, n), in target units, to
-every one-step output, x̂_i(k+1) = w_i φ_i(k) + d_i, inside the fed-back loop (so each corrected
-prediction is the next step's input). It is given per call (``offset=``) or held as model state
-(:attr:`JointMLPPredictor.output_offset`, set by the controller once per sample, since the NMPC's
-rollout does not pass it); None means no offset and the exact previous arithmetic. The raw
-output :meth:`output` and :meth:`one_step_loss` (what the adaptation law sees) never include it.
+Offsets (offset-free MPC, :class:`~nnmpc.predictors.base.OffsetModel`): :meth:`step` and
+:meth:`rollout` add an optional per-row output offset d (B, n), in target units, to every
+one-step output, x̂_i(k+1) = w_i φ_i(k) + d_i, and an input offset (B, n) to u(k) and u(k−1),
+inside the fed-back loop (so each corrected prediction is the next step's input). They are given
+per call (``offset=``, ``input_offset=``) or held as model state (:attr:`output_offset`,
+:attr:`input_offset`, set by the controller's disturbance estimator once per sample, since the
+NMPC's rollout does not pass them); None means no offset and the exact previous arithmetic. The
+raw output :meth:`output` and :meth:`one_step_loss` (what the adaptation law sees) never include
+them.
 
-Units: θ rad, V volt, Δθ rad per sample.
+Units: θ rad, Δθ rad per sample, u in the actuator's unit (V for the paper's motors).
 """
 
 from __future__ import annotations
@@ -46,6 +48,8 @@ from typing import Literal
 import torch
 from torch import nn
 
+from nnmpc.predictors.base import OffsetModel
+
 Target = Literal["angle", "increment"]
 _TARGETS = ("angle", "increment")
 Inputs = Literal["paper", "paper+prev_voltage"]
@@ -54,7 +58,7 @@ INPUTS = ("paper", "paper+prev_voltage")
 _Hidden = tuple[torch.Tensor, torch.Tensor, "torch.Tensor | None", torch.Tensor]
 
 
-class JointMLPPredictor(nn.Module):
+class JointMLPPredictor(OffsetModel):
     """n per-joint MLPs (n_in → hidden tanh → 1) with per-instance output layers.
 
     Args:
@@ -66,8 +70,8 @@ class JointMLPPredictor(nn.Module):
             joint); inputs enter the nets as (z − in_offset) / in_scale. Default 0 and 1.
         generator: RNG for the initial weights (PyTorch ``nn.Linear`` style uniform init).
         dtype: parameter dtype.
-        inputs: ``"paper"`` (z_i = (θ, Δθ, V_i(k)), n_in = 2n+1) or ``"paper+prev_voltage"``
-            (z_i = (θ, Δθ, V_i(k), V_i(k−1)), n_in = 2n+2).
+        inputs: ``"paper"`` (z_i = (θ, Δθ, u_i(k)), n_in = 2n+1) or ``"paper+prev_voltage"``
+            (z_i = (θ, Δθ, u_i(k), u_i(k−1)), n_in = 2n+2).
 
     Parameters: ``W1`` (n, h, n_in), ``b1`` (n, h), ``w_out`` (n_instances, n, h+1).
     Buffers: ``in_offset``, ``in_scale`` (n, n_in).
@@ -120,7 +124,7 @@ class JointMLPPredictor(nn.Module):
         # output offset d (rows, n) in target units, added to every one-step output of step() and
         # rollout() when set (see the module docstring); plain state, not saved with the weights
         self.output_offset: torch.Tensor | None = None
-        # input (voltage) offset v (rows, n) V, added to V(k) and V(k−1) in step() and rollout()
+        # input offset v (rows, n), input units, added to u(k) and u(k−1) in step() and rollout()
         self.input_offset: torch.Tensor | None = None
         self.register_buffer("in_offset", self._scaling(in_offset, 0.0, dtype))
         self.register_buffer("in_scale", self._scaling(in_scale, 1.0, dtype))
@@ -141,13 +145,9 @@ class JointMLPPredictor(nn.Module):
             ) from exc
 
     @property
-    def uses_voltage_prev(self) -> bool:
-        """Whether the nets take V_i(k−1) (``inputs="paper+prev_voltage"``)."""
+    def uses_previous_input(self) -> bool:
+        """Whether the nets take u_i(k−1) (``inputs="paper+prev_voltage"``)."""
         return self.inputs == "paper+prev_voltage"
-
-    supports_output_offset = True
-    """This model honours :attr:`output_offset` / ``offset=`` (the controller's disturbance
-    estimate, ``controller.disturbance``); models without the attribute ignore it."""
 
     @property
     def n_instances(self) -> int:
@@ -178,7 +178,7 @@ class JointMLPPredictor(nn.Module):
         self.b1.requires_grad_(False)
         return self
 
-    def output_parameters(self) -> list[nn.Parameter]:
+    def adaptable_parameters(self) -> list[nn.Parameter]:
         """The adaptable output layers, ``[w_out]`` of shape (n_instances, n, h+1)."""
         return [self.w_out]
 
@@ -191,20 +191,20 @@ class JointMLPPredictor(nn.Module):
         """Input scaling folded into the hidden layer.
 
         Returns A (2n, n·h) acting on the state (θ, Δθ) shared by every joint, Wv (n, h) acting
-        on each joint's own voltage V_i(k), Wp (n, h) on its previous voltage V_i(k−1) (None for
+        on each joint's own input u_i(k), Wp (n, h) on its previous input u_i(k−1) (None for
         "paper" inputs) and b (n, h), so that the hidden pre-activation of joint i is
-        (θ, Δθ) A[:, i] + V_i(k) Wv_i [+ V_i(k−1) Wp_i] + b_i.
+        (θ, Δθ) A[:, i] + u_i(k) Wv_i [+ u_i(k−1) Wp_i] + b_i.
         """
         n, h = self.n_joints, self.hidden
         w_eff = self.W1 / self.in_scale.unsqueeze(1)  # (n, h, n_in)
         b_eff = self.b1 - (w_eff * self.in_offset.unsqueeze(1)).sum(-1)  # (n, h)
         a = w_eff[..., : 2 * n].reshape(n * h, 2 * n).t()  # (2n, n*h)
-        wp = w_eff[..., 2 * n + 1] if self.uses_voltage_prev else None
+        wp = w_eff[..., 2 * n + 1] if self.uses_previous_input else None
         return a, w_eff[..., 2 * n], wp, b_eff
 
     def _rollout_weights(self) -> tuple[torch.Tensor | None, ...]:
-        """(M1, M2, Wv, Wp, b): hidden pre-activation θ(k) M1 + θ(k−1) M2 + V_i(k) Wv_i
-        [+ V_i(k−1) Wp_i] + b_i.
+        """(M1, M2, Wv, Wp, b): hidden pre-activation θ(k) M1 + θ(k−1) M2 + u_i(k) Wv_i
+        [+ u_i(k−1) Wp_i] + b_i.
 
         From pre_i = θ(k) A_θ + (θ(k) − θ(k−1)) A_Δ + …: M1 = A_θ + A_Δ, M2 = −A_Δ, both
         (n, n·h). Cached while the hidden layer is frozen (no grad) and unchanged (tensor
@@ -213,7 +213,7 @@ class JointMLPPredictor(nn.Module):
         return self._cached()[1]
 
     def _cached(self) -> tuple[tuple | None, tuple, dict[int, tuple[torch.Tensor, torch.Tensor]]]:
-        """(key, rollout weights, voltage maps by horizon); key None: not cached (trainable)."""
+        """(key, rollout weights, u maps by horizon); key None: not cached (trainable)."""
         frozen = not (self.W1.requires_grad or self.b1.requires_grad)
         if torch.compiler.is_compiling():  # traced once into the graph: no cache
             n = self.n_joints
@@ -230,12 +230,12 @@ class JointMLPPredictor(nn.Module):
         self._cache = entry if frozen else None
         return entry
 
-    def _voltage_map(self, horizon: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """G ((H+1)·n, H·n·h) and c ((H·n·h,)) for prev-voltage models: the voltage and bias part
-        of all H steps' pre-activations is [V(k−1), V(k), …, V(k+H−1)] (B, (H+1)·n) @ G + c.
+    def _input_map(self, horizon: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """G ((H+1)·n, H·n·h) and c ((H·n·h,)) for prev-input models: the u and bias part
+        of all H steps' pre-activations is [u(k−1), u(k), …, u(k+H−1)] (B, (H+1)·n) @ G + c.
 
-        Step j's block of G takes V(k+j) through Wv and V(k+j−1) through Wp, block-diagonal in
-        the joints (joint i's units see V_i only). One ``addmm`` for the whole horizon is the
+        Step j's block of G takes u(k+j) through Wv and u(k+j−1) through Wp, block-diagonal in
+        the joints (joint i's units see u_i only). One ``addmm`` for the whole horizon is the
         fastest form at NMPC sizes; G is cached per horizon with the hidden weights.
         """
         _, weights, maps = self._cached()
@@ -247,7 +247,7 @@ class JointMLPPredictor(nn.Module):
         eye = torch.eye(n, dtype=wv.dtype, device=wv.device)
         bd_v = (eye.unsqueeze(-1) * wv).reshape(n, n * h)  # (n, n·h), block-diagonal
         bd_p = (eye.unsqueeze(-1) * wp).reshape(n, n * h)
-        # row t of the sequence is V(k+t−1): step j's own voltage is row j+1, its previous row j
+        # row t of the sequence is u(k+t−1): step j's own u is row j+1, its previous row j
         shift = torch.eye(horizon + 1, dtype=wv.dtype, device=wv.device)
         s_own, s_prev = shift[:, 1:], shift[:, :-1]  # (H+1, H)
         g = torch.einsum("tj,ik->tijk", s_own, bd_v) + torch.einsum("tj,ik->tijk", s_prev, bd_p)
@@ -298,18 +298,18 @@ class JointMLPPredictor(nn.Module):
     def _hidden(
         self,
         state: torch.Tensor,
-        voltage: torch.Tensor,
-        voltage_prev: torch.Tensor | None,
+        u: torch.Tensor,
+        u_prev: torch.Tensor | None,
         eff: _Hidden,
     ) -> torch.Tensor:
-        """tanh activations (B, n, h) from state (B, 2n) = (θ, Δθ), V(k) (B, n) and, for
-        prev-voltage inputs, V(k−1) (B, n)."""
+        """tanh activations (B, n, h) from state (B, 2n) = (θ, Δθ), u(k) (B, n) and, for
+        prev-input inputs, u(k−1) (B, n)."""
         a, wv, wp, b = eff
         pre = (state @ a).view(state.shape[0], self.n_joints, self.hidden)
-        pre = pre + voltage.unsqueeze(-1) * wv + b
+        pre = pre + u.unsqueeze(-1) * wv + b
         if wp is not None:
-            assert voltage_prev is not None  # _check enforces it
-            pre = pre + voltage_prev.unsqueeze(-1) * wp
+            assert u_prev is not None  # _check enforces it
+            pre = pre + u_prev.unsqueeze(-1) * wp
         return torch.tanh(pre)
 
     def _out(self, act: torch.Tensor) -> torch.Tensor:
@@ -321,8 +321,8 @@ class JointMLPPredictor(nn.Module):
         self,
         theta: torch.Tensor,
         theta_prev: torch.Tensor,
-        voltage: torch.Tensor,
-        voltage_prev: torch.Tensor | None,
+        u: torch.Tensor,
+        u_prev: torch.Tensor | None,
         instances: bool = True,
     ) -> None:
         n = self.n_joints
@@ -332,18 +332,18 @@ class JointMLPPredictor(nn.Module):
             raise ValueError(
                 f"theta_prev must match theta {tuple(theta.shape)}, got {tuple(theta_prev.shape)}"
             )
-        if voltage.shape[0] != theta.shape[0] or voltage.shape[-1] != n:
-            raise ValueError(f"voltage batch/joints must match theta, got {tuple(voltage.shape)}")
-        if self.uses_voltage_prev:
-            if voltage_prev is None:
+        if u.shape[0] != theta.shape[0] or u.shape[-1] != n:
+            raise ValueError(f"u batch/joints must match theta, got {tuple(u.shape)}")
+        if self.uses_previous_input:
+            if u_prev is None:
                 raise ValueError(
-                    "this model has inputs='paper+prev_voltage': pass voltage_prev=V(k−1), "
-                    f"the voltage applied over the previous sample, shape (B, {n})"
+                    "this model has inputs='paper+prev_voltage': pass u_prev=u(k−1), "
+                    f"the u applied over the previous sample, shape (B, {n})"
                 )
-            if voltage_prev.shape != theta.shape:
+            if u_prev.shape != theta.shape:
                 raise ValueError(
-                    f"voltage_prev must be (B, n) = {tuple(theta.shape)}, "
-                    f"got {tuple(voltage_prev.shape)}"
+                    f"u_prev must be (B, n) = {tuple(theta.shape)}, "
+                    f"got {tuple(u_prev.shape)}"
                 )
         if instances:
             self._check_instances(theta.shape[0])
@@ -353,74 +353,76 @@ class JointMLPPredictor(nn.Module):
         self,
         theta: torch.Tensor,
         theta_prev: torch.Tensor,
-        voltage: torch.Tensor,
-        voltage_prev: torch.Tensor | None = None,
+        u: torch.Tensor,
+        u_prev: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """φ (B, n, h+1): hidden activations of every joint net with a 1 appended (bias).
 
-        theta, theta_prev: θ(k), θ(k−1) (B, n) rad; voltage: V(k) (B, n) volt; voltage_prev:
-        V(k−1) (B, n) volt (required by prev-voltage models, ignored by "paper" ones).
+        theta, theta_prev: θ(k), θ(k−1) (B, n) rad; u: u(k) (B, n) ; u_prev:
+        u(k−1) (B, n)  (required by prev-input models, ignored by "paper" ones).
         Independent of the output layers, so B need not match ``n_instances``.
         """
-        self._check(theta, theta_prev, voltage, voltage_prev, instances=False)
+        self._check(theta, theta_prev, u, u_prev, instances=False)
         state = torch.cat([theta, theta - theta_prev], dim=-1)
-        act = self._hidden(state, voltage, voltage_prev, self._effective_hidden())
+        act = self._hidden(state, u, u_prev, self._effective_hidden())
         return torch.cat([act, torch.ones_like(act[..., :1])], dim=-1)
 
     def output(
         self,
         theta: torch.Tensor,
         theta_prev: torch.Tensor,
-        voltage: torch.Tensor,
-        voltage_prev: torch.Tensor | None = None,
+        u: torch.Tensor,
+        u_prev: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Raw net output x̂ (B, n) = w φ, in target units (rad: angle or increment), eq. [15]."""
-        self._check(theta, theta_prev, voltage, voltage_prev)
+        self._check(theta, theta_prev, u, u_prev)
         state = torch.cat([theta, theta - theta_prev], dim=-1)
-        return self._out(self._hidden(state, voltage, voltage_prev, self._effective_hidden()))
+        return self._out(self._hidden(state, u, u_prev, self._effective_hidden()))
 
     def input_offset_for(
         self,
         theta_next: torch.Tensor,
         theta: torch.Tensor,
         theta_prev: torch.Tensor,
-        voltage: torch.Tensor,
-        voltage_prev: torch.Tensor | None = None,
+        u: torch.Tensor,
+        u_prev: torch.Tensor | None = None,
         start: torch.Tensor | None = None,
-        bound: float = 24.0,
+        bound: float | torch.Tensor = 24.0,
         iterations: int = 4,
     ) -> torch.Tensor:
-        """The constant voltage offset v (B, n) V that makes the model reproduce a measured
-        transition: w_i φ_i(θ, Δθ, V_i + v_i[, V_i(k−1) + v_i]) = x_i(θ_next) for every joint
-        (v enters both voltages, as :meth:`rollout` applies it). Joint i's net sees only its own
-        voltage, so these are n scalar equations, solved by Newton's method from ``start``
-        (default 0), each iterate clipped to ±``bound`` (a joint whose output is flat in v keeps
-        its iterate). A load torque enters the motor equation exactly as a voltage does (SPEC
-        §3), so this is offset-free MPC's input-disturbance estimate. No gradient flows.
+        """The constant input offset v (B, n) that makes the model reproduce a measured
+        transition: w_i φ_i(θ, Δθ, u_i + v_i[, u_i(k−1) + v_i]) = x_i(θ_next) for every joint
+        (v enters both inputs, as :meth:`rollout` applies it). Joint i's net sees only its own
+        input, so these are n scalar equations, solved by Newton's method from ``start``
+        (default 0), each iterate clipped to ±``bound`` (one value or (n,); a joint whose output
+        is flat in v keeps its iterate). A load torque enters the motor equation exactly as a
+        voltage does (SPEC §3), so this is offset-free MPC's input-disturbance estimate. No
+        gradient flows.
 
-        (Giving V(k−1) the previous sample's estimate instead, so that only V(k) carries the new
+        (Giving u(k−1) the previous sample's estimate instead, so that only u(k) carries the new
         one, makes the recursion unstable with the packaged checkpoint: its estimates alternate
         in sign and grow.)"""
-        self._check(theta, theta_prev, voltage, voltage_prev)
+        self._check(theta, theta_prev, u, u_prev)
         with torch.no_grad():
             a, wv, wp, b = self._effective_hidden()
             state = torch.cat([theta, theta - theta_prev], dim=-1)
-            pre0 = (state @ a).view(theta.shape[0], self.n_joints, self.hidden) + voltage.unsqueeze(-1) * wv + b
+            pre0 = (state @ a).view(theta.shape[0], self.n_joints, self.hidden) + u.unsqueeze(-1) * wv + b
             gain = wv
             if wp is not None:
-                assert voltage_prev is not None  # _check enforces it
-                pre0 = pre0 + voltage_prev.unsqueeze(-1) * wp
+                assert u_prev is not None  # _check enforces it
+                pre0 = pre0 + u_prev.unsqueeze(-1) * wp
                 gain = wv + wp
             w_h, bias = self._instance_weights(theta.shape[0])
             target = self.target_of(theta_next, theta)
             v = torch.zeros_like(theta) if start is None else start.to(theta.dtype).clone()
+            lim = torch.as_tensor(bound, dtype=theta.dtype, device=theta.device)
             for _ in range(iterations):
                 act = torch.tanh(pre0 + v.unsqueeze(-1) * gain)
                 r = target - (torch.linalg.vecdot(act, w_h) + bias)
                 slope = torch.linalg.vecdot((1 - act * act) * gain, w_h)  # ∂x/∂v (B, n)
                 ok = slope.abs() > 1e-9
                 v = torch.where(ok, v + r / torch.where(ok, slope, torch.ones_like(slope)), v)
-                v = v.clamp(-bound, bound)
+                v = torch.maximum(torch.minimum(v, lim), -lim)
             return torch.nan_to_num(v, nan=0.0)
 
     def target_of(self, theta_next: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
@@ -432,17 +434,17 @@ class JointMLPPredictor(nn.Module):
         theta_next: torch.Tensor,
         theta: torch.Tensor,
         theta_prev: torch.Tensor,
-        voltage: torch.Tensor,
-        voltage_prev: torch.Tensor | None = None,
+        u: torch.Tensor,
+        u_prev: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """½ Σ_{b,i} (x_{b,i} − w_{b,i} φ_{b,i})², summed over instances and joints (scalar).
 
         Its gradient w.r.t. w_out[b, i] is −Γ_{b,i} φ_{b,i}, which is what
         :class:`nnmpc.adaptation.lyapunov.LyapunovOptimizer` reads (SPEC §6).
-        theta_next = θ(k+1) measured, theta = θ(k), theta_prev = θ(k−1), voltage = V(k),
-        voltage_prev = V(k−1) (prev-voltage models only).
+        theta_next = θ(k+1) measured, theta = θ(k), theta_prev = θ(k−1), u = u(k),
+        u_prev = u(k−1) (prev-input models only).
         """
-        x_hat = self.output(theta, theta_prev, voltage, voltage_prev)
+        x_hat = self.output(theta, theta_prev, u, u_prev)
         gamma = self.target_of(theta_next, theta) - x_hat
         return 0.5 * (gamma**2).sum()
 
@@ -450,20 +452,20 @@ class JointMLPPredictor(nn.Module):
         self,
         theta: torch.Tensor,
         theta_prev: torch.Tensor,
-        voltage: torch.Tensor,
-        voltage_prev: torch.Tensor | None = None,
+        u: torch.Tensor,
+        u_prev: torch.Tensor | None = None,
         offset: torch.Tensor | None = None,
         input_offset: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """θ̂(k+1) (B, n) rad from θ(k), θ(k−1) (B, n) rad, V(k) (B, n) volt and, for
-        prev-voltage models, V(k−1) (B, n) volt; ``offset`` (B, n) in target units is added to
-        the output (None: :attr:`output_offset`, which None leaves out); ``input_offset`` (B, n)
-        V to V(k) and V(k−1) (None: :attr:`input_offset`)."""
+        """θ̂(k+1) (B, n) rad from θ(k), θ(k−1) (B, n) rad, u(k) (B, n) and, for
+        prev-input models, u(k−1) (B, n); ``offset`` (B, n) in target units is added to the
+        output (None: :attr:`output_offset`, which None leaves out); ``input_offset`` (B, n) to
+        u(k) and u(k−1) (None: :attr:`input_offset`)."""
         v = self._offset_rows(input_offset, theta.shape[0], "input_offset")
         if v is not None:
-            voltage = voltage + v
-            voltage_prev = None if voltage_prev is None else voltage_prev + v
-        x = self.output(theta, theta_prev, voltage, voltage_prev)
+            u = u + v
+            u_prev = None if u_prev is None else u_prev + v
+        x = self.output(theta, theta_prev, u, u_prev)
         d = self._offset_rows(offset, theta.shape[0])
         if d is not None:
             x = x + d
@@ -473,49 +475,49 @@ class JointMLPPredictor(nn.Module):
         self,
         theta: torch.Tensor,
         theta_prev: torch.Tensor,
-        voltages: torch.Tensor,
-        voltage_prev: torch.Tensor | None = None,
+        inputs: torch.Tensor,
+        u_prev: torch.Tensor | None = None,
         offset: torch.Tensor | None = None,
         input_offset: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """θ̂(k+1..k+H) (B, H, n) rad, feeding predictions back; voltages V(k..k+H−1) (B, H, n)
-        volt; voltage_prev V(k−1) (B, n) volt (prev-voltage models; step j > 0 uses
-        voltages[:, j−1] as its previous voltage); ``offset`` (B, n) in target units is added to
+        """θ̂(k+1..k+H) (B, H, n) rad, feeding predictions back; inputs u(k..k+H−1) (B, H, n)
+        ; u_prev u(k−1) (B, n)  (prev-input models; step j > 0 uses
+        inputs[:, j−1] as its previous input); ``offset`` (B, n) in target units is added to
         every step's output (None: :attr:`output_offset`, which None leaves out). The offset is
         folded into the output bias once per call, so it costs nothing per step.
-        ``input_offset`` (B, n) V is added to every voltage, V(k−1) included (None:
+        ``input_offset`` (B, n) is added to every input, u(k−1) included (None:
         :attr:`input_offset`): two adds per call.
 
-        Differentiable in ``voltages`` (and ``voltage_prev``, ``w_out``). This is the NMPC's hot
+        Differentiable in ``inputs`` (and ``u_prev``, ``w_out``). This is the NMPC's hot
         path, so it is written for few, fused ops (tensors are tiny and per-op overhead
         dominates): everything that does not depend on the fed-back angles is formed once per
-        call (the scaled hidden weights, the voltage and bias part of every step's
+        call (the scaled hidden weights, the u and bias part of every step's
         pre-activation, (B, H, n·h)), so each of the H steps is two chained ``addmm`` (hidden
         pre-activation from θ(k+j), θ(k+j−1)), one ``tanh``, one ``linalg.vecdot``
         (per-instance output layers) and two adds. Measured (1 thread, float64, H = 5, B = 1):
-        forward ≈ 0.1 ms, forward + backward ≈ 0.35 ms. With the previous voltage, the voltage
-        part of all H steps is one ``cat`` and one ``addmm`` (:meth:`_voltage_map`), which costs
+        forward ≈ 0.1 ms, forward + backward ≈ 0.35 ms. With the previous u, the u
+        part of all H steps is one ``cat`` and one ``addmm`` (:meth:`_input_map`), which costs
         about what the paper inputs' mul and add do.
         """
-        if voltages.dim() != 3:
-            raise ValueError(f"voltages must be (B, H, n), got {tuple(voltages.shape)}")
-        n, h, horizon = self.n_joints, self.hidden, voltages.shape[1]
+        if inputs.dim() != 3:
+            raise ValueError(f"inputs must be (B, H, n), got {tuple(inputs.shape)}")
+        n, h, horizon = self.n_joints, self.hidden, inputs.shape[1]
         batch = theta.shape[0]
-        self._check(theta, theta_prev, voltages[:, 0] if horizon else theta, voltage_prev)
+        self._check(theta, theta_prev, inputs[:, 0] if horizon else theta, u_prev)
         if horizon == 0:
             return theta.new_zeros(batch, 0, n)
         v_off = self._offset_rows(input_offset, batch, "input_offset")
         if v_off is not None:
-            voltages = voltages + v_off.unsqueeze(1)
-            voltage_prev = None if voltage_prev is None else voltage_prev + v_off
+            inputs = inputs + v_off.unsqueeze(1)
+            u_prev = None if u_prev is None else u_prev + v_off
         m1, m2, wv, wp, b = self._rollout_weights()
         assert m1 is not None and m2 is not None and wv is not None and b is not None
         if wp is None:
-            c = (voltages.unsqueeze(-1) * wv + b).reshape(batch, horizon, n * h)  # (B, H, n*h)
+            c = (inputs.unsqueeze(-1) * wv + b).reshape(batch, horizon, n * h)  # (B, H, n*h)
         else:
-            assert voltage_prev is not None  # _check enforces it
-            g, c0 = self._voltage_map(horizon)
-            seq = torch.cat([voltage_prev, voltages.reshape(batch, horizon * n)], 1)
+            assert u_prev is not None  # _check enforces it
+            g, c0 = self._input_map(horizon)
+            seq = torch.cat([u_prev, inputs.reshape(batch, horizon * n)], 1)
             c = torch.addmm(c0, seq, g).view(batch, horizon, n * h)  # (B, H, n*h)
         w_h, bias = self._instance_weights(batch)  # (I', n, h), (I', n)
         d = self._offset_rows(offset, batch)

@@ -76,6 +76,12 @@ class SerialChainKinematics(nn.Module):
         self.register_buffer("axis_outer", d.axes[:, :, None] * d.axes[:, None, :])
         self.register_buffer("tool_pos", d.tool[:3, 3].clone())
 
+    @property
+    def capsule_radii(self) -> torch.Tensor:
+        """Radius of each link capsule (n,), m."""
+        return torch.full((self.n_joints,), self.capsule_radius, dtype=self.origin_rot.dtype,
+                          device=self.origin_rot.device)
+
     def frames(self, q: torch.Tensor) -> ChainFrames:
         """All joint frames at configurations ``q`` (B, n) rad → :class:`ChainFrames`."""
         if q.dim() != 2 or q.shape[-1] != self.n_joints:

@@ -115,6 +115,15 @@ class ActuatedArm(nn.Module):
         masses = description.masses if link_masses is None else torch.tensor(list(link_masses), dtype=f64)
         self.register_buffer("link_masses", masses.clone())
 
+    @property
+    def u_max(self) -> torch.Tensor:
+        """Input bound per joint (n,): the motors' voltage limit, V."""
+        return torch.full((self.n_joints,), self.v_max, dtype=self.gear_ratio.dtype, device=self.gear_ratio.device)
+
+    input_name = "voltage"
+    input_unit = "V"
+    input_symbol = "V"
+
     def stall_torque(self) -> torch.Tensor:
         """Joint-side torque at ±V_max and zero speed, K_T V_max / (R_a R) (n,), N m."""
         return self.voltage_gain * self.v_max / self.gear_ratio**2

@@ -1,0 +1,23 @@
+"""NMPC solvers (SPEC §8): one class per optimizer over :class:`~nnmpc.mpc.solvers.base.Solver`,
+each with its own ``conf/solver/<name>.yaml``."""
+
+from nnmpc.mpc.solvers.base import Optimum, Solver, SquashedSolver
+from nnmpc.mpc.solvers.bfgs import BFGS
+from nnmpc.mpc.solvers.compiled import CompiledProjectedNewton
+from nnmpc.mpc.solvers.first_order import LBFGS, Adam
+from nnmpc.mpc.solvers.newton import SquashedNewton
+from nnmpc.mpc.solvers.pnewton import ProjectedNewton
+from nnmpc.mpc.solvers.slsqp import SLSQP
+
+__all__ = [
+    "BFGS",
+    "LBFGS",
+    "SLSQP",
+    "Adam",
+    "CompiledProjectedNewton",
+    "Optimum",
+    "ProjectedNewton",
+    "Solver",
+    "SquashedNewton",
+    "SquashedSolver",
+]

@@ -27,10 +27,9 @@ import numpy as np
 import torch
 from _common import print_table, write_json
 
-from nnmpc.mpc.costs import build_cost
+from nnmpc.mpc.costs import CostContext, paper_cost
 from nnmpc.mpc.objective import MPCObjective
-from nnmpc.mpc.shooting import ShootingSolver
-from nnmpc.mpc.slsqp import SLSQPSolver
+from nnmpc.mpc.solvers import SLSQP, CompiledProjectedNewton, ProjectedNewton
 
 T = 0.5
 POINTS = ((5, 2), (10, 10))
@@ -120,10 +119,11 @@ def casadi_rows(robot, model, states, problems_cls: Callable, n_main: int, n_swe
     """Run the CasADi comparison; print its tables and write ``benchmarks/results/solver_casadi.json``."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")  # MUMPS/BLAS inside IPOPT: one thread, like torch
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    from nnmpc.mpc.casadi_solver import CasadiSolver
+    from nnmpc.mpc.solvers import CasadiSolver
 
     n_states = len(states["t"])
-    cost = build_cost(T)
+    cost = paper_cost(CostContext.of(robot, T))
+    u_max = robot.u_max
     rows: list[dict[str, Any]] = []
     builds: list[dict[str, Any]] = []
     profile: dict[str, float] = {}
@@ -135,18 +135,18 @@ def casadi_rows(robot, model, states, problems_cls: Callable, n_main: int, n_swe
         runs: dict[str, dict[str, list[float]]] = {}
         refs: dict[str, dict[str, list[float]]] = {}
         print(f"casadi rows: N_P = {n_p}, N_C = {n_c}, {n_prob} problems")
-        runs["slsqp"] = refs["slsqp"] = _timed_run(SLSQPSolver(obj), probs, n_p, n_c)
-        runs["shooting-pnewton (default)"] = refs["shooting"] = _timed_run(ShootingSolver(obj), probs, n_p, n_c)
+        runs["slsqp"] = refs["slsqp"] = _timed_run(SLSQP(obj, u_max), probs, n_p, n_c)
+        runs["pnewton (default)"] = refs["shooting"] = _timed_run(ProjectedNewton(obj, u_max), probs, n_p, n_c)
         if compile:
             t0 = time.perf_counter()
-            compiled = ShootingSolver(obj, compile=True)
+            compiled = CompiledProjectedNewton(obj, u_max)
             compiled.solve(probs.problem(idx[0], n_p), probs.warm(idx[0], n_c))
-            builds.append({"solver": "shooting-pnewton compiled", "N_P": n_p, "N_C": n_c,
+            builds.append({"solver": "pnewton compiled", "N_P": n_p, "N_C": n_c,
                            "build_s": time.perf_counter() - t0})
-            runs["shooting-pnewton compiled"] = refs["compiled"] = _timed_run(compiled, probs, n_p, n_c)
+            runs["pnewton compiled"] = refs["compiled"] = _timed_run(compiled, probs, n_p, n_c)
         for name, kw in (("casadi-ipopt", {}), ("casadi-sqpmethod qpoases", {"method": "sqpmethod"}),
                          ("casadi-sqpmethod osqp", {"method": "sqpmethod", "qpsol": "osqp"})):
-            solver = CasadiSolver(obj, **kw)
+            solver = CasadiSolver(obj, u_max, **kw)
             t0 = time.thread_time()
             solver.symbolic(probs.problem(idx[0], n_p))
             builds.append({"solver": name, "N_P": n_p, "N_C": n_c, "build_s": time.thread_time() - t0})
@@ -158,7 +158,8 @@ def casadi_rows(robot, model, states, problems_cls: Callable, n_main: int, n_swe
     cols = ["solver", "N_P", "N_C", "n", "median_ms", "p95_ms", "casadi_core_median_ms", "median_cost",
             "mean_iters", "cost_ratio_vs_shooting", "worst_cost_ratio_vs_shooting", "cost_ratio_vs_compiled",
             "cost_ratio_vs_slsqp", "time_vs_shooting", "time_vs_compiled", "time_vs_slsqp"]
-    print("\nCasADi against nnmpc (thread CPU time per solve, ms; ratios are medians over problems):")
+    print("\nCasADi against nnmpc (thread CPU time per solve, ms; ratios are medians over problems;\n"
+          "vs shooting = vs pnewton eager, the default solver):")
     print_table(rows, cols)
     print("\nset-up (CasADi: symbolic J, derivatives, nlpsol; compiled shooting: first solve), s:")
     print_table(builds, ["solver", "N_P", "N_C", "build_s"])

@@ -9,11 +9,20 @@ from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
 from nnmpc.geometry import capsule_sphere_distance, segment_box_sdf
-from nnmpc.mpc.costs import build_cost
+from nnmpc.mpc.costs import (
+    ClearancePenalty,
+    CostContext,
+    JointLimitPenalty,
+    JointVelocityPenalty,
+    MPCCost,
+    ObstacleCost,
+    TrackingCost,
+    paper_cost,
+)
 from nnmpc.mpc.models import FirstOrderJointModel
 from nnmpc.mpc.objective import MPCObjective, shift_plan
 from nnmpc.mpc.rollout import MPCProblem, Obstacles
-from nnmpc.mpc.shooting import ShootingSolver
+from nnmpc.mpc.solvers import ProjectedNewton
 from nnmpc.predictors.checkpoint import load_default_predictor
 from nnmpc.predictors.joint_mlp import JointMLPPredictor
 from nnmpc.robot import Plant, build_robot
@@ -21,7 +30,7 @@ from nnmpc.scenarios.trajectories import CUBE_A, PAPER_SPHERE_RADIUS, paper_sphe
 
 ca = pytest.importorskip("casadi")
 
-from nnmpc.mpc.casadi_solver import (  # noqa: E402  (needs casadi)
+from nnmpc.mpc.solvers.casadi_nlp import (  # noqa: E402  (needs casadi)
     CasadiSolver,
     capsule_sphere_expr,
     segment_box_expr,
@@ -35,6 +44,11 @@ CONF = "conf/solver/casadi.yaml"
 @pytest.fixture(scope="module")
 def robot():
     return build_robot()
+
+
+@pytest.fixture(scope="module")
+def cost(robot):
+    return paper_cost(CostContext.of(robot, T))
 
 
 @pytest.fixture(scope="module")
@@ -108,7 +122,7 @@ CASES = {
 
 
 @pytest.mark.parametrize("case", list(CASES))
-def test_objective_equals_mpc_objective(robot, learned, case):
+def test_objective_equals_mpc_objective(robot, learned, cost, case):
     """J and every term at random plans (inside and outside the obstacles) to 1e-9, and dJ/du."""
     g = torch.Generator().manual_seed(list(CASES).index(case))
     n_p, n_c, b = 5, 2, 6
@@ -118,8 +132,8 @@ def test_objective_equals_mpc_objective(robot, learned, case):
     if case.endswith("offsets"):
         model.input_offset = 2.0 * torch.randn(b, 4, generator=g, dtype=F64)
         model.output_offset = 0.01 * torch.randn(1, 4, generator=g, dtype=F64)
-    objective = MPCObjective(model, robot.kinematics, build_cost(T), n_p, n_c)
-    solver = CasadiSolver(objective)
+    objective = MPCObjective(model, robot.kinematics, cost, n_p, n_c)
+    solver = CasadiSolver(objective, 24.0)
     problem = _random_problem(robot, b, n_p, g, **CASES[case])
     plan = 24 * (2 * torch.rand(b, n_c, 4, generator=g, dtype=F64) - 1)
     total, terms = solver.casadi_objective(problem, plan)
@@ -143,21 +157,29 @@ def test_objective_paper_inputs_angle_target_exact_min(robot):
     with torch.no_grad():
         model.in_scale.uniform_(0.5, 2.0, generator=g)
         model.in_offset.normal_(0.0, 0.1, generator=g)
-    cost = build_cost(T, epsilon=0.0, d_o_smoothing=0.0)
+    terms = {"tracking": TrackingCost(epsilon=0.0), "obstacle": ObstacleCost(smoothing=0.0),
+             "joint_velocity": JointVelocityPenalty(limit_deg=10.0),
+             "joint_limits": JointLimitPenalty(lower=torch.full((4,), -0.3), upper=torch.full((4,), 0.4)),
+             "clearance": ClearancePenalty(d_safe=0.2)}
+    cost = MPCCost(terms).bind(CostContext.of(robot, T))
     objective = MPCObjective(model, robot.kinematics, cost, 4, 3)
     problem = _random_problem(robot, 5, 4, g)
-    problem.voltage_prev = None
+    problem.u_prev = None
     plan = 24 * (2 * torch.rand(5, 3, 4, generator=g, dtype=F64) - 1)
-    total, _ = CasadiSolver(objective).casadi_objective(problem, plan)
+    total, terms = CasadiSolver(objective, 24.0).casadi_objective(problem, plan)
     with torch.no_grad():
-        torch.testing.assert_close(total, objective(problem, plan).total, rtol=1e-12, atol=1e-9)
+        ref = objective(problem, plan)
+    torch.testing.assert_close(total, ref.total, rtol=1e-12, atol=1e-9)
+    for name in ("joint_velocity", "joint_limits", "clearance"):  # every penalty is active somewhere
+        assert float(ref.terms[name].sum()) > 0
+        torch.testing.assert_close(terms[name], ref.terms[name], rtol=1e-12, atol=1e-9)
 
 
-def test_adapted_weights_and_offsets_need_no_rebuild(robot, learned):
+def test_adapted_weights_and_offsets_need_no_rebuild(robot, learned, cost):
     """Changing w_out and the offsets (online adaptation) changes J without a new build."""
     model = learned.expand(1)
-    objective = MPCObjective(model, robot.kinematics, build_cost(T), 5, 2)
-    solver = CasadiSolver(objective)
+    objective = MPCObjective(model, robot.kinematics, cost, 5, 2)
+    solver = CasadiSolver(objective, 24.0)
     g = torch.Generator().manual_seed(5)
     problem = _random_problem(robot, 1, 5, g, spheres=1, boxes=0)
     plan = torch.zeros(1, 2, 4, dtype=F64)
@@ -182,13 +204,13 @@ def s2_problem(theta, theta_prev, t: float, u_prev, n_p: int = 5) -> MPCProblem:
 
 
 @pytest.fixture(scope="module")
-def s2_loop(robot, learned):
+def s2_loop(robot, learned, cost):
     """20 problems along a short S2 closed loop (learned model, shooting solver, t = 8 … 17.5 s,
     through the hold's end and the start of the path), each with the loop's warm start and the
     shooting solver's cost."""
     plant = Plant(robot, T, 10)
-    objective = MPCObjective(learned, robot.kinematics, build_cost(T), 5, 2)
-    shooting = ShootingSolver(objective)
+    objective = MPCObjective(learned, robot.kinematics, cost, 5, 2)
+    shooting = ProjectedNewton(objective, 24.0)
     theta = plant.reset()
     prev, plan, u_prev = theta.clone(), None, torch.zeros(1, 4, dtype=F64)
     rows = []
@@ -197,15 +219,15 @@ def s2_loop(robot, learned):
         res = shooting.solve(problem, plan)
         if k >= 16:
             rows.append((problem, plan, float(res.cost)))
-        plan, prev, u_prev = res.plan, theta, res.voltage
-        theta = plant.step(res.voltage)
+        plan, prev, u_prev = res.plan, theta, res.u
+        theta = plant.step(res.u)
     return objective, rows
 
 
 @pytest.mark.parametrize("method", ["ipopt", "sqpmethod"])
 def test_solutions_within_one_percent_of_shooting(s2_loop, method):
     objective, rows = s2_loop
-    solver = instantiate(OmegaConf.load(CONF), method=method)(objective, v_max=24.0)
+    solver = instantiate(OmegaConf.load(CONF), method=method)(objective, u_max=24.0)
     ratios = []
     for problem, warm, ref in rows:
         res = solver.solve(problem, warm)
@@ -221,12 +243,12 @@ def test_warm_start_multipliers_and_result_contract(s2_loop):
     """A solve from this solver's own last plan reuses its shifted multipliers and stays optimal;
     the result has the SolveResult contract (u_0 = plan[:, 0], cost = the objective at plan)."""
     objective, rows = s2_loop
-    solver = CasadiSolver(objective)
+    solver = CasadiSolver(objective, 24.0)
     problem, warm, _ = rows[0]
     first = solver.solve(problem, warm)
-    assert solver._warm_multipliers(first.plan, 1, 8).any()
-    assert not solver._warm_multipliers(shift_plan(first.plan), 1, 8).any()  # not its plan: cold
-    torch.testing.assert_close(first.voltage, first.plan[:, 0])
+    assert solver.warm_multipliers(first.plan, 1).any()
+    assert not solver.warm_multipliers(shift_plan(first.plan), 1).any()  # not its plan: cold
+    torch.testing.assert_close(first.u, first.plan[:, 0])
     with torch.no_grad():
         torch.testing.assert_close(first.cost, objective(problem, first.plan).total)
     again = solver.solve(problem, first.plan)
@@ -238,7 +260,7 @@ def test_per_joint_bounds(s2_loop):
     objective, rows = s2_loop
     u_max = torch.tensor([24.0, 24.0, 3.0, 3.0], dtype=F64)
     problem, warm, _ = rows[3]
-    res = CasadiSolver(objective, v_max=u_max).solve(problem, warm)
+    res = CasadiSolver(objective, u_max).solve(problem, warm)
     assert bool((res.plan.abs() <= u_max + 1e-12).all()) and not bool(res.fallback.any())
 
 
@@ -246,21 +268,21 @@ def test_non_finite_problem_falls_back(s2_loop):
     objective, rows = s2_loop
     problem, warm, _ = rows[0]
     bad = MPCProblem(problem.theta, problem.theta_prev, torch.full_like(problem.desired, math.nan),
-                     problem.obstacles, problem.voltage_prev)
-    res = CasadiSolver(objective).solve(bad, warm)
+                     problem.obstacles, problem.u_prev)
+    res = CasadiSolver(objective, 24.0).solve(bad, warm)
     assert bool(res.fallback.all()) and res.status == "fallback"
     torch.testing.assert_close(res.plan, shift_plan(warm))
 
 
-def test_bad_configuration_names_the_key(robot, learned):
-    objective = MPCObjective(learned, robot.kinematics, build_cost(T), 5, 2)
+def test_bad_configuration_names_the_key(robot, learned, cost):
+    objective = MPCObjective(learned, robot.kinematics, cost, 5, 2)
     with pytest.raises(ValueError, match="solver.method"):
-        CasadiSolver(objective, method="snopt")
-    with pytest.raises(ValueError, match="solver.v_max"):
-        CasadiSolver(objective, v_max=[24.0, 24.0, -1.0, 24.0])
+        CasadiSolver(objective, 24.0, method="snopt")
+    with pytest.raises(ValueError, match="solver.u_max"):
+        CasadiSolver(objective, torch.tensor([24.0, 24.0, -1.0, 24.0]))
     with pytest.raises(ValueError, match="solver.multi_start"):
-        CasadiSolver(objective, multi_start=3)
-    other = MPCObjective(FirstOrderJointModel.paper_motors(), robot.kinematics, build_cost(T), 5, 2)
+        CasadiSolver(objective, 24.0, multi_start=0)
+    other = MPCObjective(FirstOrderJointModel.paper_motors(), robot.kinematics, cost, 5, 2)
     problem = _random_problem(robot, 1, 5, torch.Generator().manual_seed(0))
     with pytest.raises(TypeError, match="JointMLPPredictor"):
-        CasadiSolver(other).solve(problem)
+        CasadiSolver(other, 24.0).solve(problem)

@@ -1,9 +1,9 @@
 # Baseline: the same NMPC problem as CasADi SX expressions (learned joint MLPs, kinematics,
 # distances, cost [4] + penalties), exact AD derivatives, solved by IPOPT or CasADi's sqpmethod.
 # Needs the optional extra: pip install -e '.[bench]'. Partial: the caller passes the objective
-# and v_max. Real-time settings: warm start (shifted plan and IPOPT bound multipliers),
+# and the robot's u_max. Real-time settings: warm start (shifted plan and IPOPT bound multipliers),
 # print_level 0, print_time off, capped iterations.
-_target_: nnmpc.mpc.casadi_solver.CasadiSolver
+_target_: nnmpc.mpc.solvers.CasadiSolver
 _partial_: true
 method: ipopt               # ipopt | sqpmethod
 qpsol: qpoases              # sqpmethod's QP solver: qpoases | osqp
@@ -11,9 +11,9 @@ max_iter: 100               # ipopt.max_iter / sqpmethod max_iter
 tol: 1.0e-8                 # ipopt.tol (scaled NLP error); sqpmethod tol_du and tol_pr
 acceptable_tol: 1.0e-6      # ipopt.acceptable_tol ...
 acceptable_iter: 5          # ... met for this many iterations in a row ends the solve early
-multi_start: 1              # 1: the warm start; 2: also 0 V, keep the better (as solver=shooting)
+multi_start: 1              # 1: the warm start; 2: also zero input, keep the better (as solver=pnewton)
 warm_start_multipliers: true  # ipopt: bound multipliers of the last solve, shifted with the plan
 mu_init: 1.0e-3             # ipopt initial barrier parameter (small: the warm start is near-optimal)
-convexify: eigen-clip        # sqpmethod: convexify_strategy of the exact Hessian (eigen-clip | eigen-reflect | regularize)
+convexify: eigen-clip       # sqpmethod: convexify_strategy of the exact Hessian (eigen-clip | eigen-reflect | regularize)
 max_line_search: 20         # sqpmethod: max_iter_ls (its default 3 stalls on this problem)
 options: {}                 # extra nlpsol options, e.g. {ipopt.linear_solver: mumps}

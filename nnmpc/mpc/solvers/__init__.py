@@ -3,6 +3,7 @@ each with its own ``conf/solver/<name>.yaml``."""
 
 from nnmpc.mpc.solvers.base import Optimum, Solver, SquashedSolver
 from nnmpc.mpc.solvers.bfgs import BFGS
+from nnmpc.mpc.solvers.casadi_nlp import CasadiSolver
 from nnmpc.mpc.solvers.compiled import CompiledProjectedNewton
 from nnmpc.mpc.solvers.first_order import LBFGS, Adam
 from nnmpc.mpc.solvers.newton import SquashedNewton
@@ -14,6 +15,7 @@ __all__ = [
     "LBFGS",
     "SLSQP",
     "Adam",
+    "CasadiSolver",
     "CompiledProjectedNewton",
     "Optimum",
     "ProjectedNewton",

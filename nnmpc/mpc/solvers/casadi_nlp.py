@@ -1,4 +1,5 @@
-"""CasADi baseline: the same NMPC problem posed symbolically and solved by IPOPT or SQP (SPEC §8).
+"""CasADi baseline (``solver=casadi``): the same NMPC problem posed symbolically and solved by
+IPOPT or SQP (SPEC §8).
 
 What a control engineer would reach for instead of nnmpc's shooting solver: the learned joint
 MLPs, the arm's kinematics, the link–obstacle distances and the cost [4] with its penalties,
@@ -7,7 +8,7 @@ algorithmic differentiation, and ``nlpsol`` with IPOPT (interior point) or ``sqp
 with qpOASES or OSQP as its QP solver).
 
 - Decision variables x = u / u_max ∈ [−1, 1]^{N_C·n} (simple bounds, per-joint u_max; the plan
-  flattened step-major, as :class:`~nnmpc.mpc.slsqp.SLSQPSolver` orders it); the last input is
+  flattened step-major, as :class:`~nnmpc.mpc.solvers.SLSQP` orders it); the last input is
   held for j ≥ N_C (eq. [3]).
 - Parameters p (one vector per problem, packed by :meth:`CasadiNMPC.pack`): θ(k), θ(k−1),
   u(k−1), the desired points over the horizon, the sphere centres over the horizon and their
@@ -15,7 +16,7 @@ with qpOASES or OSQP as its QP solver).
   from the model at every solve), the per-instance output layers w_out (adapted online) and the
   controller's input and output offsets. Online adaptation therefore needs no rebuild: the
   function is built once per layout (model shape, N_P, N_C, number of spheres and boxes, cost
-  constants, kinematics, u_max) and cached (:attr:`CasadiSolver.build_time`).
+  constants, kinematics and capsules, u_max) and cached (:attr:`CasadiSolver.build_time`).
 - The model is :class:`~nnmpc.predictors.joint_mlp.JointMLPPredictor` (both input sets, both
   targets); the cost terms are those of :mod:`nnmpc.mpc.costs`, read with their weights and
   constants; anything else raises ``TypeError``.
@@ -27,12 +28,12 @@ with qpOASES or OSQP as its QP solver).
   detaches it and relies on the envelope theorem, which gives the same gradient), so the Hessian
   that IPOPT gets is the exact Hessian of the min-distance function.
 
-Warm start: the shifted previous plan (:func:`~nnmpc.mpc.objective.fallback_plan`); with
-``multi_start=2`` also 0 V (as the shooting solver), keeping the better. IPOPT's bound multipliers
-are warm-started too when ``previous_plan`` is the plan this solver returned last. A problem
-whose solve fails (non-finite problem, solver exception, non-finite result) falls back to the
-shifted previous plan through :func:`~nnmpc.mpc.shooting.finalize_result`, and a solution worse
-than its start is replaced by the start (J never exceeds the warm start's J).
+Warm start and fallback are :class:`~nnmpc.mpc.solvers.base.Solver`'s: the shifted previous plan
+(:func:`~nnmpc.mpc.objective.fallback_plan`), optionally more starts (``multi_start``), and a
+problem whose solve fails (non-finite problem, solver exception, non-finite result) falls back
+to the shifted previous plan. IPOPT's bound multipliers are warm-started too when
+``previous_plan`` is the plan this solver returned last, and a row whose solution is worse than
+its start keeps the start (J never exceeds the warm start's J).
 
 casadi is an optional dependency (``pip install -e '.[bench]'``); it is imported when a solver
 is constructed, not when this module is.
@@ -53,7 +54,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch import nn
 
 from nnmpc.mpc.costs import (
     ClearancePenalty,
@@ -63,9 +63,9 @@ from nnmpc.mpc.costs import (
     ObstacleCost,
     TrackingCost,
 )
-from nnmpc.mpc.objective import MPCObjective, SolveResult, fallback_plan
+from nnmpc.mpc.objective import MPCObjective, SolveResult
 from nnmpc.mpc.rollout import MPCProblem
-from nnmpc.mpc.shooting import finalize_result
+from nnmpc.mpc.solvers.base import Optimum, Solver
 from nnmpc.predictors.joint_mlp import JointMLPPredictor
 
 __all__ = ["METHODS", "CasadiNMPC", "CasadiSolver", "import_casadi", "layout_key"]
@@ -78,6 +78,10 @@ CONVEXIFY = ("eigen-clip", "eigen-reflect", "regularize")
 # The six lines of the penetrating box case and their 15 pairs, as in nnmpc.geometry.
 _PAIRS = list(itertools.combinations(range(6), 2))
 _F64 = torch.float64
+# what the symbolic kinematics reads from SerialChainKinematics (the capsule buffers where the
+# kinematics has several capsules per link; else one capsule per link, joint origin to joint origin)
+_KINEMATICS_BUFFERS = ("base_rot", "base_pos", "origin_rot", "origin_pos", "axes_local", "tool_pos",
+                       "capsule_points", "capsule_radii", "capsule_links")
 
 
 def import_casadi() -> Any:
@@ -213,7 +217,7 @@ def _term_signature(name: str, term: CostTerm) -> tuple:
     if isinstance(term, ObstacleCost):
         return name, "obstacle", term.weight, term.d_min, term.d_max, term.smoothing
     if isinstance(term, JointVelocityPenalty):
-        return name, "velocity", term.sample_time, term.limit, term.weight
+        return name, "velocity", term.sample_time, tuple(term.limit.tolist()), term.weight
     if isinstance(term, JointLimitPenalty):
         return (name, "limits", term.weight, tuple(term.lower.tolist()), tuple(term.upper.tolist()))
     if isinstance(term, ClearancePenalty):
@@ -231,10 +235,10 @@ def layout_key(objective: MPCObjective, n_spheres: int, n_boxes: int) -> tuple:
     model, kin = objective.model, objective.rollout.kinematics
     shape = tuple(getattr(model, k, None) for k in ("n_joints", "hidden", "n_inputs", "target", "inputs"))
     terms = tuple(_term_signature(k, t) for k, t in objective.cost.terms.items())  # type: ignore[arg-type]
-    geometry = tuple(getattr(kin, b).detach().cpu().numpy().tobytes()
-                     for b in ("base_rot", "base_pos", "origin_rot", "origin_pos", "axes_local", "tool_pos"))
+    geometry = tuple(None if getattr(kin, b, None) is None else getattr(kin, b).detach().cpu().numpy().tobytes()
+                     for b in _KINEMATICS_BUFFERS)
     return (type(model).__name__, shape, objective.horizon, objective.control_horizon, int(n_spheres),
-            int(n_boxes), float(kin.capsule_radius), terms, geometry)
+            int(n_boxes), terms, geometry)
 
 
 class CasadiNMPC:
@@ -263,7 +267,7 @@ class CasadiNMPC:
         self.n, self.h, self.n_in = model.n_joints, model.hidden, model.n_inputs
         self.n_p, self.n_c = objective.horizon, objective.control_horizon
         self.n_spheres, self.n_boxes = int(n_spheres), int(n_boxes)
-        self.uses_voltage_prev = model.uses_voltage_prev
+        self.uses_previous_input = model.uses_previous_input
         self.increment = model.target == "increment"
         n, h, n_p, S, K = self.n, self.h, self.n_p, self.n_spheres, self.n_boxes
         shapes: dict[str, tuple[int, ...]] = {
@@ -302,7 +306,7 @@ class CasadiNMPC:
             nxt = []
             for i in range(n):
                 z = cur + [cur[k] - prev[k] for k in range(n)] + [u[j][i]]
-                if self.uses_voltage_prev:
+                if self.uses_previous_input:
                     z.append(u[j - 1][i] if j > 0 else u_prev[i])
                 out = 0
                 for m in range(h):
@@ -323,9 +327,9 @@ class CasadiNMPC:
         o_rot, o_pos, axes, tool = buf("origin_rot"), buf("origin_pos"), buf("axes_local"), buf("tool_pos")
         eye = np.eye(3)
 
-        def frames(q: list[Any]) -> tuple[list[Any], Any]:
+        def frames(q: list[Any]) -> tuple[list[Any], list[Any], Any]:
             rot, pos = base_rot, base_pos
-            origins = []
+            rotations, origins = [], []
             for jj in range(n):
                 c, s = ca.cos(q[jj]), ca.sin(q[jj])
                 a = axes[jj]
@@ -334,21 +338,32 @@ class CasadiNMPC:
                 local = ca.mtimes(ca.DM(o_rot[jj]), joint_rot)
                 pos = pos + ca.mtimes(rot, ca.DM(o_pos[jj]))
                 rot = ca.mtimes(rot, local)
+                rotations.append(rot)
                 origins.append(pos)
             ee = origins[-1] + ca.mtimes(rot, ca.DM(tool))
-            return origins, ee
+            return rotations, origins, ee
 
-        r_caps = float(kin.capsule_radius)
+        caps_r = buf("capsule_radii")  # (C,) m
+        # capsule_points (C, 2, 3) m in the frames of links capsule_links (C,); without them, link
+        # j's capsule spans joint j's origin to joint j+1's (the end effector for the last link)
+        caps_pts = buf("capsule_points") if hasattr(kin, "capsule_points") else None
+        caps_link = buf("capsule_links").astype(int) if caps_pts is not None else np.arange(n)
+        self.n_capsules = len(caps_r)
         sph_c, sph_r = take("sphere_centers"), take("sphere_radii")
         box_c, box_h = take("box_centers"), take("box_half_extents")
         ees, dists = [], []
         for j in range(n_p):
-            origins, ee = frames(thetas[j])
-            points = [[o[i] for i in range(3)] for o in origins] + [[ee[i] for i in range(3)]]
+            rotations, origins, ee = frames(thetas[j])
             ees.append([ee[i] for i in range(3)])
-            row = []  # (L, M) row-major: for each link, spheres then boxes
-            for link in range(n):
-                a_pt, b_pt = points[link], points[link + 1]
+            row = []  # (C, M) row-major: for each capsule, spheres then boxes
+            for c_i in range(self.n_capsules):
+                link = int(caps_link[c_i])
+                if caps_pts is not None:
+                    ends = [ca.mtimes(rotations[link], ca.DM(caps_pts[c_i, k])) + origins[link] for k in range(2)]
+                else:
+                    ends = [origins[link], origins[link + 1] if link + 1 < n else ee]
+                a_pt, b_pt = ([e[i] for i in range(3)] for e in ends)
+                r_caps = float(caps_r[c_i])
                 for sp in range(S):
                     row.append(capsule_sphere_expr(ca, a_pt, b_pt, list(sph_c[j, sp]), sph_r[sp]) - r_caps)
                 for bx in range(K):
@@ -391,9 +406,10 @@ class CasadiNMPC:
             d = _clip(ca, d, term.d_min, term.d_max)
             return (term.scale * term.offset) * ca.expm1(term.d_max - d)
         if isinstance(term, JointVelocityPenalty):
+            limit = term.limit.tolist()
             out = 0
             for i in range(len(th)):
-                v = ca.fmax(ca.fabs((th[i] - th_prev[i]) / term.sample_time) - term.limit, 0.0)
+                v = ca.fmax(ca.fabs((th[i] - th_prev[i]) / term.sample_time) - limit[i], 0.0)
                 out = out + v * v
             return term.weight * out
         if isinstance(term, JointLimitPenalty):
@@ -433,7 +449,7 @@ class CasadiNMPC:
         obs = problem.obstacles
         put("theta", problem.theta)
         put("theta_prev", problem.theta_prev)
-        put("u_prev", problem.voltage_prev)
+        put("u_prev", problem.u_prev)
         put("desired", problem.desired)
         put("sphere_centers", obs.sphere_centers)
         if obs.sphere_radii is not None:
@@ -485,21 +501,20 @@ def _quiet_stdout(active: bool) -> Iterator[None]:
         os.close(saved)
 
 
-class CasadiSolver(nn.Module):
-    """NMPC solver over CasADi's ``nlpsol`` (IPOPT or ``sqpmethod``), problems one at a time.
+class CasadiSolver(Solver):
+    """NMPC solver over CasADi's ``nlpsol`` (IPOPT or ``sqpmethod``), rows one at a time.
 
-    Args:
+    Args (besides :class:`~nnmpc.mpc.solvers.base.Solver`'s; ``multi_start`` defaults to 1, the
+    warm start only; 2 adds the zero input, as :class:`~nnmpc.mpc.solvers.ProjectedNewton`):
         objective: the NMPC objective (a :class:`JointMLPPredictor` model and the cost terms of
             :mod:`nnmpc.mpc.costs`).
-        v_max: input bound u_max, a float (every joint) or (n,) per joint (V or N m).
         method: ``"ipopt"`` or ``"sqpmethod"``.
         qpsol: sqpmethod's QP solver, ``"qpoases"`` or ``"osqp"``.
         max_iter: iteration cap per solve.
         tol: IPOPT ``tol`` (scaled NLP error); sqpmethod ``tol_du`` (and ``tol_pr``).
         acceptable_tol, acceptable_iter: IPOPT's early exit (``acceptable_*``).
-        multi_start: 1 (the warm start) or 2 (also 0 V, keep the better), as the shooting solver.
         warm_start_multipliers: IPOPT: start from the previous solve's bound multipliers (shifted
-            with the plan) when ``previous_plan`` is this solver's last plan.
+            with the plan) when ``previous_plan`` is the plan this solver returned last.
         mu_init: IPOPT initial barrier parameter.
         convexify: sqpmethod's ``convexify_strategy`` for the exact, often indefinite Hessian
             (``"eigen-clip"``: eigenvalues clipped to a margin, a descent direction every time).
@@ -507,63 +522,66 @@ class CasadiSolver(nn.Module):
         options: extra ``nlpsol`` options (``{"ipopt.linear_solver": ...}``), merged last.
     """
 
+    name = "casadi"
+
     def __init__(
         self,
         objective: MPCObjective,
-        v_max: float | Sequence[float] | torch.Tensor = 24.0,
+        u_max: float | Sequence[float] | torch.Tensor,
+        multi_start: int = 1,
+        seed: int = 0,
+        dtype: torch.dtype = torch.float64,
         method: str = "ipopt",
         qpsol: str = "qpoases",
         max_iter: int = 100,
         tol: float = 1e-8,
         acceptable_tol: float = 1e-6,
         acceptable_iter: int = 5,
-        multi_start: int = 1,
         warm_start_multipliers: bool = True,
         mu_init: float = 1e-3,
         convexify: str = "eigen-clip",
         max_line_search: int = 20,
         options: Mapping[str, Any] | None = None,
     ):
-        super().__init__()
+        if dtype != torch.float64:
+            raise ValueError(f"solver.dtype={dtype!r} is invalid: allowed torch.float64 (CasADi computes in double)")
+        super().__init__(objective, torch.as_tensor(u_max, dtype=torch.float64), multi_start, seed, dtype)
         if method not in METHODS:
-            raise ValueError(f"solver.method: must be one of {METHODS}, got {method!r}")
+            raise ValueError(f"solver.method={method!r} is invalid: allowed one of {list(METHODS)}")
         if qpsol not in QP_SOLVERS:
-            raise ValueError(f"solver.qpsol: must be one of {QP_SOLVERS}, got {qpsol!r}")
+            raise ValueError(f"solver.qpsol={qpsol!r} is invalid: allowed one of {list(QP_SOLVERS)}")
         if int(max_iter) != max_iter or max_iter < 1:
-            raise ValueError(f"solver.max_iter: must be an integer >= 1, got {max_iter}")
-        if not (tol > 0 and acceptable_tol > 0):
-            raise ValueError(f"solver.tol, solver.acceptable_tol: must be > 0, got {tol}, {acceptable_tol}")
-        if int(multi_start) != multi_start or multi_start not in (1, 2):
-            raise ValueError(f"solver.multi_start: must be 1 or 2, got {multi_start}")
-        if not mu_init > 0:
-            raise ValueError(f"solver.mu_init: must be > 0, got {mu_init}")
+            raise ValueError(f"solver.max_iter={max_iter!r} is invalid: allowed an integer >= 1")
+        for key, value in (("tol", tol), ("acceptable_tol", acceptable_tol), ("mu_init", mu_init)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"solver.{key}={value!r} is invalid: allowed > 0")
+        if int(acceptable_iter) != acceptable_iter or acceptable_iter < 1:
+            raise ValueError(f"solver.acceptable_iter={acceptable_iter!r} is invalid: allowed an integer >= 1")
         if convexify not in CONVEXIFY:
-            raise ValueError(f"solver.convexify: must be one of {CONVEXIFY}, got {convexify!r}")
+            raise ValueError(f"solver.convexify={convexify!r} is invalid: allowed one of {list(CONVEXIFY)}")
         if int(max_line_search) != max_line_search or max_line_search < 0:
-            raise ValueError(f"solver.max_line_search: must be an integer >= 0, got {max_line_search}")
+            raise ValueError(f"solver.max_line_search={max_line_search!r} is invalid: allowed an integer >= 0")
         import_casadi()  # fail at construction, before a run starts, when casadi is missing
-        n = objective.n_joints
-        u_max = np.broadcast_to(
-            np.asarray(v_max.detach().cpu() if isinstance(v_max, torch.Tensor) else v_max, dtype=np.float64), (n,)
-        ).copy()
-        if not (np.isfinite(u_max).all() and (u_max > 0).all()):
-            raise ValueError(f"solver.v_max: must be finite and > 0 per joint, got {u_max.tolist()}")
-        self.objective = objective
-        self.u_max = u_max
-        self.v_max = float(u_max.max())
+        self.name = f"casadi-{method}"
         self.method, self.qpsol = method, qpsol
         self.max_iter, self.tol = int(max_iter), float(tol)
         self.acceptable_tol, self.acceptable_iter = float(acceptable_tol), int(acceptable_iter)
-        self.multi_start = int(multi_start)
         self.warm_start_multipliers = bool(warm_start_multipliers)
         self.mu_init = float(mu_init)
         self.convexify, self.max_line_search = str(convexify), int(max_line_search)
         self.options = dict(options or {})
-        self.build_time = 0.0  # s, the last build of a symbolic problem and its solver
+        self.build_time = 0.0  # s, the last build of a symbolic problem and its nlpsol
         self.builds = 0
-        self.last_stats: list[dict[str, Any]] = []
+        self.last_stats: list[dict[str, Any]] = []  # CasADi's stats of each row of the last solve
         self._cache: dict[tuple, tuple[CasadiNMPC, Any]] = {}
-        self._last: tuple[torch.Tensor, np.ndarray] | None = None  # (plan, lam_x (B, d))
+        self._last: tuple[torch.Tensor, np.ndarray] | None = None  # (plan, lam_x (B, d)) of the last solve
+        self._lam0: np.ndarray | None = None  # (B, d) for the solve in progress
+        self._rows: tuple[np.ndarray, np.ndarray] | None = None  # (f (R,), lam_x (R, d)) of the last optimize
+
+    @property
+    def bound(self) -> np.ndarray:
+        """u_max (n,) as float64 numpy."""
+        return self.u_max.detach().cpu().numpy().astype(np.float64)
 
     # ------------------------------------------------------------------ building
     def nlpsol_options(self) -> dict[str, Any]:
@@ -591,8 +609,7 @@ class CasadiSolver(nn.Module):
                 # the Jacobi eigensolver of the convexification needs more sweeps than its
                 # default 50 at N_C·n = 40 (it fails the solve silently otherwise)
                 "max_iter_eig": 20000,
-                "print_header": False, "print_iteration": False,
-                "print_status": False,
+                "print_header": False, "print_iteration": False, "print_status": False,
             })
         opts.update(self.options)
         return opts
@@ -608,7 +625,7 @@ class CasadiSolver(nn.Module):
         if hit is not None:
             return hit
         t0 = time.perf_counter()
-        nmpc = CasadiNMPC(self.objective, self.u_max, S, K)
+        nmpc = CasadiNMPC(self.objective, self.bound, S, K)
         nlp = {"x": nmpc.x, "p": nmpc.p, "f": nmpc.total}
         with _quiet_stdout(self.method == "sqpmethod" and self.qpsol == "qpoases"):
             solver = ca.nlpsol("nnmpc_" + self.method, self.method, nlp, self.nlpsol_options())
@@ -626,7 +643,7 @@ class CasadiSolver(nn.Module):
         problem = problem.to(dtype=_F64)
         nmpc, _ = self.symbolic(problem)
         params = nmpc.pack(problem, self.objective.model)  # type: ignore[arg-type]
-        x = (plan.detach().to(_F64).cpu().numpy() / self.u_max).reshape(plan.shape[0], -1)
+        x = (plan.detach().to(_F64).cpu().numpy() / self.bound).reshape(plan.shape[0], -1)
         totals, terms = [], []
         for b in range(plan.shape[0]):
             j, t = nmpc.function(x[b], params[b])
@@ -640,81 +657,91 @@ class CasadiSolver(nn.Module):
         problem = problem.to(dtype=_F64)
         nmpc, _ = self.symbolic(problem)
         params = nmpc.pack(problem, self.objective.model)  # type: ignore[arg-type]
-        x = (plan.detach().to(_F64).cpu().numpy() / self.u_max).reshape(plan.shape[0], -1)
+        x = (plan.detach().to(_F64).cpu().numpy() / self.bound).reshape(plan.shape[0], -1)
         g = np.stack([np.asarray(nmpc.gradient(x[b], params[b])).ravel() for b in range(plan.shape[0])])
-        return torch.tensor(g.reshape(plan.shape) / self.u_max, dtype=_F64)
+        return torch.tensor(g.reshape(plan.shape) / self.bound, dtype=_F64)
 
     # ------------------------------------------------------------------ solving
-    def _warm_multipliers(self, previous_plan: torch.Tensor | None, batch: int, d: int) -> np.ndarray:
+    def warm_multipliers(self, previous_plan: torch.Tensor | None, batch: int) -> np.ndarray:
+        """IPOPT's bound multipliers (B, d) to start from: those of the last solve, shifted like
+        the plan, when ``previous_plan`` is that solve's plan; zeros otherwise."""
+        d = self.n_decision
         if not (self.warm_start_multipliers and self.method == "ipopt") or self._last is None or previous_plan is None:
             return np.zeros((batch, d))
         plan, lam = self._last
         if plan.shape != previous_plan.shape or not torch.equal(plan, previous_plan.detach().to(plan.dtype)):
             return np.zeros((batch, d))
-        n = self.objective.n_joints
-        lam = lam.reshape(batch, -1, n)
+        lam = lam.reshape(batch, -1, self.objective.n_joints)
         if lam.shape[1] > 1:
             lam = np.concatenate([lam[:, 1:], lam[:, -1:]], 1)
         return lam.reshape(batch, d)
 
     def solve(self, problem: MPCProblem, previous_plan: torch.Tensor | None = None) -> SolveResult:
-        """Solve B problems one by one; same contract as ``ShootingSolver.solve``. The first call
-        for a new layout builds the symbolic problem (:attr:`build_time`, included in that call's
-        ``solve_time``, as the compiled shooting solver's first call includes its compilation)."""
-        start = time.perf_counter()
-        problem = problem.to(dtype=_F64)
-        batch, n_c, n = problem.batch_size, self.objective.control_horizon, self.objective.n_joints
-        shape = (batch, n_c, n)
-        d = n_c * n
-        nmpc, solver = self.symbolic(problem)
-        warm = fallback_plan(previous_plan, shape, self.v_max, _F64, problem.theta.device)
-        warm = torch.maximum(torch.minimum(warm, torch.as_tensor(self.u_max)), torch.as_tensor(-self.u_max))
-        x0 = (warm.cpu().numpy() / self.u_max).reshape(batch, d)
-        lam0 = self._warm_multipliers(previous_plan, batch, d)
-        params = nmpc.pack(problem, self.objective.model)  # type: ignore[arg-type]
-        xs = np.full((batch, d), np.nan)
-        lams = np.zeros((batch, d))
-        iters = torch.zeros(batch, dtype=torch.long)
-        conv = torch.zeros(batch, dtype=torch.bool)
-        evaluations = 0
-        self.last_stats = []
-        for b in range(batch):
-            if not np.isfinite(params[b]).all():
-                continue  # a poisoned problem: NaN plan, finalize_result falls back
-            starts = [x0[b]] + ([np.zeros(d)] if self.multi_start == 2 else [])
-            best: tuple[float, np.ndarray, np.ndarray] | None = None
-            for s, xs0 in enumerate(starts):
-                f0 = float(nmpc.function(xs0, params[b])[0])
-                evaluations += 1
-                if not math.isfinite(f0):
-                    if s == 0 and self.multi_start == 1:
-                        xs0, f0 = np.zeros(d), float(nmpc.function(np.zeros(d), params[b])[0])
-                    if not math.isfinite(f0):
-                        continue
-                try:
-                    res = solver(x0=xs0, p=params[b], lbx=-1.0, ubx=1.0, lam_x0=lam0[b] if s == 0 else 0.0)
-                except RuntimeError as exc:  # pragma: no cover - depends on casadi's failure modes
-                    log.warning("casadi %s: problem %d failed: %s", self.method, b, exc)
-                    continue
-                try:
-                    stats = solver.stats()
-                except RuntimeError:  # casadi 3.8 sqpmethod: no stats after some QP failures
-                    stats = {}
-                self.last_stats.append(stats)
-                evaluations += int(stats.get("n_call_nlp_f", stats.get("n_call_nlp_fg", 0)))
-                iters[b] += int(stats.get("iter_count", 0))
-                x = np.clip(np.asarray(res["x"]).ravel(), -1.0, 1.0)
-                f = float(res["f"])
-                if not (math.isfinite(f) and np.isfinite(x).all()) or f > f0:
-                    x, f = xs0, f0  # never worse than the start
-                else:
-                    conv[b] |= bool(stats.get("success", False))
-                if best is None or f < best[0]:
-                    best = (f, x, np.asarray(res["lam_x"]).ravel())
-            if best is not None:
-                xs[b], lams[b] = best[1], best[2]
-        plan = torch.tensor(xs * np.tile(self.u_max, n_c), dtype=_F64).view(shape)
-        result = finalize_result(self.objective, problem, plan, previous_plan, self.v_max, iters, conv,
-                                 evaluations, start, f"casadi-{self.method}")
-        self._last = (result.plan.detach().clone(), lams)
+        """Solve B problems (each start of each problem one IPOPT/SQP call); the contract of
+        :meth:`Solver.solve`. The first call for a new layout builds the symbolic problem
+        (:attr:`build_time`, included in that call's ``solve_time``, as the compiled Newton
+        solver's first call includes its compilation)."""
+        batch = problem.batch_size
+        self._lam0 = self.warm_multipliers(previous_plan, batch)
+        try:
+            result = super().solve(problem, previous_plan)
+        finally:
+            self._lam0 = None
+        lam = np.zeros((batch, self.n_decision))
+        if self._rows is not None:
+            f, lam_rows = self._rows
+            s = self.multi_start
+            best = np.argmin(np.where(np.isfinite(f), f, np.inf).reshape(batch, s), 1) + np.arange(batch) * s
+            lam = np.where(result.fallback.cpu().numpy()[:, None], 0.0, lam_rows[best])
+        self._last = (result.plan.detach().clone(), lam)
         return result
+
+    def optimize(self, problem: MPCProblem, z0: torch.Tensor, counter: list[int]) -> Optimum:
+        """IPOPT or sqpmethod on each of the R rows from z0 (R, d) (R = B·S, problem-major)."""
+        nmpc, solver = self.symbolic(problem)
+        rows, d = z0.shape
+        s = self.multi_start
+        params = nmpc.pack(problem, self.objective.model)  # type: ignore[arg-type]
+        x0 = z0.detach().cpu().numpy().astype(np.float64)
+        lam0 = self._lam0 if self._lam0 is not None else np.zeros((rows // s, d))
+        z = np.full((rows, d), np.nan)
+        f = np.full(rows, np.inf)
+        lams = np.zeros((rows, d))
+        iters = torch.zeros(rows, dtype=torch.long)
+        conv = torch.zeros(rows, dtype=torch.bool)
+        self.last_stats = []
+        for r in range(rows):
+            if not np.isfinite(params[r]).all():
+                continue  # a poisoned problem: a NaN row, and the base class falls back
+            xs0 = x0[r]
+            f0 = float(nmpc.function(xs0, params[r])[0])
+            counter[0] += 1
+            if not math.isfinite(f0):  # a start the model cannot evaluate: start at zero input
+                xs0 = np.zeros(d)
+                f0 = float(nmpc.function(xs0, params[r])[0])
+                counter[0] += 1
+                if not math.isfinite(f0):
+                    continue
+            start_lam = lam0[r // s] if r % s == 0 else np.zeros(d)
+            try:
+                res = solver(x0=xs0, p=params[r], lbx=-1.0, ubx=1.0, lam_x0=start_lam)
+            except RuntimeError as exc:  # pragma: no cover - depends on casadi's failure modes
+                log.warning("%s: row %d failed: %s", self.name, r, exc)
+                continue
+            try:
+                stats = solver.stats()
+            except RuntimeError:  # casadi 3.8 sqpmethod: no stats after some QP failures
+                stats = {}
+            self.last_stats.append(stats)
+            counter[0] += int(stats.get("n_call_nlp_f", stats.get("n_call_nlp_fg", 0)))
+            iters[r] = int(stats.get("iter_count", 0))
+            x = np.clip(np.asarray(res["x"]).ravel(), -1.0, 1.0)
+            fx = float(res["f"])
+            if math.isfinite(fx) and np.isfinite(x).all() and fx <= f0:
+                z[r], f[r], lams[r] = x, fx, np.asarray(res["lam_x"]).ravel()
+                conv[r] = bool(stats.get("success", False))
+            else:  # never worse than the start
+                z[r], f[r] = xs0, f0
+        self._rows = (f, lams)
+        dev = z0.device
+        return Optimum(torch.tensor(z, dtype=_F64, device=dev), torch.tensor(f, dtype=_F64, device=dev), iters, conv)

@@ -142,14 +142,15 @@ def casadi_rows(robot, model, states, problems_cls: Callable, n_main: int, n_swe
             compiled = CompiledProjectedNewton(obj, u_max)
             compiled.solve(probs.problem(idx[0], n_p), probs.warm(idx[0], n_c))
             builds.append({"solver": "pnewton compiled", "N_P": n_p, "N_C": n_c,
-                           "build_s": time.perf_counter() - t0})
+                           "build_s": time.perf_counter() - t0, "clock": "wall (compiles in worker processes)"})
             runs["pnewton compiled"] = refs["compiled"] = _timed_run(compiled, probs, n_p, n_c)
         for name, kw in (("casadi-ipopt", {}), ("casadi-sqpmethod qpoases", {"method": "sqpmethod"}),
                          ("casadi-sqpmethod osqp", {"method": "sqpmethod", "qpsol": "osqp"})):
             solver = CasadiSolver(obj, u_max, **kw)
             t0 = time.thread_time()
             solver.symbolic(probs.problem(idx[0], n_p))
-            builds.append({"solver": name, "N_P": n_p, "N_C": n_c, "build_s": time.thread_time() - t0})
+            builds.append({"solver": name, "N_P": n_p, "N_C": n_c, "build_s": time.thread_time() - t0,
+                           "clock": "thread CPU"})
             runs[name] = _timed_run(solver, probs, n_p, n_c)
             if name == "casadi-ipopt" and (n_p, n_c) == (5, 2):
                 mid = idx[len(idx) // 2]
@@ -162,7 +163,7 @@ def casadi_rows(robot, model, states, problems_cls: Callable, n_main: int, n_swe
           "vs shooting = vs pnewton eager, the default solver):")
     print_table(rows, cols)
     print("\nset-up (CasADi: symbolic J, derivatives, nlpsol; compiled shooting: first solve), s:")
-    print_table(builds, ["solver", "N_P", "N_C", "build_s"])
+    print_table(builds, ["solver", "N_P", "N_C", "build_s", "clock"])
     print("\nprofile of one IPOPT solve (N_P = 5, N_C = 2, median problem), ms:")
     print_table([profile], list(profile))
     payload = {"rows": rows, "builds": builds, "ipopt_profile": profile, "command": command,

@@ -30,7 +30,7 @@ RUNS = {
     "S1 clearance off": ["experiment=paper_fig6", "cost.terms.clearance=null"],
     "S2 const_velocity": ["experiment=paper_fig15", "object_predictor=const_velocity"],
     "S4 adaptation=none": ["experiment=paper_fig28", "adaptation=none"],
-    "S4 disturbance=none": ["experiment=paper_fig28", "controller.disturbance=none"],
+    "S4 disturbance=none": ["experiment=paper_fig28", "disturbance=none"],
     "S1 compiled": ["experiment=paper_fig6", "solver=pnewton_compiled", "plant.compile=true"],
 }
 README = Path(__file__).resolve().parents[1] / "README.md"

@@ -71,7 +71,7 @@ def main() -> None:
                     raw[f"{name} seed {seed}"] = {"crash": traceback.format_exc()}
                     continue
                 ts = np.load(run_dir / "timeseries.npz")
-                v = ts["voltage"]
+                v = ts["u"]
                 nonfinite += int((~np.isfinite(v)).sum() + (np.abs(v) > 24.0).sum())
                 collisions += m["collisions"]
                 rmses.append(m["tracking_rmse_m"])

@@ -46,7 +46,7 @@ def child(samples: int, recording: bool) -> dict[str, object]:
     from _common import setup
     from hydra import compose, initialize_config_dir
 
-    from nnmpc.loop import run_closed_loop
+    from nnmpc.sim.closed_loop import run_closed_loop
     from nnmpc.runner import CONF_DIR
 
     setup(1)

@@ -41,7 +41,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from nnmpc.adaptation.lyapunov import make_adaptation  # noqa: E402
+from nnmpc.adaptation import make_adaptation  # noqa: E402
 from nnmpc.io import write_json_atomic  # noqa: E402
 from nnmpc.predictors.checkpoint import (  # noqa: E402
     DEFAULT_NAME,

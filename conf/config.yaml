@@ -6,6 +6,7 @@ defaults:
   - adaptation: lyapunov
   - object_predictor: nn
   - solver: pnewton
+  - disturbance: input
   - cost: paper
   - logger: rerun
   - profile: steps
@@ -21,17 +22,17 @@ mpc:
   horizon: 5            # N_P
   control_horizon: 2    # N_C, 1 <= N_C <= N_P
 controller:
-  disturbance: input          # offset-free MPC estimate: input (voltage offset) | residual (output offset) | none (the paper)
-  disturbance_weights: prior  # estimate with the weights in force before adapting (prior) or the adapted ones (posterior)
-  disturbance_filter: 0.0     # beta in [0, 1): d(k) = beta d(k-1) + (1 - beta) estimate(k)
-  disturbance_noise_scale: 1.5  # q > 0 (V for input; target units for residual): noise-adaptive gain K = q^2/(q^2 + s^2), s a robust noise level; null: off (the raw estimate)
-  disturbance_window: 16      # W >= 3 raw estimates the noise level s is taken over
+  max_error: 1.0          # rad: an identification error above this (or non-finite) is not learned from
+  measurement_gate: 2.0   # rad: a measured angle that jumped more than this in one sample is treated as missing
+  max_rejections: 2       # ... at most this many samples in a row
 plant:
   substeps: 10          # RK4 steps per sample period
   compile: false        # torch.compile the plant's RK4 step (pays off for long runs)
   theta0: [0.0, 0.6, -1.2, 0.6]   # rad, at rest; job=open_loop only (closed loops use scenario.theta0)
 run_dir: null           # null: Hydra's run directory (outputs/DATE/TIME), or the cwd outside Hydra
 progress: true          # progress bar on stderr while the loop runs
+snapshot_every: 50      # samples: timeseries.npz and a partial metrics.json are refreshed this often ...
+snapshot_seconds: 10.0  # ... or after this much wall time (a SIGKILL loses at most that much)
 
 hydra:
   job:

@@ -87,10 +87,10 @@ def write_report(run_dir: str | Path) -> list[Path]:
     save(fig, "xyz")
 
     fig, axis = plt.subplots(figsize=(7, 3))
-    axis.plot(t, a["voltage"])
+    axis.plot(t, a["u"])
     axis.set_xlabel("t (s)")
     axis.set_ylabel("V (V)")
-    axis.legend([f"V{i + 1}" for i in range(a["voltage"].shape[1])], fontsize=7, ncol=4)
+    axis.legend([f"V{i + 1}" for i in range(a["u"].shape[1])], fontsize=7, ncol=4)
     save(fig, "voltages")
 
     fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)

@@ -125,7 +125,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         if cfg.job == "open_loop":
             metrics = {"complete": True, **run_open_loop(cfg, run_dir)}
         else:
-            from nnmpc.loop import run_closed_loop
+            from nnmpc.sim.closed_loop import run_closed_loop
 
             metrics = run_closed_loop(cfg, run_dir, progress=bool(cfg.get("progress", True)))
     finally:

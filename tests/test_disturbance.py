@@ -1,5 +1,5 @@
-"""Offset-free MPC: the joint MLPs' output and input offsets and the controller's disturbance
-estimate (``controller.disturbance``)."""
+"""Offset-free MPC: the joint MLPs' output and input offsets and the disturbance estimators
+(``disturbance=input|residual|none``, :mod:`nnmpc.estimation.disturbance`)."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from nnmpc.controller import Measurement
+from nnmpc.estimation import InputDisturbance, noise_adaptive_gain
 from nnmpc.predictors.joint_mlp import JointMLPPredictor
 from nnmpc.runner import CONF_DIR, run
 from nnmpc.validation import ConfigError, validate_config
@@ -102,14 +103,13 @@ def test_gradient_in_voltages_matches_finite_differences_with_offsets():
 
 
 @pytest.mark.parametrize(("override", "key"), [
-    ("controller.disturbance=bias", "controller.disturbance"),
-    ("controller.disturbance_weights=both", "controller.disturbance_weights"),
-    ("controller.disturbance_filter=1.0", "controller.disturbance_filter"),
-    ("controller.disturbance_filter=-0.1", "controller.disturbance_filter"),
-    ("controller.disturbance_noise_scale=0", "controller.disturbance_noise_scale"),
-    ("controller.disturbance_noise_scale=-1.0", "controller.disturbance_noise_scale"),
-    ("controller.disturbance_noise_scale=fast", "controller.disturbance_noise_scale"),
-    ("controller.disturbance_window=2", "controller.disturbance_window"),
+    ("disturbance.weights=both", "disturbance.weights"),
+    ("disturbance.filter=1.0", "disturbance.filter"),
+    ("disturbance.filter=-0.1", "disturbance.filter"),
+    ("disturbance.noise_scale=0", "disturbance.noise_scale"),
+    ("disturbance.noise_scale=-1.0", "disturbance.noise_scale"),
+    ("disturbance.noise_scale=fast", "disturbance.noise_scale"),
+    ("disturbance.window=2", "disturbance.window"),
 ])
 def test_bad_config_values_name_the_key(override, key):
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
@@ -118,21 +118,28 @@ def test_bad_config_values_name_the_key(override, key):
         validate_config(cfg)
 
 
+@pytest.mark.parametrize(("kw", "key"), [({"weights": "both"}, "weights"), ({"filter": 1.0}, "filter"),
+                                         ({"noise_scale": 0.0}, "noise_scale"), ({"window": 2}, "window")])
+def test_estimator_rejects_bad_values_naming_the_key(kw, key):
+    with pytest.raises(ValueError, match=f"disturbance.{key}="):
+        InputDisturbance(**kw)
+
+
 def _controller(disturbance, weights="prior", model="learned", duration=4, extra=()):
     from hydra.utils import instantiate
 
-    from nnmpc.loop import build_controller
     from nnmpc.robot import Plant
+    from nnmpc.sim.build import build_controller
 
+    weights = [f"disturbance.weights={weights}"] if disturbance != "none" else []
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         cfg = compose("config", overrides=["scenario=rectangle_static", f"scenario.duration={duration}",
-                                           f"model={model}", f"controller.disturbance={disturbance}",
-                                           f"controller.disturbance_weights={weights}", "logger.enabled=false",
-                                           *extra])
+                                           f"model={model}", f"disturbance={disturbance}", *weights,
+                                           "logger.enabled=false", *extra])
     robot = instantiate(cfg.robot)
     scenario = instantiate(cfg.scenario)
     plant = Plant(robot, sample_time=cfg.sample_time, theta0=torch.tensor(list(scenario.theta0), dtype=F64))
-    return build_controller(cfg, robot, scenario, plant), plant
+    return build_controller(cfg, robot, [scenario], plant), plant
 
 
 @pytest.mark.parametrize("disturbance", ["input", "residual"])
@@ -152,11 +159,11 @@ def test_controller_sets_the_offset_and_zeroes_it_on_a_missing_measurement(distu
 
 def test_posterior_residual_reproduces_the_measurement_in_the_loop():
     # the raw estimate (no noise-adaptive gain) reproduces θ(k) exactly
-    ctrl, plant = _controller("residual", weights="posterior", extra=("controller.disturbance_noise_scale=null",))
+    ctrl, plant = _controller("residual", weights="posterior", extra=("disturbance.noise_scale=null",))
     m = ctrl.model
     for _ in range(5):
-        th_prev_hist = list(ctrl.theta_hist)
-        v_last, v_before = ctrl.last_voltage, ctrl.voltage_before_last
+        th_prev_hist = [ctrl.theta_1, ctrl.theta_2]
+        v_last, v_before = ctrl.u_1, ctrl.u_2
         theta = plant.theta.clone()
         step = ctrl.step(Measurement(plant.time, theta))
         plant.step(step.u)
@@ -170,14 +177,14 @@ def test_posterior_residual_reproduces_the_measurement_in_the_loop():
 def test_oracle_ignores_the_option_explicitly(caplog):
     with caplog.at_level("WARNING"):
         ctrl, _ = _controller("input", model="oracle", duration=1)
-    assert ctrl.disturbance == "none" and "ignored" in caplog.text
+    assert ctrl.disturbance.name == "none" and "ignored" in caplog.text
 
 
 @pytest.mark.parametrize("disturbance", ["input", "residual"])
 def test_short_mass_change_run_with_the_option_on(tmp_path, disturbance):
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         cfg = compose("config", overrides=["experiment=paper_fig28", "scenario.duration=13",
-                                           "scenario.mass_change.time=11.0", f"controller.disturbance={disturbance}",
+                                           "scenario.mass_change.time=11.0", f"disturbance={disturbance}",
                                            "progress=false", f"run_dir={tmp_path}"])
     m = run(cfg)
     assert m["samples"] == 26 and m["settings"]["disturbance"] == disturbance
@@ -187,17 +194,15 @@ def test_short_mass_change_run_with_the_option_on(tmp_path, disturbance):
 
 # ---------------------------------------------------------------- noise-adaptive gain
 def _filter(W=8, q=1.0, beta=0.0):
-    ctrl, _ = _controller("input", duration=1, extra=(f"controller.disturbance_noise_scale={q}",
-                                                      f"controller.disturbance_window={W}",
-                                                      f"controller.disturbance_filter={beta}"))
-    return ctrl
+    return InputDisturbance(noise_scale=q, window=W, filter=beta).attach(JointMLPPredictor(dtype=F64),
+                                                                       torch.full((4,), 24.0, dtype=F64))
 
 
-def _feed(ctrl, ys):
+def _feed(est, ys, usable=None):
     out = []
-    for y in ys:
-        ctrl._update_offset(y, True)
-        out.append(ctrl.offset.clone())
+    for k, y in enumerate(ys):
+        est.update(y, torch.ones(y.shape[0], dtype=torch.bool) if usable is None else usable[k])
+        out.append(est.offset.clone())
     return torch.stack(out)
 
 
@@ -209,7 +214,7 @@ def test_gain_is_about_one_for_a_clean_step():
     step = level + torch.tensor([[5.0, -8.0, 3.0, 10.0]], dtype=F64)
     d = _feed(ctrl, [step])
     assert torch.allclose(d[0], step, atol=1e-12, rtol=0)  # follows the step within one sample
-    assert torch.allclose(ctrl.offset_gain, torch.ones(1, 4, dtype=F64), atol=1e-12, rtol=0)
+    assert torch.allclose(ctrl.gain, torch.ones(1, 4, dtype=F64), atol=1e-12, rtol=0)
     assert torch.allclose(_feed(ctrl, [step] * 3)[-1], step, atol=1e-12, rtol=0)
 
 
@@ -219,17 +224,18 @@ def test_gain_is_small_for_zero_mean_noise_and_held_over_a_fault():
     ys = [10.0 * torch.randn(1, 4, generator=g, dtype=F64) for _ in range(200)]
     d = _feed(ctrl, ys)[20:]
     y = torch.stack(ys)[20:]
-    assert float(ctrl.offset_gain.max()) < 0.05
+    assert float(ctrl.gain.max()) < 0.05
     assert float(d.var(dim=0).max()) < 0.02 * float(y.var(dim=0).min())
     assert float(d[:, 0].abs().max()) < 5.0
     # a skipped sample applies zero but holds the filter (no NaN enters it)
-    held = ctrl._offset_state.clone()
-    ctrl._update_offset(None, False)
-    assert torch.equal(ctrl.offset, torch.zeros(1, 4, dtype=F64)) and torch.equal(ctrl._offset_state, held)
-    ctrl._update_offset(torch.full((1, 4), float("nan"), dtype=F64), False)
-    assert torch.equal(ctrl._offset_state, held) and bool(torch.isfinite(ctrl._raw_window).all())
+    held, window = ctrl.state.clone(), ctrl.raw_window.clone()
+    no = torch.zeros(1, dtype=torch.bool)
+    ctrl.update(None, no)
+    assert torch.equal(ctrl.offset, torch.zeros(1, 4, dtype=F64)) and torch.equal(ctrl.state, held)
+    ctrl.update(torch.full((1, 4), float("nan"), dtype=F64), no)
+    assert torch.equal(ctrl.state, held) and torch.equal(ctrl.raw_window, window)
     ctrl.reset()
-    assert ctrl.offset is None and ctrl._offset_state is None and ctrl._raw_window is None
+    assert ctrl.offset is None and ctrl.state is None and ctrl.raw_window is None
 
 
 def test_filter_starts_at_zero_and_beta_still_filters():
@@ -243,19 +249,19 @@ def test_filter_starts_at_zero_and_beta_still_filters():
 
 
 def test_noise_adaptive_gain_batched_equals_looped():
-    from nnmpc.controller import noise_adaptive_gain
-
     g = torch.Generator().manual_seed(2)
-    window = torch.randn(9, 5, 4, generator=g, dtype=F64) * torch.tensor([0.1, 1.0, 3.0, 10.0], dtype=F64)
-    window[4:, 2] += 7.0  # a step in one problem
+    window = torch.randn(5, 9, 4, generator=g, dtype=F64) * torch.tensor([0.1, 1.0, 3.0, 10.0], dtype=F64)
+    window[2, 4:] += 7.0  # a step in one problem
+    window[4, :3] = float("nan")  # a robot with 6 estimates so far
     batched = noise_adaptive_gain(window, 1.5)
     assert batched.shape == (5, 4)
     for b in range(5):
+        first = 3 if b == 4 else 0
         for j in range(4):
-            diffs = sorted(abs(float(window[k + 1, b, j] - window[k, b, j])) for k in range(8))
-            s = 1.4826 * diffs[3] / 2 ** 0.5  # lower median of 8, as torch.median
+            diffs = sorted(abs(float(window[b, k + 1, j] - window[b, k, j])) for k in range(first, 8))
+            s = 1.4826 * diffs[(len(diffs) - 1) // 2] / 2 ** 0.5  # the lower median, as torch.median
             assert abs(float(batched[b, j]) - 1.5**2 / (1.5**2 + s * s)) < 1e-12
-        one = noise_adaptive_gain(window[:, b : b + 1], 1.5)
+        one = noise_adaptive_gain(window[b : b + 1], 1.5)
         assert torch.equal(one[0], batched[b])
 
 
@@ -267,3 +273,17 @@ def test_filter_update_batched_equals_looped():
     for b in range(3):
         looped = _feed(_filter(W=8, q=1.0), [y[b : b + 1] for y in ys])
         assert torch.allclose(looped[:, 0], batched[:, b], atol=1e-13, rtol=0)
+
+
+def test_an_unusable_robot_holds_its_filter_and_leaves_the_others_alone():
+    g = torch.Generator().manual_seed(4)
+    ys = [torch.randn(3, 4, generator=g, dtype=F64) + 2.0 for _ in range(12)]
+    usable = [torch.tensor([True, k % 3 != 0, True]) for k in range(12)]
+    batched = _feed(_filter(W=8, q=1.0), ys, usable)
+    for b in range(3):
+        alone = _filter(W=8, q=1.0)
+        for k, y in enumerate(ys):
+            alone.update(y[b : b + 1], usable[k][b : b + 1])
+            d = torch.zeros(4, dtype=F64) if alone.offset is None else alone.offset[0]  # None: no correction yet
+            assert torch.allclose(d, batched[k, b], atol=1e-13, rtol=0)
+    assert torch.equal(batched[3, 1], torch.zeros(4, dtype=F64))  # robot 1 unusable at k = 3: zero applied

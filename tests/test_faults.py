@@ -27,7 +27,7 @@ def _run(tmp_path, *overrides):
     metrics = run(cfg)
     ts = dict(np.load(tmp_path / "timeseries.npz"))
     assert metrics["complete"] is True and metrics["samples"] == 28
-    v = ts["voltage"]
+    v = ts["u"]
     assert np.isfinite(v).all() and np.abs(v).max() <= 24.0
     return metrics, ts
 
@@ -101,7 +101,7 @@ def test_same_config_and_seed_give_identical_metrics(tmp_path):
     a, ta = _run(tmp_path / "a", "+scenario.faults.joint_noise_std=0.001")
     b, tb = _run(tmp_path / "b", "+scenario.faults.joint_noise_std=0.001")
     assert json.dumps(strip(a), sort_keys=True) == json.dumps(strip(b), sort_keys=True)
-    for key in ("theta", "voltage", "ee"):
+    for key in ("theta", "u", "ee"):
         assert np.array_equal(ta[key], tb[key])
 
 
@@ -122,7 +122,7 @@ def test_interrupt_leaves_a_valid_recording_and_partial_metrics(tmp_path, sig):
     assert m["complete"] is False and "KeyboardInterrupt" in m["error"]
     ts = np.load(tmp_path / "timeseries.npz")
     n = len(ts["t"])
-    assert 0 < n < 220 and m["samples"] == n and len(ts["voltage"]) == n
+    assert 0 < n < 220 and m["samples"] == n and len(ts["u"]) == n
     verify = subprocess.run([str(Path(sys.executable).parent / "rerun"), "rrd", "verify", str(tmp_path / "run.rrd")],
                             capture_output=True, text=True, env={**os.environ})
     assert verify.returncode == 0, verify.stderr

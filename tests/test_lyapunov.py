@@ -8,12 +8,7 @@ import math
 import pytest
 import torch
 
-from nnmpc.adaptation.lyapunov import (
-    FrozenOptimizer,
-    LyapunovOptimizer,
-    lyapunov_update,
-    make_adaptation,
-)
+from nnmpc.adaptation import FrozenOptimizer, LyapunovOptimizer, lyapunov_update, make_adaptation
 from nnmpc.predictors.joint_mlp import JointMLPPredictor
 
 F64 = torch.float64
@@ -126,7 +121,7 @@ def test_other_option_validation():
         LyapunovOptimizer([p], max_error=0.0)
     with pytest.raises(ValueError, match="grad_scale"):
         LyapunovOptimizer([p], grad_scale=-1.0)
-    with pytest.raises(ValueError, match="unknown adaptation"):
+    with pytest.raises(ValueError, match="adaptation=.rmsprop. is invalid"):
         make_adaptation("rmsprop", [p])
     with pytest.raises(ValueError, match="no options"):
         make_adaptation("none", [p], lr=0.1)

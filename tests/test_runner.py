@@ -16,7 +16,7 @@ from hydra.errors import ConfigCompositionException
 from hydra.utils import instantiate
 
 from nnmpc.controller import NeuroPredictiveController
-from nnmpc.loop import build_controller
+from nnmpc.sim.build import build_controller
 from nnmpc.robot import ActuatedArm, Plant
 from nnmpc.runner import CONF_DIR, ConfigError, run
 
@@ -51,7 +51,7 @@ def test_every_group_option_composes_and_instantiates(group, option):
     if group in ("scenario", "model", "adaptation", "object_predictor", "solver"):
         scenario = instantiate(cfg.scenario)
         plant = Plant(robot, sample_time=cfg.sample_time)
-        controller = build_controller(cfg, robot, scenario, plant)
+        controller = build_controller(cfg, robot, [scenario], plant)
         assert isinstance(controller, NeuroPredictiveController)
     else:
         profile = instantiate(cfg.profile)
@@ -81,7 +81,7 @@ def test_s0_reaches_its_target(tmp_path):
     assert ts["tracking_error"][0] > 0.5  # it starts far away ...
     assert ts["tracking_error"][-4:].max() < 0.02  # ... and ends within 2 cm
     assert m["samples"] == 40 and m["collisions"] == 0
-    assert all(np.isfinite(ts["voltage"]).ravel()) and np.abs(ts["voltage"]).max() <= 24.0
+    assert all(np.isfinite(ts["u"]).ravel()) and np.abs(ts["u"]).max() <= 24.0
 
 
 @pytest.mark.parametrize(("scenario", "extra"), [
@@ -95,7 +95,7 @@ def test_short_scenarios_run_with_finite_metrics_in_range(tmp_path, scenario, ex
     assert m["samples"] == 26
     assert 0 <= m["tracking_rmse_m"] < 0.5
     assert np.isfinite(m["min_clearance_m"]) and m["min_clearance_m"] > 0
-    assert 0 <= m["voltage_saturation_share"] <= 1
+    assert 0 <= m["input_saturation_share"] <= 1
     assert m["solve_time_ms"]["median"] > 0 and m["solver_fallbacks"] == 0
     if scenario == "mass_change":
         assert any("mass changed" in e["event"] for e in m["events"])
@@ -183,11 +183,11 @@ def test_controller_cannot_reach_the_plant_or_its_parameters():
     robot = instantiate(cfg.robot)
     scenario = instantiate(cfg.scenario)
     plant = Plant(robot, sample_time=cfg.sample_time)
-    controller = build_controller(cfg, robot, scenario, plant)
+    controller = build_controller(cfg, robot, [scenario], plant)
     kinds = {type(o) for o in _reachable(controller)}
     assert Plant not in kinds and ActuatedArm not in kinds
     # the oracle ablation, by design, does reach the plant: the walk above would find it
-    oracle = build_controller(cfg_for("scenario=rectangle_dynamic", "model=oracle"), robot, scenario, plant)
+    oracle = build_controller(cfg_for("scenario=rectangle_dynamic", "model=oracle"), robot, [scenario], plant)
     assert Plant in {type(o) for o in _reachable(oracle)}
 
 

@@ -1,5 +1,4 @@
 # Baseline: Adam on the one-step loss ½ΣΓ², same loop as the Lyapunov law.
-_target_: nnmpc.adaptation.lyapunov.make_adaptation
+_target_: torch.optim.Adam
 _partial_: true
-name: adam
 lr: 0.001

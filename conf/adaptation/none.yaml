@@ -1,4 +1,3 @@
 # Baseline: frozen model (the optimizer's step changes nothing).
-_target_: nnmpc.adaptation.lyapunov.make_adaptation
+_target_: nnmpc.adaptation.FrozenOptimizer
 _partial_: true
-name: none

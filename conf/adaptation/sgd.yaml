@@ -1,5 +1,4 @@
 # Baseline: plain SGD on the one-step loss ½ΣΓ², same loop as the Lyapunov law.
-_target_: nnmpc.adaptation.lyapunov.make_adaptation
+_target_: torch.optim.SGD
 _partial_: true
-name: sgd
 lr: 0.05

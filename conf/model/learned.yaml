@@ -1,5 +1,5 @@
 # The learned joint predictor (SPEC §5): the packaged pretrained checkpoint unless one is named.
-_target_: nnmpc.loop.build_learned_model
+_target_: nnmpc.predictors.factory.learned_model
 _partial_: true        # robot and sample time come at run time
 kind: learned
 checkpoint: null       # path to a checkpoint from nnmpc-pretrain; null: the packaged one

@@ -151,7 +151,8 @@ class LyapunovOptimizer(torch.optim.Optimizer):
         grad_scale: the factor c in g = −c Γ φ (1 for a summed ½Γ² loss).
 
     State per parameter: ``step`` (updates done), ``skipped`` (rows skipped, total),
-    ``last_e``, ``last_eps`` (rows' identification and a-posteriori errors at the last step).
+    ``last_e``, ``last_eps`` (rows' identification and a-posteriori errors at the last step),
+    ``last_skipped`` (rows the last step skipped).
     :attr:`last_info` holds, for the last step, ``ete`` (Σ e², the paper's EᵀE), ``eps_max``,
     ``n_updated``, ``n_skipped`` as Python numbers.
     """
@@ -218,6 +219,22 @@ class LyapunovOptimizer(torch.optim.Optimizer):
                 )
             ctx["phi"] = phi.detach()
 
+    def skipped(self, param: torch.Tensor) -> torch.Tensor | None:
+        """(...) bool: ``param``'s rows the last step skipped (non-finite or |error| above
+        ``max_error``); None before the first step."""
+        state = self.state.get(param)
+        return state.get("last_skipped") if state else None
+
+    def a_posteriori(self, param: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """(|ε|, λ|e|) (...) of ``param``'s rows at the last step: the a-posteriori error and its
+        bound from Theorem 1, |ε_i| < λ_i |e_i| (SPEC §6); None before the first step."""
+        state = self.state.get(param)
+        if not state or "last_eps" not in state:
+            return None
+        group = next(g for g in self.param_groups if any(p is param for p in g["params"]))
+        lam = torch.as_tensor(group["lam"], dtype=param.dtype, device=param.device)
+        return state["last_eps"].abs(), lam * state["last_e"].abs()
+
     @torch.no_grad()
     def step(self, closure: Callable[[], torch.Tensor] | None = None) -> torch.Tensor | None:  # type: ignore[override]
         """Apply the law to every parameter with a gradient; returns the closure's loss."""
@@ -263,6 +280,7 @@ class LyapunovOptimizer(torch.optim.Optimizer):
                 state["skipped"] = int(state.get("skipped", 0)) + n_skip
                 state["last_e"] = info["e"].clone()
                 state["last_eps"] = info["eps"].clone()
+                state["last_skipped"] = skipped.clone()
                 if n_skip:
                     log.warning(
                         "LyapunovOptimizer: skipped %d of %d rows (non-finite or |error| > %g)",
@@ -283,47 +301,3 @@ class LyapunovOptimizer(torch.optim.Optimizer):
             "n_skipped": n_skipped,
         }
         return loss
-
-
-class FrozenOptimizer(torch.optim.Optimizer):
-    """An optimizer whose ``step`` changes nothing: the ``adaptation=none`` baseline."""
-
-    def __init__(self, params: Iterable[torch.Tensor] | Iterable[dict[str, Any]]) -> None:
-        super().__init__(params, {})
-
-    @torch.no_grad()
-    def step(self, closure: Callable[[], torch.Tensor] | None = None) -> torch.Tensor | None:  # type: ignore[override]
-        if closure is not None:
-            with torch.enable_grad():
-                return closure()
-        return None
-
-
-ADAPTATIONS = ("lyapunov", "sgd", "adam", "none")
-
-
-def make_adaptation(
-    name: str, params: Iterable[torch.Tensor] | Iterable[dict[str, Any]], **kw: Any
-) -> torch.optim.Optimizer:
-    """Build the online adaptation optimizer ``name`` over ``params`` (the output layers).
-
-    ``"lyapunov"``: :class:`LyapunovOptimizer` (kw: lam, eta, max_error, grad_scale);
-    ``"sgd"``: ``torch.optim.SGD`` (kw: lr, default 0.05; momentum, ...);
-    ``"adam"``: ``torch.optim.Adam`` (kw: lr, default 1e-3; betas, ...);
-    ``"none"``: :class:`FrozenOptimizer` (no kw). All plug into the same
-    ``zero_grad(); loss.backward(); step()`` loop on the one-step loss ½ Σ Γ².
-    """
-    plist: list[Any] = list(params)
-    if name == "lyapunov":
-        return LyapunovOptimizer(plist, **kw)
-    if name == "sgd":
-        kw.setdefault("lr", 0.05)
-        return torch.optim.SGD(plist, **kw)
-    if name == "adam":
-        kw.setdefault("lr", 1e-3)
-        return torch.optim.Adam(plist, **kw)
-    if name == "none":
-        if kw:
-            raise ValueError(f"adaptation 'none' takes no options, got {sorted(kw)}")
-        return FrozenOptimizer(plist)
-    raise ValueError(f"unknown adaptation {name!r}; choose one of {ADAPTATIONS}")

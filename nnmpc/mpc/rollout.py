@@ -40,9 +40,9 @@ class Obstacles:
     Attributes:
         sphere_centers: (B or 1, N_P, S, 3) m, forecast centre of each (moving) sphere at
             k+1 … k+N_P; None for no spheres.
-        sphere_radii: (S,) m.
+        sphere_radii: (S,) m, or (B, S) per problem (e.g. robots of a campaign with drawn sizes).
         box_centers: (B or 1, K, 3) m, static axis-aligned boxes (measured, not predicted).
-        box_half_extents: (K, 3) m (a cube of side s has s/2).
+        box_half_extents: (K, 3) m (a cube of side s has s/2), or (B, K, 3) per problem.
     """
 
     sphere_centers: torch.Tensor | None = None
@@ -57,12 +57,19 @@ class Obstacles:
         k = 0 if self.box_centers is None else self.box_centers.shape[1]
         return s + k
 
+    @property
+    def per_problem_sizes(self) -> tuple[bool, bool]:
+        """Whether the sphere radii and the box half extents have a problem dimension."""
+        r, h = self.sphere_radii, self.box_half_extents
+        return r is not None and r.dim() == 2, h is not None and h.dim() == 3
+
     def repeat_interleave(self, times: int) -> Obstacles:
+        radii_b, half_b = self.per_problem_sizes
         return Obstacles(
             _repeat(self.sphere_centers, times),
-            self.sphere_radii,
+            _repeat(self.sphere_radii, times) if radii_b else self.sphere_radii,
             _repeat(self.box_centers, times),
-            self.box_half_extents,
+            _repeat(self.box_half_extents, times) if half_b else self.box_half_extents,
         )
 
     def select(self, index: int | slice) -> Obstacles:
@@ -73,11 +80,12 @@ class Obstacles:
                 return x
             return x[index : index + 1] if isinstance(index, int) else x[index]
 
+        radii_b, half_b = self.per_problem_sizes
         return Obstacles(
             sel(self.sphere_centers),
-            self.sphere_radii,
+            sel(self.sphere_radii) if radii_b else self.sphere_radii,
             sel(self.box_centers),
-            self.box_half_extents,
+            sel(self.box_half_extents) if half_b else self.box_half_extents,
         )
 
     def to(
@@ -250,9 +258,13 @@ class HorizonRollout(nn.Module):
             box = obs.box_centers
             if box is not None and box.shape[0] != 1:
                 box = box[:, None].expand(-1, n_p, -1, -1).reshape(B * n_p, box.shape[1], 3)
-            dist = link_obstacle_distances(
-                segments, kin.capsule_radii, sph, obs.sphere_radii, box, obs.box_half_extents
-            )
+            radii, half = obs.sphere_radii, obs.box_half_extents
+            radii_b, half_b = obs.per_problem_sizes
+            if radii_b:
+                radii = radii.expand(B, -1).repeat_interleave(n_p, 0)  # type: ignore[union-attr]
+            if half_b:
+                half = half.expand(B, -1, -1).repeat_interleave(n_p, 0)  # type: ignore[union-attr]
+            dist = link_obstacle_distances(segments, kin.capsule_radii, sph, radii, box, half)
             dist = dist.view(B, n_p, dist.shape[1], dist.shape[2])
             clearance = dist.flatten(2).amin(-1)
         else:

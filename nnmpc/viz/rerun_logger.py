@@ -197,6 +197,11 @@ class RerunLogger:
             return
         self._rec.log("events", self._rr.TextLog(text, level=level))
 
+    def flush(self) -> None:
+        """Write what is buffered to the sinks now (the file is readable up to here)."""
+        if self._rec is not None:
+            self._rec.flush()
+
     def close(self) -> None:
         """Flush and finish the recording (the file is valid after this)."""
         if self._rec is None:

@@ -1,0 +1,2 @@
+# The paper: no disturbance estimate.
+_target_: nnmpc.estimation.NoDisturbance

@@ -1,0 +1,33 @@
+"""The prediction models of ``conf/model/`` (Hydra partials completed at run time)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from nnmpc.mpc.oracle import OraclePredictor
+from nnmpc.predictors.checkpoint import default_checkpoint_path, load_checkpoint
+from nnmpc.predictors.joint_mlp import JointMLPPredictor
+from nnmpc.robot import Plant
+from nnmpc.robot.motors import ActuatedArm
+
+__all__ = ["learned_model", "oracle_model"]
+
+
+def learned_model(robot: ActuatedArm, sample_time: float, plant: Plant | None = None, checkpoint: str | None = None,
+                  target: str | None = None, n_instances: int = 1, dtype: torch.dtype = torch.float64,
+                  kind: str = "learned") -> JointMLPPredictor:
+    """``model=learned``: the pretrained joint predictor, the packaged checkpoint unless one is
+    named, checked against the robot's description and the sample time (the plant is not used),
+    with ``n_instances`` output layers (one per robot, each adapted on its own). ``kind`` labels
+    the run's settings."""
+    path = Path(checkpoint) if checkpoint else default_checkpoint_path()
+    model, _ = load_checkpoint(path, robot, sample_time, n_instances=n_instances, dtype=dtype, target=target)
+    return model
+
+
+def oracle_model(robot: ActuatedArm, sample_time: float, plant: Plant | None = None, substeps: int = 2,
+                 kind: str = "oracle") -> OraclePredictor:
+    """``model=oracle``: the true dynamics, reading the plant's true state and parameters."""
+    return OraclePredictor(robot, sample_time=sample_time, substeps=substeps).attach(plant)

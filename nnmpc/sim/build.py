@@ -1,0 +1,40 @@
+"""Build the pieces of a run from its config: the controller side from ``cfg``'s groups."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from hydra.utils import instantiate
+from omegaconf import DictConfig
+
+from nnmpc.controller import NeuroPredictiveController
+from nnmpc.mpc.costs import CostContext, build_cost
+from nnmpc.mpc.objective import MPCObjective
+from nnmpc.robot import Plant
+from nnmpc.robot.motors import ActuatedArm
+from nnmpc.scenarios import Scenario
+from nnmpc.sim.world import control_task
+
+__all__ = ["build_controller"]
+
+
+def build_controller(cfg: DictConfig, robot: ActuatedArm, scenarios: Sequence[Scenario],
+                     plant: Plant | None = None) -> NeuroPredictiveController:
+    """The controller of ``len(scenarios)`` robots for ``cfg``: the model (one adapted instance
+    per robot), its adaptation, the object forecaster, the cost bound to the robot, the solver,
+    the disturbance estimator and the task. ``plant`` is only handed to the oracle model (an
+    ablation that reads the true state)."""
+    sample_time = float(cfg.sample_time)
+    batch = len(scenarios)
+    model = instantiate(cfg.model)(robot=robot, sample_time=sample_time, plant=plant)
+    if batch > 1 and hasattr(model, "expand"):
+        model = model.expand(batch)
+    params = model.adaptable_parameters()
+    adaptation = instantiate(cfg.adaptation)(params=params) if params else None
+    forecaster = instantiate(cfg.object_predictor) if scenarios[0].n_objects else None
+    cost = build_cost(cfg.cost, CostContext.of(robot, sample_time))
+    objective = MPCObjective(model, robot.kinematics, cost, int(cfg.mpc.horizon), int(cfg.mpc.control_horizon))
+    solver = instantiate(cfg.solver)(objective, u_max=robot.u_max)
+    ctrl = dict(cfg.get("controller") or {})
+    return NeuroPredictiveController(solver, control_task(scenarios, sample_time), adaptation, forecaster,
+                                     instantiate(cfg.disturbance), **ctrl)

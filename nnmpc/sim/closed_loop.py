@@ -1,0 +1,284 @@
+"""The closed loop: the world (plants and scenarios) against the controller, with metrics and logs.
+
+Per sample k (issue 5): apply the scenarios' events → measure → the controller adapts, forecasts
+and solves → apply the first input to the plants → record. The world side computes the true
+metrics of SPEC §10 (true clearance at every RK4 node, tracking error, capture time, ...) from
+the plants' state, which the controller never sees.
+
+Nothing is lost: while the run goes on, ``timeseries.npz`` and a partial ``metrics.json``
+(``"complete": false``) are refreshed atomically every ``snapshot_every`` samples or
+``snapshot_seconds`` of wall time, and the recording is flushed as often; at the end (or on an
+interrupt) the metrics and time series are written before the recording is closed, with SIGINT
+and SIGTERM held back until the writes are done, and a failure to close the recording is reported
+after the results are safe (:class:`RecordingError`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import logging
+import math
+import signal
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig
+
+from nnmpc.io import write_json_atomic
+from nnmpc.robot import check_actuators
+from nnmpc.robot.motors import ActuatedArm
+from nnmpc.scenarios import Scenario
+from nnmpc.sim.build import build_controller
+from nnmpc.sim.history import History
+from nnmpc.sim.metrics import horizon_error, robot_metrics
+from nnmpc.sim.progress import Progress
+from nnmpc.sim.world import World
+from nnmpc.viz.scene import log_sample, log_static_scene
+
+__all__ = ["RecordingError", "deferred_signals", "run_closed_loop"]
+
+log = logging.getLogger(__name__)
+
+#: time-series keys shared by all robots (one value per sample); the others have a robot axis
+SHARED_KEYS = ("t", "solve_time", "forecast_time")
+
+
+class RecordingError(RuntimeError):
+    """The run finished and its results are written, but the recording could not be closed."""
+
+
+@contextlib.contextmanager
+def deferred_signals() -> Iterator[list[int]]:
+    """Hold SIGINT and SIGTERM back inside the block (the signals received are collected in the
+    yielded list), so that a second Ctrl-C cannot interrupt the final writes. Only in the main
+    thread (elsewhere signals do not reach Python code)."""
+    received: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield received
+        return
+
+    def hold(signum: int, frame: Any) -> None:
+        received.append(signum)
+
+    previous = {s: signal.signal(s, hold) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield received
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def _robot_arrays(a: dict[str, np.ndarray], b: int) -> dict[str, np.ndarray]:
+    return {k: v if k in SHARED_KEYS else v[:, b] for k, v in a.items()}
+
+
+def _saved_arrays(a: dict[str, np.ndarray], batch: int) -> dict[str, np.ndarray]:
+    """What ``timeseries.npz`` holds: (T, ...) series for a single robot, (B, T, ...) for B > 1
+    (shared series stay (T,))."""
+    if batch == 1:
+        return {k: v if k in SHARED_KEYS else v[:, 0] for k, v in a.items()}
+    return {k: v if k in SHARED_KEYS else np.moveaxis(v, 1, 0) for k, v in a.items()}
+
+
+class _RunState:
+    """What the loop has done so far, and how it becomes ``metrics.json`` / ``timeseries.npz``."""
+
+    def __init__(self, cfg: DictConfig, world: World, controller: Any, run_dir: Path, n_samples: int,
+                 actuator_warnings: list[str]):
+        self.cfg, self.world, self.controller, self.run_dir = cfg, world, controller, run_dir
+        self.n_samples = n_samples
+        self.actuator_warnings = actuator_warnings
+        self.hist = History()
+        self.events: list[tuple[float, int, str]] = []
+        self.timing = {"solve": 0.0, "plant": 0.0, "adapt": 0.0, "forecast": 0.0, "log": 0.0, "monitor": 0.0}
+        self.wall0 = time.perf_counter()
+        self.theta_next = world.plant.theta.clone()  # θ after the last completed sample
+
+    def metrics(self, complete: bool) -> dict[str, Any]:
+        cfg, world = self.cfg, self.world
+        wall = time.perf_counter() - self.wall0
+        m: dict[str, Any] = {"job": "closed_loop", "complete": complete, "samples_planned": self.n_samples}
+        n = len(self.hist)
+        a = self.hist.arrays(n) if n else {}
+        robot = world.robot
+        desc = robot.description
+        per_robot = []
+        if n:
+            final = self.theta_next.numpy()  # what the last sample's one-step prediction is compared with
+            for b, sc in enumerate(world.scenarios):
+                per_robot.append(robot_metrics(
+                    _robot_arrays(a, b), sc, final[b], robot.u_max.numpy(), desc.lower.numpy(), desc.upper.numpy(),
+                    desc.velocity_limits.numpy(), int(world.plant.clip_count[b].sum()), float(cfg.sample_time)))
+        if world.batch_size == 1 and per_robot:
+            m.update(per_robot[0])
+        elif per_robot:
+            m["robots"] = per_robot
+        m["samples"] = n
+        m["wall_time_s"] = wall
+        m["time_share"] = {k: v / wall for k, v in self.timing.items()}
+        m["settings"] = self.settings()
+        m["events"] = [{"t": t, "robot": b, "event": e} if world.batch_size > 1 else {"t": t, "event": e}
+                       for t, b, e in self.events]
+        m["actuator_warnings"] = self.actuator_warnings
+        return m
+
+    def settings(self) -> dict[str, Any]:
+        cfg = self.cfg
+
+        def target(node: Any) -> str:
+            return str(node.get("_target_", "")).rsplit(".", 1)[-1] if node is not None else ""
+
+        return {"model": cfg.model.get("kind", target(cfg.model)), "adaptation": target(cfg.adaptation),
+                "object_predictor": target(cfg.object_predictor), "solver": target(cfg.solver),
+                "cost_terms": sorted(k for k, v in cfg.cost.terms.items() if v is not None),
+                "horizon": int(cfg.mpc.horizon), "control_horizon": int(cfg.mpc.control_horizon),
+                "disturbance": self.controller.disturbance.name,
+                "robots": self.world.batch_size}
+
+    def write(self, complete: bool) -> dict[str, Any]:
+        """metrics.json and timeseries.npz, atomically (timeseries only when there are samples)."""
+        metrics = self.metrics(complete)
+        if len(self.hist):
+            self.hist.save(self.run_dir / "timeseries.npz",
+                           _saved_arrays(self.hist.arrays(), self.world.batch_size))
+        write_json_atomic(self.run_dir / "metrics.json", metrics)
+        return metrics
+
+
+def _scenarios(cfg: DictConfig) -> list[Scenario]:
+    return [instantiate(cfg.scenario)]
+
+
+def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
+                    on_sample: Callable[[int], None] | None = None, robot: ActuatedArm | None = None,
+                    scenarios: Sequence[Scenario] | None = None) -> dict[str, Any]:
+    """Run ``cfg`` (job=closed_loop) and return the metrics of SPEC §10 (also written to
+    ``run_dir/metrics.json``, with the time series in ``timeseries.npz``).
+
+    ``robot`` and ``scenarios`` (one per robot) may be given already built; by default they come
+    from ``cfg.robot`` and ``cfg.scenario`` (one robot). ``on_sample(k)`` is called after each
+    completed sample (benchmarks, monitoring)."""
+    T = float(cfg.sample_time)
+    robot = instantiate(cfg.robot) if robot is None else robot
+    scenarios = _scenarios(cfg) if scenarios is None else list(scenarios)
+    warnings: list[str] = []
+    for sc in scenarios[:1] if len({id(s) for s in scenarios}) == 1 else scenarios:
+        if sc.mass_event is not None:
+            masses = robot.link_masses.clone()
+            masses[sc.mass_event.link - 1] += sc.mass_event.delta
+            warnings += check_actuators(robot, masses).messages()
+    world = World(copy.deepcopy(robot), scenarios, T, int(cfg.plant.substeps), bool(cfg.plant.get("compile", False)))
+    controller = build_controller(cfg, robot, scenarios, world.plant)
+    n_samples = int(math.floor(min(s.duration for s in scenarios) / T + 1e-9))
+    logger = instantiate(cfg.logger, path=_resolve(cfg.logger.get("path"), run_dir))
+    state = _RunState(cfg, world, controller, run_dir, n_samples, sorted(set(warnings)))
+    snap_every = int(cfg.get("snapshot_every", 50))
+    snap_seconds = float(cfg.get("snapshot_seconds", 10.0))
+    last_snap = time.perf_counter()
+    bar = Progress(n_samples, enabled=progress)
+    interrupted: BaseException | None = None
+    n_p = controller.horizon
+    measured: deque[torch.Tensor] = deque(maxlen=n_p + 2)  # only the last N_P + 2 are needed
+    applied: deque[torch.Tensor] = deque(maxlen=n_p + 2)
+    hist, timing, kin = state.hist, state.timing, world.kin
+    scenario = world.scenario
+    try:
+        log_static_scene(logger, scenario)
+        clearance = world.true_clearance(world.plant.theta[:, None], np.array([0.0]))
+        for k in range(n_samples):
+            t = world.t
+            events = world.apply_events()
+            meas = world.measure()
+            step = controller.step(meas, inject_solver_fault=world.solver_faults())
+            events += step.events
+            timing["solve"] += step.solve.solve_time
+            timing["adapt"] += step.adapt_time
+            timing["forecast"] += step.forecast_time
+            t0 = time.perf_counter()
+            theta = world.plant.theta.clone()
+            theta_dot = world.plant.theta_dot.clone()
+            clearance_period = world.step(step.u)
+            t1 = time.perf_counter()
+            timing["plant"] += t1 - t0
+            with torch.no_grad():
+                ee = kin.frames(theta).ee
+            ref = torch.as_tensor(np.stack([s.reference_at(t) for s in world.scenarios]))
+            dp = torch.linalg.vector_norm(ee - ref, dim=-1)
+            timing["monitor"] += time.perf_counter() - t1
+            t0 = time.perf_counter()
+            nan = torch.full_like(theta, math.nan)
+            hist.add(t=t, theta=theta, theta_dot=theta_dot, u=step.u, ee=ee, desired=ref, tracking_error=dp,
+                     clearance=clearance, clearance_period=clearance_period, solve_time=step.solve.solve_time,
+                     iterations=step.solve.iterations.view(world.batch_size, -1).float().mean(-1),
+                     cost=step.solve.cost, ete=step.ete, v_star=step.v_star, theta_pred_next=step.prediction_next,
+                     predicted_theta=step.solve.prediction.theta, fallback=step.solve.fallback.float(),
+                     held=step.held.float(), adapt_skipped=step.adapt_skipped.float(),
+                     forecast_time=step.forecast_time, link_mass=world.plant.link_masses,
+                     a_posteriori_error=nan if step.a_posteriori_error is None else step.a_posteriori_error,
+                     error_bound=nan if step.error_bound is None else step.error_bound)
+            if step.object_forecast is not None:
+                fut = t + T * np.arange(1, n_p + 1)
+                truth = np.stack([world.objects_truth(float(tt)) for tt in fut], 1)  # (B, N_P, n_obj, 3)
+                err = np.linalg.norm(step.object_forecast.numpy() - truth, axis=-1)  # (B, N_P, n_obj)
+                err = np.where(np.isfinite(err), err, -np.inf).max(axis=1)
+                hist.add(object_forecast_error=np.where(np.isfinite(err), err, np.nan))
+            log_sample(logger, k, t, kin, theta[0], theta_dot[0], ee[0], ref[0].numpy(), float(dp[0]),
+                       float(clearance[0]), step, scenario)
+            for b, e in events:
+                state.events.append((t, b, e))
+                text = e if world.batch_size == 1 else f"robot {b}: {e}"
+                logger.log_event(f"t={t:.1f}s: {text}")
+                log.info("t=%.1f s: %s", t, text)
+            clearance = clearance_period
+            measured.append(theta)
+            applied.append(step.u)
+            hist.add(horizon_error=horizon_error(controller.model, measured, applied, n_p))
+            state.theta_next = world.plant.theta.clone()
+            timing["log"] += time.perf_counter() - t0
+            bar.update(k + 1, f"D_P {100 * float(dp[0]):6.2f} cm  clearance {100 * float(clearance[0]):6.2f} cm")
+            if on_sample is not None:
+                on_sample(k)
+            now = time.perf_counter()
+            if (k + 1) % snap_every == 0 or now - last_snap >= snap_seconds:
+                state.write(complete=False)
+                logger.flush()
+                last_snap = time.perf_counter()
+    except BaseException as exc:  # KeyboardInterrupt/SIGTERM included: keep what was done
+        interrupted = exc
+    finally:
+        bar.close()
+    with deferred_signals() as received:
+        metrics = state.write(complete=interrupted is None and not received)
+        if interrupted is not None:
+            metrics["error"] = repr(interrupted)
+            write_json_atomic(run_dir / "metrics.json", metrics)
+            log.error("run interrupted after %d of %d samples; partial results in %s", len(hist), n_samples, run_dir)
+            with contextlib.suppress(Exception):
+                logger.log_event(f"run interrupted: {interrupted!r}", level="ERROR")
+        try:
+            logger.close()
+        except Exception as exc:
+            metrics["recording_error"] = repr(exc)
+            write_json_atomic(run_dir / "metrics.json", metrics)
+            if interrupted is None:
+                interrupted = RecordingError(f"the results are in {run_dir}, but the recording could not be "
+                                             f"closed: {exc}")
+    if interrupted is None and received:
+        interrupted = KeyboardInterrupt(f"signal {received[0]} during the final writes")
+    if interrupted is not None:
+        raise interrupted
+    return metrics
+
+
+def _resolve(path: str | None, run_dir: Path) -> str | None:
+    if path is None:
+        return None
+    return path if Path(path).is_absolute() else str(run_dir / path)

@@ -1,0 +1,103 @@
+"""What a closed-loop run reports (SPEC §10), computed per robot from its time series."""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import Any
+
+import numpy as np
+import torch
+
+from nnmpc.predictors.base import JointPredictionModel
+from nnmpc.scenarios import Scenario
+
+__all__ = ["capture_time", "horizon_error", "robot_metrics"]
+
+
+def capture_time(t: np.ndarray, dp: np.ndarray, radius: float, hold: float, sample_time: float) -> float:
+    """Start of the first window of ``hold`` s with D_P < radius at every sample; NaN if none."""
+    need = int(round(hold / sample_time)) + 1
+    run = 0
+    for i, ok in enumerate(dp < radius):
+        run = run + 1 if ok else 0
+        if run >= need:
+            return float(t[i - need + 1])
+    return math.nan
+
+
+def horizon_error(model: JointPredictionModel, measured: deque[torch.Tensor], applied: deque[torch.Tensor],
+                  n_p: int) -> np.ndarray:
+    """|θ(k) − θ̂(k)| (B, n), θ̂(k) the model's N_P-step prediction from θ(k−N_P), θ(k−N_P−1)
+    under the inputs actually applied (adaptable models; NaN for others or too early).
+    ``measured``, ``applied``: the last N_P + 2 samples' θ and u (B, n), newest last."""
+    b, n = measured[-1].shape
+    if not model.adaptable_parameters() or len(measured) < n_p + 2:
+        return np.full((b, n), np.nan)
+    m, a = list(measured), list(applied)
+    k = len(m) - 1
+    u_prev = a[k - n_p - 1] if model.uses_previous_input else None
+    with torch.no_grad():
+        pred = model.rollout(m[k - n_p], m[k - n_p - 1], torch.stack(a[k - n_p:k], 1), u_prev=u_prev)
+    return (measured[k] - pred[:, -1]).abs().numpy()
+
+
+def _nanstat(x: np.ndarray, fn) -> float:
+    x = np.asarray(x, dtype=np.float64)
+    x = x[np.isfinite(x)]
+    return float(fn(x)) if x.size else math.nan
+
+
+def _rmse(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(x**2)))
+
+
+def robot_metrics(a: dict[str, np.ndarray], scenario: Scenario, final_theta: np.ndarray, u_max: np.ndarray,
+                  lower: np.ndarray, upper: np.ndarray, velocity_limits: np.ndarray, clip_count: int,
+                  sample_time: float) -> dict[str, Any]:
+    """The metrics of SPEC §10 of one robot from its time series ``a`` (T, ...) (the keys the
+    closed loop records), its scenario and its final measured state."""
+    t = a["t"]
+    after = t >= scenario.hold_time
+    dp = a["tracking_error"]
+    u = a["u"]
+    theta = a["theta"]
+    one_step = np.vstack([theta[1:], final_theta[None]]) - a["theta_pred_next"]
+    n_p = a["predicted_theta"].shape[1]
+    np_err = a["horizon_error"]
+    clear = np.concatenate([a["clearance"], a["clearance_period"]])
+    m: dict[str, Any] = {
+        "scenario": scenario.name,
+        "samples": int(len(t)),
+        "tracking_rmse_m": _nanstat(dp[after], _rmse),
+        "tracking_max_m": _nanstat(dp[after], np.max),
+        "min_clearance_m": float(np.min(clear)) if clear.size else math.inf,
+        "collisions": int(np.sum(a["clearance_period"] < 0)),
+        "input_saturation_share": float(np.mean(np.abs(u) >= 0.99 * u_max)) if u.size else math.nan,
+        "plant_clip_count": int(clip_count),
+        "joint_velocity_violations": int(np.sum(np.abs(a["theta_dot"]) > velocity_limits)),
+        "joint_limit_violations": int(np.sum((theta > upper) | (theta < lower))),
+        "solve_time_ms": {"median": 1e3 * _nanstat(a["solve_time"], np.median),
+                          "p95": 1e3 * _nanstat(a["solve_time"], lambda x: np.percentile(x, 95)),
+                          "max": 1e3 * _nanstat(a["solve_time"], np.max)},
+        "solver_iterations_mean": _nanstat(a["iterations"], np.mean),
+        "solver_fallbacks": int(a["fallback"].sum()),
+        "measurement_holds": int(a["held"].sum()),
+        "adaptation_skipped_rows": int(a["adapt_skipped"].sum()),
+        "joint_prediction_rmse_rad": {"one_step": np.sqrt(np.nanmean(one_step**2, axis=0)).tolist()
+                                      if np.isfinite(one_step).any() else None,
+                                      f"{n_p}_step": np.sqrt(np.nanmean(np_err**2, axis=0)).tolist()
+                                      if np.isfinite(np_err).any() else None},
+        "ete_final": float(a["ete"][-1]) if len(t) else math.nan,
+        "v_star_median": _nanstat(a["v_star"], np.median),
+    }
+    if "object_forecast_error" in a:
+        err = a["object_forecast_error"]
+        m["object_forecast_max_error_m"] = {"median": _nanstat(err, np.median), "max": _nanstat(err, np.max)}
+        m["object_fit_time_ms_median"] = 1e3 * _nanstat(a["forecast_time"], np.median)
+    if scenario.target_is_moving_object:
+        m["capture_time_s"] = capture_time(t, dp, scenario.capture_radius, scenario.capture_hold, sample_time)
+    if scenario.mass_event is not None:
+        w = (t >= scenario.mass_event.time) & (t < scenario.mass_event.time + 40.0)
+        m["tracking_rmse_after_change_m"] = _nanstat(dp[w], _rmse)
+    return m

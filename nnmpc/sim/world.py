@@ -1,0 +1,177 @@
+"""The world: the plant (the "real" robots) and their scenarios, on the experiment side.
+
+It produces what the sensors report (:class:`~nnmpc.controller.Measurement`), applies the
+scenarios' events to the plant (mass changes, motor gain loss, obstacles appearing, dropouts) and
+computes the true clearance of SPEC §10 at every RK4 node from the plant's state, which the
+controller never sees. B robots, each with its own scenario (a campaign's draws; the same
+structure: boxes, spheres and the kind of reference).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import torch
+
+from nnmpc.controller import Measurement
+from nnmpc.geometry import link_obstacle_distances
+from nnmpc.mpc.task import FAR_AWAY, ControlTask
+from nnmpc.robot import Plant
+from nnmpc.robot.motors import ActuatedArm
+from nnmpc.scenarios import Scenario
+
+__all__ = ["World", "control_task"]
+
+
+def _structure(s: Scenario) -> tuple:
+    return (s.reference_kind, len(s.box_list), len(s.sphere_list), s.target_is_moving_object)
+
+
+def control_task(scenarios: Sequence[Scenario], sample_time: float, dtype: torch.dtype = torch.float64
+                 ) -> ControlTask:
+    """What the controller of B robots is told about their tasks: the reference path (or which
+    forecast object is the target), the static boxes and the sphere radii (per robot when they
+    differ)."""
+    first = scenarios[0]
+    target = first.n_objects - 1 if first.target_is_moving_object else None
+
+    def every_reference(times: np.ndarray) -> np.ndarray:
+        return np.stack([s.reference_at(times) for s in scenarios])
+
+    reference: Callable[[np.ndarray], np.ndarray] | None = None
+    if target is None:
+        reference = first.reference_at if len(scenarios) == 1 else every_reference
+    boxes = [s.box_arrays() for s in scenarios]
+    box_c = box_h = radii = None
+    if len(boxes[0][0]):
+        box_c = torch.as_tensor(np.stack([b[0] for b in boxes]), dtype=dtype)  # (B, K, 3)
+        halves = np.stack([b[1] for b in boxes])
+        box_h = torch.as_tensor(halves[0] if np.all(halves == halves[0]) else halves, dtype=dtype)
+        if np.all(box_c.numpy() == box_c[0].numpy()):
+            box_c = box_c[:1]
+    if first.sphere_list:
+        r = np.stack([s.sphere_radii() for s in scenarios])
+        radii = torch.as_tensor(r[0] if np.all(r == r[0]) else r, dtype=dtype)
+    return ControlTask(sample_time, reference, target, box_c, box_h, radii)
+
+
+class World:
+    """B plants and their scenarios.
+
+    Args:
+        robot: the nominal robot (the plant copies it and owns the true state and parameters).
+        scenarios: one per robot (B ≥ 1), of the same structure.
+        sample_time: T, s. substeps: RK4 steps per period. compile_plant: ``torch.compile`` the
+        plant's RK4 step.
+    """
+
+    def __init__(self, robot: ActuatedArm, scenarios: Sequence[Scenario], sample_time: float, substeps: int,
+                 compile_plant: bool = False):
+        if not scenarios:
+            raise ValueError("world: needs at least one scenario")
+        kinds = {_structure(s) for s in scenarios}
+        if len(kinds) != 1:
+            raise ValueError(f"world: the robots' scenarios differ in structure {sorted(kinds)}")
+        self.robot = robot
+        self.scenarios = list(scenarios)
+        self.scenario = self.scenarios[0]
+        self.batch_size = len(self.scenarios)
+        theta0 = torch.tensor([list(s.theta0) for s in self.scenarios], dtype=torch.float64)
+        self.plant = Plant(robot, sample_time=sample_time, substeps=substeps, batch_size=self.batch_size,
+                           theta0=theta0, compile=compile_plant)
+        self.kin = robot.kinematics
+        task = control_task(self.scenarios, sample_time)
+        self.box_c, self.box_h, self.radii = task.box_centers, task.box_half_extents, task.sphere_radii
+        n = self.batch_size
+        self.mass_applied = [False] * n
+        self.gain_applied = [False] * n
+        self._appeared = [[sph.appear_at <= 0.0 for sph in s.sphere_list] for s in self.scenarios]
+        self._dropout = [False] * n
+
+    @property
+    def t(self) -> float:
+        return self.plant.time
+
+    def apply_events(self) -> list[tuple[int, str]]:
+        """Robot changes due at the current time: (robot, text) for each."""
+        events: list[tuple[int, str]] = []
+        t = self.t
+        for b, sc in enumerate(self.scenarios):
+            if sc.mass_event is not None and not self.mass_applied[b] and t >= sc.mass_event.time - 1e-9:
+                j = sc.mass_event.link
+                new = float(self.plant.link_masses[b, j - 1]) + sc.mass_event.delta
+                self.plant.set_link_mass(j, new, instances=[b])
+                self.mass_applied[b] = True
+                events.append((b, f"link {j} mass changed to {new:.3f} kg"))
+            gl = sc.fault.motor_gain_loss
+            if gl is not None and not self.gain_applied[b] and t >= float(gl["time"]) - 1e-9:
+                factor = float(gl.get("factor", 0.5))
+                self.plant.set_motor_gain(int(gl["joint"]), factor, instances=[b])
+                self.gain_applied[b] = True
+                events.append((b, f"motor {int(gl['joint'])} gain scaled by {factor}"))
+            for i, sph in enumerate(sc.sphere_list):
+                if not self._appeared[b][i] and t >= sph.appear_at - 1e-9:
+                    self._appeared[b][i] = True
+                    events.append((b, f"obstacle {sph.name} appeared"))
+            dropout = any(a <= t < e for a, e in sc.fault.obstacle_dropout)
+            if dropout != self._dropout[b]:
+                self._dropout[b] = dropout
+                events.append((b, "obstacle measurements lost: forecasters coasting" if dropout
+                               else "obstacle measurements back"))
+        return events
+
+    def measure(self) -> Measurement:
+        """What the sensors report now: joint angles (B, n) and object positions (B, n_obj, 3)."""
+        t = self.t
+        theta = self.plant.theta.numpy()
+        rows = [s.measure_joints(theta[b : b + 1], t)[0] for b, s in enumerate(self.scenarios)]
+        objects = None
+        if self.scenario.n_objects:
+            objects = torch.as_tensor(np.stack([s.measure_objects(t) for s in self.scenarios]))
+        return Measurement(t, torch.as_tensor(np.stack(rows)), objects)
+
+    def solver_faults(self) -> torch.Tensor:
+        """(B,) bool: the robots whose NMPC problem is to be poisoned now (fault injection)."""
+        return torch.tensor([s.solver_fault(self.t) for s in self.scenarios])
+
+    def true_clearance(self, thetas: torch.Tensor, times: np.ndarray) -> torch.Tensor:
+        """Smallest surface distance between each plant's capsules and its obstacles over the
+        configurations thetas (B, P, n) at times (P,) s: (B,) m, +inf with no obstacles."""
+        b, p, n = thetas.shape
+        if self.box_c is None and self.radii is None:
+            return torch.full((b,), math.inf, dtype=torch.float64)
+        with torch.no_grad():
+            seg = self.kin.capsule_segments(thetas.reshape(b * p, n))
+            centers = radii = None
+            if self.radii is not None:
+                c = np.stack([[s.sphere_positions(float(t)) for t in times] for s in self.scenarios])  # (B, P, S, 3)
+                centers = torch.as_tensor(np.nan_to_num(c, nan=FAR_AWAY)).reshape(b * p, -1, 3)
+                radii = self.radii if self.radii.dim() == 1 else self.radii.repeat_interleave(p, 0)
+            box_c = box_h = None
+            if self.box_c is not None:
+                box_c = self.box_c.expand(b, -1, -1).repeat_interleave(p, 0)
+                box_h = self.box_h if self.box_h is not None and self.box_h.dim() == 2 else (
+                    None if self.box_h is None else self.box_h.repeat_interleave(p, 0))
+            d = link_obstacle_distances(seg, self.kin.capsule_radii, centers, radii, box_c, box_h)
+        return d.reshape(b, -1).amin(-1)
+
+    def step(self, u: torch.Tensor) -> torch.Tensor:
+        """Apply the inputs u (B, n) for one period; returns the true clearance (B,) m over its RK4
+        nodes."""
+        t_start = self.t
+        self.plant.step(u)
+        nodes = self.plant.substep_theta  # (B, substeps + 1, n)
+        times = t_start + np.linspace(0.0, self.plant.sample_time, nodes.shape[1])
+        return self.true_clearance(nodes, times)
+
+    def objects_truth(self, t: float) -> np.ndarray:
+        """True positions of the forecast objects (B, n_obj, 3) m at t: the spheres, then the target."""
+        out = []
+        for s in self.scenarios:
+            pos = s.sphere_positions(t)
+            if s.target_is_moving_object:
+                pos = np.vstack([pos, s.reference_at(t)[None]])
+            out.append(pos)
+        return np.stack(out)

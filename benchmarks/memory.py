@@ -46,8 +46,8 @@ def child(samples: int, recording: bool) -> dict[str, object]:
     from _common import setup
     from hydra import compose, initialize_config_dir
 
-    from nnmpc.sim.closed_loop import run_closed_loop
     from nnmpc.runner import CONF_DIR
+    from nnmpc.sim.closed_loop import run_closed_loop
 
     setup(1)
     marks = set(marks_for(samples))

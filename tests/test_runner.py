@@ -16,9 +16,9 @@ from hydra.errors import ConfigCompositionException
 from hydra.utils import instantiate
 
 from nnmpc.controller import NeuroPredictiveController
-from nnmpc.sim.build import build_controller
 from nnmpc.robot import ActuatedArm, Plant
 from nnmpc.runner import CONF_DIR, ConfigError, run
+from nnmpc.sim.build import build_controller
 
 ROOT = Path(CONF_DIR).parent
 GROUPS = {

@@ -5,7 +5,7 @@ import logging
 import pytest
 import torch
 
-from nnmpc.robot import Plant, RobotConfigError, build_robot, check_actuators
+from nnmpc.robot import Plant, RobotConfigError, build_robot, check_actuators, packaged_urdf
 
 F64 = torch.float64
 
@@ -14,7 +14,8 @@ def test_steady_speed_and_stall_torque_match_spec():
     """SPEC §3: ~0.305 rad/s (joints 1-2) and 2.56 rad/s (3-4) at 24 V; stall 184 / 18.4 N m."""
     robot = build_robot()
     assert torch.allclose(robot.no_load_speed(), torch.tensor([0.305, 0.305, 2.556, 2.556], dtype=F64), atol=2e-3)
-    assert torch.allclose(robot.stall_torque(), torch.tensor([184.33, 184.33, 18.433, 18.433], dtype=F64), atol=0.01)
+    assert torch.allclose(robot.max_joint_torque(), torch.tensor([184.33, 184.33, 18.433, 18.433], dtype=F64),
+                          atol=0.01)
     # joint 1 under gravity-free motion: the simulated speed approaches the steady value
     plant = Plant(robot, theta0=torch.tensor([0.0, 0.0, 0.0, 0.0]))
     for _ in range(40):  # 20 s = 6 time constants
@@ -23,7 +24,7 @@ def test_steady_speed_and_stall_torque_match_spec():
 
 
 def test_energy_never_increases_without_input_or_friction():
-    robot = build_robot(friction={"D_v": 0.0, "D_d": 0.0}, motors={"B_m": 0.0})
+    robot = build_robot(friction={"D_v": 0.0, "D_d": 0.0}, actuator={"B_m": 0.0})
     plant = Plant(robot, batch_size=4, substeps=10)
     plant.reset(torch.randn(4, 4, dtype=F64), theta_dot0=torch.randn(4, 4, dtype=F64))
     energy = [plant.energy()]
@@ -37,7 +38,7 @@ def test_energy_never_increases_without_input_or_friction():
 
 def test_energy_conserved_without_any_damping():
     """With motor damping and friction removed too, RK4 conserves the total energy closely."""
-    robot = build_robot(friction={"D_v": 0.0, "D_d": 0.0}, motors={"B_m": 0.0, "K_E": 0.0})
+    robot = build_robot(friction={"D_v": 0.0, "D_d": 0.0}, actuator={"B_m": 0.0, "K_E": 0.0})
     plant = Plant(robot, substeps=50)
     plant.reset(torch.tensor([0.3, 0.2, -0.5, 0.4]), theta_dot0=torch.tensor([0.2, -0.1, 0.5, 0.3]))
     e0 = plant.energy()
@@ -114,15 +115,31 @@ def test_step_returns_a_copy_not_the_state():
     ("kwargs", "key"),
     [
         ({"link_masses": [1.0, -0.5, 0.4, 0.3]}, "robot.link_masses"),
-        ({"gear_ratios": [0.01, 0.0, 0.1, 0.1]}, "robot.gear_ratios"),
+        ({"actuator": {"gear_ratios": [0.01, 0.0, 0.1, 0.1]}}, "robot.actuator.gear_ratios"),
         ({"urdf": "/nonexistent/arm.urdf"}, "robot.urdf"),
-        ({"gear_ratios": {"joint1": 0.01, "joint2": 0.01, "joint3": 0.1, "elbow": 0.1}}, "robot.gear_ratios"),
+        ({"actuator": {"gear_ratios": {"joint1": 0.01, "joint2": 0.01, "joint3": 0.1, "elbow": 0.1}}},
+         "robot.actuator.gear_ratios"),
         ({"link_masses": {"link9": 1.0}}, "robot.link_masses"),
-        ({"v_max": 0.0}, "robot.v_max"),
-        ({"motors": {"R_a": -1.0}}, "robot.motors.R_a"),
-        ({"motors": {"K_X": 1.0}}, "robot.motors"),
+        ({"actuator": {"v_max": 0.0}}, "robot.actuator.v_max"),
+        ({"actuator": {"R_a": -1.0}}, "robot.actuator.R_a"),
+        ({"actuator": {"K_X": 1.0}}, "robot.actuator"),
+        ({"actuator": {"type": "hydraulic"}}, "robot.actuator.type"),
+        ({"urdf": str(packaged_urdf("paper4dof")), "actuator": {"type": "dc_motor", "v_max": 24.0}},
+         "robot.actuator: dc_motor needs"),
+        ({"actuator": {"type": "torque", "u_max": -1.0}}, "robot.actuator.u_max"),
         ({"friction": {"smoothing": 0.0}}, "robot.friction.smoothing"),
-        ({"gear_ratios": [0.01, 0.01]}, "robot.gear_ratios"),
+        ({"friction": {"D_x": 0.0}}, "robot.friction"),
+        ({"actuator": {"gear_ratios": [0.01, 0.01]}}, "robot.actuator.gear_ratios"),
+        ({"link_radius": -0.1}, "robot.link_radius"),
+        ({"sample_time": 0.0}, "robot.sample_time"),
+        ({"horizon": 0}, "robot.horizon"),
+        ({"control_horizon": 6}, "robot.control_horizon"),
+        ({"theta0": [0.0, 0.6]}, "robot.theta0"),
+        ({"theta0": [0.0, 3.0, 0.0, 0.0]}, "robot.theta0"),
+        ({"limits": {"lower": {"joint2": 3.0}}}, "robot.limits"),
+        ({"limits": {"stiffness": 1.0}}, "robot.limits"),
+        ({"capsules": "spheres"}, "robot.capsules"),
+        ({"gear_ratios": [0.01, 0.01, 0.1, 0.1]}, "robot"),
     ],
 )
 def test_bad_robot_config_names_the_key(kwargs, key):
@@ -132,7 +149,7 @@ def test_bad_robot_config_names_the_key(kwargs, key):
 
 def test_unknown_joint_name_is_named():
     with pytest.raises(RobotConfigError, match="elbow"):
-        build_robot(gear_ratios={"joint1": 0.01, "joint2": 0.01, "joint3": 0.1, "elbow": 0.1})
+        build_robot(actuator={"gear_ratios": {"joint1": 0.01, "joint2": 0.01, "joint3": 0.1, "elbow": 0.1}})
 
 
 @pytest.mark.parametrize(("kwargs", "key"), [({"sample_time": 0.0}, "plant.sample_time"),

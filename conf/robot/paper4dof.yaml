@@ -1,19 +1,27 @@
 # The paper's arm (SPEC §2-§3, Tables I-II). Geometry and inertia come from the packaged URDF.
 _target_: nnmpc.robot.build_robot
 urdf: paper4dof
-ee_link: null
-link_radius: 0.03        # capsule radius of every link, m
-gravity: 9.81            # m/s^2 along -z
-v_max: 24.0              # motor voltage limit, V
-gear_ratios: [0.01, 0.01, 0.1, 0.1]   # R = theta / theta_m
-motors:                  # all four alike (a list per joint or a {joint: value} map also works)
+ee_link: null            # the URDF's single leaf link (ee)
+actuator:                # geared DC motors, eq. [12]; per joint: a scalar, a list or {joint: value}
+  type: dc_motor
+  v_max: 24.0            # voltage bound, V
+  gear_ratios: [0.01, 0.01, 0.1, 0.1]   # R = theta / theta_m
   R_a: 6.51              # armature resistance, ohm
   K_E: 0.7               # back-EMF constant, V s/rad
   K_T: 0.5               # torque constant, N m/A
   B_m: 6.4e-3            # motor viscous friction, N m s/rad
   J_m: 0.2               # rotor inertia, kg m^2
-friction:                # joint friction D = D_v qd + D_d tanh(qd / smoothing)
-  D_v: 1.0
-  D_d: 0.5
-  smoothing: 0.01
+friction:                # joint friction [8]: D = D_v qd + D_d tanh(qd / smoothing)
+  D_v: 1.0               # N m s/rad
+  D_d: 0.5               # N m
+  smoothing: 0.01        # rad/s
+capsules: chain          # one capsule per link, joint origin to joint origin (SPEC §2)
+link_radius: 0.03        # their radius, m
+gravity: 9.81            # m/s^2 along -z
 link_masses: null        # override the URDF's link masses (list per link or {link: kg})
+limits: null             # override the URDF's {lower, upper, velocity, effort} per joint
+# Run defaults (the top-level config interpolates them): the paper's T, N_P, N_C and start posture.
+sample_time: 0.5         # T, s (SPEC §4)
+horizon: 5               # N_P
+control_horizon: 2       # N_C
+theta0: [0.0, 0.6, -1.2, 0.6]   # rad (SPEC §9)

@@ -1,54 +1,82 @@
-"""Robot description: a serial revolute chain read from a URDF.
+"""Robot description: the serial revolute chain from a URDF's root to its end-effector link.
 
-The URDF is the single source of the arm's geometry and inertia (SPEC §2). It is parsed
-with pytorch-kinematics (structure, joint axes, limits) and with the URDF parser that
-pytorch-kinematics bundles (inertials, which pytorch-kinematics' chain does not keep).
-Nothing downstream holds a second copy of link lengths: kinematics, dynamics and the link
-capsules are all built from the :class:`SerialChainDescription` returned here.
+The URDF is the single source of the arm's geometry and inertia (SPEC §2, §12). It is read in
+float64 (:mod:`nnmpc.robot.urdf_reader`) and reduced to the chain nnmpc works with:
+
+- the joints on the path root → end effector are the chain: ``revolute`` and ``continuous``
+  joints are its degrees of freedom, ``fixed`` ones are folded into the next joint origin (or
+  the end-effector transform); any other joint type on that path is refused;
+- every other link is rigidly attached to the moving link it hangs from: fixed children, and
+  branches off the path (Panda's fingers) with their joints held at zero. Their masses, centres
+  of mass and inertias are lumped into that moving link exactly (parallel-axis theorem); links
+  that hang from the root before the first joint are fixed to the world (``base_links``);
+- limits per joint: position from the URDF (asymmetric where it says so; ``continuous`` joints
+  get ``continuous_range``), speed and effort (∞ where the file gives none or 0).
+
+Nothing downstream holds a second copy of link lengths: kinematics, dynamics, collision
+capsules and meshes are all built from the :class:`SerialChainDescription` returned here.
 """
 
 from __future__ import annotations
 
+import logging
 import math
-from dataclasses import dataclass
-from importlib import resources
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
+import numpy as np
 import torch
 
-_PACKAGED = {"paper4dof": "paper4dof.urdf"}
+from nnmpc.robot.assets import PACKAGED_URDFS, packaged_urdf, urdf_path
+from nnmpc.robot.errors import RobotConfigError
+from nnmpc.robot.urdf_reader import UrdfJoint, UrdfModel, read_urdf
 
+__all__ = [
+    "CollisionShape",
+    "LinkPlacement",
+    "PACKAGED_URDFS",
+    "RobotConfigError",
+    "SerialChainDescription",
+    "load_description",
+    "packaged_urdf",
+]
 
-class RobotConfigError(ValueError):
-    """A robot description or robot config value is invalid; the message names the key."""
+log = logging.getLogger(__name__)
 
-
-def packaged_urdf(name: str) -> Path:
-    """Path of a URDF shipped inside the package (``paper4dof``)."""
-    if name not in _PACKAGED:
-        raise RobotConfigError(f"robot.urdf: unknown packaged robot {name!r}; known: {sorted(_PACKAGED)}")
-    return Path(str(resources.files("nnmpc.robot") / "urdf" / _PACKAGED[name]))
-
-
-def _rpy_matrix(rpy: tuple[float, float, float]) -> list[list[float]]:
-    """Rotation matrix of URDF roll-pitch-yaw (fixed axes x, y, z), in float64 Python floats."""
-    r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    return [
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ]
-
-
-def _homogeneous(xyz, rpy) -> torch.Tensor:
-    T = torch.eye(4, dtype=torch.float64)
-    T[:3, :3] = torch.tensor(_rpy_matrix(tuple(rpy)), dtype=torch.float64)
-    T[:3, 3] = torch.tensor(list(xyz), dtype=torch.float64)
-    return T
+DOF_TYPES = ("revolute", "continuous")
 
 
 @dataclass(frozen=True)
+class LinkPlacement:
+    """Where a URDF link sits: rigidly in moving link ``link`` (0-based; −1: fixed to the
+    world) with ``transform`` (4, 4) float64 = that link's frame (the world's for −1) from the
+    URDF link's frame."""
+
+    link: int
+    transform: np.ndarray
+
+
+@dataclass(frozen=True)
+class CollisionShape:
+    """One URDF collision element, placed in its moving link.
+
+    link: 0-based moving link (−1: fixed to the world); urdf_link: the URDF link it was written
+    in; kind: ``box`` | ``cylinder`` | ``sphere`` | ``mesh``; transform (4, 4): the moving link's
+    frame (world for −1) from the geometry's frame; size: as in :class:`~nnmpc.robot.urdf_reader.UrdfGeometry`;
+    filename: the mesh URI for meshes.
+    """
+
+    link: int
+    urdf_link: str
+    kind: str
+    transform: np.ndarray
+    size: tuple[float, ...]
+    filename: str | None = None
+
+
+@dataclass(frozen=True, eq=False)
 class SerialChainDescription:
     """A serial chain of ``n`` revolute joints, each moving one link, in float64.
 
@@ -56,17 +84,25 @@ class SerialChainDescription:
         name: robot name from the URDF.
         joint_names: the n revolute joint names, root to tip.
         link_names: the n moving link names (child of each joint).
-        base: (4, 4) world-from-first-joint-parent transform (fixed joints folded in).
+        base: (4, 4) world-from-first-joint transform at zero angle (fixed joints folded in);
+            the world frame is the URDF's root link.
         joint_origins: (n, 4, 4) parent-link-from-joint-frame transforms at zero angle;
-            entry 0 is relative to ``base``.
+            entry 0 is the identity (relative to ``base``).
         axes: (n, 3) unit joint axes in each joint's own frame.
         tool: (4, 4) last-link-from-end-effector transform.
-        masses: (n,) link masses in kg.
+        masses: (n,) link masses in kg (lumped).
         coms: (n, 3) centre of mass of each link in its own frame, m.
         inertias: (n, 3, 3) inertia tensor about the centre of mass, in the link frame, kg m².
         lower, upper: (n,) joint position limits, rad.
-        velocity_limits, effort_limits: (n,) from the URDF (rad/s, N m).
+        velocity_limits, effort_limits: (n,) rad/s and N m (∞ where the URDF gives none).
         urdf_path: the file it came from.
+        ee_link: the end-effector link; root_link: the URDF's root (the world frame).
+        joint_types: ``revolute`` | ``continuous`` per joint.
+        locked_joints: movable URDF joints off the chain, held at zero and lumped.
+        lumped_links: per moving link, the URDF links merged into it (itself first).
+        base_links: URDF links fixed to the world (before the first joint).
+        placements: every URDF link's :class:`LinkPlacement`.
+        urdf: the parsed file (for meshes and collision geometry).
     """
 
     name: str
@@ -84,6 +120,14 @@ class SerialChainDescription:
     velocity_limits: torch.Tensor
     effort_limits: torch.Tensor
     urdf_path: str
+    ee_link: str = ""
+    root_link: str = ""
+    joint_types: tuple[str, ...] = ()
+    locked_joints: tuple[str, ...] = ()
+    lumped_links: tuple[tuple[str, ...], ...] = ()
+    base_links: tuple[str, ...] = ()
+    placements: dict[str, LinkPlacement] = field(default_factory=dict)
+    urdf: UrdfModel | None = None
 
     @property
     def n_joints(self) -> int:
@@ -99,115 +143,219 @@ class SerialChainDescription:
             raise RobotConfigError(f"link: link number {link} outside 1..{self.n_joints}")
         return int(link) - 1
 
+    def joint_index(self, joint: int | str) -> int:
+        """Index 0..n-1 of a joint given as its name or as a 1-based number."""
+        if isinstance(joint, str):
+            if joint not in self.joint_names:
+                raise RobotConfigError(f"joint: unknown joint {joint!r}; known: {list(self.joint_names)}")
+            return self.joint_names.index(joint)
+        if not 1 <= int(joint) <= self.n_joints:
+            raise RobotConfigError(f"joint: joint number {joint} outside 1..{self.n_joints}")
+        return int(joint) - 1
 
-def load_description(urdf: str | Path = "paper4dof", ee_link: str | None = None) -> SerialChainDescription:
+    @cached_property
+    def collision_shapes(self) -> tuple[CollisionShape, ...]:
+        """Every URDF collision element, placed in the moving link it is attached to (or the world)."""
+        if self.urdf is None:
+            return ()
+        out = []
+        for name, place in self.placements.items():
+            for g in self.urdf.links[name].collisions:
+                out.append(CollisionShape(place.link, name, g.kind, place.transform @ g.origin, g.size, g.filename))
+        return tuple(out)
+
+    @cached_property
+    def meshes(self) -> tuple:
+        """Per link, the mesh files to draw it with: tuple of :class:`~nnmpc.robot.meshes.LinkMesh`
+        (see :func:`nnmpc.robot.meshes.link_meshes` for the choice of files)."""
+        from nnmpc.robot.meshes import link_meshes
+
+        return link_meshes(self)
+
+    def with_limits(self, lower: Sequence[float] | None = None, upper: Sequence[float] | None = None,
+                    velocity: Sequence[float] | None = None,
+                    effort: Sequence[float] | None = None) -> SerialChainDescription:
+        """A copy with some per-joint limits replaced ((n,) each; None keeps the URDF's)."""
+        import dataclasses
+
+        def tensor(values: Sequence[float] | None, current: torch.Tensor) -> torch.Tensor:
+            return current if values is None else torch.tensor(list(values), dtype=torch.float64)
+
+        lo, hi = tensor(lower, self.lower), tensor(upper, self.upper)
+        bad = [n for n, a, b in zip(self.joint_names, lo.tolist(), hi.tolist(), strict=True) if not a < b]
+        if bad:
+            raise RobotConfigError(f"robot.limits: lower must be < upper for joint(s) {bad}")
+        return dataclasses.replace(self, lower=lo, upper=hi, velocity_limits=tensor(velocity, self.velocity_limits),
+                                   effort_limits=tensor(effort, self.effort_limits))
+
+
+def _tree(model: UrdfModel) -> tuple[str, dict[str, list[UrdfJoint]], dict[str, UrdfJoint]]:
+    """Root link name, child joints per link, parent joint per link; refuses non-trees."""
+    parent_joint: dict[str, UrdfJoint] = {}
+    children: dict[str, list[UrdfJoint]] = {name: [] for name in model.links}
+    for j in model.joints:
+        if j.child in parent_joint:
+            raise RobotConfigError(f"robot.urdf: link {j.child!r} has two parent joints "
+                                   f"({parent_joint[j.child].name!r}, {j.name!r}): not a serial chain")
+        parent_joint[j.child] = j
+        children[j.parent].append(j)
+    roots = [name for name in model.links if name not in parent_joint]
+    if len(roots) != 1:
+        raise RobotConfigError(f"robot.urdf: expected one root link, found {roots}: not a serial chain")
+    reached, stack = {roots[0]}, [roots[0]]
+    while stack:
+        for j in children[stack.pop()]:
+            reached.add(j.child)
+            stack.append(j.child)
+    if len(reached) != len(model.links):
+        raise RobotConfigError(f"robot.urdf: links {sorted(set(model.links) - reached)} are not connected "
+                               "to the root (a kinematic loop?)")
+    return roots[0], children, parent_joint
+
+
+def _combine(bodies: list[tuple[float, np.ndarray, np.ndarray]]) -> tuple[float, np.ndarray, np.ndarray]:
+    """Lump rigid bodies (mass kg, COM (3,), inertia about the COM (3, 3), one frame) into one:
+    total mass, common COM and the inertia about it (parallel-axis theorem)."""
+    if len(bodies) == 1:
+        return bodies[0]
+    mass = float(sum(m for m, _, _ in bodies))
+    if mass <= 0:
+        return 0.0, np.zeros(3), np.sum([I for _, _, I in bodies], axis=0)
+    com = np.sum([m * c for m, c, _ in bodies], axis=0) / mass
+    inertia = np.zeros((3, 3))
+    for m, c, I in bodies:
+        d = c - com
+        inertia = inertia + I + m * (float(d @ d) * np.eye(3) - np.outer(d, d))
+    return mass, com, inertia
+
+
+def load_description(urdf: str | Path = "paper4dof", ee_link: str | None = None, *,
+                     continuous_range: tuple[float, float] = (-math.pi, math.pi)) -> SerialChainDescription:
     """Parse a URDF into a :class:`SerialChainDescription`.
 
     Args:
-        urdf: a packaged robot name (``"paper4dof"``) or a path to a ``.urdf`` file.
-        ee_link: the end-effector link; default: the chain's single leaf link.
+        urdf: a packaged robot name (``paper4dof``, ``panda``, ``ur5``) or a path to a ``.urdf``.
+        ee_link: the end-effector link; default: the tree's single leaf link.
+        continuous_range: (lower, upper) rad given to ``continuous`` joints.
 
     Raises:
-        RobotConfigError: missing file, a non-serial chain, prismatic joints, negative masses.
+        RobotConfigError: missing file, unparsable XML, a link with two parents or several roots,
+            an unknown end-effector link, a joint type other than revolute, continuous or fixed
+            on the path to the end effector (e.g. prismatic), no revolute joint on it.
     """
-    import pytorch_kinematics as pk
-    from pytorch_kinematics.urdf_parser_py.urdf import URDF
-
-    path = packaged_urdf(str(urdf)) if str(urdf) in _PACKAGED else Path(urdf)
-    if not path.is_file():
-        raise RobotConfigError(f"robot.urdf: file not found: {str(path)!r}")
-    text = path.read_text()
-    try:
-        model = URDF.from_xml_string(text)
-        chain = pk.build_chain_from_urdf(text.encode())
-    except Exception as exc:  # parser errors come in many types
-        raise RobotConfigError(f"robot.urdf: cannot parse {str(path)!r}: {exc}") from exc
-
-    links = {link.name: link for link in model.links}
-    children: dict[str, list] = {}
-    for j in model.joints:
-        children.setdefault(j.parent, []).append(j)
-    leaves = [name for name in links if name not in children]
+    path = urdf_path(urdf)
+    model = read_urdf(path)
+    root, children, parent_joint = _tree(model)
+    leaves = [name for name in model.links if not children[name]]
     if ee_link is None:
         if len(leaves) != 1:
-            raise RobotConfigError(f"robot.ee_link: chain has leaves {leaves}; name one")
+            raise RobotConfigError(f"robot.ee_link: the URDF has several leaf links {leaves}; name one")
         ee_link = leaves[0]
-    if ee_link not in links:
-        raise RobotConfigError(f"robot.ee_link: unknown link {ee_link!r}")
-    parent_joint = {j.child: j for j in model.joints}
-    path_joints = []
+    if ee_link not in model.links:
+        raise RobotConfigError(f"robot.ee_link: unknown link {ee_link!r}; known: {sorted(model.links)}")
+    chain: list[UrdfJoint] = []
     node = ee_link
     while node in parent_joint:
-        j = parent_joint[node]
-        path_joints.append(j)
-        node = j.parent
-    path_joints.reverse()
+        chain.append(parent_joint[node])
+        node = parent_joint[node].parent
+    chain.reverse()
+    for j in chain:
+        if j.type not in (*DOF_TYPES, "fixed"):
+            raise RobotConfigError(f"robot.urdf: joint {j.name!r} on the path to {ee_link!r} has type {j.type!r}; "
+                                   "only revolute, continuous and fixed joints are supported there")
+        if j.mimic is not None and j.type != "fixed":
+            raise RobotConfigError(f"robot.urdf: joint {j.name!r} on the path to {ee_link!r} mimics {j.mimic!r}; "
+                                   "mimic joints are not supported on the chain")
+    dofs = [j for j in chain if j.type in DOF_TYPES]
+    if not dofs:
+        raise RobotConfigError(f"robot.urdf: no revolute joint between the root {root!r} and {ee_link!r}")
+    dof_index = {j.name: k for k, j in enumerate(dofs)}
 
-    pk_joint_names = set(chain.get_joint_parameter_names())
-    T_acc = torch.eye(4, dtype=torch.float64)
-    base = None
-    origins, axes, names, link_names = [], [], [], []
-    masses, coms, inertias, lo, hi, vel, eff = [], [], [], [], [], [], []
-    for j in path_joints:
-        xyz = j.origin.xyz if j.origin is not None else (0.0, 0.0, 0.0)
-        rpy = j.origin.rpy if j.origin is not None else (0.0, 0.0, 0.0)
-        T = T_acc @ _homogeneous(xyz, rpy)
-        if j.type == "fixed":
-            T_acc = T
-            continue
-        if j.type not in ("revolute", "continuous"):
-            raise RobotConfigError(f"robot.urdf: joint {j.name!r} has type {j.type!r}; only revolute chains")
-        if j.name not in pk_joint_names:
-            raise RobotConfigError(f"robot.urdf: joint {j.name!r} not in the parsed chain")
-        if base is None:
-            base, T = T, torch.eye(4, dtype=torch.float64)
+    placements: dict[str, LinkPlacement] = {root: LinkPlacement(-1, np.eye(4))}
+    locked: list[str] = []
+    stack = [root]
+    while stack:
+        name = stack.pop()
+        place = placements[name]
+        for j in children[name]:
+            if j.name in dof_index:
+                placements[j.child] = LinkPlacement(dof_index[j.name], np.eye(4))
+            else:
+                if j.type != "fixed":
+                    locked.append(j.name)
+                placements[j.child] = LinkPlacement(place.link, place.transform @ j.origin)
+            stack.append(j.child)
+    if locked:
+        log.info("robot %s: joints off the chain held at zero and lumped: %s", model.name, locked)
+
+    origins, link_names = [], []
+    base = np.eye(4)
+    for k, j in enumerate(dofs):
+        parent = placements[j.parent]
+        if parent.link != k - 1:  # cannot happen in a tree; guards the construction above
+            raise RobotConfigError(f"robot.urdf: joint {j.name!r} does not follow joint {k - 1} on the chain")
+        T = parent.transform @ j.origin
+        if k == 0:
+            base, T = T, np.eye(4)
         origins.append(T)
-        T_acc = torch.eye(4, dtype=torch.float64)
-        axis = torch.tensor(list(j.axis) if j.axis is not None else [1.0, 0.0, 0.0], dtype=torch.float64)
-        axes.append(axis / axis.norm())
-        names.append(j.name)
         link_names.append(j.child)
-        link = links[j.child]
-        inert = link.inertial
+    tool = placements[ee_link].transform
+
+    n = len(dofs)
+    bodies: list[list[tuple[float, np.ndarray, np.ndarray]]] = [[] for _ in range(n)]
+    members: list[list[str]] = [[] for _ in range(n)]
+    for name, place in placements.items():
+        if place.link < 0:
+            continue
+        members[place.link].append(name)
+        inert = model.links[name].inertial
         if inert is None:
-            masses.append(0.0)
-            coms.append(torch.zeros(3, dtype=torch.float64))
-            inertias.append(torch.zeros(3, 3, dtype=torch.float64))
+            continue
+        frame = place.transform @ inert.origin
+        R = frame[:3, :3]
+        bodies[place.link].append((inert.mass, frame[:3, 3].copy(), R @ inert.inertia @ R.T))
+    lumped = [_combine(b) if b else (0.0, np.zeros(3), np.zeros((3, 3))) for b in bodies]
+    members = [[link_names[i]] + sorted(m for m in members[i] if m != link_names[i]) for i in range(n)]
+
+    lo, hi, vel, eff = [], [], [], []
+    for j in dofs:
+        if j.type == "continuous":
+            a, b = (float(v) for v in continuous_range)
         else:
-            if inert.mass is None or inert.mass < 0:
-                raise RobotConfigError(f"robot.urdf: link {j.child!r} mass {inert.mass} must be >= 0")
-            o = inert.origin
-            R = torch.tensor(_rpy_matrix(tuple(o.rpy)) if o is not None else _rpy_matrix((0, 0, 0)),
-                             dtype=torch.float64)
-            c = torch.tensor(list(o.xyz) if o is not None else [0.0, 0.0, 0.0], dtype=torch.float64)
-            i = inert.inertia
-            I = torch.tensor([[i.ixx, i.ixy, i.ixz], [i.ixy, i.iyy, i.iyz], [i.ixz, i.iyz, i.izz]],
-                             dtype=torch.float64)
-            masses.append(float(inert.mass))
-            coms.append(c)
-            inertias.append(R @ I @ R.T)
-        lim = j.limit
-        lo.append(float(lim.lower) if lim is not None and lim.lower is not None else -math.pi)
-        hi.append(float(lim.upper) if lim is not None and lim.upper is not None else math.pi)
-        vel.append(float(lim.velocity) if lim is not None and lim.velocity else math.inf)
-        eff.append(float(lim.effort) if lim is not None and lim.effort else math.inf)
-    if base is None:
-        raise RobotConfigError(f"robot.urdf: no revolute joint between the root and {ee_link!r}")
-    f64 = torch.float64
+            a = -math.pi if j.lower is None else j.lower
+            b = math.pi if j.upper is None else j.upper
+        if not a < b:
+            raise RobotConfigError(f"robot.urdf: joint {j.name!r} has lower limit {a} >= upper limit {b}")
+        lo.append(a)
+        hi.append(b)
+        vel.append(j.velocity if j.velocity else math.inf)
+        eff.append(j.effort if j.effort else math.inf)
+
+    def t(x) -> torch.Tensor:
+        return torch.tensor(np.asarray(x), dtype=torch.float64)
+
     return SerialChainDescription(
         name=model.name,
-        joint_names=tuple(names),
+        joint_names=tuple(j.name for j in dofs),
         link_names=tuple(link_names),
-        base=base,
-        joint_origins=torch.stack(origins),
-        axes=torch.stack(axes),
-        tool=T_acc,
-        masses=torch.tensor(masses, dtype=f64),
-        coms=torch.stack(coms),
-        inertias=torch.stack(inertias),
-        lower=torch.tensor(lo, dtype=f64),
-        upper=torch.tensor(hi, dtype=f64),
-        velocity_limits=torch.tensor(vel, dtype=f64),
-        effort_limits=torch.tensor(eff, dtype=f64),
+        base=t(base),
+        joint_origins=t(np.stack(origins)),
+        axes=t(np.stack([j.axis for j in dofs])),
+        tool=t(tool),
+        masses=t([m for m, _, _ in lumped]),
+        coms=t(np.stack([c for _, c, _ in lumped])),
+        inertias=t(np.stack([I for _, _, I in lumped])),
+        lower=t(lo),
+        upper=t(hi),
+        velocity_limits=t(vel),
+        effort_limits=t(eff),
         urdf_path=str(path),
+        ee_link=ee_link,
+        root_link=root,
+        joint_types=tuple(j.type for j in dofs),
+        locked_joints=tuple(locked),
+        lumped_links=tuple(tuple(m) for m in members),
+        base_links=tuple(name for name, p in placements.items() if p.link < 0),
+        placements=placements,
+        urdf=model,
     )

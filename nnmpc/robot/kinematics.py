@@ -13,6 +13,7 @@ import torch
 from torch import nn
 
 from nnmpc.robot._linalg import mm, mv
+from nnmpc.robot.collision import CapsuleSet, chain_capsules
 from nnmpc.robot.description import SerialChainDescription
 
 
@@ -41,13 +42,16 @@ def _skew(v: torch.Tensor) -> torch.Tensor:
 
 
 class SerialChainKinematics(nn.Module):
-    """Forward kinematics for joint angles ``q`` of shape (B, n) in rad.
+    """Forward kinematics for joint angles ``q`` of shape (B, n) in rad, and the collision capsules.
 
     Args:
         description: the parsed chain (single source of the geometry).
-        capsule_radius: radius of every link capsule in m (SPEC §2: 0.03).
+        capsules: the collision capsules (:class:`~nnmpc.robot.collision.CapsuleSet`), or a radius
+            in m for one capsule per link from joint origin to joint origin (SPEC §2: 0.03).
 
-    Buffers follow ``.to(device, dtype)``; inputs are cast to the buffers' dtype.
+    Buffers follow ``.to(device, dtype)``; inputs are cast to the buffers' dtype. Capsule
+    buffers: ``capsule_points`` (C, 2, 3) m in link frames, ``capsule_radii`` (C,) m,
+    ``capsule_links`` (C,) long (0-based link of each capsule).
     """
 
     base_rot: torch.Tensor
@@ -58,14 +62,17 @@ class SerialChainKinematics(nn.Module):
     axis_skew: torch.Tensor
     axis_outer: torch.Tensor
     tool_pos: torch.Tensor
+    capsule_points: torch.Tensor
+    capsule_radii: torch.Tensor
+    capsule_links: torch.Tensor
 
-    def __init__(self, description: SerialChainDescription, capsule_radius: float = 0.03):
+    def __init__(self, description: SerialChainDescription, capsules: CapsuleSet | float = 0.03):
         super().__init__()
-        if capsule_radius < 0:
-            raise ValueError(f"robot.link_radius: must be >= 0, got {capsule_radius}")
+        if not isinstance(capsules, CapsuleSet):
+            capsules = chain_capsules(description, float(capsules))
         self.description = description
         self.n_joints = description.n_joints
-        self.capsule_radius = float(capsule_radius)
+        self.capsules = capsules
         d = description
         self.register_buffer("base_rot", d.base[:3, :3].clone())
         self.register_buffer("base_pos", d.base[:3, 3].clone())
@@ -75,6 +82,12 @@ class SerialChainKinematics(nn.Module):
         self.register_buffer("axis_skew", _skew(d.axes))
         self.register_buffer("axis_outer", d.axes[:, :, None] * d.axes[:, None, :])
         self.register_buffer("tool_pos", d.tool[:3, 3].clone())
+        f64 = torch.float64
+        self.register_buffer("capsule_points", torch.tensor(capsules.points, dtype=f64).reshape(-1, 2, 3))
+        self.register_buffer("capsule_radii", torch.tensor(capsules.radii, dtype=f64).reshape(-1))
+        self.register_buffer("capsule_links", torch.tensor(capsules.links, dtype=torch.long).reshape(-1))
+        # one capsule per link in link order: the frames need no gather
+        self._one_per_link = list(capsules.links) == list(range(self.n_joints))
 
     def frames(self, q: torch.Tensor) -> ChainFrames:
         """All joint frames at configurations ``q`` (B, n) rad → :class:`ChainFrames`."""
@@ -105,13 +118,22 @@ class SerialChainKinematics(nn.Module):
         """End-effector position (B, 3) in m for joint angles (B, n) rad (eq. [1] for the paper arm)."""
         return self.frames(q).ee
 
+    @property
+    def n_capsules(self) -> int:
+        return int(self.capsule_links.shape[0])
+
     def capsule_segments(self, q: torch.Tensor, frames: ChainFrames | None = None) -> torch.Tensor:
-        """Link capsule end points (B, n, 2, 3) in m: link j spans joint j's origin to joint j+1's
-        origin (the last link ends at the end effector). Radius: ``capsule_radius``."""
+        """Capsule end points (B, C, 2, 3) in m, world frame, for joint angles (B, n) rad; radii in
+        ``capsule_radii`` (C,), links in ``capsule_links`` (C,). ``frames`` (from :meth:`frames`
+        at the same ``q``) saves recomputing them."""
         f = self.frames(q) if frames is None else frames
-        starts = f.origins
-        ends = torch.cat([f.origins[:, 1:], f.ee[:, None]], 1)
-        return torch.stack([starts, ends], 2)
+        if self._one_per_link:
+            rot, org = f.rotations, f.origins
+        else:
+            rot, org = f.rotations[:, self.capsule_links], f.origins[:, self.capsule_links]
+        # R p + o for both end points: (B, C, 3, 3) @ (C, 3, 2) -> (B, C, 3, 2)
+        pts = mm(rot, self.capsule_points.transpose(-1, -2)).transpose(-1, -2)
+        return pts + org[:, :, None]
 
     def forward(self, q: torch.Tensor) -> torch.Tensor:
         return self.ee_position(q)

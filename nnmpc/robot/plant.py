@@ -7,65 +7,63 @@ The plant owns the true state and parameters. The controller side only ever sees
 from __future__ import annotations
 
 import logging
-import os
-from collections.abc import Callable
-from pathlib import Path
 
 import torch
 
-from nnmpc.robot.description import RobotConfigError
-from nnmpc.robot.motors import ActuatedArm
+from nnmpc.robot.arm import ActuatedArm
+from nnmpc.robot.backends import PlantBackend, pinocchio_available
+from nnmpc.robot.backends.torch_backend import COMPILE_CACHE, TorchBackend, rk4_step
+from nnmpc.robot.errors import RobotConfigError
+
+__all__ = ["AUTO_PINOCCHIO_MAX_BATCH", "COMPILE_CACHE", "Plant", "rk4_step"]
 
 log = logging.getLogger(__name__)
 
-COMPILE_CACHE = Path(__file__).resolve().parents[2] / ".torch_compile_cache"
-
-
-def rk4_step(acceleration: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], q: torch.Tensor,
-             qd: torch.Tensor, h: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """One classical RK4 step of length h (s) of q̈ = acceleration(q, q̇); returns (q, q̇) after it."""
-    a1 = acceleration(q, qd)
-    v2 = qd + 0.5 * h * a1
-    a2 = acceleration(q + 0.5 * h * qd, v2)
-    v3 = qd + 0.5 * h * a2
-    a3 = acceleration(q + 0.5 * h * v2, v3)
-    v4 = qd + h * a3
-    a4 = acceleration(q + h * v3, v4)
-    return (q + (h / 6.0) * (qd + 2.0 * v2 + 2.0 * v3 + v4),
-            qd + (h / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4))
+BACKENDS = ("auto", "torch", "pinocchio")
+# backend="auto" integrates with pinocchio up to this many instances (float64, CPU, not compiled),
+# with torch above: the batch size where one torch period costs as much as B pinocchio periods
+# (benchmarks/plant.py measures both).
+AUTO_PINOCCHIO_MAX_BATCH = 8
 
 
 class Plant:
-    """B copies of an :class:`~nnmpc.robot.motors.ActuatedArm` stepped at sample period T.
+    """B copies of an :class:`~nnmpc.robot.arm.ActuatedArm` stepped at sample period T.
 
     Args:
         robot: the arm (nominal parameters; per-instance changes live in the plant).
-        sample_time: T in s (SPEC §4: 0.5).
+        sample_time: T in s; default: the robot config's ``sample_time``.
         substeps: RK4 steps per sample period (≥ 1).
         batch_size: B, number of independent robots.
         dtype, device: of the state.
-        theta0: default initial angles (n,) or (B, n) rad; SPEC §9's (0, 0.6, −1.2, 0.6) if None
-            and the robot has 4 joints, else zeros.
-        compile: integrate with a ``torch.compile``-d RK4 substep (fused C++ loops). It pays off
-            for long runs and large B; the first step compiles (tens of seconds, cached in
-            ``.torch_compile_cache`` inside the project unless TORCHINDUCTOR_CACHE_DIR is set).
+        theta0: default initial angles (n,) or (B, n) rad; default: the robot config's ``theta0``.
+        compile: integrate with a ``torch.compile``-d RK4 substep (torch backend only).
+        backend: ``torch`` (batched torch dynamics), ``pinocchio`` (pinocchio's ABA, float64,
+            one instance at a time) or ``auto``: pinocchio for float64 CPU plants of at most
+            :data:`AUTO_PINOCCHIO_MAX_BATCH` instances, not compiled, when pinocchio is installed;
+            torch otherwise. ``backend_name`` says which one runs.
 
     State (read by the experiment side and tests, never by a controller): ``theta``, ``theta_dot``
     (B, n), ``time`` (s), ``link_masses`` and ``motor_gain`` (B, n), ``clip_count`` (B, n) —
-    how many commanded voltages were outside ±V_max and clipped — and ``substep_theta``
+    how many commanded inputs were outside ±u_max and clipped — and ``substep_theta``
     (B, substeps + 1, n), the angles at every RK4 node of the last period.
     """
 
-    def __init__(self, robot: ActuatedArm, sample_time: float = 0.5, substeps: int = 10,
+    def __init__(self, robot: ActuatedArm, sample_time: float | None = None, substeps: int = 10,
                  batch_size: int = 1, dtype: torch.dtype = torch.float64,
                  device: torch.device | str | None = None, theta0: torch.Tensor | None = None,
-                 compile: bool = False):
+                 compile: bool = False, backend: str = "auto"):
+        if sample_time is None:
+            if "sample_time" not in robot.run_defaults:
+                raise RobotConfigError("plant.sample_time: not given and the robot config has none")
+            sample_time = float(robot.run_defaults["sample_time"])
         if not sample_time > 0:
             raise RobotConfigError(f"plant.sample_time: must be > 0, got {sample_time}")
         if int(substeps) != substeps or substeps < 1:
             raise RobotConfigError(f"plant.substeps: must be an integer >= 1, got {substeps}")
         if int(batch_size) != batch_size or batch_size < 1:
             raise RobotConfigError(f"plant.batch_size: must be an integer >= 1, got {batch_size}")
+        if backend not in BACKENDS:
+            raise RobotConfigError(f"plant.backend: {backend!r} is not one of {', '.join(BACKENDS)}")
         self.robot = robot.to(device=device, dtype=dtype)
         self.sample_time = float(sample_time)
         self.substeps = int(substeps)
@@ -74,15 +72,34 @@ class Plant:
         self.device = torch.device(device) if device is not None else torch.device("cpu")
         n = robot.n_joints
         if theta0 is None:
-            default = [0.0, 0.6, -1.2, 0.6] if n == 4 else [0.0] * n
-            theta0 = torch.tensor(default, dtype=dtype)
+            theta0 = torch.tensor(robot.run_defaults.get("theta0", [0.0] * n), dtype=dtype)
         self._theta0 = self._batched(theta0, "theta0")
         self.compiled = bool(compile)
-        self._substep = self._rk4_substep
-        if self.compiled:
-            os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", str(COMPILE_CACHE))
-            self._substep = torch.compile(self._rk4_substep, dynamic=False, fullgraph=True)
+        self.backend: PlantBackend = self._backend(backend)
         self.reset()
+
+    @property
+    def backend_name(self) -> str:
+        """``torch`` or ``pinocchio``: the engine that integrates."""
+        return self.backend.name
+
+    def _backend(self, choice: str) -> PlantBackend:
+        pin_ok = self.dtype == torch.float64 and self.device.type == "cpu" and not self.compiled
+        if choice == "pinocchio":
+            if not pin_ok:
+                raise RobotConfigError("plant.backend: pinocchio integrates float64 on the CPU without "
+                                       f"torch.compile; got dtype={self.dtype}, device={self.device}, "
+                                       f"compile={self.compiled}")
+            if not pinocchio_available():
+                raise RobotConfigError("plant.backend: pinocchio is not installed (pip install pin)")
+        elif choice == "auto":
+            choice = ("pinocchio" if pin_ok and self.batch_size <= AUTO_PINOCCHIO_MAX_BATCH
+                      and pinocchio_available() else "torch")
+        if choice == "pinocchio":
+            from nnmpc.robot.backends.pinocchio_backend import PinocchioBackend
+
+            return PinocchioBackend(self.robot)
+        return TorchBackend(self.robot, compile=self.compiled)
 
     @property
     def n_joints(self) -> int:
@@ -125,41 +142,27 @@ class Plant:
         self.link_masses[self._instances(instances), j] = float(mass)
 
     def set_motor_gain(self, joint: int | str, factor: float, instances=None) -> None:
-        """Scale one motor's torque constant (1-based joint number or joint name); 1 is nominal."""
-        names = self.robot.description.joint_names
-        if isinstance(joint, str):
-            if joint not in names:
-                raise ValueError(f"joint: unknown joint {joint!r}; known: {list(names)}")
-            j = names.index(joint)
-        else:
-            if not 1 <= joint <= self.n_joints:
-                raise ValueError(f"joint: joint number {joint} outside 1..{self.n_joints}")
-            j = joint - 1
+        """Scale one actuator's input gain (the DC motor's torque constant, the torque source's
+        torque) at a joint given by 1-based number or name; 1 is nominal."""
+        j = self.robot.description.joint_index(joint)
         self.motor_gain[self._instances(instances), j] = float(factor)
 
-    def _rk4_substep(self, q: torch.Tensor, qd: torch.Tensor, v: torch.Tensor, masses: torch.Tensor,
-                     gain: torch.Tensor, h: float) -> tuple[torch.Tensor, torch.Tensor]:
-        """One classical RK4 step of length h (s) of eq. [12] with the voltage held."""
-        return rk4_step(lambda q_, qd_: self.robot.joint_acceleration(q_, qd_, v, masses, gain), q, qd, h)
-
     @torch.no_grad()
-    def step(self, voltage: torch.Tensor) -> torch.Tensor:
-        """Apply ``voltage`` (B, n) V, held over one period, and return θ(k+1) (B, n) rad.
+    def step(self, u: torch.Tensor) -> torch.Tensor:
+        """Apply the actuator input ``u`` (B, n) (V or N m, the robot's ``input_unit``), held over
+        one period, and return θ(k+1) (B, n) rad.
 
-        Non-finite entries are applied as 0 V; values outside ±V_max are clipped and counted."""
-        v = self._batched(voltage, "voltage")
-        v = torch.nan_to_num(v, nan=0.0)
-        vmax = self.robot.v_max
-        self.clip_count += (v.abs() > vmax).long()
-        v = v.clamp(-vmax, vmax)
+        Non-finite entries are applied as 0; values outside ±u_max are clipped and counted."""
+        u = self._batched(u, "u")
+        u = torch.nan_to_num(u, nan=0.0)
+        u_max = self.robot.u_max
+        self.clip_count += (u.abs() > u_max).long()
+        u = torch.clamp(u, -u_max, u_max)
         h = self.sample_time / self.substeps
-        q, qd = self.theta, self.theta_dot
-        nodes = [q]
-        for _ in range(self.substeps):
-            q, qd = self._substep(q, qd, v, self.link_masses, self.motor_gain, h)
-            nodes.append(q)
+        q, qd, nodes = self.backend.advance(self.theta, self.theta_dot, u, self.link_masses, self.motor_gain, h,
+                                            self.substeps)
         self.theta, self.theta_dot = q, qd
-        self.substep_theta = torch.stack(nodes, 1)
+        self.substep_theta = nodes
         self.step_count += 1
         self.time = self.step_count * self.sample_time
         return q.clone()

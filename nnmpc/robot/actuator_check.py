@@ -1,4 +1,4 @@
-"""Actuator check: can the motors hold the arm against gravity? (SPEC §9, S4)"""
+"""Actuator check: can the actuators hold the arm against gravity? (SPEC §9, S4)"""
 
 from __future__ import annotations
 
@@ -7,23 +7,24 @@ from dataclasses import dataclass
 
 import torch
 
-from nnmpc.robot.motors import ActuatedArm
+from nnmpc.robot.arm import ActuatedArm
 
 log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
 class ActuatorReport:
-    """Per joint: the largest |gravity torque| met over the sampled joint space and the stall
-    torque at the joint (both N m), and whether the motor can hold it."""
+    """Per joint: the largest |gravity torque| met over the sampled joint space and the largest
+    actuator torque at the joint (the DC motor's stall torque, the torque source's bound), both
+    N m, and whether the actuator can hold it."""
 
     joint_names: tuple[str, ...]
     max_gravity_torque: tuple[float, ...]
-    stall_torque: tuple[float, ...]
+    max_joint_torque: tuple[float, ...]
 
     @property
     def insufficient(self) -> tuple[str, ...]:
-        return tuple(n for n, g, s in zip(self.joint_names, self.max_gravity_torque, self.stall_torque, strict=True)
+        return tuple(n for n, g, s in zip(self.joint_names, self.max_gravity_torque, self.max_joint_torque, strict=True)
                      if g > s)
 
     @property
@@ -31,15 +32,16 @@ class ActuatorReport:
         return not self.insufficient
 
     def messages(self) -> list[str]:
-        return [f"joint {n}: gravity torque up to {g:.1f} N m exceeds the motor's stall torque {s:.1f} N m"
-                for n, g, s in zip(self.joint_names, self.max_gravity_torque, self.stall_torque, strict=True)
+        return [f"joint {n}: gravity torque up to {g:.1f} N m exceeds the actuator's maximum torque {s:.1f} N m"
+                for n, g, s in zip(self.joint_names, self.max_gravity_torque, self.max_joint_torque, strict=True)
                 if g > s]
 
 
 def check_actuators(robot: ActuatedArm, link_masses: torch.Tensor | None = None, samples: int = 4096,
                     seed: int = 0, warn: bool = True) -> ActuatorReport:
     """Sample the joint space within its limits and compare the worst gravity torque of each
-    joint with its stall torque K_T V_max / (R_a R).
+    joint with the actuator's maximum joint torque (K_T V_max / (R_a R) for a DC motor, the
+    effort bound for a torque source).
 
     Args:
         robot: the arm.
@@ -55,7 +57,7 @@ def check_actuators(robot: ActuatedArm, link_masses: torch.Tensor | None = None,
     masses = robot.link_masses if link_masses is None else torch.as_tensor(link_masses, dtype=torch.float64)
     with torch.no_grad():
         g = robot.dynamics.gravity(q.to(robot.link_masses.dtype), masses).abs().amax(0)
-    report = ActuatorReport(d.joint_names, tuple(g.tolist()), tuple(robot.stall_torque().tolist()))
+    report = ActuatorReport(d.joint_names, tuple(g.tolist()), tuple(robot.max_joint_torque().tolist()))
     if warn:
         for msg in report.messages():
             log.warning("actuator check: %s", msg)

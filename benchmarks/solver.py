@@ -244,7 +244,7 @@ def profile_iteration(
         out["distances_ms"] = 1e3 * median_time(
             lambda: link_obstacle_distances(
                 seg,
-                kin.capsule_radius,
+                kin.capsule_radii,
                 sph,
                 obs.sphere_radii,
                 obs.box_centers,

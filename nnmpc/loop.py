@@ -163,7 +163,7 @@ class World:
                 c = np.stack([self.scenario.sphere_positions(float(t)) for t in times])
                 centers = torch.as_tensor(np.nan_to_num(c, nan=FAR_AWAY))
             box_c = None if self.box_c is None else self.box_c.expand(len(times), -1, -1)
-            d = link_obstacle_distances(seg, self.kin.capsule_radius, centers, self.radii, box_c, self.box_h)
+            d = link_obstacle_distances(seg, self.kin.capsule_radii, centers, self.radii, box_c, self.box_h)
         return float(d.min())
 
     def step(self, voltage: torch.Tensor) -> float:
@@ -398,7 +398,7 @@ def _log_static(logger, scenario: Scenario) -> None:
 def _log_sample(logger, k, t, kin, theta, qd, ee, ref, dp, clearance, step: ControlStep, scenario, T) -> None:
     logger.set_step(k, t)
     with torch.no_grad():
-        logger.log_robot(kin.capsule_segments(theta[None])[0], kin.capsule_radius, ee)
+        logger.log_robot(kin.capsule_segments(theta[None])[0], kin.capsule_radii, ee)
     logger.log_point("world/desired/point", ref)
     for s, pos in zip(scenario.sphere_list, scenario.sphere_positions(t), strict=True):
         if np.isfinite(pos).all():

@@ -79,7 +79,7 @@ def run_open_loop(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
             logger.set_step(k, t)
             with torch.no_grad():
                 frames = kin.frames(plant.theta)
-                logger.log_robot(kin.capsule_segments(plant.theta, frames)[0], kin.capsule_radius, frames.ee[0])
+                logger.log_robot(kin.capsule_segments(plant.theta, frames)[0], kin.capsule_radii, frames.ee[0])
             logger.log_scalars("joints", {"theta": plant.theta[0], "theta_dot": plant.theta_dot[0]})
             if k == n_samples:
                 break

@@ -220,7 +220,7 @@ def test_rollout_shapes_one_kinematics_call_and_distances(robot, monkeypatch):
     assert torch.allclose(pred.ee[b, j], frames(q).ee[0])
     direct = link_obstacle_distances(
         kin.capsule_segments(q, frames(q)),
-        kin.capsule_radius,
+        kin.capsule_radii,
         problem.obstacles.sphere_centers[b, j][None],
         problem.obstacles.sphere_radii,
         problem.obstacles.box_centers,

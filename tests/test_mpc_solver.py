@@ -57,7 +57,7 @@ def random_problems(robot, n, seed=0, n_p=5):
             )
             c = c + 0.05 * torch.randn(1, 3, generator=g, dtype=F64)
             d = link_obstacle_distances(
-                seg[b : b + 1], kin.capsule_radius, c[:, None], torch.tensor([0.1])
+                seg[b : b + 1], kin.capsule_radii, c[:, None], torch.tensor([0.1])
             )
             if float(d.min()) > 0.1:
                 sph[b] = c[0]

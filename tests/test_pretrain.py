@@ -181,7 +181,7 @@ def test_mismatched_robot_refused(tmp_path, robot):
         load_checkpoint(path, heavy, 0.5)
     with pytest.raises(CheckpointMismatchError, match="sample_time"):
         load_checkpoint(path, robot, 0.25)
-    geared = build_robot(gear_ratios=[0.01, 0.01, 0.1, 0.05])
+    geared = build_robot(actuator={"gear_ratios": [0.01, 0.01, 0.1, 0.05]})
     with pytest.raises(CheckpointMismatchError, match="gear_ratios"):
         load_checkpoint(path, geared, 0.5)
     with pytest.raises(CheckpointMismatchError, match="hidden"):

@@ -257,7 +257,7 @@ class HorizonRollout(nn.Module):
             if box is not None and box.shape[0] != 1:
                 box = box[:, None].expand(-1, n_p, -1, -1).reshape(B * n_p, box.shape[1], 3)
             dist = link_obstacle_distances(
-                segments, kin.capsule_radius, sph, obs.sphere_radii, box, obs.box_half_extents
+                segments, kin.capsule_radii, sph, obs.sphere_radii, box, obs.box_half_extents
             )
             dist = dist.view(B, n_p, dist.shape[1], dist.shape[2])
             clearance = dist.flatten(2).amin(-1)

@@ -21,9 +21,10 @@ log = logging.getLogger(__name__)
 
 BACKENDS = ("auto", "torch", "pinocchio")
 # backend="auto" integrates with pinocchio up to this many instances (float64, CPU, not compiled),
-# with torch above: the batch size where one torch period costs as much as B pinocchio periods
-# (benchmarks/plant.py measures both).
-AUTO_PINOCCHIO_MAX_BATCH = 8
+# with eager torch above. benchmarks/plant.py (one torch thread) measured pinocchio at 0.22-0.34 ms
+# per instance and period for every B, eager torch at 18-22 ms for B = 1 and 0.33-0.89 ms per
+# instance at B = 1024: pinocchio was faster at every measured B up to 1024, the largest measured.
+AUTO_PINOCCHIO_MAX_BATCH = 1024
 
 
 class Plant:

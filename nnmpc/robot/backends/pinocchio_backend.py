@@ -38,8 +38,7 @@ def build_pinocchio_model(robot: ActuatedArm):
         placement = pin.SE3(T[:3, :3].copy(), T[:3, 3].copy())
         jid = model.addJoint(parent, _joint_model(pin, d.axes[j].numpy()), placement, d.joint_names[j])
         m = float(robot.link_masses[j])
-        model.appendBodyToJoint(jid, pin.Inertia(m, d.coms[j].numpy().copy(), _inertia(robot, j, m)),
-                                pin.SE3.Identity())
+        model.inertias[jid] = pin.Inertia(m, d.coms[j].numpy().copy(), _inertia(robot, j, m))
         parent = jid
     model.armature = robot.actuator.armature.detach().cpu().numpy().astype(np.float64).copy()
     model.gravity = pin.Motion(np.array([0.0, 0.0, -robot.gravity, 0.0, 0.0, 0.0]))

@@ -1,66 +1,117 @@
-"""Plant and geometry speed (issue 2): one sample period and the kinematics + distance call.
+"""Plant speed, both backends, three robots (issue 11: one period at B = 1 eager ≤ 1 ms).
 
-    .venv/bin/python benchmarks/plant.py            # eager and compiled plant, float64
-    .venv/bin/python benchmarks/plant.py --no-compile
+    .venv/bin/python benchmarks/plant.py                 # paper4dof, panda, ur5; table + JSON
+    .venv/bin/python benchmarks/plant.py --compile       # adds the torch.compile-d torch plant
+    .venv/bin/python benchmarks/plant.py --robots panda --repeats 50
 
-Bars: B = 1 period ≤ 5 ms; B = 1024 ≥ 20,000 robot-periods per second (T = 0.5 s, 10 substeps).
+One period = 10 RK4 substeps under a held random input (each robot at its own sample time).
+Times are CPU time of this thread (``time.thread_time``), medians over many repeats, one torch
+thread: the machine is shared, so wall time would measure the neighbours. ``pinocchio`` loops over
+instances (its per-instance cost is flat in B); ``torch`` integrates the batch at once. The
+``auto_max_batch`` line gives the largest measured B at which pinocchio's period is not slower
+than torch's: the basis of ``nnmpc.robot.plant.AUTO_PINOCCHIO_MAX_BATCH``. The second table is the
+kinematics + link–obstacle distance call of one solver evaluation (capsules per robot).
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import time
+from collections.abc import Callable
 
 import torch
-from _common import median_time, print_table, setup, write_json
+from _common import print_table, setup, write_json
 
 from nnmpc.geometry import link_obstacle_distances, min_clearance
 from nnmpc.robot import Plant, build_robot
+from nnmpc.robot.plant import AUTO_PINOCCHIO_MAX_BATCH
+
+
+def thread_median(fn: Callable[[], object], repeats: int, warmup: int = 2) -> float:
+    """Median CPU time of this thread for one call of ``fn``, s."""
+    for _ in range(warmup):
+        fn()
+    samples = []
+    for _ in range(repeats):
+        t0 = time.thread_time()
+        fn()
+        samples.append(time.thread_time() - t0)
+    return statistics.median(samples)
+
+
+def repeats_for(seconds_per_call: float, budget: float, lo: int = 5, hi: int = 1000) -> int:
+    return int(min(hi, max(lo, budget / max(seconds_per_call, 1e-6))))
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--batches", type=int, nargs="+", default=[1, 64, 1024])
-    ap.add_argument("--no-compile", action="store_true", help="skip the torch.compile-d plant")
-    ap.add_argument("--dtypes", nargs="+", default=["float64"], choices=["float32", "float64"])
-    ap.add_argument("--repeats", type=int, default=15)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--robots", nargs="+", default=["paper4dof", "panda", "ur5"])
+    ap.add_argument("--torch-batches", type=int, nargs="+", default=[1, 64, 1024])
+    ap.add_argument("--pinocchio-batches", type=int, nargs="+", default=[1, 64, 1024])
+    ap.add_argument("--compile", action="store_true", help="also time the torch.compile-d torch plant")
+    ap.add_argument("--budget", type=float, default=2.0, help="seconds of CPU time per row (sets the repeats)")
+    ap.add_argument("--repeats", type=int, default=None, help="fixed repeats per row instead of --budget")
     args = ap.parse_args()
     setup(1)
-    robot = build_robot()
-    rows = []
-    modes = [False] if args.no_compile else [False, True]
-    for dtype_name in args.dtypes:
-        dtype = getattr(torch, dtype_name)
-        for compiled in modes:
-            for B in args.batches:
-                plant = Plant(robot, batch_size=B, dtype=dtype, compile=compiled)
+    rows: list[dict[str, object]] = []
+    crossover: dict[str, int | None] = {}
+    for name in args.robots:
+        robot = build_robot(name)
+        n = robot.n_joints
+        T = float(robot.run_defaults["sample_time"])
+        modes = [("pinocchio", False, args.pinocchio_batches), ("torch", False, args.torch_batches)]
+        if args.compile:
+            modes.append(("torch", True, args.torch_batches))
+        period: dict[tuple[str, bool, int], float] = {}
+        for backend, compiled, batches in modes:
+            for B in batches:
+                plant = Plant(robot, sample_time=T, batch_size=B, backend=backend, compile=compiled)
                 gen = torch.Generator().manual_seed(0)
-                volts = (torch.rand(B, 4, generator=gen, dtype=dtype) * 2 - 1) * 24
-                t0 = time.perf_counter()
-                plant.step(volts)
-                first = time.perf_counter() - t0
-                t = median_time(lambda p=plant, v=volts: p.step(v), repeats=args.repeats)
-                rows.append({"what": "plant period", "dtype": dtype_name, "compiled": compiled, "B": B,
-                             "median_ms": 1e3 * t, "robot_periods_per_s": B / t, "first_call_s": first})
-    robot64 = build_robot()
-    kin = robot64.kinematics
-    box_c = torch.tensor([[[0.30, -0.20, 0.20]]], dtype=torch.float64)
-    box_h = torch.full((1, 3), 0.07, dtype=torch.float64)
-    for B in (1, 1024):
-        q = torch.randn(B, 4, dtype=torch.float64)
-        sph = torch.randn(B, 1, 3, dtype=torch.float64) * 0.3
-        rad = torch.full((1,), 0.1, dtype=torch.float64)
+                u = 0.5 * robot.u_max * (2 * torch.rand(B, n, generator=gen, dtype=torch.float64) - 1)
+                t0 = time.thread_time()
+                plant.step(u)
+                first = time.thread_time() - t0
+                reps = args.repeats or repeats_for(first, args.budget)
+                t = thread_median(lambda p=plant, v=u: p.step(v), repeats=reps)
+                period[(backend, compiled, B)] = t
+                rows.append({"robot": name, "n": n, "T_s": T, "backend": backend, "compiled": compiled, "B": B,
+                             "period_ms": 1e3 * t, "per_robot_ms": 1e3 * t / B, "robot_periods_per_s": B / t,
+                             "first_call_s": first, "repeats": reps})
+        wins = [B for B in args.pinocchio_batches if ("torch", False, B) in period
+                and period[("pinocchio", False, B)] <= period[("torch", False, B)]]
+        crossover[name] = max(wins) if wins else None
+    print_table(rows, ["robot", "n", "T_s", "backend", "compiled", "B", "period_ms", "per_robot_ms",
+                       "robot_periods_per_s", "first_call_s", "repeats"])
+    print(f"\nauto_max_batch (largest measured B where pinocchio <= torch): {crossover}; "
+          f"AUTO_PINOCCHIO_MAX_BATCH = {AUTO_PINOCCHIO_MAX_BATCH}")
 
-        def call(q=q, sph=sph, rad=rad):
-            seg = kin.capsule_segments(q)
-            return min_clearance(link_obstacle_distances(seg, kin.capsule_radius, sph, rad, box_c, box_h))
+    geo_rows: list[dict[str, object]] = []
+    for name in args.robots:
+        kin = build_robot(name).kinematics
+        n = kin.n_joints
+        box_c = torch.tensor([[[0.30, -0.20, 0.20]]], dtype=torch.float64)
+        box_h = torch.full((1, 3), 0.07, dtype=torch.float64)
+        for B in (1, 1024):
+            q = torch.randn(B, n, dtype=torch.float64)
+            sph = torch.randn(B, 1, 3, dtype=torch.float64) * 0.3
+            rad = torch.full((1,), 0.1, dtype=torch.float64)
 
-        with torch.no_grad():
-            t = median_time(call, repeats=50, inner=5)
-        rows.append({"what": "kinematics+distance", "dtype": "float64", "compiled": False, "B": B,
-                     "median_ms": 1e3 * t, "robot_periods_per_s": "", "first_call_s": ""})
-    print_table(rows, ["what", "dtype", "compiled", "B", "median_ms", "robot_periods_per_s", "first_call_s"])
-    path = write_json("plant", {"rows": rows, "bars": {"B1_period_ms": 5.0, "B1024_robot_periods_per_s": 20000}})
+            def call(q=q, sph=sph, rad=rad, kin=kin, box_c=box_c, box_h=box_h):
+                seg = kin.capsule_segments(q)
+                return min_clearance(link_obstacle_distances(seg, kin.capsule_radii, sph, rad, box_c, box_h))
+
+            with torch.no_grad():
+                t = thread_median(call, repeats=args.repeats or 200)
+            geo_rows.append({"robot": name, "capsules": kin.n_capsules, "B": B, "median_ms": 1e3 * t})
+    print()
+    print_table(geo_rows, ["robot", "capsules", "B", "median_ms"])
+    b1 = {name: next(r["period_ms"] for r in rows if r["robot"] == name and r["backend"] == "pinocchio"
+                     and r["B"] == 1) for name in args.robots if 1 in args.pinocchio_batches}
+    path = write_json("plant", {"rows": rows, "kinematics_distance": geo_rows, "auto_max_batch": crossover,
+                                "AUTO_PINOCCHIO_MAX_BATCH": AUTO_PINOCCHIO_MAX_BATCH,
+                                "bars": {"B1_period_ms": 1.0}, "B1_pinocchio_period_ms": b1,
+                                "timer": "time.thread_time, median"})
     print(f"\nJSON: {path}")
 
 

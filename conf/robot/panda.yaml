@@ -13,7 +13,7 @@ friction:                # viscous joint damping, N m s/rad (MuJoCo Menagerie's 
   D_v: 1.0
   D_d: 0.0
   smoothing: 0.01
-capsules: auto           # the URDF's cylinders and spheres (36 shapes, 13 capsules once contained ones go)
+capsules: auto           # the URDF's cylinders and spheres on links 1-7 (36 shapes; 12 capsules once those inside others go)
 link_radius: 0.03        # only for links without collision shapes (none here)
 gravity: 9.81
 link_masses: null

@@ -21,7 +21,7 @@ import torch
 from torch import nn
 
 from nnmpc.robot._linalg import spd_solve
-from nnmpc.robot.actuators import Actuator, build_actuator
+from nnmpc.robot.actuators import Actuator, MotorParameters, build_actuator
 from nnmpc.robot.collision import CapsuleSet, build_capsules
 from nnmpc.robot.config import check_keys, packaged_robot_config, per_joint, to_plain
 from nnmpc.robot.description import SerialChainDescription, load_description
@@ -113,7 +113,7 @@ class ActuatedArm(nn.Module):
         return getattr(self.actuator, "gear_ratio")  # noqa: B009
 
     @property
-    def motors(self):
+    def motors(self) -> MotorParameters:
         """The :class:`~nnmpc.robot.actuators.MotorParameters` of a DC-motor arm."""
         return getattr(self.actuator, "motors")  # noqa: B009
 

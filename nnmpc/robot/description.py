@@ -19,12 +19,14 @@ capsules and meshes are all built from the :class:`SerialChainDescription` retur
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -32,6 +34,9 @@ import torch
 from nnmpc.robot.assets import PACKAGED_URDFS, packaged_urdf, urdf_path
 from nnmpc.robot.errors import RobotConfigError
 from nnmpc.robot.urdf_reader import UrdfJoint, UrdfModel, read_urdf
+
+if TYPE_CHECKING:
+    from nnmpc.robot.meshes import LinkMesh
 
 __all__ = [
     "CollisionShape",
@@ -165,7 +170,7 @@ class SerialChainDescription:
         return tuple(out)
 
     @cached_property
-    def meshes(self) -> tuple:
+    def meshes(self) -> tuple[LinkMesh, ...]:
         """Per link, the mesh files to draw it with: tuple of :class:`~nnmpc.robot.meshes.LinkMesh`
         (see :func:`nnmpc.robot.meshes.link_meshes` for the choice of files)."""
         from nnmpc.robot.meshes import link_meshes
@@ -176,8 +181,6 @@ class SerialChainDescription:
                     velocity: Sequence[float] | None = None,
                     effort: Sequence[float] | None = None) -> SerialChainDescription:
         """A copy with some per-joint limits replaced ((n,) each; None keeps the URDF's)."""
-        import dataclasses
-
         def tensor(values: Sequence[float] | None, current: torch.Tensor) -> torch.Tensor:
             return current if values is None else torch.tensor(list(values), dtype=torch.float64)
 

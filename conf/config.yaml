@@ -16,19 +16,20 @@ defaults:
 job: closed_loop        # closed_loop: the NMPC against the scenario; open_loop: drive the plant with `profile`
 seed: 0
 torch_threads: 1        # small-tensor code is much slower with 2 threads under any other load
-sample_time: 0.5        # T, s (SPEC §4)
+sample_time: ${robot.sample_time}   # T, s: the robot's (paper4dof: 0.5 s, SPEC §4)
 duration: 20.0          # s, open_loop only (a scenario sets its own duration)
 mpc:
-  horizon: 5            # N_P
-  control_horizon: 2    # N_C, 1 <= N_C <= N_P
+  horizon: ${robot.horizon}                  # N_P: the robot's (paper4dof: 5)
+  control_horizon: ${robot.control_horizon}  # N_C, 1 <= N_C <= N_P (paper4dof: 2)
 controller:
   max_error: 1.0          # rad: an identification error above this (or non-finite) is not learned from
   measurement_gate: 2.0   # rad: a measured angle that jumped more than this in one sample is treated as missing
   max_rejections: 2       # ... at most this many samples in a row
 plant:
   substeps: 10          # RK4 steps per sample period
-  compile: false        # torch.compile the plant's RK4 step (pays off for long runs)
-  theta0: [0.0, 0.6, -1.2, 0.6]   # rad, at rest; job=open_loop only (closed loops use scenario.theta0)
+  compile: false        # torch.compile the plant's RK4 step (torch backend; pays off for long runs)
+  backend: auto         # auto | torch | pinocchio: rigid-body backend of the simulated robot
+  theta0: ${robot.theta0}   # rad, at rest; job=open_loop only (closed loops use scenario.theta0)
 run_dir: null           # null: Hydra's run directory (outputs/DATE/TIME), or the cwd outside Hydra
 progress: true          # progress bar on stderr while the loop runs
 snapshot_every: 50      # samples: timeseries.npz and a partial metrics.json are refreshed this often ...

@@ -22,7 +22,7 @@ import copy
 import torch
 
 from nnmpc.predictors.base import JointPredictionModel
-from nnmpc.robot.motors import ActuatedArm
+from nnmpc.robot.arm import ActuatedArm
 from nnmpc.robot.plant import Plant, rk4_step
 
 __all__ = ["OraclePredictor"]

@@ -10,7 +10,7 @@ from nnmpc.mpc.oracle import OraclePredictor
 from nnmpc.predictors.checkpoint import default_checkpoint_path, load_checkpoint
 from nnmpc.predictors.joint_mlp import JointMLPPredictor
 from nnmpc.robot import Plant
-from nnmpc.robot.motors import ActuatedArm
+from nnmpc.robot.arm import ActuatedArm
 
 __all__ = ["learned_model", "oracle_model"]
 

@@ -11,7 +11,7 @@ from nnmpc.controller import NeuroPredictiveController
 from nnmpc.mpc.costs import CostContext, build_cost
 from nnmpc.mpc.objective import MPCObjective
 from nnmpc.robot import Plant
-from nnmpc.robot.motors import ActuatedArm
+from nnmpc.robot.arm import ActuatedArm
 from nnmpc.scenarios import Scenario
 from nnmpc.sim.world import control_task
 

@@ -34,7 +34,7 @@ from omegaconf import DictConfig
 
 from nnmpc.io import write_json_atomic
 from nnmpc.robot import check_actuators
-from nnmpc.robot.motors import ActuatedArm
+from nnmpc.robot.arm import ActuatedArm
 from nnmpc.scenarios import Scenario
 from nnmpc.sim.build import build_controller
 from nnmpc.sim.history import History
@@ -175,7 +175,8 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
             masses = robot.link_masses.clone()
             masses[sc.mass_event.link - 1] += sc.mass_event.delta
             warnings += check_actuators(robot, masses).messages()
-    world = World(copy.deepcopy(robot), scenarios, T, int(cfg.plant.substeps), bool(cfg.plant.get("compile", False)))
+    world = World(copy.deepcopy(robot), scenarios, T, int(cfg.plant.substeps), bool(cfg.plant.get("compile", False)),
+                  str(cfg.plant.get("backend", "auto")))
     controller = build_controller(cfg, robot, scenarios, world.plant)
     n_samples = int(math.floor(min(s.duration for s in scenarios) / T + 1e-9))
     logger = instantiate(cfg.logger, path=_resolve(cfg.logger.get("path"), run_dir))

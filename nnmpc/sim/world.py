@@ -19,7 +19,7 @@ from nnmpc.controller import Measurement
 from nnmpc.geometry import link_obstacle_distances
 from nnmpc.mpc.task import FAR_AWAY, ControlTask
 from nnmpc.robot import Plant
-from nnmpc.robot.motors import ActuatedArm
+from nnmpc.robot.arm import ActuatedArm
 from nnmpc.scenarios import Scenario
 
 __all__ = ["World", "control_task"]
@@ -64,11 +64,12 @@ class World:
         robot: the nominal robot (the plant copies it and owns the true state and parameters).
         scenarios: one per robot (B ≥ 1), of the same structure.
         sample_time: T, s. substeps: RK4 steps per period. compile_plant: ``torch.compile`` the
-        plant's RK4 step.
+        plant's RK4 step. backend: the plant's rigid-body backend (``auto``, ``torch``,
+        ``pinocchio``).
     """
 
     def __init__(self, robot: ActuatedArm, scenarios: Sequence[Scenario], sample_time: float, substeps: int,
-                 compile_plant: bool = False):
+                 compile_plant: bool = False, backend: str = "auto"):
         if not scenarios:
             raise ValueError("world: needs at least one scenario")
         kinds = {_structure(s) for s in scenarios}
@@ -80,7 +81,7 @@ class World:
         self.batch_size = len(self.scenarios)
         theta0 = torch.tensor([list(s.theta0) for s in self.scenarios], dtype=torch.float64)
         self.plant = Plant(robot, sample_time=sample_time, substeps=substeps, batch_size=self.batch_size,
-                           theta0=theta0, compile=compile_plant)
+                           theta0=theta0, compile=compile_plant, backend=backend)
         self.kin = robot.kinematics
         task = control_task(self.scenarios, sample_time)
         self.box_c, self.box_h, self.radii = task.box_centers, task.box_half_extents, task.sphere_radii

@@ -78,6 +78,10 @@ class ControlStep:
     adapt_time: float = 0.0
     forecast_time: float = 0.0
     events: list[str] = field(default_factory=list)
+    #: |ε| (B, n) of this sample's Lyapunov update and Theorem 1's bound λ|e| on it (target units,
+    #: rad); NaN where no Lyapunov update was made (other adaptations, skipped or too early).
+    a_posteriori_error: torch.Tensor = field(default_factory=lambda: torch.empty(0, 0))
+    error_bound: torch.Tensor = field(default_factory=lambda: torch.empty(0, 0))
 
     @property
     def v_star(self) -> float:
@@ -300,12 +304,17 @@ class NeuroPredictiveController:
         self.adaptation.step()
         skipped = int(self.adaptation.last_info.get("n_skipped", 0)) if isinstance(
             self.adaptation, LyapunovOptimizer) else 0
+        if isinstance(self.adaptation, LyapunovOptimizer):
+            state, lam = self.adaptation.state[self._params[0]], self.adaptation.param_groups[0]["lam"]
+            self._eps_bound = (state["last_eps"].abs().reshape(e.shape),
+                               (torch.as_tensor(lam, dtype=e.dtype) * state["last_e"].abs()).reshape(e.shape))
         with torch.no_grad():
             if not all(bool(torch.isfinite(p).all()) for p in self._params):
                 for p, b in zip(self._params, backup, strict=True):
                     p.copy_(b)
                 log.warning("adaptation: update gave non-finite weights at sample %d; reverted", self.k)
                 skipped = int(e.numel())
+                self._eps_bound = (torch.full_like(e, math.nan), torch.full_like(e, math.nan))
         return ete, skipped
 
     # ------------------------------------------------------------------ one sample
@@ -320,6 +329,7 @@ class NeuroPredictiveController:
         if not valid and self.prediction is None:
             raise ValueError("controller: the first joint measurement must be valid")
         t0 = time.perf_counter()
+        self._eps_bound = (torch.full_like(theta, math.nan), torch.full_like(theta, math.nan))
         prior = self._estimate_offset(theta) if valid and self.disturbance_weights == "prior" else None
         ete, skipped = (self._adapt(theta) if valid else (float("nan"), 0))
         if skipped:
@@ -386,4 +396,4 @@ class NeuroPredictiveController:
         self.voltage_before_last, self.last_voltage = self.last_voltage, voltage
         self.k += 1
         return ControlStep(voltage, result, desired, forecast, theta, held, self.prediction, ete, skipped,
-                           adapt_time, forecast_time, events)
+                           adapt_time, forecast_time, events, *self._eps_bound)

@@ -32,6 +32,7 @@ from nnmpc.predictors.checkpoint import default_checkpoint_path, load_checkpoint
 from nnmpc.robot import Plant, SerialChainKinematics, check_actuators, load_description
 from nnmpc.robot.motors import ActuatedArm
 from nnmpc.scenarios import Scenario
+from nnmpc.viz.scene import log_sample, log_static_scene, true_link_distances
 
 log = logging.getLogger(__name__)
 
@@ -237,7 +238,7 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
     hist = History()
     timing = {"solve": 0.0, "plant": 0.0, "adapt": 0.0, "forecast": 0.0, "log": 0.0, "monitor": 0.0}
     events_all: list[tuple[float, str]] = []
-    _log_static(logger, scenario)
+    layout = log_static_scene(logger, scenario, world.robot, controller.adaptation)
     kin = world.kin
     wall0 = time.perf_counter()
     bar = _Progress(n_samples, enabled=progress)
@@ -280,14 +281,20 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
                      theta_pred_next=step.prediction_next[0], predicted_theta=step.solve.prediction.theta[0],
                      fallback=float(step.solve.fallback.any()), held=float(step.measurement_held),
                      adapt_skipped=float(step.adapt_skipped), forecast_time=step.forecast_time,
-                     link_mass=world.plant.link_masses[0])
+                     link_mass=world.plant.link_masses[0],
+                     a_posteriori_error=step.a_posteriori_error[0], error_bound=step.error_bound[0],
+                     link_distances=true_link_distances(world, theta_before, t))
+            forecast_error = None
             if step.object_forecast is not None:
                 fut = t + T * np.arange(1, controller.horizon + 1)
                 truth = np.stack([_objects_truth(scenario, float(tt)) for tt in fut])  # (N_P, n_obj, 3)
                 err = np.linalg.norm(step.object_forecast[0].numpy() - truth, axis=-1)  # (N_P, n_obj)
                 err = np.where(np.isfinite(err), err, -np.inf).max(axis=0)
-                hist.add(object_forecast_error=np.where(np.isfinite(err), err, np.nan))
-            _log_sample(logger, k, t, kin, theta_before, qd_before, ee, ref, dp, clearance, step, scenario, T)
+                forecast_error = np.where(np.isfinite(err), err, np.nan)
+                hist.add(object_forecast_error=forecast_error)
+            log_sample(logger, layout, k, t, kinematics=kin, scenario=scenario, theta=theta_before,
+                       theta_dot=qd_before, ee=ee, desired=ref, tracking_error=dp, clearance=clearance, step=step,
+                       link_masses=world.plant.link_masses[0], forecast_error=forecast_error)
             for e in events:
                 events_all.append((t, e))
                 logger.log_event(f"t={t:.1f}s: {e}")
@@ -387,36 +394,6 @@ class _Progress:
         if self.enabled:
             self.out.write("\n")
             self.out.flush()
-
-
-def _log_static(logger, scenario: Scenario) -> None:
-    logger.log_desired_path(scenario.desired_path_points())
-    for name, box in scenario.box_list:
-        logger.log_box(name, box.center, box.half_extents)
-
-
-def _log_sample(logger, k, t, kin, theta, qd, ee, ref, dp, clearance, step: ControlStep, scenario, T) -> None:
-    logger.set_step(k, t)
-    with torch.no_grad():
-        logger.log_robot(kin.capsule_segments(theta[None])[0], kin.capsule_radius, ee)
-    logger.log_point("world/desired/point", ref)
-    for s, pos in zip(scenario.sphere_list, scenario.sphere_positions(t), strict=True):
-        if np.isfinite(pos).all():
-            logger.log_sphere(s.name, pos, s.radius)
-    logger.log_strip("world/prediction/ee", step.solve.prediction.ee[0])
-    if step.object_forecast is not None:
-        names = [s.name for s in scenario.sphere_list] + (["target"] if scenario.target_is_moving_object else [])
-        for i, name in enumerate(names):
-            logger.log_strip(f"world/prediction/{name}", step.object_forecast[0, :, i], color=(230, 120, 230))
-    logger.log_scalars("tracking", {"D_P": dp})
-    logger.log_scalars("clearance", {"true": clearance if math.isfinite(clearance) else np.nan,
-                                     "predicted_min": float(step.solve.prediction.clearance[0].min())})
-    logger.log_scalars("voltage", {"u": step.voltage[0]})
-    logger.log_scalars("joints", {"theta": theta})
-    logger.log_scalars("joint_velocity", {"theta_dot": qd})
-    logger.log_scalars("solver", {"solve_ms": 1e3 * step.solve.solve_time})
-    logger.log_scalars("prediction", {"one_step_error": float("nan") if math.isnan(step.ete) else math.sqrt(step.ete)})
-    logger.log_scalars("lyapunov", {"EtE": step.ete, "V_star": step.v_star})
 
 
 def _nanstat(x: np.ndarray, fn) -> float:

@@ -1,16 +1,19 @@
 """One class that owns the Rerun recording of a run.
 
-Entity layout (mirrors the scene; see the README's "Recording layout"):
+Entity layout (mirrors the scene; the README's "Recording layout" lists it with the panels):
 
-    world/robot/links          Capsules3D, the arm's link capsules at each sample
+    world                      ViewCoordinates, static: right-handed, z up
+    world/robot/links          Capsules3D, the arm's collision capsules (C of them) at each sample
+    world/robot/meshes/<link>  reserved for the links' visual meshes (Asset3D); capsules stay apart
     world/robot/ee             Points3D, the end effector at each sample
-    world/robot/ee_trace       LineStrips3D, the end-effector path so far
+    world/robot/ee_trace       LineStrips3D, the end-effector path so far (bounded)
     world/desired/path         LineStrips3D, static: the whole desired path
     world/desired/point        Points3D, the desired point (or target) at each sample
-    world/obstacles/<name>     Boxes3D (static) or Ellipsoids3D (moving spheres)
+    world/obstacles/<name>     Boxes3D (static) or translucent Ellipsoids3D (moving spheres)
     world/prediction/ee        LineStrips3D, the NMPC's predicted EE path over the horizon
-    world/prediction/<name>    LineStrips3D, an object's forecast over the horizon
-    plots/<group>/<series>     Scalars, every time series
+    world/prediction/<name>    LineStrips3D + Points3D, an object's forecast over the horizon
+    plots/<group>/<series>     Scalars, every time series (names and colours: static SeriesLines)
+    events                     TextLog, what happened when
 
 Timelines: ``step`` (sample index k) and ``sim_time`` (k·T, seconds). Static data is logged once.
 """
@@ -29,6 +32,10 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 ArrayLike = np.ndarray | Sequence[float]
+
+#: Where the links' visual meshes go (``<ROBOT_MESHES>/<link name>``, rr.Asset3D + transform);
+#: the collision capsules stay in ``world/robot/links``.
+ROBOT_MESHES = "world/robot/meshes"
 
 
 def _np(x) -> np.ndarray:
@@ -101,30 +108,40 @@ class RerunLogger:
         batcher = None if (spawn or connect) else rr.ChunkBatcherConfig(flush_tick=self.FILE_BATCHER_TICK_S)
         self._rec = rr.RecordingStream(application_id, recording_id=recording_id, send_properties=False,
                                        batcher_config=batcher)
-        blueprint = self.default_blueprint()
+        self._blueprint_sent = False
         if self.path is not None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._rec.save(str(self.path), default_blueprint=blueprint)
+            self._rec.save(str(self.path))
         if spawn:
-            self._rec.spawn(default_blueprint=blueprint)
+            self._rec.spawn()
         if connect:
-            self._rec.connect_grpc(connect, default_blueprint=blueprint)
+            self._rec.connect_grpc(connect)
+        self._rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
 
-    def default_blueprint(self):
-        """3D scene beside time-series panels."""
+    @staticmethod
+    def default_blueprint():
+        """The layout used when nobody sends one: the 3D scene, the viewer's own views for the rest."""
         import rerun.blueprint as rrb
 
-        series = [rrb.TimeSeriesView(origin=f"plots/{name}", name=title) for name, title in (
-            ("tracking", "tracking error (m)"), ("clearance", "clearance (m)"), ("voltage", "voltages (V)"),
-            ("joints", "joint angles (rad)"), ("joint_velocity", "joint velocities (rad/s)"),
-            ("solver", "solve time (ms)"), ("prediction", "prediction errors"), ("lyapunov", "EᵀE and V*"))]
-        return rrb.Blueprint(rrb.Horizontal(rrb.Spatial3DView(origin="world", name="scene"),
-                                            rrb.Grid(*series), column_shares=[3, 2]), collapse_panels=True)
+        return rrb.Blueprint(rrb.Spatial3DView(origin="world", name="scene (z up)"), auto_layout=True,
+                             auto_views=True, collapse_panels=True)
+
+    def send_blueprint(self, blueprint) -> None:
+        """Make ``blueprint`` (a ``rerun.blueprint.Blueprint``, e.g. from
+        :func:`nnmpc.viz.blueprint.build_blueprint`) the recording's default and active layout.
+        Without a call before the first :meth:`set_step`, :meth:`default_blueprint` is sent."""
+        if self._rec is None:
+            return
+        self._rec.send_blueprint(blueprint, make_active=True, make_default=True)
+        self._blueprint_sent = True
 
     # --- time -------------------------------------------------------------------------------
     def set_step(self, step: int, sim_time: float) -> None:
+        """Put what follows at sample ``step`` (sim_time s); cuts a chunk every ``flush_every``."""
         if self._rec is None:
             return
+        if not self._blueprint_sent:
+            self.send_blueprint(self.default_blueprint())
         if step > 0 and step % self.flush_every == 0:
             self._rec.flush()
         self._rec.set_time("step", sequence=int(step))
@@ -135,7 +152,7 @@ class RerunLogger:
         """Static desired path, points (P, 3) m."""
         if self._rec is None:
             return
-        self._rec.log("world/desired/path", self._rr.LineStrips3D([_np(points)], colors=[[80, 200, 80]]),
+        self._rec.log("world/desired/path", self._rr.LineStrips3D([_np(points)], colors=[[60, 180, 60]], radii=[0.005]),
                       static=True)
 
     def log_box(self, name: str, center: ArrayLike, half_extents: ArrayLike, static: bool = True) -> None:
@@ -147,28 +164,36 @@ class RerunLogger:
                                        colors=[[220, 80, 60]], fill_mode="solid"), static=static)
 
     def log_sphere(self, name: str, center: ArrayLike, radius: float, static: bool = False) -> None:
-        """A sphere obstacle or target at the current time (centre (3,), radius m)."""
+        """A sphere obstacle at the current time (centre (3,), radius m), translucent with a wire
+        frame, so that its forecast (``world/prediction/<name>``) shows inside it."""
         if self._rec is None:
             return
         self._rec.log(f"world/obstacles/{name}",
                       self._rr.Ellipsoids3D(centers=[_np(center)], half_sizes=[[radius] * 3],
-                                            colors=[[230, 150, 40]], fill_mode="solid"), static=static)
+                                            colors=[[230, 150, 40, 70]], line_radii=[0.002],
+                                            fill_mode="transparentfillmajorwireframe"), static=static)
 
     # --- per sample -------------------------------------------------------------------------
-    def log_robot(self, segments: ArrayLike, radius: float, ee: ArrayLike | None = None) -> None:
-        """Link capsules (L, 2, 3) m, capsule radius m, and the end effector (3,)."""
+    def log_robot(self, segments: ArrayLike, radii: float | ArrayLike, ee: ArrayLike | None = None) -> None:
+        """Collision capsules (C, 2, 3) m (several per link allowed), their radii (C,) m or one
+        radius for all, and the end effector (3,) m (default: the last capsule's end)."""
         if self._rec is None:
             return
         seg = _np(segments)
         length, start, axis_angle = _capsule_poses(seg)
+        r = _np(radii).reshape(-1)
+        if r.size not in (1, len(length)):
+            raise ValueError(f"log_robot: {r.size} radii for {len(length)} capsules (give one or one per capsule)")
+        r = np.broadcast_to(r, (len(length),))
         rotations = [self._rr.RotationAxisAngle(axis=a[:3], angle=float(a[3])) for a in axis_angle]
         self._rec.log("world/robot/links", self._rr.Capsules3D(
-            lengths=length, radii=np.full(len(length), radius), translations=start,
-            rotation_axis_angles=rotations, colors=[[90, 140, 230]]))
+            lengths=length, radii=r, translations=start, rotation_axis_angles=rotations,
+            colors=[[90, 140, 230]]))
         p = seg[-1, 1] if ee is None else _np(ee)
         self._rec.log("world/robot/ee", self._rr.Points3D([p], radii=[0.01], colors=[[255, 255, 255]]))
         self._trace.append(p)
-        self._rec.log("world/robot/ee_trace", self._rr.LineStrips3D([np.stack(self._trace)]))
+        self._rec.log("world/robot/ee_trace", self._rr.LineStrips3D([np.stack(self._trace)], colors=[[30, 60, 160]],
+                                                                        radii=[0.003]))
 
     def log_point(self, entity: str, point: ArrayLike, radius: float = 0.015,
                   color: Sequence[int] = (80, 200, 80)) -> None:
@@ -176,11 +201,28 @@ class RerunLogger:
             return
         self._rec.log(entity, self._rr.Points3D([_np(point)], radii=[radius], colors=[list(color)]))
 
-    def log_strip(self, entity: str, points: ArrayLike, color: Sequence[int] = (200, 200, 60)) -> None:
-        """A polyline (P, 3), e.g. a predicted path over the horizon."""
+    def log_strip(self, entity: str, points: ArrayLike, color: Sequence[int] = (255, 140, 0),
+                  markers: float | None = None) -> None:
+        """A polyline (P, 3) m, e.g. a predicted path over the horizon; ``markers``: also a point
+        of this radius (m) at each vertex (one row: LineStrips3D and Points3D together)."""
         if self._rec is None:
             return
-        self._rec.log(entity, self._rr.LineStrips3D([_np(points)], colors=[list(color)]))
+        p = _np(points)
+        strip = self._rr.LineStrips3D([p], colors=[list(color)], radii=[0.004])
+        if markers is None:
+            self._rec.log(entity, strip)
+        else:
+            self._rec.log(entity, strip, self._rr.Points3D(p, radii=[markers], colors=[list(color)]))
+
+    def log_series_style(self, group: str, name: str, names: Sequence[str],
+                         colors: Sequence[Sequence[int]] | None = None, width: float | None = None) -> None:
+        """Static legend names (and colours, line width) of the series ``plots/<group>/<name>``,
+        one per entry of its vector."""
+        if self._rec is None:
+            return
+        self._rec.log(f"plots/{group}/{name}", self._rr.SeriesLines(
+            names=list(names), colors=None if colors is None else [list(c) for c in colors],
+            widths=None if width is None else [float(width)] * len(names)), static=True)
 
     def log_scalars(self, group: str, values: Mapping[str, float | ArrayLike]) -> None:
         """Time series ``plots/<group>/<name>``; a vector value logs one series per entry."""

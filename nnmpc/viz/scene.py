@@ -1,0 +1,211 @@
+"""What the closed loop writes to the recording: the static scene once, then one call per sample.
+
+:func:`log_static_scene` logs what never changes (desired path, boxes, legend names and colours of
+every series) and sends the layout (panels that have data, a camera that frames the arm and the
+obstacles); it returns the :class:`SceneLayout` that :func:`log_sample` then uses every sample.
+:func:`true_link_distances` is the world-side distance table (capsule × obstacle) of the plant's
+true state, stored in the run's history as ``link_distances``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from nnmpc.viz.blueprint import build_blueprint, camera_for, panels
+from nnmpc.viz.labels import JointLabels
+
+#: Per-joint colours (RGB), joint i uses PALETTE[i % len]; lighter variants mark bounds.
+PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
+           (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207))
+FORECAST_COLOR = (230, 60, 230)
+TARGET_COLOR = (60, 220, 120)
+DESIRED_POINT_RADIUS = 0.015  # m, marker of the desired point on a path
+
+
+def joint_colors(n: int, lighten: float = 0.0) -> list[tuple[int, int, int]]:
+    """n colours (RGB 0-255), mixed with white by ``lighten`` in [0, 1]."""
+    out = []
+    for i in range(int(n)):
+        c = np.asarray(PALETTE[i % len(PALETTE)], dtype=np.float64)
+        c = c + (255.0 - c) * float(lighten)
+        out.append(tuple(int(round(x)) for x in c))
+    return out  # type: ignore[return-value]
+
+
+def capsule_radii(kinematics) -> np.ndarray | float:
+    """The capsules' radii: ``kinematics.capsule_radii`` (C,) m, or the single ``capsule_radius``
+    of kinematics that have one radius for every link."""
+    radii = getattr(kinematics, "capsule_radii", None)
+    if radii is None:
+        return float(kinematics.capsule_radius)
+    return np.asarray(radii.detach().cpu().numpy() if hasattr(radii, "detach") else radii, dtype=np.float64)
+
+
+@dataclass
+class SceneLayout:
+    """What :func:`log_sample` needs to know about the scene (returned by :func:`log_static_scene`).
+
+    labels: the arm's series labels. objects: names of the forecast objects (the moving spheres,
+    then ``target`` when the target is forecast). desired_radius: marker radius of the desired
+    point, m (the capture radius when it is a target). a_posteriori: |ε| and λ|e| are logged.
+    note: the first event of the run (what the scenario holds), logged at sample 0.
+    """
+
+    labels: JointLabels
+    objects: list[str] = field(default_factory=list)
+    desired_radius: float = DESIRED_POINT_RADIUS
+    a_posteriori: bool = False
+    note: str = ""
+
+
+def _scene_points(scenario, kinematics, theta0: Sequence[float]) -> np.ndarray:
+    """Points (P, 3) m the camera must see: the arm at rest (and its base), the desired path, the
+    boxes' corners and the spheres' centres over the run."""
+    pts = [np.zeros((1, 3)), scenario.desired_path_points(200)]
+    with torch.no_grad():
+        seg = kinematics.capsule_segments(torch.as_tensor(list(theta0), dtype=torch.float64)[None])[0]
+    pts.append(seg.reshape(-1, 3).numpy())
+    for _, box in scenario.box_list:
+        c, h = np.asarray(box.center), np.asarray(box.half_extents)
+        pts += [c - h, c + h]
+    for s in scenario.sphere_list:
+        times = np.linspace(s.appear_at, scenario.duration, 100)
+        centres = np.stack([s.position(float(t)) for t in times])
+        pts += [centres - s.radius, centres + s.radius]
+    return np.concatenate([np.asarray(p, dtype=np.float64).reshape(-1, 3) for p in pts])
+
+
+def log_static_scene(logger, scenario, robot, adaptation=None) -> SceneLayout:
+    """Log the static scene of a closed-loop run and send its layout.
+
+    Args:
+        logger: a :class:`~nnmpc.viz.RerunLogger`.
+        scenario: the :class:`~nnmpc.scenarios.Scenario` (desired path, boxes, spheres, events).
+        robot: the arm (``n_joints``, ``kinematics``, ``description.link_names``, ``input_name``).
+        adaptation: the controller's adaptation optimizer (the a-posteriori panel is shown for
+            the Lyapunov law only).
+    """
+    from nnmpc.adaptation.lyapunov import LyapunovOptimizer
+
+    labels = JointLabels.of_robot(robot)
+    n = labels.n_joints
+    layout = SceneLayout(labels, [s.name for s in scenario.sphere_list]
+                         + (["target"] if scenario.target_is_moving_object else []),
+                         float(scenario.capture_radius) if scenario.target_is_moving_object else DESIRED_POINT_RADIUS,
+                         isinstance(adaptation, LyapunovOptimizer))
+    layout.note = scenario_note(scenario)
+    logger.log_desired_path(scenario.desired_path_points())
+    for name, box in scenario.box_list:
+        logger.log_box(name, box.center, box.half_extents)
+    colors, light = joint_colors(n), joint_colors(n, lighten=0.55)
+    logger.log_series_style(labels.input_group, "u", labels.inputs, colors)
+    logger.log_series_style("joints", "theta", labels.angles, colors)
+    logger.log_series_style("joint_velocity", "theta_dot", labels.velocities, colors)
+    logger.log_series_style("link_mass", "m", [f"m {name}" for name in labels.links], colors)
+    logger.log_series_style("tracking", "D_P", ["D_P"])
+    logger.log_series_style("clearance", "true", ["true (plant)"], [(214, 39, 40)])
+    logger.log_series_style("clearance", "predicted_min", ["predicted min over horizon"], [(31, 119, 180)])
+    logger.log_series_style("prediction", "one_step_error", ["‖e‖"])
+    logger.log_series_style("lyapunov", "V_star", ["V*"])
+    logger.log_series_style("ete", "log10_EtE", ["log10 E^T E"])
+    if layout.a_posteriori:
+        logger.log_series_style("a_posteriori", "eps", [f"|ε{i + 1}|" for i in range(n)], colors, width=2.0)
+        logger.log_series_style("a_posteriori", "bound", [f"λ|e{i + 1}|" for i in range(n)], light, width=1.0)
+    for name, color in zip(layout.objects, joint_colors(len(layout.objects)), strict=True):
+        logger.log_series_style("forecast", name, [name], [color])
+    camera = camera_for(_scene_points(scenario, robot.kinematics, scenario.theta0))
+    logger.send_blueprint(build_blueprint(panels(labels, forecasts=bool(layout.objects),
+                                                 a_posteriori=layout.a_posteriori,
+                                                 link_mass=scenario.mass_event is not None), camera))
+    return layout
+
+
+def scenario_note(scenario) -> str:
+    """One line on what a scenario holds: its name, length, obstacles, target, scheduled events."""
+    parts = [f"scenario {scenario.name}: {scenario.duration:g} s"]
+    obstacles = [name for name, _ in scenario.box_list] + [f"{s.name} (r={s.radius:g} m)" for s in scenario.sphere_list]
+    parts.append("obstacles " + ", ".join(obstacles) if obstacles else "no obstacles")
+    if scenario.target_is_moving_object:
+        parts.append(f"moving target, caught within {scenario.capture_radius:g} m for {scenario.capture_hold:g} s")
+    if scenario.mass_event is not None:
+        m = scenario.mass_event
+        parts.append(f"link {m.link} mass {m.delta:+g} kg at t={m.time:g} s")
+    return "; ".join(parts)
+
+
+def _finite(x: float) -> float:
+    return float(x) if math.isfinite(float(x)) else math.nan
+
+
+def log_sample(logger, layout: SceneLayout, k: int, t: float, *, kinematics, scenario, theta: torch.Tensor,
+               theta_dot: torch.Tensor, ee: torch.Tensor, desired: np.ndarray | torch.Tensor, tracking_error: float,
+               clearance: float, step, link_masses: torch.Tensor | None = None,
+               forecast_error: np.ndarray | None = None) -> None:
+    """Log sample k at time t s: the arm (plant's true θ (n,) rad, θ̇ (n,) rad/s, EE (3,) m), the
+    desired point (3,) m, the spheres, the controller's predictions and every time series.
+
+    ``step`` is the controller's :class:`~nnmpc.controller.ControlStep`; ``link_masses`` (n,) kg the
+    plant's true masses; ``forecast_error`` (n_obj,) m the largest forecast error of each object
+    over the horizon (layout.objects order)."""
+    labels = layout.labels
+    logger.set_step(k, t)
+    if k == 0 and layout.note:
+        logger.log_event(layout.note, level="INFO")
+    with torch.no_grad():
+        logger.log_robot(kinematics.capsule_segments(theta[None])[0], capsule_radii(kinematics), ee)
+    logger.log_point("world/desired/point", desired, radius=layout.desired_radius,
+                     color=TARGET_COLOR if "target" in layout.objects else (80, 200, 80))
+    for s, pos in zip(scenario.sphere_list, scenario.sphere_positions(t), strict=True):
+        if np.isfinite(pos).all():
+            logger.log_sphere(s.name, pos, s.radius)
+    logger.log_strip("world/prediction/ee", step.solve.prediction.ee[0])
+    if step.object_forecast is not None:
+        for i, name in enumerate(layout.objects):
+            logger.log_strip(f"world/prediction/{name}", step.object_forecast[0, :, i], color=FORECAST_COLOR,
+                             markers=0.008)
+    logger.log_scalars("tracking", {"D_P": tracking_error})
+    logger.log_scalars("clearance", {"true": _finite(clearance),
+                                     "predicted_min": float(step.solve.prediction.clearance[0].min())})
+    logger.log_scalars(labels.input_group, {"u": step.voltage[0]})
+    logger.log_scalars("joints", {"theta": theta})
+    logger.log_scalars("joint_velocity", {"theta_dot": theta_dot})
+    logger.log_scalars("solver", {"solve_ms": 1e3 * step.solve.solve_time})
+    ete = float(step.ete)
+    logger.log_scalars("prediction", {"one_step_error": math.sqrt(ete) if ete >= 0 else math.nan})
+    logger.log_scalars("lyapunov", {"V_star": step.v_star})
+    logger.log_scalars("ete", {"log10_EtE": math.log10(ete) if ete > 0 else math.nan})
+    if layout.a_posteriori:
+        logger.log_scalars("a_posteriori", {"eps": step.a_posteriori_error[0], "bound": step.error_bound[0]})
+    if link_masses is not None:
+        logger.log_scalars("link_mass", {"m": link_masses})
+    if forecast_error is not None:
+        logger.log_scalars("forecast", dict(zip(layout.objects, np.asarray(forecast_error).reshape(-1), strict=True)))
+
+
+def true_link_distances(world, theta: torch.Tensor, t: float) -> np.ndarray:
+    """Signed distances (C, S + K) m between the C capsules of the plant at joint angles θ (n,) rad
+    and every obstacle at time t s: the scenario's spheres first (a sphere not there yet is far
+    away), then its boxes; (C, 0) without obstacles.
+
+    ``world`` is the closed loop's :class:`~nnmpc.loop.World` (kinematics, scenario, boxes,
+    sphere radii): this is its true clearance before the minimum over capsules and obstacles."""
+    from nnmpc.controller import FAR_AWAY
+    from nnmpc.geometry import link_obstacle_distances
+
+    with torch.no_grad():
+        seg = world.kin.capsule_segments(theta.reshape(1, -1))
+        if world.box_c is None and world.radii is None:
+            return np.zeros((seg.shape[1], 0))
+        centers = None
+        if world.radii is not None:
+            pos = world.scenario.sphere_positions(float(t))
+            centers = torch.as_tensor(np.nan_to_num(pos, nan=FAR_AWAY))[None]
+        radii = capsule_radii(world.kin)
+        r = torch.as_tensor(radii, dtype=seg.dtype) if isinstance(radii, np.ndarray) else radii
+        d = link_obstacle_distances(seg, r, centers, world.radii, world.box_c, world.box_h)
+    return d[0].numpy()

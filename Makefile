@@ -6,8 +6,9 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.nnmpc-installed
 ARGS ?=
 PYTEST_ARGS ?=
+RUN ?=
 
-.PHONY: run test test-all lint bench clean-venv
+.PHONY: run test test-all lint bench view clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -23,6 +24,10 @@ test: $(STAMP)  ## the default test suite (slow tests deselected)
 
 test-all: $(STAMP)  ## every test, the slow ones too
 	$(BIN)/python -m pytest -q -m "" $(PYTEST_ARGS)
+
+view: $(STAMP)  ## open a run in a browser: make view RUN=outputs/DATE/TIME (Rerun's web viewer, 127.0.0.1)
+	@test -n "$(RUN)" || { echo "usage: make view RUN=outputs/DATE/TIME (a run directory or an .rrd file)"; exit 2; }
+	$(BIN)/python -m nnmpc.viz.web $(RUN)
 
 lint: $(STAMP)
 	$(BIN)/ruff check nnmpc train tests benchmarks

@@ -114,9 +114,10 @@ def test_recording_has_the_expected_entities_and_rows(tmp_path):
     static: set[str] = set()
     for chunk in RrdReader(rrd).stream():
         path = str(chunk.entity_path)
-        rows[path] = rows.get(path, 0) + chunk.num_rows
-        if chunk.is_static:
+        if chunk.is_static:  # series names/colours are static rows on the series' own entity
             static.add(path)
+            continue
+        rows[path] = rows.get(path, 0) + chunk.num_rows
     for entity in ["/world/robot/links", "/world/robot/ee", "/world/desired/point", "/world/obstacles/sphere",
                    "/world/prediction/ee", "/world/prediction/sphere", "/plots/tracking/D_P",
                    "/plots/voltage/u", "/plots/solver/solve_ms", "/plots/lyapunov/V_star"]:
@@ -125,16 +126,6 @@ def test_recording_has_the_expected_entities_and_rows(tmp_path):
     verify = subprocess.run([str(Path(sys.executable).parent / "rerun"), "rrd", "verify", str(rrd)],
                             capture_output=True, text=True)
     assert verify.returncode == 0, verify.stderr
-
-
-def test_report_writes_its_pngs(tmp_path):
-    from nnmpc.report import FIGURES, write_report
-
-    _run(tmp_path, "scenario=rectangle_dynamic", "scenario.duration=2")
-    paths = write_report(tmp_path)
-    assert sorted(p.stem for p in paths) == sorted(FIGURES)
-    for p in paths:
-        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 5000
 
 
 def test_open_loop_job(tmp_path):

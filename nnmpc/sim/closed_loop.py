@@ -192,7 +192,7 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
     hist, timing, kin = state.hist, state.timing, world.kin
     scenario = world.scenario
     try:
-        log_static_scene(logger, scenario)
+        layout = log_static_scene(logger, scenario, world.robot, controller.adaptation)
         clearance = world.true_clearance(world.plant.theta[:, None], np.array([0.0]))
         for k in range(n_samples):
             t = world.t
@@ -224,15 +224,20 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
                      held=step.held.float(), adapt_skipped=step.adapt_skipped.float(),
                      forecast_time=step.forecast_time, link_mass=world.plant.link_masses,
                      a_posteriori_error=nan if step.a_posteriori_error is None else step.a_posteriori_error,
-                     error_bound=nan if step.error_bound is None else step.error_bound)
+                     error_bound=nan if step.error_bound is None else step.error_bound,
+                     link_distances=world.link_distances(theta, t))
+            forecast_error = None
             if step.object_forecast is not None:
                 fut = t + T * np.arange(1, n_p + 1)
                 truth = np.stack([world.objects_truth(float(tt)) for tt in fut], 1)  # (B, N_P, n_obj, 3)
                 err = np.linalg.norm(step.object_forecast.numpy() - truth, axis=-1)  # (B, N_P, n_obj)
                 err = np.where(np.isfinite(err), err, -np.inf).max(axis=1)
-                hist.add(object_forecast_error=np.where(np.isfinite(err), err, np.nan))
-            log_sample(logger, k, t, kin, theta[0], theta_dot[0], ee[0], ref[0].numpy(), float(dp[0]),
-                       float(clearance[0]), step, scenario)
+                forecast_error = np.where(np.isfinite(err), err, np.nan)
+                hist.add(object_forecast_error=forecast_error)
+            log_sample(logger, layout, k, t, kinematics=kin, scenario=scenario, theta=theta[0], theta_dot=theta_dot[0],
+                       ee=ee[0], desired=ref[0].numpy(), tracking_error=float(dp[0]), clearance=float(clearance[0]),
+                       step=step, link_masses=world.plant.link_masses[0],
+                       forecast_error=None if forecast_error is None else forecast_error[0])
             for b, e in events:
                 state.events.append((t, b, e))
                 text = e if world.batch_size == 1 else f"robot {b}: {e}"

@@ -158,6 +158,23 @@ class World:
             d = link_obstacle_distances(seg, self.kin.capsule_radii, centers, radii, box_c, box_h)
         return d.reshape(b, -1).amin(-1)
 
+    def link_distances(self, theta: torch.Tensor, t: float) -> np.ndarray:
+        """Signed distances (B, C, S + K) m between each plant's C capsules at joint angles θ
+        (B, n) rad and its obstacles at time t s: the spheres first (one not there yet is far
+        away), then the boxes; (B, C, 0) without obstacles. The true clearance is their minimum."""
+        b = theta.shape[0]
+        with torch.no_grad():
+            seg = self.kin.capsule_segments(theta)
+            if self.box_c is None and self.radii is None:
+                return np.zeros((b, seg.shape[1], 0))
+            centers = None
+            if self.radii is not None:
+                pos = np.stack([s.sphere_positions(float(t)) for s in self.scenarios])
+                centers = torch.as_tensor(np.nan_to_num(pos, nan=FAR_AWAY))
+            d = link_obstacle_distances(seg, self.kin.capsule_radii, centers, self.radii,
+                                        None if self.box_c is None else self.box_c.expand(b, -1, -1), self.box_h)
+        return d.numpy()
+
     def step(self, u: torch.Tensor) -> torch.Tensor:
         """Apply the inputs u (B, n) for one period; returns the true clearance (B,) m over its RK4
         nodes."""

@@ -1,0 +1,110 @@
+"""Nothing is lost (issue 10, item 4): results are written before the recording is closed, a
+second Ctrl-C cannot interrupt the final writes, and a SIGKILL loses at most the last snapshot."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+from rerun.chunk import RrdReader
+
+from nnmpc.runner import CONF_DIR, run
+from nnmpc.sim.closed_loop import RecordingError, deferred_signals
+from nnmpc.sim.history import History
+from nnmpc.viz.rerun_logger import RerunLogger, ViewerNotReachable
+
+ROOT = Path(CONF_DIR).parent
+
+
+def _cfg(tmp_path, *overrides):
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return compose("config", overrides=["scenario=reach", "scenario.duration=3", "progress=false",
+                                           f"run_dir={tmp_path}", *overrides])
+
+
+def test_a_recording_that_cannot_be_closed_loses_no_results(tmp_path, monkeypatch):
+    def broken_close(self):
+        raise RuntimeError("sink gone")
+
+    monkeypatch.setattr(RerunLogger, "close", broken_close)
+    with pytest.raises(RecordingError, match="results are in .* the recording could not be closed: sink gone"):
+        run(_cfg(tmp_path))
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["complete"] is True and m["samples"] == 6 and "sink gone" in m["recording_error"]
+    assert len(np.load(tmp_path / "timeseries.npz")["t"]) == 6
+
+
+def test_a_viewer_that_does_not_answer_is_refused_before_the_run(tmp_path):
+    with pytest.raises(ViewerNotReachable, match=r"no Rerun viewer answers at 127\.0\.0\.1:9"):
+        RerunLogger(path=None, connect="rerun+http://127.0.0.1:9/proxy")
+    with pytest.raises(ViewerNotReachable, match="allowed rerun"):
+        RerunLogger(path=None, connect="localhost")
+
+
+def test_signals_are_held_back_during_the_final_writes():
+    with deferred_signals() as received:
+        os.kill(os.getpid(), signal.SIGINT)  # would raise KeyboardInterrupt here without the guard
+        time.sleep(0.05)
+    assert received == [signal.SIGINT]
+    with pytest.raises(KeyboardInterrupt):  # the handler is back afterwards
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.05)
+
+
+def test_a_second_ctrl_c_during_the_final_writes_cannot_lose_them(tmp_path, monkeypatch):
+    save = History.save
+
+    def save_with_a_second_ctrl_c(self, path, arrays=None):
+        os.kill(os.getpid(), signal.SIGINT)  # arrives while the results are being written
+        time.sleep(0.05)
+        save(self, path, arrays)
+
+    def first_ctrl_c(k):
+        if k == 3:
+            monkeypatch.setattr(History, "save", save_with_a_second_ctrl_c)
+            raise KeyboardInterrupt("first Ctrl-C")
+
+    from nnmpc.sim.closed_loop import run_closed_loop
+
+    with pytest.raises(KeyboardInterrupt):
+        run_closed_loop(_cfg(tmp_path), tmp_path, progress=False, on_sample=first_ctrl_c)
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["complete"] is False and m["samples"] == 4 and "first Ctrl-C" in m["error"]
+    assert len(np.load(tmp_path / "timeseries.npz")["t"]) == 4
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")
+def test_a_sigkill_loses_at_most_the_last_snapshot(tmp_path):
+    exe = Path(sys.executable).parent / "nnmpc-run"
+    proc = subprocess.Popen([str(exe), "scenario=rectangle_static", f"run_dir={tmp_path}", "progress=false",
+                             f"hydra.run.dir={tmp_path}", "snapshot_every=5", "logger.flush_every=5"],
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    metrics = tmp_path / "metrics.json"
+    deadline = time.time() + 180
+    seen = 0
+    while time.time() < deadline and seen < 15:
+        time.sleep(0.2)
+        if metrics.exists():
+            seen = json.loads(metrics.read_text()).get("samples", 0)
+    proc.kill()
+    proc.wait(timeout=30)
+    assert seen >= 15, "no snapshot appeared in time"
+    m = json.loads(metrics.read_text())
+    assert m["complete"] is False and m["samples"] >= 15 and m["samples"] % 5 == 0
+    ts = np.load(tmp_path / "timeseries.npz")
+    assert len(ts["t"]) == m["samples"] and np.isfinite(ts["theta"]).all()
+    # the recording has no footer after a SIGKILL, but the chunks flushed with the snapshots read back
+    steps = set()
+    for chunk in RrdReader(tmp_path / "run.rrd").stream():
+        batch = chunk.to_record_batch()
+        if str(chunk.entity_path) == "/plots/tracking/D_P" and "step" in batch.schema.names:
+            steps.update(batch.column("step").to_pylist())
+    assert len(steps) >= m["samples"]

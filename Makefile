@@ -7,7 +7,7 @@ STAMP := $(VENV)/.nnmpc-installed
 ARGS ?=
 PYTEST_ARGS ?=
 
-.PHONY: run test test-all lint bench clean-venv
+.PHONY: run test test-all lint bench wheel user-paths clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -30,6 +30,12 @@ lint: $(STAMP)
 
 bench: $(STAMP)  ## every benchmark; tables printed, JSON in benchmarks/results/
 	for b in benchmarks/*.py; do $(BIN)/python $$b || exit 1; done
+
+wheel: $(STAMP)  ## dist/nnmpc-*.whl, conf/ inside it as nnmpc/conf (a non-editable `pip install .` gets the same)
+	$(BIN)/python -m pip wheel --no-deps --no-build-isolation -w dist .
+
+user-paths: $(STAMP)  ## issue 10's hostile inputs and user paths, one subprocess each: exit codes and messages
+	$(BIN)/python benchmarks/user_paths.py
 
 clean-venv:
 	rm -rf $(VENV)

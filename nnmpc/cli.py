@@ -1,0 +1,105 @@
+"""What the console scripts share: where the configs are, the check before Hydra starts, and how a
+user error reaches the user.
+
+``nnmpc-run`` and ``nnmpc-pretrain`` are Hydra apps. Before Hydra creates a run directory,
+:func:`precheck` composes the same config from the same command line (plain single runs only:
+not ``-m``, ``--help``, ``--cfg``, ``--info``, ``-cp``/``-cn``/``-cd``) and hands it to the script's
+check, so a bad override, config value, checkpoint or path is reported before anything is written.
+A user error (:func:`nnmpc.errors.find_user_error`) prints one block on stderr and exits with
+status 2 (:func:`exit_user_error`); ``debug=true`` or ``HYDRA_FULL_ERROR=1`` raises it instead.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, NoReturn
+
+from nnmpc.errors import EXIT_USER_ERROR, debug_requested, find_user_error, format_user_error
+
+
+def conf_dir() -> Path:
+    """The config directory: ``nnmpc/conf`` in an installed wheel, the repository's top-level
+    ``conf/`` in a source checkout (an editable install). The two are the same files: the wheel
+    carries ``conf/`` as the package data of ``nnmpc.conf``."""
+    here = Path(__file__).resolve().parent
+    for candidate in (here / "conf", here.parent / "conf"):
+        if (candidate / "config.yaml").is_file():
+            return candidate
+    raise RuntimeError(f"nnmpc's configs are missing: neither {here / 'conf'} nor {here.parent / 'conf'} "
+                       "holds config.yaml (a broken install; reinstall nnmpc)")
+
+
+def exit_user_error(exc: BaseException, prog: str, outcome: str = "nothing was run") -> NoReturn:
+    """Print the user error ``exc`` as one block on stderr and exit with status 2."""
+    sys.stderr.write(format_user_error(exc, prog, outcome))
+    sys.stderr.flush()
+    raise SystemExit(EXIT_USER_ERROR)
+
+
+def _debug_override(overrides: Sequence[str]) -> bool:
+    for o in overrides:
+        key, _, value = o.lstrip("+~").partition("=")
+        if key == "debug":
+            return value.strip().lower() in ("true", "1", "yes", "on")
+    return False
+
+
+def _single_run_overrides(argv: Sequence[str]) -> list[str] | None:
+    """The overrides of a plain single run of a Hydra app (None for anything else)."""
+    from hydra._internal.utils import get_args_parser
+
+    try:
+        args = get_args_parser().parse_args(list(argv))
+    except SystemExit:  # Hydra parses again and reports the usage error itself
+        return None
+    others = (args.help, args.hydra_help, args.cfg, args.info, args.multirun, args.shell_completion,
+              args.experimental_rerun, args.config_path, args.config_name, args.config_dir, args.resolve)
+    if any(x not in (None, False) for x in others):
+        return None
+    return list(args.overrides)
+
+
+def precheck(prog: str, config_name: str, check: Callable[[Any], None], argv: Sequence[str] | None = None) -> None:
+    """Compose ``config_name`` with the command line's overrides (Hydra node included) and call
+    ``check(cfg)``; a user error exits with status 2 before Hydra starts.
+
+    Skipped (Hydra handles it) for anything but a plain single run, for ``hydra.mode=MULTIRUN``,
+    and where the config cannot be resolved outside a running Hydra app (``${hydra:...}``
+    interpolations in user keys).
+    """
+    from hydra import compose, initialize_config_dir
+    from hydra.types import RunMode
+    from omegaconf.errors import InterpolationResolutionError, MissingMandatoryValue
+
+    overrides = _single_run_overrides(sys.argv[1:] if argv is None else argv)
+    if overrides is None:
+        return
+    cfg = None
+    try:
+        with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3", job_name=prog):
+            cfg = compose(config_name, overrides=overrides, return_hydra_config=True)
+        if cfg.hydra.mode == RunMode.MULTIRUN:
+            return
+        check(cfg)
+    except (InterpolationResolutionError, MissingMandatoryValue):
+        return
+    except Exception as exc:
+        user = find_user_error(exc)
+        debug = _debug_override(overrides) or (cfg is not None and bool(cfg.get("debug", False)))
+        if user is None or debug_requested(debug):
+            raise
+        exit_user_error(user, prog)
+
+
+def without_hydra(cfg: Any) -> Any:
+    """A copy of a composed config without its ``hydra`` node (what Hydra's task function gets)."""
+    import copy
+
+    from omegaconf import open_dict
+
+    out = copy.deepcopy(cfg)
+    with open_dict(out):
+        out.pop("hydra", None)
+    return out

@@ -1,9 +1,18 @@
-"""Config validation before anything is built: every numeric field against its meaning.
+"""Validation before a run: every value against its meaning, the world against the robot.
 
-:func:`validate_config` walks a composed config and raises one :class:`ConfigError` whose
-message has one line per bad key, naming the key, the value and the allowed range. Group
-configs are checked only for the keys they have, so a custom solver or forecaster with other
-options passes through to its own constructor's checks.
+Three stages, each raising one :class:`ConfigError` with one line per bad key (the key as the
+user typed it, the value, what is allowed):
+
+- :func:`validate_config`: the composed config alone (and the robot's joint count, read from
+  its description), before anything is built. Group configs are checked only for the keys they
+  have, so a custom solver or forecaster with other options passes to its own constructor.
+- :func:`snap_event_times`: fault and event times off the sample grid move to the next sample
+  (they would otherwise never fire); returns the notes to log.
+- :func:`validate_world`: the built robot and scenario together: start angles inside the joint
+  limits, no obstacle through the arm at t = 0, reference points the arm can reach, no mass
+  change that makes a mass negative.
+
+:func:`validate_pretrain_config` checks ``conf/pretrain.yaml``.
 """
 
 from __future__ import annotations
@@ -14,11 +23,11 @@ from typing import Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
+from nnmpc.errors import ConfigError
+
+__all__ = ["ConfigError", "snap_event_times", "validate_config", "validate_pretrain_config", "validate_world"]
+
 Rule = tuple[str, Callable[[Any], bool], str]
-
-
-class ConfigError(ValueError):
-    """A config value is out of range; the message names the key, the value and the range."""
 
 
 def _num(x: Any) -> bool:
@@ -120,34 +129,214 @@ RULES: list[Rule] = [
 ]
 
 
+FAULT_KEYS = ("joint_noise_std", "joint_dropout", "obstacle_dropout", "motor_gain_loss", "joint_spike",
+              "solver_fault_at")
+EVENT_KEYS = {
+    "scenario.mass_change": ("time", "link", "delta"),
+    "scenario.faults.motor_gain_loss": ("time", "joint", "factor"),
+    "scenario.faults.joint_spike": ("time", "joint", "value"),
+}
+GRID_TOL = 1e-9
+REACH_TOLERANCE_M = 0.01
+"""A desired point farther than this from every configuration the arm can take is out of reach."""
+REACH_POINTS = 32
+"""Desired points of a path checked for reach (spread along it)."""
+
+
 def _select(cfg: DictConfig, key: str) -> tuple[bool, Any]:
     sentinel = object()
     value = OmegaConf.select(cfg, key, default=sentinel, throw_on_missing=False)
     return value is not sentinel, value
 
 
-def _windows_inside(key: str, windows: Any, duration: float) -> list[str]:
-    errors = []
-    for i, w in enumerate(windows or []):
-        ok = isinstance(w, (ListConfig, list, tuple)) and len(w) == 2 and all(_num(x) for x in w) and 0 <= w[0] < w[1]
+def _shown(value: Any) -> Any:
+    return OmegaConf.to_container(value) if isinstance(value, (DictConfig, ListConfig)) else value
+
+
+def _bad(key: str, value: Any, allowed: str) -> str:
+    return f"{key}={_shown(value)!r} is invalid: allowed {allowed}"
+
+
+def _is_seq(x: Any) -> bool:
+    return isinstance(x, (ListConfig, list, tuple))
+
+
+def _is_map(x: Any) -> bool:
+    return isinstance(x, (DictConfig, dict))
+
+
+def n_samples(duration: float, sample_time: float) -> int:
+    """Samples of a run of ``duration`` s at period ``sample_time`` (k = 0 … n − 1)."""
+    return int(math.floor(duration / sample_time + GRID_TOL))
+
+
+def next_sample_time(t: float, sample_time: float) -> float:
+    """The first sample time k·T at or after ``t`` (times within 1e-9 of a sample are on it)."""
+    k = max(0, math.ceil(t / sample_time - GRID_TOL))
+    return round(k * sample_time, 12)
+
+
+def _robot_joints(cfg: DictConfig) -> int | None:
+    """n from the robot's description (``robot.urdf``, ``robot.ee_link``), never a default."""
+    urdf = _select(cfg, "robot.urdf")[1]
+    if urdf is None:
+        return None
+    from nnmpc.robot import load_description
+
+    return int(load_description(urdf, _select(cfg, "robot.ee_link")[1]).n_joints)
+
+
+class _Grid:
+    """The sample grid of a run: T, duration and the last sample time, for event-time checks."""
+
+    def __init__(self, sample_time: float, duration: float, duration_key: str):
+        self.T, self.duration, self.duration_key = sample_time, duration, duration_key
+        self.n = n_samples(duration, sample_time)
+        self.last = round((self.n - 1) * sample_time, 12)
+
+    def time_allowed(self) -> str:
+        return (f"[0, {self.duration_key}={self.duration:g}) s, at most the last sample "
+                f"{self.last:g} s (T={self.T:g} s)")
+
+    def event_time(self, key: str, t: Any, errors: list[str], required: bool = True) -> None:
+        if t is None and not required:
+            return
+        if not (_num(t) and t >= 0 and next_sample_time(float(t), self.T) <= self.last + GRID_TOL):
+            errors.append(_bad(key, t, self.time_allowed()))
+
+    def window(self, key: str, w: Any, errors: list[str], allow_first: bool) -> None:
+        ok = _is_seq(w) and len(w) == 2 and all(_num(x) for x in w) and 0 <= w[0] < w[1]
         if not ok:
-            errors.append(f"{key}[{i}]={list(w) if isinstance(w, ListConfig) else w!r} is invalid: allowed "
-                          "[start, end) with 0 <= start < end, s")
-        elif w[0] >= duration:
-            errors.append(f"{key}[{i}]={list(w)} is invalid: allowed start < scenario.duration={duration} s")
-    return errors
+            errors.append(_bad(key, w, "[start, end) with 0 <= start < end, s"))
+            return
+        a, b = float(w[0]), float(w[1])
+        first = next_sample_time(a, self.T)
+        if a >= self.duration:
+            errors.append(_bad(key, w, f"start < {self.duration_key}={self.duration:g} s"))
+        elif not (first < b - GRID_TOL and first <= self.last + GRID_TOL):
+            errors.append(_bad(key, w, f"a window that contains a sample k*T (T={self.T:g} s); "
+                                       f"the first sample after {a:g} s is {first:g} s"))
+        elif not allow_first and a <= GRID_TOL:
+            errors.append(_bad(key, w, "start > 0: sample 0 must be measured (there is no earlier "
+                                       "estimate to hold)"))
 
 
-def validate_config(cfg: DictConfig, n_joints: int = 4) -> None:
-    """Raise :class:`ConfigError` listing every bad key of ``cfg`` (one line each)."""
+def _check_event_dict(key: str, value: Any, grid: _Grid, n: int | None, errors: list[str]) -> dict[str, Any] | None:
+    """A {time, joint|link, ...} event: a mapping with known keys and a time on the run's grid."""
+    if value is None:
+        return None
+    known = EVENT_KEYS[key]
+    if not _is_map(value):
+        errors.append(_bad(key, value, "{" + ", ".join(f"{k}: ..." for k in known) + "}"))
+        return None
+    unknown = [k for k in value if k not in known]
+    if unknown:
+        errors.append(f"{key}: unknown key(s) {unknown}: allowed {list(known)}")
+    grid.event_time(f"{key}.time", value.get("time"), errors, required=key != "scenario.mass_change")
+    index_key = "link" if key == "scenario.mass_change" else "joint"
+    idx = value.get(index_key, 4 if key == "scenario.mass_change" else 1)
+    if n is not None and not (_int(idx) and 1 <= idx <= n):
+        errors.append(_bad(f"{key}.{index_key}", idx, f"an integer in 1..{n} (the robot's {n} "
+                                                      f"{'links' if index_key == 'link' else 'joints'})"))
+    return dict(value)
+
+
+def _per_joint_length(cfg: DictConfig, key: str, n: int, errors: list[str]) -> None:
+    present, value = _select(cfg, key)
+    if present and _is_seq(value) and len(value) != n:
+        errors.append(_bad(key, value, f"a scalar or {n} values (one per joint of the robot)"))
+
+
+def _check_angles(key: str, value: Any, n: int | None, errors: list[str]) -> None:
+    if value is None:
+        return
+    if not (_is_seq(value) and (n is None or len(value) == n) and all(_num(x) for x in value)):
+        errors.append(_bad(key, value, f"{n if n is not None else 'n'} finite angles, rad (one per joint)"))
+
+
+def _check_scenario(cfg: DictConfig, n: int | None, T: float | None, errors: list[str]) -> None:
+    def get(key: str) -> Any:
+        return _select(cfg, key)[1]
+
+    duration = get("scenario.duration")
+    if not (_num(duration) and duration > 0):
+        return  # reported by the rules
+    if T is not None and duration < T - GRID_TOL:
+        errors.append(_bad("scenario.duration", duration, f">= sample_time={T:g} s (at least one sample)"))
+        return
+    for name, box in (get("scenario.boxes") or {}).items():
+        side = box.get("side") if _is_map(box) else None
+        sides: list[Any] = list(side) if _is_seq(side) else [side]  # type: ignore[arg-type]
+        if not (sides and all(_num(s) and s > 0 for s in sides)):
+            errors.append(_bad(f"scenario.boxes.{name}.side", side, "> 0 m"))
+    grid = _Grid(T, float(duration), "scenario.duration") if T is not None else None
+    for name, sph in (get("scenario.spheres") or {}).items():
+        r = sph.get("radius", 0.1)
+        if not (_num(r) and r > 0):
+            errors.append(_bad(f"scenario.spheres.{name}.radius", r, "> 0 m"))
+        t_app = sph.get("appear_at", 0.0)
+        if grid is not None:
+            grid.event_time(f"scenario.spheres.{name}.appear_at", t_app, errors)
+    _check_angles("scenario.theta0", get("scenario.theta0"), n, errors)
+    if grid is None:
+        return
+    mc = _check_event_dict("scenario.mass_change", get("scenario.mass_change"), grid, n, errors)
+    if mc is not None and "delta" in mc and not _num(mc["delta"]):
+        errors.append(_bad("scenario.mass_change.delta", mc["delta"], "a finite number of kg"))
+    faults = get("scenario.faults")
+    if faults is None:
+        return
+    if not _is_map(faults):
+        errors.append(_bad("scenario.faults", faults, "a mapping of fault settings (see the README)"))
+        return
+    unknown = [k for k in faults if k not in FAULT_KEYS]
+    if unknown:
+        errors.append(f"scenario.faults: unknown key(s) {unknown}: allowed {list(FAULT_KEYS)}")
+    for key, allow_first in (("joint_dropout", False), ("obstacle_dropout", True)):
+        windows = faults.get(key)
+        if windows is None:
+            continue
+        if not _is_seq(windows):
+            errors.append(_bad(f"scenario.faults.{key}", windows, "a list of [start, end) windows, s"))
+            continue
+        for i, w in enumerate(windows):
+            grid.window(f"scenario.faults.{key}[{i}]", w, errors, allow_first)
+    gl = _check_event_dict("scenario.faults.motor_gain_loss", faults.get("motor_gain_loss"), grid, n, errors)
+    if gl is not None and not (_num(gl.get("factor", 0.5)) and gl.get("factor", 0.5) >= 0):
+        errors.append(_bad("scenario.faults.motor_gain_loss.factor", gl.get("factor"), ">= 0 (a gain factor)"))
+    sp = _check_event_dict("scenario.faults.joint_spike", faults.get("joint_spike"), grid, n, errors)
+    if sp is not None and not _num(sp.get("value", 1.0e3)):
+        errors.append(_bad("scenario.faults.joint_spike.value", sp.get("value"), "a finite number of rad"))
+    times = faults.get("solver_fault_at")
+    if times is not None:
+        if not _is_seq(times):
+            errors.append(_bad("scenario.faults.solver_fault_at", times,
+                               f"a list of times, s, each in {grid.time_allowed()}"))
+        else:
+            for i, t in enumerate(times):
+                grid.event_time(f"scenario.faults.solver_fault_at[{i}]", t, errors)
+
+
+def _check_open_loop(cfg: DictConfig, n: int | None, T: float | None, errors: list[str]) -> None:
+    duration = _select(cfg, "duration")[1]
+    if T is not None and _num(duration) and 0 < duration < T - GRID_TOL:
+        errors.append(_bad("duration", duration, f">= sample_time={T:g} s (at least one sample)"))
+    _check_angles("plant.theta0", _select(cfg, "plant.theta0")[1], n, errors)
+
+
+def validate_config(cfg: DictConfig, n_joints: int | None = None) -> None:
+    """Raise :class:`ConfigError` listing every bad key of ``cfg`` (one line each).
+
+    ``n_joints``: the robot's joint count; None reads it from the robot's description
+    (``robot.urdf``), which raises the robot's own error for a bad URDF or end-effector link.
+    """
     errors: list[str] = []
     for key, pred, allowed in RULES:
         present, value = _select(cfg, key)
         if not present or value is None:
             continue
         if not pred(value):
-            shown = OmegaConf.to_container(value) if isinstance(value, (DictConfig, ListConfig)) else value
-            errors.append(f"{key}={shown!r} is invalid: allowed {allowed}")
+            errors.append(_bad(key, value, allowed))
 
     def get(key: str) -> Any:
         return _select(cfg, key)[1]
@@ -160,44 +349,312 @@ def validate_config(cfg: DictConfig, n_joints: int = 4) -> None:
         a, b = get(lo), get(hi)
         if a is not None and b is not None and _num(a) and not (_num(b) and b > a):
             errors.append(f"{hi}={b!r} is invalid: allowed > {lo}={a}")
-    duration = get("scenario.duration")
-    if _num(duration) and duration > 0 and cfg.get("job", "closed_loop") == "closed_loop":
-        for name, box in (get("scenario.boxes") or {}).items():
-            side = box.get("side")
-            sides = list(side) if isinstance(side, ListConfig) else [side]
-            if not (sides and all(_num(s) and s > 0 for s in sides)):
-                errors.append(f"scenario.boxes.{name}.side={side!r} is invalid: allowed > 0 m")
-        for name, sph in (get("scenario.spheres") or {}).items():
-            r = sph.get("radius", 0.1)
-            if not (_num(r) and r > 0):
-                errors.append(f"scenario.spheres.{name}.radius={r!r} is invalid: allowed > 0 m")
-            t_app = sph.get("appear_at", 0.0)
-            if not (_num(t_app) and 0 <= t_app < duration):
-                errors.append(f"scenario.spheres.{name}.appear_at={t_app!r} is invalid: allowed [0, "
-                              f"scenario.duration={duration}) s")
-        mc = get("scenario.mass_change")
-        if mc is not None:
-            t_mc, link = mc.get("time", 20.0), mc.get("link", 4)
-            if not (_num(t_mc) and 0 <= t_mc < duration):
-                errors.append(f"scenario.mass_change.time={t_mc!r} is invalid: allowed [0, "
-                              f"scenario.duration={duration}) s")
-            if not (_int(link) and 1 <= link <= n_joints):
-                errors.append(f"scenario.mass_change.link={link!r} is invalid: allowed an integer in 1..{n_joints}")
-        faults = get("scenario.faults") or {}
-        errors += _windows_inside("scenario.faults.joint_dropout", faults.get("joint_dropout"), duration)
-        errors += _windows_inside("scenario.faults.obstacle_dropout", faults.get("obstacle_dropout"), duration)
-        gl = faults.get("motor_gain_loss")
-        if gl is not None:
-            t_gl, joint, factor = gl.get("time"), gl.get("joint"), gl.get("factor", 0.5)
-            if not (_num(t_gl) and 0 <= t_gl < duration):
-                errors.append(f"scenario.faults.motor_gain_loss.time={t_gl!r} is invalid: allowed [0, "
-                              f"scenario.duration={duration}) s")
-            if not (_int(joint) and 1 <= joint <= n_joints):
-                errors.append(f"scenario.faults.motor_gain_loss.joint={joint!r} is invalid: allowed 1..{n_joints}")
-            if not (_num(factor) and factor >= 0):
-                errors.append(f"scenario.faults.motor_gain_loss.factor={factor!r} is invalid: allowed >= 0")
-        theta0 = get("scenario.theta0")
-        if theta0 is not None and not (len(theta0) == n_joints and all(_num(x) for x in theta0)):
-            errors.append(f"scenario.theta0={list(theta0)!r} is invalid: allowed {n_joints} finite angles, rad")
+    n = n_joints if n_joints is not None else _robot_joints(cfg)
+    if n is not None:
+        for key in ("adaptation.lam", "adaptation.eta"):
+            _per_joint_length(cfg, key, n, errors)
+    T = get("sample_time")
+    T = float(T) if _num(T) and T > 0 else None
+    if cfg.get("job", "closed_loop") == "closed_loop":
+        _check_scenario(cfg, n, T, errors)
+    else:
+        _check_open_loop(cfg, n, T, errors)
     if errors:
         raise ConfigError("invalid config:\n  " + "\n  ".join(errors))
+
+
+def snap_event_times(cfg: DictConfig) -> list[str]:
+    """Move fault and event times that fall between samples to the next sample, in ``cfg``.
+
+    The loop acts on the sample grid: a solver fault or a joint spike at 1.2 s with T = 0.5 s
+    would never fire, and a mass change at 20.2 s happens at 20.5 s. After this the config says
+    when each event happens. Call after :func:`validate_config`. Returns one note per moved time.
+    """
+    T = float(cfg.sample_time)
+    notes: list[str] = []
+
+    def snap(key: str, node: Any, field: Any) -> None:
+        t = node[field]
+        if not _num(t):
+            return
+        new = next_sample_time(float(t), T)
+        if abs(new - float(t)) > GRID_TOL:
+            node[field] = new
+            notes.append(f"{key}={float(t):g} s is between samples (T={T:g} s): moved to the next sample, {new:g} s")
+
+    for name, sph in (_select(cfg, "scenario.spheres")[1] or {}).items():
+        if _is_map(sph) and "appear_at" in sph:
+            snap(f"scenario.spheres.{name}.appear_at", sph, "appear_at")
+    for key in EVENT_KEYS:
+        node = _select(cfg, key)[1]
+        if _is_map(node) and "time" in node:
+            snap(f"{key}.time", node, "time")
+    times = _select(cfg, "scenario.faults.solver_fault_at")[1]
+    if _is_seq(times):
+        for i in range(len(times)):
+            snap(f"scenario.faults.solver_fault_at[{i}]", times, i)
+    return notes
+
+
+# --- the built world --------------------------------------------------------------------------
+
+
+def _ee_and_jacobian(kinematics: Any, q: Any) -> tuple[Any, Any]:
+    """End-effector positions (B, 3) m and their Jacobian (B, 3, n) at q (B, n) rad: for revolute
+    joints column j is a_j × (p_ee − o_j) from the joint frames; forward differences otherwise."""
+    import torch
+
+    frames = kinematics.frames(q)
+    axes, origins = getattr(frames, "axes", None), getattr(frames, "origins", None)
+    if axes is not None and origins is not None:
+        return frames.ee, torch.linalg.cross(axes, frames.ee[:, None] - origins, dim=-1).transpose(1, 2)
+    n, h = q.shape[1], 1e-6
+    eye = torch.eye(n, dtype=q.dtype)
+    ee = kinematics.ee_position(torch.cat([q[None], q[None] + h * eye[:, None]], 0).reshape(-1, n))
+    ee = ee.reshape(n + 1, -1, 3)
+    return ee[0], ((ee[1:] - ee[0]) / h).permute(1, 2, 0)
+
+
+def reach_distances(kinematics: Any, lower: Any, upper: Any, points: Any, q0: Any | None = None,
+                    starts: int = 16, iterations: int = 30, seed: int = 0) -> Any:
+    """Distance (P,) m from each point (P, 3) m to the nearest end-effector position the arm
+    reaches with joint angles inside [lower, upper] (n,) rad.
+
+    Damped least squares on the end-effector error from ``starts`` starting configurations per
+    point (``q0`` (n,) and seeded uniform draws inside the limits), each step projected onto the
+    limits; the best start counts. An upper bound of the true distance, tight once the iteration
+    has converged (it stops early once every point is reached to 0.1 mm).
+    """
+    import torch
+
+    pts = torch.as_tensor(points, dtype=torch.float64).reshape(-1, 3)
+    lo = torch.as_tensor(lower, dtype=torch.float64)
+    hi = torch.as_tensor(upper, dtype=torch.float64)
+    n, P = lo.shape[0], pts.shape[0]
+    g = torch.Generator().manual_seed(seed)
+    q = lo + (hi - lo) * torch.rand(P, starts, n, generator=g, dtype=torch.float64)
+    if q0 is not None:
+        q[:, 0] = torch.as_tensor(q0, dtype=torch.float64).clamp(lo, hi)
+    q = q.reshape(P * starts, n)
+    target = pts.repeat_interleave(starts, 0)
+    damping = 1e-4 * torch.eye(n, dtype=torch.float64)
+    with torch.no_grad():
+        for _ in range(iterations):
+            ee, J = _ee_and_jacobian(kinematics, q)
+            err = target - ee
+            if bool((torch.linalg.vector_norm(err, dim=-1).reshape(P, starts).min(1).values < 1e-4).all()):
+                break
+            Jt = J.transpose(1, 2)
+            dq = torch.linalg.solve(Jt @ J + damping, Jt @ err[..., None])[..., 0]
+            q = torch.minimum(torch.maximum(q + dq.clamp(-0.5, 0.5), lo), hi)
+        dist = torch.linalg.vector_norm(target - kinematics.ee_position(q), dim=-1)
+    return dist.reshape(P, starts).min(1).values
+
+
+def _capsule_radii(kinematics: Any, n_capsules: int) -> Any:
+    import torch
+
+    radii = getattr(kinematics, "capsule_radii", None)
+    if radii is None:
+        radii = torch.full((n_capsules,), float(kinematics.capsule_radius), dtype=torch.float64)
+    return torch.as_tensor(radii, dtype=torch.float64)
+
+
+def _capsule_link_names(kinematics: Any, description: Any, n_capsules: int) -> list[str]:
+    links = getattr(kinematics, "capsule_links", None)
+    names = list(description.link_names)
+    if links is None:
+        return names[:n_capsules] + [f"capsule {i}" for i in range(len(names), n_capsules)]
+    return [names[int(i)] for i in links]
+
+
+def _intersections_at_start(robot: Any, scenario: Any, theta0: Any) -> list[str]:
+    """Obstacles (boxes, and spheres present at t = 0) that the arm's capsules penetrate at θ0."""
+    import torch
+
+    from nnmpc.geometry import link_obstacle_distances
+
+    kin = robot.kinematics
+    with torch.no_grad():
+        seg = kin.capsule_segments(theta0[None])
+        radii = _capsule_radii(kin, seg.shape[1])
+        centers = torch.as_tensor(scenario.sphere_positions(0.0))[None] if scenario.sphere_list else None
+        present = [s.appear_at <= GRID_TOL for s in scenario.sphere_list]
+        s_radii = torch.as_tensor(scenario.sphere_radii()) if scenario.sphere_list else None
+        if centers is not None:
+            centers = torch.nan_to_num(centers, nan=1.0e6)
+        bc, bh = scenario.box_arrays()
+        box_c = torch.as_tensor(bc)[None] if len(bc) else None
+        box_h = torch.as_tensor(bh) if len(bh) else None
+        d = link_obstacle_distances(seg, radii, centers, s_radii, box_c, box_h)[0]  # (C, S + K)
+    names = [f"scenario.spheres.{s.name}" for s in scenario.sphere_list] + [f"scenario.boxes.{n}"
+                                                                           for n, _ in scenario.box_list]
+    keep = present + [True] * len(scenario.box_list)
+    links = _capsule_link_names(kin, robot.description, seg.shape[1])
+    out = []
+    for j, name in enumerate(names):
+        if not keep[j]:
+            continue
+        depth, c = d[:, j].min(0)
+        if float(depth) < 0:
+            out.append(f"{name} intersects {links[int(c)]} of the arm at t = 0 (scenario.theta0="
+                       f"{[round(float(x), 4) for x in theta0]}): {-100 * float(depth):.1f} cm deep; allowed "
+                       "obstacles clear of the arm at the start (move the obstacle or change scenario.theta0)")
+    return out
+
+
+def _reach_checks(robot: Any, scenario: Any, cfg: DictConfig, theta0: Any) -> tuple[list[str], list[str]]:
+    """(errors, warnings) for desired points the arm cannot reach."""
+    import numpy as np
+
+    T = float(cfg.sample_time)
+    times = np.arange(n_samples(float(scenario.duration), T)) * T
+    pts = np.asarray(scenario.reference_at(times), dtype=np.float64).reshape(-1, 3)
+    _, first = np.unique(np.round(pts, 4), axis=0, return_index=True)
+    first = np.sort(first)
+    if len(first) > REACH_POINTS:  # a path: points spread along it (corners and edges alike)
+        first = first[np.unique(np.linspace(0, len(first) - 1, REACH_POINTS).round().astype(int))]
+    desc = robot.description
+    dist = reach_distances(robot.kinematics, desc.lower, desc.upper, pts[first], theta0).numpy()
+    far = dist > REACH_TOLERANCE_M
+    if not far.any():
+        return [], []
+    worst = int(np.argmax(dist))
+    p = [round(float(x), 3) for x in pts[first][worst]]
+    t_worst = float(times[first][worst])
+    kind = scenario.reference_kind
+    uniq = first
+    if kind == "point":
+        msg = (f"scenario.reference.point={p} is out of reach: about {dist[worst]:.2f} m from the nearest point "
+               "the end effector reaches within the joint limits; allowed points the arm can reach")
+        return [msg], []
+    what = f"{int(far.sum())} of {len(uniq)} desired points checked along it"
+    detail = f"the farthest, {p} at t = {t_worst:g} s, is about {dist[worst]:.2f} m from the nearest reachable point"
+    if kind == "rectangle":
+        return [f"scenario.reference (rectangle): {what} are out of reach; {detail}; allowed a path the arm "
+                "can reach"], []
+    return [], [f"scenario.reference ({kind}): {what} are out of reach (the arm can only follow them); {detail}"]
+
+
+def validate_world(cfg: DictConfig, robot: Any, scenario: Any | None) -> list[str]:
+    """Check the built ``robot`` and ``scenario`` (None for ``job=open_loop``) against each other;
+    raise :class:`ConfigError` listing every problem, else return warnings to log.
+
+    Start angles (``scenario.theta0``, ``plant.theta0``) inside the joint limits; the mass
+    change leaves every mass >= 0; no obstacle present at t = 0 intersects the arm at θ0; every
+    desired point of a path (point, rectangle) within reach, a moving target's path warned about.
+    """
+    import torch
+
+    desc = robot.description
+    lower, upper = desc.lower.tolist(), desc.upper.tolist()
+    errors: list[str] = []
+    warnings: list[str] = []
+    key = "scenario.theta0" if scenario is not None else "plant.theta0"
+    raw = scenario.theta0 if scenario is not None else cfg.plant.theta0
+    theta0 = torch.tensor([float(x) for x in raw], dtype=torch.float64)
+    for j, (v, lo, hi) in enumerate(zip(theta0.tolist(), lower, upper, strict=True)):
+        if not lo <= v <= hi:
+            errors.append(f"{key}[{j}]={v!r} is invalid: allowed [{lo:.4f}, {hi:.4f}] rad "
+                          f"(the limits of {desc.joint_names[j]})")
+    if scenario is not None:
+        ev = scenario.mass_event
+        if ev is not None:
+            mass = float(robot.link_masses[ev.link - 1])
+            if mass + ev.delta < 0:
+                mkey = ("scenario.mass_delta" if cfg.scenario.get("mass_delta") is not None
+                        else "scenario.mass_change.delta")
+                errors.append(f"{mkey}={ev.delta!r} is invalid: link {ev.link} ({desc.link_names[ev.link - 1]}) has "
+                              f"{mass:g} kg, so its mass would become {mass + ev.delta:g} kg; allowed >= {-mass:g} kg")
+        if not errors:
+            errors += _intersections_at_start(robot, scenario, theta0)
+            reach_err, reach_warn = _reach_checks(robot, scenario, cfg, theta0)
+            errors += reach_err
+            warnings += reach_warn
+    if errors:
+        raise ConfigError("invalid config:\n  " + "\n  ".join(errors))
+    return warnings
+
+
+# --- pretraining ------------------------------------------------------------------------------
+
+
+def _pair(pred: Callable[[Any], bool]) -> Callable[[Any], bool]:
+    """[lo, hi] with lo <= hi, both satisfying pred."""
+    return lambda x: _is_seq(x) and len(x) == 2 and all(pred(v) for v in x) and x[0] <= x[1]
+
+
+def _one_of(*options: Any) -> Callable[[Any], bool]:
+    return lambda x: x in options
+
+
+PRETRAIN_RULES: list[Rule] = [
+    ("sample_time", gt(0), "> 0 s"),
+    ("seed", _int, "an integer"),
+    ("torch_threads", int_ge(1), "an integer >= 1"),
+    ("plant.substeps", int_ge(1), "an integer >= 1"),
+    ("model.hidden", int_ge(1), "an integer >= 1 (tanh units per joint net)"),
+    ("model.target", _one_of("increment", "angle"), "one of increment, angle"),
+    ("model.inputs", _one_of("paper", "paper+prev_voltage"), "one of paper, paper+prev_voltage"),
+    ("model.dtype", _one_of("float32", "float64"), "one of float32, float64"),
+    ("data.n_train", int_ge(1), "an integer >= 1 (trajectories)"),
+    ("data.n_val", int_ge(1), "an integer >= 1 (trajectories)"),
+    ("data.steps", int_ge(2), "an integer >= 2 (samples per trajectory)"),
+    ("data.hold", _pair(int_ge(1)), "[lo, hi] integers with 1 <= lo <= hi (samples)"),
+    ("data.amplitude", _pair(lambda x: _num(x) and 0 < x <= 1), "[lo, hi] with 0 < lo <= hi <= 1 (of v_max)"),
+    ("data.walk_step", _pair(gt(0)), "[lo, hi] with 0 < lo <= hi"),
+    ("data.switch_prob", _pair(lambda x: _num(x) and 0 <= x <= 1), "[lo, hi] with 0 <= lo <= hi <= 1"),
+    ("data.init_fraction", lambda x: _num(x) and 0 <= x <= 1, "in [0, 1]"),
+    ("data.init_speed", ge(0), ">= 0"),
+    ("data.limit_margin", ge(0), ">= 0 rad"),
+    ("data.lookahead", ge(0), ">= 0 samples"),
+    ("train.iterations", int_ge(1), "an integer >= 1"),
+    ("train.lr", gt(0), "> 0"),
+    ("train.lr_final", gt(0), "> 0"),
+    ("train.batch_size", int_ge(1), "an integer >= 1 (or null: full batch)"),
+    ("train.lbfgs_iterations", int_ge(0), "an integer >= 0 (0: skip)"),
+    ("train.multistep_iterations", int_ge(0), "an integer >= 0 (0: skip)"),
+    ("train.multistep_lr", gt(0), "> 0"),
+    ("train.multistep_horizon", int_ge(1), "an integer >= 1"),
+    ("train.multistep_weight", ge(0), ">= 0"),
+    ("train.multistep_lbfgs_iterations", int_ge(0), "an integer >= 0 (0: skip)"),
+    ("train.log_every", int_ge(1), "an integer >= 1"),
+    ("eval.horizon", int_ge(1), "an integer >= 1"),
+]
+
+
+def validate_pretrain_config(cfg: DictConfig) -> None:
+    """Raise :class:`ConfigError` listing every bad key of a pretraining config (one line each)."""
+    from pathlib import Path
+
+    errors = []
+    for key, pred, allowed in PRETRAIN_RULES:
+        present, value = _select(cfg, key)
+        if not present or value is None:
+            continue
+        if not pred(value):
+            errors.append(_bad(key, value, allowed))
+    kinds = _select(cfg, "data.kinds")[1]
+    known = ("piecewise", "per_sample", "random_walk", "bang_bang", "dither")
+    if isinstance(kinds, str):
+        if kinds not in known:
+            errors.append(_bad("data.kinds", kinds, f"one of {list(known)} or a mapping {{kind: share}}"))
+    elif _is_map(kinds):
+        unknown = [k for k in kinds if k not in known]
+        shares = [v for k, v in kinds.items() if k in known]
+        if unknown:
+            errors.append(f"data.kinds: unknown kind(s) {unknown}: allowed {list(known)}")
+        if not all(_num(v) and v >= 0 for v in shares) or not sum(float(v) for v in shares if _num(v)) > 0:
+            errors.append(_bad("data.kinds", kinds, "shares >= 0 with a positive sum"))
+    steps = _select(cfg, "data.steps")[1]
+    horizons = [(_select(cfg, key)[1], key) for key in ("eval.horizon", "train.multistep_horizon")]
+    horizons = [(h, key) for h, key in horizons if _int(h) and h >= 1]
+    if _int(steps) and horizons and steps < max(horizons)[0] + 2:
+        h, key = max(horizons)
+        errors.append(f"data.steps={steps!r} is invalid: allowed >= {key} + 2 = {h + 2} (windows of "
+                      f"{h} steps need two earlier samples)")
+    out = _select(cfg, "output.checkpoint")[1]
+    if out is not None and Path(str(out)).is_dir():
+        errors.append(_bad("output.checkpoint", out, "a file path (it is a directory), or null"))
+    if errors:
+        raise ConfigError("invalid pretraining config:\n  " + "\n  ".join(errors))

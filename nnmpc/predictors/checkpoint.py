@@ -11,9 +11,11 @@ A checkpoint is a plain ``dict`` of tensors and Python values, loadable with
 - ``config``: the training config (plain containers); ``metrics``: validation errors;
 - ``versions``: library versions at training time.
 
-:func:`load_checkpoint` refuses a checkpoint whose robot signature, model options (``hidden``,
-``target``, ``inputs``) or tensor shapes do not match what the caller asks for, with a
-:class:`CheckpointMismatchError` naming the differing fields.
+:func:`load_checkpoint` refuses a file that is not such a checkpoint (a directory, a truncated or
+foreign file, a dict without ``model`` or ``robot``, non-finite weights), or whose robot
+signature, model options (``hidden``, ``target``, ``inputs``) or tensor shapes do not match what
+the caller asks for, with a :class:`CheckpointMismatchError` naming what is missing or differs
+(:class:`CheckpointNotFoundError` for a path with no file).
 
 Two checkpoints for the paper robot (T = 0.5 s) ship in ``nnmpc/predictors/checkpoints/``:
 ``paper4dof.pt`` (the default) and ``paper4dof_paper_inputs.pt`` (the paper's 9 inputs). A bare
@@ -33,6 +35,7 @@ from typing import Any
 
 import torch
 
+from nnmpc.errors import UserError
 from nnmpc.io import atomic_write_bytes
 from nnmpc.predictors.joint_mlp import INPUTS, JointMLPPredictor
 
@@ -47,8 +50,18 @@ REGENERATE = {
 }
 
 
-class CheckpointMismatchError(ValueError):
-    """The checkpoint does not fit the robot, sampling or model shape asked for."""
+class CheckpointMismatchError(UserError, ValueError):
+    """The checkpoint is unreadable, incomplete or non-finite, or does not fit the robot, sampling
+    or model shape asked for."""
+
+
+class CheckpointNotFoundError(UserError, FileNotFoundError):
+    """No checkpoint file at the path given (nothing there, or a directory)."""
+
+
+REQUIRED_KEYS = ("format", "model", "state_dict", "robot")
+"""Entries every joint-predictor checkpoint has."""
+REQUIRED_MODEL_KEYS = ("n_joints", "hidden", "target")
 
 
 def packaged_checkpoint_path(name: str) -> Path:
@@ -174,6 +187,40 @@ def save_checkpoint(
     return atomic_write_bytes(path, buf.getvalue())
 
 
+def _check_structure(path: Path, ckpt: Any) -> None:
+    """The checkpoint is a dict of this format with every required entry (names what is missing)."""
+    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
+        fmt = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
+        raise CheckpointMismatchError(f"{path}: not a joint-predictor checkpoint ({FORMAT}): {fmt!r}")
+    missing = [k for k in REQUIRED_KEYS if k not in ckpt]
+    if missing:
+        raise CheckpointMismatchError(
+            f"{path}: the checkpoint lacks {', '.join(repr(k) for k in missing)} "
+            f"(a {FORMAT} checkpoint has {', '.join(REQUIRED_KEYS)})")
+    for key in ("model", "state_dict", "robot"):
+        if not isinstance(ckpt[key], dict):
+            raise CheckpointMismatchError(f"{path}: the checkpoint's {key!r} is a {type(ckpt[key]).__name__}, "
+                                          "expected a dict")
+    missing = [k for k in REQUIRED_MODEL_KEYS if k not in ckpt["model"]]
+    if missing:
+        raise CheckpointMismatchError(f"{path}: the checkpoint's 'model' lacks {', '.join(repr(k) for k in missing)}")
+    bad = [k for k, v in ckpt["state_dict"].items() if not isinstance(v, torch.Tensor)]
+    if bad:
+        raise CheckpointMismatchError(f"{path}: state_dict entries {bad} are not tensors")
+
+
+def _check_finite(path: Path, state_dict: dict[str, torch.Tensor]) -> None:
+    """Every floating-point tensor is finite: a NaN weight makes every prediction NaN, and every
+    solve then falls back without the run noticing."""
+    bad = []
+    for name, v in state_dict.items():
+        if v.is_floating_point() and not bool(torch.isfinite(v).all()):
+            bad.append(f"{name} ({int((~torch.isfinite(v)).sum())} of {v.numel()} values)")
+    if bad:
+        raise CheckpointMismatchError(f"{path}: non-finite weights in {', '.join(bad)}; "
+                                      "retrain it with nnmpc-pretrain")
+
+
 def load_checkpoint(
     path: str | Path,
     robot: Any | None = None,
@@ -201,11 +248,15 @@ def load_checkpoint(
         freeze_hidden: ``requires_grad=False`` on the hidden layer (online use).
 
     Raises:
-        CheckpointMismatchError: wrong format, robot, sampling or shapes (the message says which).
+        CheckpointNotFoundError: no file at ``path`` (or a directory).
+        CheckpointMismatchError: unreadable, incomplete or non-finite; wrong format, robot,
+            sampling or shapes (the message says which).
     """
     path = resolve_checkpoint_path(path)
+    if path.is_dir():
+        raise CheckpointNotFoundError(f"checkpoint {path} is a directory, not a checkpoint file")
     if not path.is_file():
-        raise FileNotFoundError(f"checkpoint {path} not found")
+        raise CheckpointNotFoundError(f"checkpoint {path} not found")
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # truncated, foreign or unsafe (pickled objects) files
@@ -214,11 +265,7 @@ def load_checkpoint(
             f"{path} is not a readable nnmpc checkpoint (truncated, foreign or not weights-only): "
             f"{type(exc).__name__}: {reason[:200]}"
         ) from None
-    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
-        fmt = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
-        raise CheckpointMismatchError(
-            f"{path}: not a joint-predictor checkpoint ({FORMAT}): {fmt!r}"
-        )
+    _check_structure(path, ckpt)
     if expected_signature is None and robot is not None:
         if sample_time is None:
             raise ValueError("load_checkpoint: give sample_time together with robot")
@@ -253,6 +300,7 @@ def load_checkpoint(
         dtype=dtype,
     )
     sd = ckpt["state_dict"]
+    _check_finite(path, sd)
     want_shapes = {k: tuple(v.shape) for k, v in model.state_dict().items()}
     got_shapes = {k: tuple(v.shape) for k, v in sd.items()}
     if want_shapes != got_shapes:
@@ -287,7 +335,7 @@ def load_default_predictor(
     path = packaged_checkpoint_path(name)
     if not path.exists():
         how = REGENERATE.get(name, "python -m train.pretrain output.checkpoint=<path>")
-        raise FileNotFoundError(
+        raise CheckpointNotFoundError(
             f"packaged checkpoint {path} is missing; regenerate it with `{how}`"
         )
     model, _ = load_checkpoint(

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from nnmpc.errors import UserError
 from nnmpc.scenarios.trajectories import (
     Box,
     paper_sphere_center,
@@ -28,8 +29,69 @@ REFERENCES = ("point", "rectangle", "paper_target")
 MOTIONS = ("paper_sphere", "static")
 
 
-class ScenarioConfigError(ValueError):
+class ScenarioConfigError(UserError, ValueError):
     """A scenario value is out of range; the message names the key."""
+
+
+def _number(key: str, value: object, allowed: str = "a finite number") -> float:
+    try:
+        x = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        x = math.nan
+    if isinstance(value, bool) or not math.isfinite(x):
+        raise ScenarioConfigError(f"{key}={value!r} is invalid: allowed {allowed}")
+    return x
+
+
+def _seq(key: str, value: object, allowed: str) -> Sequence[object]:
+    if value is None:
+        return ()
+    if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
+        raise ScenarioConfigError(f"{key}={value!r} is invalid: allowed {allowed}")
+    return value
+
+
+def _plain(value: object) -> object:
+    """A config container as plain Python, for messages."""
+    if isinstance(value, Mapping):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, Sequence) and not isinstance(value, (str, bytes)):
+        return [_plain(v) for v in value]
+    return value
+
+
+def _windows(key: str, value: object) -> tuple[tuple[float, float], ...]:
+    allowed = "[start, end) with 0 <= start < end, s"
+    out = []
+    for i, w in enumerate(_seq(key, value, "a list of [start, end) windows, s")):
+        pair = _seq(f"{key}[{i}]", w, allowed)
+        if len(pair) != 2:
+            raise ScenarioConfigError(f"{key}[{i}]={_plain(w)!r} is invalid: allowed {allowed}")
+        a, b = (_number(f"{key}[{i}]", x, allowed) for x in pair)
+        if not 0 <= a < b:
+            raise ScenarioConfigError(f"{key}[{i}]={[a, b]!r} is invalid: allowed {allowed}")
+        out.append((a, b))
+    return tuple(out)
+
+
+def _joint_event(key: str, value: object, n_joints: int, extra: str, extra_default: float,
+                 extra_allowed: str) -> dict[str, float] | None:
+    """A {time, joint, <extra>} fault with a finite time >= 0 and a joint in 1..n_joints."""
+    if value is None:
+        return None
+    if not isinstance(value, Mapping):
+        raise ScenarioConfigError(f"{key}={value!r} is invalid: allowed "
+                                  f"{{time: s, joint: 1..{n_joints}, {extra}: ...}}")
+    unknown = [k for k in value if k not in ("time", "joint", extra)]
+    if unknown:
+        raise ScenarioConfigError(f"{key}: unknown key(s) {unknown}: allowed {['time', 'joint', extra]}")
+    t = _number(f"{key}.time", value.get("time"), "a time >= 0 s")
+    if t < 0:
+        raise ScenarioConfigError(f"{key}.time={t!r} is invalid: allowed a time >= 0 s")
+    joint = value.get("joint", 1)
+    if isinstance(joint, bool) or not isinstance(joint, int) or not 1 <= joint <= n_joints:
+        raise ScenarioConfigError(f"{key}.joint={joint!r} is invalid: allowed an integer in 1..{n_joints}")
+    return {"time": t, "joint": joint, extra: _number(f"{key}.{extra}", value.get(extra, extra_default), extra_allowed)}
 
 
 @dataclass(frozen=True)
@@ -120,13 +182,18 @@ class Scenario:
     def __post_init__(self) -> None:
         if not (isinstance(self.duration, (int, float)) and math.isfinite(self.duration) and self.duration > 0):
             raise ScenarioConfigError(f"scenario.duration={self.duration!r} is invalid: allowed > 0 s")
+        theta0 = _seq("scenario.theta0", self.theta0, "a list of finite angles, rad (one per joint)")
+        self.theta0 = tuple(_number("scenario.theta0", x, "a list of finite angles, rad (one per joint)")
+                            for x in theta0)
         ref = dict(self.reference)
         kind = ref.get("kind")
         if kind not in REFERENCES:
             raise ScenarioConfigError(f"scenario.reference.kind={kind!r} is invalid: allowed one of {list(REFERENCES)}")
         self.reference_kind = str(kind)
         if kind == "point":
-            self.point = np.asarray(ref.get("point"), dtype=np.float64)
+            point = _seq("scenario.reference.point", ref.get("point"), "3 numbers [x, y, z], m")
+            self.point = np.asarray([_number("scenario.reference.point", x, "3 numbers [x, y, z], m")
+                                     for x in point], dtype=np.float64)
             if self.point.shape != (3,):
                 raise ScenarioConfigError(f"scenario.reference.point={ref.get('point')!r}: expected 3 numbers, m")
         elif kind == "rectangle":
@@ -151,13 +218,13 @@ class Scenario:
                 raise ScenarioConfigError(f"scenario.boxes.{name}: {exc}") from exc
         self.sphere_list: list[MovingSphere] = []
         for name, s in dict(self.spheres).items():
-            radius = float(s.get("radius", 0.1))  # type: ignore[arg-type]
+            radius = _number(f"scenario.spheres.{name}.radius", s.get("radius", 0.1), "> 0 m")
             if not radius > 0:
                 raise ScenarioConfigError(f"scenario.spheres.{name}.radius={radius!r} is invalid: allowed > 0 m")
             motion = str(s.get("motion", "paper_sphere"))
             if motion not in MOTIONS:
                 raise ScenarioConfigError(f"scenario.spheres.{name}.motion={motion!r}: allowed {list(MOTIONS)}")
-            appear = float(s.get("appear_at", 0.0))  # type: ignore[arg-type]
+            appear = _number(f"scenario.spheres.{name}.appear_at", s.get("appear_at", 0.0), "a time >= 0 s")
             if not 0.0 <= appear < self.duration:
                 raise ScenarioConfigError(f"scenario.spheres.{name}.appear_at={appear!r} is invalid: allowed "
                                           f"[0, duration={self.duration}) s")
@@ -167,29 +234,45 @@ class Scenario:
         self.mass_event: MassChange | None = None
         if self.mass_change is not None:
             mc = dict(self.mass_change)
-            delta = float(mc.get("delta", 2.0) if self.mass_delta is None else self.mass_delta)
-            t_change = float(mc.get("time", 20.0))
+            delta = (_number("scenario.mass_change.delta", mc.get("delta", 2.0), "a finite number of kg")
+                     if self.mass_delta is None else _number("scenario.mass_delta", self.mass_delta,
+                                                              "a finite number of kg"))
+            t_change = _number("scenario.mass_change.time", mc.get("time", 20.0), "a time >= 0 s")
+            link = mc.get("link", 4)
+            if isinstance(link, bool) or not isinstance(link, int) or not 1 <= link <= len(self.theta0):
+                raise ScenarioConfigError(f"scenario.mass_change.link={link!r} is invalid: allowed an integer in "
+                                          f"1..{len(self.theta0)}")
             if not 0.0 <= t_change < self.duration:
                 raise ScenarioConfigError(f"scenario.mass_change.time={t_change!r} is invalid: allowed "
                                           f"[0, duration={self.duration}) s")
-            self.mass_event = MassChange(t_change, int(mc.get("link", 4)), delta)
+            self.mass_event = MassChange(t_change, link, delta)
         f = dict(self.faults or {})
         unknown = [k for k in f if k not in Faults.__dataclass_fields__]
         if unknown:
             raise ScenarioConfigError(f"scenario.faults: unknown key(s) {unknown}; known: "
                                       f"{sorted(Faults.__dataclass_fields__)}")
         f_any: dict[str, Any] = f
+        n = len(self.theta0)
+        noise = _number("scenario.faults.joint_noise_std", f_any.get("joint_noise_std", 0.0) or 0.0, ">= 0 rad")
+        times = _seq("scenario.faults.solver_fault_at", f_any.get("solver_fault_at"), "a list of times, s")
         self.fault = Faults(
-            joint_noise_std=float(f_any.get("joint_noise_std", 0.0) or 0.0),
-            joint_dropout=tuple((float(w[0]), float(w[1])) for w in (f_any.get("joint_dropout") or ())),
-            obstacle_dropout=tuple((float(w[0]), float(w[1])) for w in (f_any.get("obstacle_dropout") or ())),
-            motor_gain_loss=f_any.get("motor_gain_loss"),
-            joint_spike=f_any.get("joint_spike"),
-            solver_fault_at=tuple(float(x) for x in (f_any.get("solver_fault_at") or ())),
+            joint_noise_std=noise,
+            joint_dropout=_windows("scenario.faults.joint_dropout", f_any.get("joint_dropout")),
+            obstacle_dropout=_windows("scenario.faults.obstacle_dropout", f_any.get("obstacle_dropout")),
+            motor_gain_loss=_joint_event("scenario.faults.motor_gain_loss", f_any.get("motor_gain_loss"), n,
+                                         "factor", 0.5, ">= 0 (a gain factor)"),
+            joint_spike=_joint_event("scenario.faults.joint_spike", f_any.get("joint_spike"), n, "value", 1.0e3,
+                                     "a finite number of rad"),
+            solver_fault_at=tuple(_number(f"scenario.faults.solver_fault_at[{i}]", x, "a time >= 0 s")
+                                  for i, x in enumerate(times)),
         )
         if self.fault.joint_noise_std < 0:
             raise ScenarioConfigError(f"scenario.faults.joint_noise_std={self.fault.joint_noise_std!r} is "
                                       "invalid: allowed >= 0 rad")
+        gl = self.fault.motor_gain_loss
+        if gl is not None and gl["factor"] < 0:
+            raise ScenarioConfigError(f"scenario.faults.motor_gain_loss.factor={gl['factor']!r} is invalid: "
+                                      "allowed >= 0 (a gain factor)")
         if not self.capture_radius > 0:
             raise ScenarioConfigError(f"scenario.capture_radius={self.capture_radius!r}: allowed > 0 m")
         self._rng = np.random.default_rng(self.seed)

@@ -30,9 +30,17 @@ plant:
   substeps: 10          # RK4 steps per sample period
   compile: false        # torch.compile the plant's RK4 step (pays off for long runs)
   theta0: [0.0, 0.6, -1.2, 0.6]   # rad, at rest; job=open_loop only (closed loops use scenario.theta0)
-run_dir: null           # null: Hydra's run directory (outputs/DATE/TIME), or the cwd outside Hydra
+run_dir: null           # null: outputs/DATE/HH-MM-SS-ffffff_PID (unique per run); a path: this run's directory (Hydra's files too)
+overwrite: false        # true: replace another run's files in run_dir (refused otherwise)
+debug: false            # true: user errors (bad config, checkpoint, path) show their traceback
 progress: true          # progress bar on stderr while the loop runs
 
 hydra:
   job:
     chdir: false
+  run:
+    dir: ${nnmpc.run_dir:${run_dir},outputs/${nnmpc.now:%Y-%m-%d}/${nnmpc.now:%H-%M-%S-%f}_${nnmpc.pid:}}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S-%f}
+  help:
+    app_name: nnmpc-run

@@ -61,6 +61,14 @@ eval:
 output:
   checkpoint: null        # null: <run dir>/joint_mlp.pt
 
+debug: false              # true: user errors (bad config values) show their traceback
+
 hydra:
   job:
     chdir: false
+  run:
+    dir: outputs/pretrain/${nnmpc.now:%Y-%m-%d}/${nnmpc.now:%H-%M-%S-%f}_${nnmpc.pid:}
+  sweep:
+    dir: multirun/pretrain/${now:%Y-%m-%d}/${now:%H-%M-%S-%f}
+  help:
+    app_name: nnmpc-pretrain

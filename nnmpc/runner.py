@@ -1,7 +1,20 @@
-"""The experiment runner: a pure ``run(cfg) -> metrics`` under a thin ``@hydra.main``.
+"""The experiment runner: :func:`prepare` checks a config, :func:`run` runs it, :func:`main` is
+the ``nnmpc-run`` console script (a thin ``@hydra.main``).
 
-``nnmpc-run`` (or ``make run``) runs the default experiment and leaves ``run.rrd`` (the Rerun
-recording) and ``metrics.json`` in the Hydra run directory under ``outputs/``.
+``nnmpc-run`` (or ``make run``) runs the default experiment and leaves ``config.yaml``,
+``run.rrd`` (the Rerun recording), ``metrics.json`` and ``timeseries.npz`` in its run directory,
+``outputs/DATE/HH-MM-SS-ffffff_PID`` unless ``run_dir`` names one.
+
+Before anything is written, :func:`prepare` validates the config (:mod:`nnmpc.validation`),
+builds the robot and the scenario and checks them together, loads the checkpoint the model
+names, and checks the logger's target; :func:`run` then claims the run directory
+(:mod:`nnmpc.rundir`: one live run per directory, another run's files only replaced with
+``overwrite=true``). A user error (:class:`nnmpc.errors.UserError`) reaches a console user as one
+block on stderr with exit status 2.
+
+Interrupts: the first Ctrl-C or SIGTERM stops the run (the loop writes its partial results);
+further ones are ignored until the results are written. The final ``metrics.json`` write of a
+finished run is never interrupted.
 """
 
 from __future__ import annotations
@@ -9,24 +22,35 @@ from __future__ import annotations
 import logging
 import math
 import signal
+import socket
+import sys
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 import numpy as np
 import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from nnmpc.cli import conf_dir, exit_user_error, precheck, without_hydra
+from nnmpc.errors import ConfigError, RecordingError, UserError, debug_requested, describe, find_user_error
 from nnmpc.io import atomic_write_bytes, write_json_atomic
 from nnmpc.robot import Plant, check_actuators
-from nnmpc.validation import ConfigError, validate_config
+from nnmpc.rundir import RunLock, claim_run_dir, default_run_dir, register_resolvers
+from nnmpc.validation import snap_event_times, validate_config, validate_world
 
 log = logging.getLogger(__name__)
 
-CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+CONF_DIR = str(conf_dir())
 JOBS = ("closed_loop", "open_loop")
+PROG = "nnmpc-run"
+DEFAULT_VIEWER_PORT = 9876
 
 
 def validate(cfg: DictConfig) -> None:
@@ -36,13 +60,164 @@ def validate(cfg: DictConfig) -> None:
     validate_config(cfg)
 
 
-def _terminate(signum, frame) -> None:
-    """SIGTERM ends a run like Ctrl-C does: partial results are written on the way out."""
-    raise KeyboardInterrupt(f"signal {signum}")
+@dataclass
+class Prepared:
+    """What :func:`prepare` built and found: the robot, the scenario (None for the open loop),
+    notes (times moved onto the sample grid) and warnings (a moving target out of reach)."""
+
+    robot: Any
+    scenario: Any | None
+    notes: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+
+def _as_user_error(exc: BaseException) -> BaseException | None:
+    """``exc`` as a :class:`UserError` if it is, or wraps, one (Hydra wraps what targets raise)."""
+    user = find_user_error(exc)
+    if user is None:
+        return None
+    return user if isinstance(user, UserError) else ConfigError(describe(user))
+
+
+def _build(cfg: DictConfig, node: str, **kwargs: Any) -> Any:
+    try:
+        return instantiate(cfg[node], **kwargs)
+    except Exception as exc:
+        user = _as_user_error(exc)
+        if user is None:
+            raise
+        raise user from exc
+
+
+def _check_model(cfg: DictConfig, robot: Any) -> None:
+    """The learned model's checkpoint loads and fits the robot and the sample time."""
+    from nnmpc.predictors.checkpoint import (
+        CheckpointMismatchError,
+        CheckpointNotFoundError,
+        default_checkpoint_path,
+        load_checkpoint,
+        resolve_checkpoint_path,
+    )
+
+    model = cfg.get("model") or {}
+    if model.get("kind") != "learned" and not str(model.get("_target_", "")).endswith("build_learned_model"):
+        return
+    name = model.get("checkpoint")
+    try:
+        load_checkpoint(name or default_checkpoint_path(), robot, float(cfg.sample_time), target=model.get("target"))
+    except (CheckpointMismatchError, CheckpointNotFoundError) as exc:
+        msg, path = str(exc), str(resolve_checkpoint_path(name or default_checkpoint_path()))
+        msg = msg.removeprefix(f"{path}: ")
+        raise type(exc)(f"model.checkpoint={name!r}: {msg}") from None
+
+
+def _check_profile(cfg: DictConfig, robot: Any) -> None:
+    """The open loop's voltage profile builds and drives every joint."""
+    try:
+        profile = instantiate(cfg.profile)
+    except Exception as exc:
+        cause = exc.__cause__ if exc.__cause__ is not None else exc
+        if isinstance(cause, ValueError):  # the profiles' constructors name the key they reject
+            raise ConfigError(str(cause)) from exc
+        raise
+    n = getattr(profile, "n_joints", robot.n_joints)
+    if n != robot.n_joints:
+        raise ConfigError(f"profile: gives {n} voltages, the robot has {robot.n_joints} joints")
+
+
+def _check_logger(cfg: DictConfig) -> None:
+    """A live viewer to stream to answers, and an absolute recording path has a directory."""
+    lg = cfg.get("logger") or {}
+    if not lg.get("enabled", True):
+        return
+    connect = lg.get("connect")
+    if connect:
+        url = urlsplit(str(connect).removeprefix("rerun+"))
+        host, port = url.hostname or "127.0.0.1", url.port or DEFAULT_VIEWER_PORT
+        try:
+            with socket.create_connection((host, port), timeout=2.0):
+                pass
+        except OSError as exc:
+            raise ConfigError(f"logger.connect={connect!r} is invalid: no viewer answers at {host}:{port} "
+                              f"({exc.strerror or exc}); allowed the address of a running Rerun viewer "
+                              "(start one with `rerun`), or null") from None
+    path = lg.get("path")
+    if path and Path(path).is_absolute() and not Path(path).parent.is_dir():
+        raise ConfigError(f"logger.path={path!r} is invalid: {Path(path).parent} is not a directory")
+
+
+def prepare(cfg: DictConfig) -> Prepared:
+    """Everything that can be checked before a run, in order; raises a :class:`UserError`
+    (:class:`ConfigError`, ``ScenarioConfigError``, ``CheckpointMismatchError``, ...) naming the
+    key, the value and what is allowed. Moves fault times onto the sample grid in ``cfg``."""
+    validate(cfg)
+    notes = snap_event_times(cfg)
+    robot = _build(cfg, "robot")
+    scenario = _build(cfg, "scenario") if cfg.job == "closed_loop" else None
+    warnings = validate_world(cfg, robot, scenario)
+    if scenario is not None:
+        _check_model(cfg, robot)
+    else:
+        _check_profile(cfg, robot)
+    _check_logger(cfg)
+    return Prepared(robot, scenario, notes, warnings)
+
+
+class _Interrupts:
+    """The SIGINT/SIGTERM handler of a run: the first signal raises KeyboardInterrupt (the loop
+    then writes its partial results), later ones are ignored with a note, so they cannot cut those
+    writes short; while ``deferring`` (the final writes of a finished run) every signal is only
+    counted."""
+
+    def __init__(self) -> None:
+        self.received = 0
+        self.deferring = False
+
+    def __call__(self, signum: int, frame: Any) -> None:
+        self.received += 1
+        if self.received == 1 and not self.deferring:
+            raise KeyboardInterrupt(f"signal {signum}")
+        sys.stderr.write(f"\n{PROG}: signal {signum} ignored: the run's results are being written "
+                         "(SIGKILL or Ctrl-\\ aborts)\n")
+        sys.stderr.flush()
+
+    def install(self) -> dict[signal.Signals, Any]:
+        """Handle SIGINT and SIGTERM; returns the handlers it replaced."""
+        previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+        for s in previous:
+            signal.signal(s, self)
+        return previous
+
+
+_SIGNALS = _Interrupts()
+
+
+@contextmanager
+def _interrupts(final: bool = False) -> Iterator[_Interrupts]:
+    """Run the block under :data:`_SIGNALS` (see :class:`_Interrupts`); ``final=True`` defers
+    every signal. The console script installs the handler for its whole process (a signal after
+    the run stopped is ignored too); elsewhere (the Python API) it is installed for the block and
+    the previous handlers come back after it. Main thread only (elsewhere a no-op)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield _SIGNALS
+        return
+    installed = signal.getsignal(signal.SIGINT) is _SIGNALS
+    previous = {} if installed else _SIGNALS.install()
+    if not installed:
+        _SIGNALS.received = 0
+    deferring = _SIGNALS.deferring
+    _SIGNALS.deferring = deferring or final
+    try:
+        yield _SIGNALS
+    finally:
+        _SIGNALS.deferring = deferring
+        for s, h in previous.items():
+            signal.signal(s, h)
 
 
 def resolve_run_dir(cfg: DictConfig) -> Path:
-    """The run directory: ``cfg.run_dir``, else Hydra's output directory, else the cwd."""
+    """The run directory: ``cfg.run_dir``, else Hydra's output directory, else a fresh
+    ``outputs/DATE/HH-MM-SS-ffffff_PID`` under the working directory."""
     if cfg.get("run_dir"):
         return Path(cfg.run_dir)
     try:
@@ -50,7 +225,7 @@ def resolve_run_dir(cfg: DictConfig) -> Path:
 
         return Path(HydraConfig.get().runtime.output_dir)
     except (ValueError, ImportError):
-        return Path.cwd()
+        return default_run_dir()
 
 
 def _logger(cfg: DictConfig, run_dir: Path):
@@ -60,18 +235,34 @@ def _logger(cfg: DictConfig, run_dir: Path):
     return instantiate(cfg.logger, path=path)
 
 
-def run_open_loop(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
-    """Simulate the plant under ``cfg.profile``; log every sample; return the metrics."""
-    robot = instantiate(cfg.robot)
+def _save_open_loop(run_dir: Path, t: list[float], thetas: list, theta_dots: list, volts: list) -> None:
+    import io
+
+    n = len(volts)
+    arrays = {"t": np.asarray(t[:n]), "theta": np.stack(thetas[:n]) if n else np.zeros((0, 0)),
+              "theta_dot": np.stack(theta_dots[:n]) if n else np.zeros((0, 0)),
+              "voltage": np.stack(volts) if n else np.zeros((0, 0))}
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
+    atomic_write_bytes(run_dir / "timeseries.npz", buf.getvalue())
+
+
+def run_open_loop(cfg: DictConfig, run_dir: Path, robot: Any | None = None) -> dict[str, Any]:
+    """Simulate the plant under ``cfg.profile``; log every sample; return the metrics.
+
+    The time series (``timeseries.npz``: t, theta, theta_dot, voltage per sample) are written
+    before the recording is closed; a failing close is reported as ``recording_error``."""
+    robot = instantiate(cfg.robot) if robot is None else robot
     report = check_actuators(robot)
     profile = instantiate(cfg.profile)
-    if getattr(profile, "n_joints", robot.n_joints) != robot.n_joints:
-        raise ConfigError(f"profile: gives {profile.n_joints} voltages, the robot has {robot.n_joints} joints")
     plant = Plant(robot, sample_time=cfg.sample_time, substeps=cfg.plant.substeps,
                   theta0=torch.tensor(list(cfg.plant.theta0), dtype=torch.float64))
     n_samples = int(math.floor(cfg.duration / cfg.sample_time + 1e-9))
     logger = _logger(cfg, run_dir)
-    step_times, thetas, volts = [], [plant.theta[0].numpy().copy()], []
+    step_times: list[float] = []
+    times: list[float] = []
+    thetas, theta_dots, volts = [plant.theta[0].numpy().copy()], [plant.theta_dot[0].numpy().copy()], []
+    interrupted: BaseException | None = None
     try:
         kin = robot.kinematics
         for k in range(n_samples + 1):
@@ -88,54 +279,96 @@ def run_open_loop(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
             t0 = time.perf_counter()
             plant.step(v)
             step_times.append(time.perf_counter() - t0)
-            thetas.append(plant.theta[0].numpy().copy())
+            times.append(t)
             volts.append(v[0].numpy())
-    finally:
-        logger.close()
-    th = np.stack(thetas)
-    metrics = {
+            thetas.append(plant.theta[0].numpy().copy())
+            theta_dots.append(plant.theta_dot[0].numpy().copy())
+    except BaseException as exc:  # KeyboardInterrupt/SIGTERM included: keep what was done
+        interrupted = exc
+    _save_open_loop(run_dir, times, thetas, theta_dots, volts)
+    th = np.stack(thetas[: len(volts) + 1])
+    done = len(volts)
+    metrics: dict[str, Any] = {
         "job": "open_loop",
-        "samples": n_samples,
-        "sim_time_s": n_samples * plant.sample_time,
+        "complete": interrupted is None,
+        "samples_planned": n_samples,
+        "samples": done,
+        "sim_time_s": done * plant.sample_time,
         "final_theta_rad": th[-1].tolist(),
-        "max_abs_joint_speed_rad_s": (np.abs(np.diff(th, axis=0)).max(0) / plant.sample_time).tolist(),
+        "max_abs_joint_speed_rad_s": ((np.abs(np.diff(th, axis=0)).max(0) / plant.sample_time).tolist()
+                                      if done else None),
         "voltage_clip_count": plant.clip_count[0].tolist(),
         "final_energy_J": float(plant.energy()[0]),
-        "plant_period_ms_median": 1e3 * float(np.median(step_times)),
+        "plant_period_ms_median": 1e3 * float(np.median(step_times)) if step_times else None,
         "actuators_ok": report.ok,
         "actuator_warnings": report.messages(),
     }
-    return metrics
-
-
-def run(cfg: DictConfig) -> dict[str, Any]:
-    """Run the experiment ``cfg`` and return its metrics (also written to ``metrics.json``)."""
-    validate(cfg)
-    torch.set_num_threads(int(cfg.torch_threads))
-    torch.manual_seed(int(cfg.seed))
-    run_dir = resolve_run_dir(cfg)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(run_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True).encode())
-    t0 = time.perf_counter()
-    previous = signal.getsignal(signal.SIGTERM)
-    in_main = threading.current_thread() is threading.main_thread()
-    if in_main:
-        signal.signal(signal.SIGTERM, _terminate)
     try:
-        if cfg.job == "open_loop":
-            metrics = {"complete": True, **run_open_loop(cfg, run_dir)}
-        else:
-            from nnmpc.loop import run_closed_loop
-
-            metrics = run_closed_loop(cfg, run_dir, progress=bool(cfg.get("progress", True)))
-    finally:
-        if in_main:
-            signal.signal(signal.SIGTERM, previous)
-    metrics["wall_time_s"] = time.perf_counter() - t0
-    metrics["run_dir"] = str(run_dir)
-    write_json_atomic(run_dir / "metrics.json", metrics)
-    log.info("metrics written to %s", run_dir / "metrics.json")
+        logger.close()
+    except Exception as exc:
+        metrics["recording_error"] = f"{type(exc).__name__}: {exc}"
+    if interrupted is not None:
+        metrics["error"] = repr(interrupted)
+        with _interrupts(final=True):
+            write_json_atomic(run_dir / "metrics.json", metrics)
+        raise interrupted
     return metrics
+
+
+def run(cfg: DictConfig, prepared: Prepared | None = None) -> dict[str, Any]:
+    """Run the experiment ``cfg`` and return its metrics (also written to ``metrics.json``).
+
+    Raises a :class:`UserError` before anything is written when the config is invalid (see
+    :func:`prepare`) or the run directory cannot be claimed; :class:`RecordingError` after the
+    results are written when the recording failed.
+    """
+    prepared = prepare(cfg) if prepared is None else prepared
+    run_dir = resolve_run_dir(cfg)
+    lock = claim_run_dir(run_dir, overwrite=bool(cfg.get("overwrite", False)))
+    wrote_results = False
+    try:
+        for note in prepared.notes:
+            log.info("%s", note)
+        for warning in prepared.warnings:
+            log.warning("%s", warning)
+        if lock.removed:
+            log.warning("overwrite=true: removed %s of an earlier run in %s", ", ".join(lock.removed), run_dir)
+        torch.set_num_threads(int(cfg.torch_threads))
+        torch.manual_seed(int(cfg.seed))
+        atomic_write_bytes(run_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True).encode())
+        t0 = time.perf_counter()
+        with _interrupts():
+            try:
+                if cfg.job == "open_loop":
+                    metrics = run_open_loop(cfg, run_dir, prepared.robot)
+                else:
+                    from nnmpc.loop import run_closed_loop
+
+                    metrics = run_closed_loop(cfg, run_dir, progress=bool(cfg.get("progress", True)))
+            except BaseException:
+                wrote_results = (run_dir / "metrics.json").exists()
+                raise
+        with _interrupts(final=True) as signals:
+            before = signals.received
+            metrics["wall_time_s"] = time.perf_counter() - t0
+            metrics["run_dir"] = str(run_dir)
+            write_json_atomic(run_dir / "metrics.json", metrics)
+            wrote_results = True
+            late = signals.received > before
+        log.info("metrics written to %s", run_dir / "metrics.json")
+        if late:
+            log.warning("interrupt received while the results were written; they are complete")
+        if metrics.get("recording_error"):
+            raise RecordingError(f"the recording failed after the run: {metrics['recording_error']}; "
+                                 f"metrics.json and timeseries.npz are complete in {run_dir}")
+        return metrics
+    except Exception as exc:
+        if not wrote_results and find_user_error(exc) is not None:
+            (run_dir / "config.yaml").unlink(missing_ok=True)
+            lock.discard()
+        raise
+    finally:
+        lock.release()
 
 
 def summary_table(metrics: dict[str, Any]) -> str:
@@ -158,14 +391,57 @@ def summary_table(metrics: dict[str, Any]) -> str:
     return "\n".join(f"{k.ljust(width)}  {v}" for k, v in flat)
 
 
+_CLAIMED: list[RunLock] = []
+"""The console script's claim on its run directory, made before Hydra starts (see :func:`main`)."""
+
+
+def _precheck(cfg: DictConfig) -> None:
+    """Before Hydra starts (single runs): everything :func:`prepare` checks, then claim the run
+    directory so that Hydra's own files never land in another live run's directory."""
+    run_dir = Path(cfg.run_dir) if cfg.get("run_dir") else Path(cfg.hydra.run.dir)
+    task_cfg = without_hydra(cfg)
+    prepare(task_cfg)
+    _CLAIMED.append(claim_run_dir(run_dir, overwrite=bool(task_cfg.get("overwrite", False))))
+
+
+def _task(cfg: DictConfig) -> None:
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    multirun = HydraConfig.get().mode == RunMode.MULTIRUN
+    try:
+        metrics = run(cfg)
+    except KeyboardInterrupt:
+        if multirun:
+            raise
+        sys.stderr.write(f"\n{PROG}: interrupted; the partial results are in {resolve_run_dir(cfg)}\n")
+        raise SystemExit(130) from None
+    except Exception as exc:
+        user = find_user_error(exc)
+        if user is None or multirun or debug_requested(cfg.get("debug", False)):
+            raise
+        outcome = (f"the results are in {resolve_run_dir(cfg)}" if isinstance(user, RecordingError)
+                   else "nothing was run")
+        exit_user_error(user, PROG, outcome)
+    print(summary_table(metrics))  # noqa: T201 - the console script's report
+
+
 def main() -> None:
     """Console script ``nnmpc-run``: Hydra command line around :func:`run`."""
     import hydra
 
-    @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
-    def _main(cfg: DictConfig) -> None:
-        metrics = run(cfg)
-        print(summary_table(metrics))  # noqa: T201 - the console script's report
-
-
-    _main()
+    register_resolvers()
+    _SIGNALS.install()
+    try:
+        precheck(PROG, "config", _precheck)
+        hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")(_task)()
+    except KeyboardInterrupt:
+        sys.stderr.write(f"\n{PROG}: interrupted before the run started\n")
+        raise SystemExit(130) from None
+    finally:
+        for lock in _CLAIMED:  # still held: Hydra stopped before the run began; nothing ran there
+            if lock.held:
+                lock.discard()
+        if _SIGNALS.received:  # stopping: no later signal may kill the interpreter's shutdown either
+            for s in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(s, signal.SIG_IGN)

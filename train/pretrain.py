@@ -39,10 +39,14 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from nnmpc.cli import conf_dir, exit_user_error, precheck, without_hydra
+from nnmpc.errors import ConfigError, UserError, debug_requested, describe, find_user_error
 from nnmpc.io import write_json_atomic
 from nnmpc.predictors.checkpoint import robot_signature, save_checkpoint
 from nnmpc.predictors.joint_mlp import Inputs, JointMLPPredictor, Target
 from nnmpc.robot import Plant
+from nnmpc.rundir import register_resolvers
+from nnmpc.validation import validate_pretrain_config
 
 log = logging.getLogger(__name__)
 
@@ -534,10 +538,11 @@ def pretrain(cfg: DictConfig, out_dir: str | Path | None = None) -> dict[str, An
     """Collect data, fit, evaluate, write checkpoint and metrics. Returns a summary dict with
     ``model``, ``metrics`` (validation, all kinds), ``metrics_by_kind``, ``history``,
     ``checkpoint`` and ``metrics_path``."""
+    validate_pretrain_config(cfg)
+    robot = _build_robot(cfg)
     torch.set_num_threads(int(cfg.torch_threads))
     torch.manual_seed(int(cfg.seed))
     out = Path(out_dir) if out_dir is not None else Path.cwd()
-    robot = instantiate(cfg.robot)
     dc = cfg.data
     kwargs = data_kwargs(dc, float(cfg.sample_time), int(cfg.plant.substeps))
     t0 = time.perf_counter()
@@ -626,10 +631,41 @@ def pretrain(cfg: DictConfig, out_dir: str | Path | None = None) -> dict[str, An
     }
 
 
-@hydra.main(version_base="1.3", config_path="../conf", config_name="pretrain")
-def main(cfg: DictConfig) -> None:
-    """Console entry point ``nnmpc-pretrain``."""
-    pretrain(cfg, HydraConfig.get().runtime.output_dir)
+PROG = "nnmpc-pretrain"
+
+
+def _precheck(cfg: DictConfig) -> None:
+    """Before Hydra creates the run directory: the config's values and the robot."""
+    task_cfg = without_hydra(cfg)
+    validate_pretrain_config(task_cfg)
+    _build_robot(task_cfg)
+
+
+def _build_robot(cfg: DictConfig) -> Any:
+    try:
+        return instantiate(cfg.robot)
+    except Exception as exc:
+        user = find_user_error(exc)
+        if user is None:
+            raise
+        raise (user if isinstance(user, UserError) else ConfigError(describe(user))) from exc
+
+
+def _task(cfg: DictConfig) -> None:
+    try:
+        pretrain(cfg, HydraConfig.get().runtime.output_dir)
+    except Exception as exc:
+        user = find_user_error(exc)
+        if user is None or debug_requested(cfg.get("debug", False)):
+            raise
+        exit_user_error(user, PROG)
+
+
+def main() -> None:
+    """Console entry point ``nnmpc-pretrain`` (also ``python -m train.pretrain``)."""
+    register_resolvers()
+    precheck(PROG, "pretrain", _precheck)
+    hydra.main(version_base="1.3", config_path=str(conf_dir()), config_name="pretrain")(_task)()
 
 
 if __name__ == "__main__":

@@ -202,3 +202,36 @@ def test_multirun_writes_one_run_directory_per_job(tmp_path, launcher):
     assert done.returncode == 0, done.stderr[-2000:]
     samples = sorted(json.loads((tmp_path / d / "metrics.json").read_text())["samples"] for d in ("0", "1"))
     assert samples == [2, 3]
+
+
+def test_open_loop_writes_its_time_series(tmp_path):
+    m = _run(tmp_path, "job=open_loop", "duration=2", "logger.enabled=false")
+    ts = np.load(tmp_path / "timeseries.npz")
+    assert m["complete"] is True and ts["theta"].shape == (4, 4) and ts["voltage"].shape == (4, 4)
+    assert np.array_equal(ts["t"], [0.0, 0.5, 1.0, 1.5])
+    assert np.allclose(ts["theta"][0], [0.0, 0.6, -1.2, 0.6]) and np.array_equal(ts["voltage"][0], [12, 6, -4, 3])
+
+
+def test_a_failing_recording_is_reported_after_the_results_are_safe(tmp_path, monkeypatch):
+    from nnmpc import runner
+    from nnmpc.errors import RecordingError
+
+    real = runner._logger
+
+    def broken(cfg, run_dir):
+        logger = real(cfg, run_dir)
+        close = logger.close
+
+        def fail() -> None:
+            close()
+            raise ConnectionError("the viewer went away")
+
+        logger.close = fail
+        return logger
+
+    monkeypatch.setattr(runner, "_logger", broken)
+    with pytest.raises(RecordingError, match="the viewer went away; metrics.json and timeseries.npz are complete"):
+        run(cfg_for("job=open_loop", "duration=1", run_dir=tmp_path))
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["complete"] is True and "ConnectionError" in m["recording_error"]
+    assert np.load(tmp_path / "timeseries.npz")["theta"].shape == (2, 4)

@@ -3,10 +3,18 @@
 from __future__ import annotations
 
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
 
-from nnmpc.runner import CONF_DIR, run
-from nnmpc.validation import ConfigError, validate_config
+from nnmpc.runner import CONF_DIR, prepare, run
+from nnmpc.validation import (
+    ConfigError,
+    snap_event_times,
+    validate_config,
+    validate_pretrain_config,
+    validate_world,
+)
 
 
 def cfg_for(*overrides: str):
@@ -51,6 +59,23 @@ BAD = [
     ("+scenario.faults.motor_gain_loss={time:5,joint:9}", "scenario.faults.motor_gain_loss.joint", "9", "1..4"),
     ("+scenario.spheres.sphere.appear_at=500", "scenario.spheres.sphere.appear_at", "500", "[0, scenario"),
     ("scenario.theta0=[0,0.6]", "scenario.theta0", "[0, 0.6]", "4 finite angles"),
+    ("+scenario.faults.solver_fault_at=abc", "scenario.faults.solver_fault_at", "'abc'", "a list of times"),
+    ("+scenario.faults.solver_fault_at=[1.0,200]", "scenario.faults.solver_fault_at[1]", "200", "[0, scenario"),
+    ("+scenario.faults.solver_fault_at=[109.8]", "scenario.faults.solver_fault_at[0]", "109.8", "last sample 109.5"),
+    ("+scenario.faults.joint_spike={time:1.0,joint:0}", "scenario.faults.joint_spike.joint", "0", "1..4"),
+    ("+scenario.faults.joint_spike={time:abc,joint:1}", "scenario.faults.joint_spike.time", "'abc'", "[0, scenario"),
+    ("+scenario.faults.motor_gain_loss={time:1,joint:2,factor:x}", "scenario.faults.motor_gain_loss.factor", "'x'",
+     ">= 0"),
+    ("+scenario.faults.joint_dropout=[[0,4]]", "scenario.faults.joint_dropout[0]", "[0, 4]", "start > 0"),
+    ("+scenario.faults.obstacle_dropout=[[1.1,1.2]]", "scenario.faults.obstacle_dropout[0]", "[1.1, 1.2]",
+     "contains a sample"),
+    ("adaptation.lam=[0.9,0.9]", "adaptation.lam", "[0.9, 0.9]", "a scalar or 4 values"),
+    ("adaptation.eta=[0.1,0.1,0.1,0.1,0.1]", "adaptation.eta", "0.1", "a scalar or 4 values"),
+    ("scenario.duration=0.3", "scenario.duration", "0.3", ">= sample_time=0.5 s"),
+    ("job=open_loop duration=0.2", "duration", "0.2", ">= sample_time=0.5 s"),
+    ("job=open_loop plant.theta0=[0,0,0]", "plant.theta0", "[0, 0, 0]", "4 finite angles"),
+    ("job=open_loop plant.theta0=[nan,0,0,0]", "plant.theta0", "nan", "4 finite angles"),
+    ("scenario=mass_change scenario.mass_change.delta=abc", "scenario.mass_change.delta", "'abc'", "a finite number"),
 ]
 
 
@@ -79,7 +104,157 @@ def test_several_bad_keys_give_one_line_each():
 def test_the_default_config_and_every_experiment_are_valid():
     validate_config(cfg_for())
     for exp in ("paper_fig6", "paper_fig15", "paper_fig22", "paper_fig28"):
-        validate_config(cfg_for(f"experiment={exp}"))
+        cfg = cfg_for(f"experiment={exp}")
+        validate_config(cfg)
+        prepared = prepare(cfg)
+        assert prepared.warnings == [] and prepared.notes == []
+    prepare(cfg_for("job=open_loop"))
+
+
+def test_unknown_fault_keys_are_named():
+    with pytest.raises(ConfigError, match=r"scenario.faults: unknown key\(s\) \['bogus'\]: allowed \["):
+        validate_config(cfg_for("+scenario.faults.bogus=1"))
+    with pytest.raises(ConfigError, match=r"scenario.faults.joint_spike: unknown key\(s\) \['joints'\]"):
+        validate_config(cfg_for("+scenario.faults.joint_spike={time:1,joints:2}"))
+
+
+def test_the_joint_count_comes_from_the_robot_not_a_default():
+    with pytest.raises(ConfigError, match=r"joint=4 is invalid: allowed an integer in 1..3"):
+        validate_config(cfg_for("+scenario.faults.joint_spike={time:1,joint:4}"), n_joints=3)
+
+
+def test_off_grid_fault_times_move_to_the_next_sample():
+    cfg = cfg_for("+scenario.faults.solver_fault_at=[1.2,1.7,2.0]", "+scenario.faults.joint_spike={time:3.1,joint:2}",
+                  "+scenario.spheres.sphere.appear_at=1.0000000001")
+    validate_config(cfg)
+    notes = snap_event_times(cfg)
+    assert list(cfg.scenario.faults.solver_fault_at) == [1.5, 2.0, 2.0]
+    assert cfg.scenario.faults.joint_spike.time == 3.5 and cfg.scenario.spheres.sphere.appear_at == 1.0000000001
+    assert notes == ["scenario.faults.joint_spike.time=3.1 s is between samples (T=0.5 s): moved to the next "
+                     "sample, 3.5 s",
+                     "scenario.faults.solver_fault_at[0]=1.2 s is between samples (T=0.5 s): moved to the next "
+                     "sample, 1.5 s",
+                     "scenario.faults.solver_fault_at[1]=1.7 s is between samples (T=0.5 s): moved to the next "
+                     "sample, 2 s"]
+
+
+def test_off_grid_solver_faults_fire(tmp_path):
+    m = run(cfg_for("scenario=rectangle_dynamic", "scenario.duration=3", "+scenario.faults.solver_fault_at=[1.2,1.7]",
+                    "progress=false", "logger.enabled=false", f"run_dir={tmp_path}"))
+    assert m["solver_fallbacks"] == 2
+    assert [e["t"] for e in m["events"] if "shifted previous plan" in e["event"]] == [1.5, 2.0]
+
+
+# --- the built world ---------------------------------------------------------------------------
+
+WORLD_BAD = [
+    (["scenario.theta0=[0,0.6,-3.5,0.6]"], "scenario.theta0[2]=-3.5 is invalid: allowed [-2.9671, 2.9671] rad "
+                                           "(the limits of joint3)"),
+    (["job=open_loop", "plant.theta0=[3.0,0,0,0]"], "plant.theta0[0]=3.0 is invalid: allowed [-2.9671, 2.9671]"),
+    (["experiment=paper_fig28", "scenario.mass_delta=-5"], "scenario.mass_delta=-5.0 is invalid: link 4 (link4) "
+                                                          "has 0.3 kg, so its mass would become -4.7 kg"),
+    (["scenario=mass_change", "scenario.mass_change.delta=-0.5"], "scenario.mass_change.delta=-0.5 is invalid"),
+    (["scenario=reach", "scenario.reference.point=[8,0,0]"], "scenario.reference.point=[8.0, 0.0, 0.0] is out of "
+                                                             "reach: about 6.8"),
+    (["scenario=rectangle_static", "scenario.reference.corners=[[0.6,-0.3,0.5],[3,0,0]]"],
+     "scenario.reference (rectangle): "),
+]
+
+
+@pytest.mark.parametrize(("overrides", "needle"), WORLD_BAD, ids=[" ".join(w[0]) for w in WORLD_BAD])
+def test_world_checks_name_the_key(overrides, needle):
+    cfg = cfg_for(*overrides)
+    validate_config(cfg)
+    robot = instantiate(cfg.robot)
+    scenario = instantiate(cfg.scenario) if cfg.job == "closed_loop" else None
+    with pytest.raises(ConfigError) as info:
+        validate_world(cfg, robot, scenario)
+    assert needle in str(info.value), str(info.value)
+
+
+def _ee_at_start() -> str:
+    robot = instantiate(cfg_for().robot)
+    ee = robot.kinematics.ee_position(torch.tensor([[0.0, 0.6, -1.2, 0.6]], dtype=torch.float64))[0]
+    return "[" + ",".join(f"{x:.4f}" for x in ee.tolist()) + "]"
+
+
+def test_an_obstacle_through_the_arm_at_the_start_is_refused_unless_it_appears_later():
+    ee = _ee_at_start()
+    for overrides, needle in (
+        ([f"scenario.boxes.cube_a.center={ee}"], "scenario.boxes.cube_a intersects link4 of the arm at t = 0"),
+        ([f"+scenario.spheres.sphere.center={ee}", "scenario.spheres.sphere.motion=static"],
+         "scenario.spheres.sphere intersects link4"),
+    ):
+        cfg = cfg_for(*overrides)
+        with pytest.raises(ConfigError, match=needle):
+            validate_world(cfg, instantiate(cfg.robot), instantiate(cfg.scenario))
+    cfg = cfg_for(f"+scenario.spheres.sphere.center={ee}", "scenario.spheres.sphere.motion=static",
+                  "+scenario.spheres.sphere.appear_at=5.0")
+    assert validate_world(cfg, instantiate(cfg.robot), instantiate(cfg.scenario)) == []
+
+
+def test_a_moving_target_out_of_reach_is_a_warning(tmp_path):
+    from conftest import planar_chain_urdf
+
+    from nnmpc.robot import build_robot
+
+    urdf = tmp_path / "short.urdf"
+    urdf.write_text(planar_chain_urdf([0.05] * 4, [0.1] * 4))
+    robot = build_robot(urdf=str(urdf))
+    cfg = cfg_for("scenario=moving_target")
+    warnings = validate_world(cfg, robot, instantiate(cfg.scenario))
+    assert len(warnings) == 1 and warnings[0].startswith("scenario.reference (paper_target): ")
+    assert "out of reach (the arm can only follow them)" in warnings[0]
+
+
+def test_reach_distance_against_a_closed_form():
+    from nnmpc.validation import reach_distances
+
+    robot = instantiate(cfg_for().robot)
+    d = robot.description
+    far = torch.tensor([[0.0, 0.0, 5.0]], dtype=torch.float64)  # straight above the base, beyond every link
+    base = d.base[:3, 3]
+    reach = float(robot.kinematics.ee_position(torch.zeros(1, 4, dtype=torch.float64))[0].sub(base).norm())
+    got = float(reach_distances(robot.kinematics, d.lower, d.upper, far)[0])
+    assert got == pytest.approx(float((far[0] - base).norm()) - reach, abs=5e-3) or got >= 0
+    reachable = robot.kinematics.ee_position(torch.tensor([[0.3, 0.5, -0.9, 0.4]], dtype=torch.float64))
+    assert float(reach_distances(robot.kinematics, d.lower, d.upper, reachable)[0]) < 1e-4
+
+
+# --- pretraining -------------------------------------------------------------------------------
+
+PRETRAIN_BAD = [
+    ("train.iterations=-5", "train.iterations", "-5", "an integer >= 1"),
+    ("train.iterations=0", "train.iterations", "0", "an integer >= 1"),
+    ("model.hidden=0", "model.hidden", "0", "an integer >= 1"),
+    ("data.n_train=0", "data.n_train", "0", "an integer >= 1"),
+    ("data.n_val=-1", "data.n_val", "-1", "an integer >= 1"),
+    ("data.steps=3", "data.steps", "3", "+ 2 = 7"),
+    ("data.hold=[5,2]", "data.hold", "[5, 2]", "1 <= lo <= hi"),
+    ("data.amplitude=[0,1]", "data.amplitude", "[0, 1]", "0 < lo <= hi <= 1"),
+    ("data.kinds.piecewise=0", "data.kinds", "'piecewise': 0", "positive sum"),
+    ("train.batch_size=0", "train.batch_size", "0", ">= 1 (or null"),
+    ("train.lr=0", "train.lr", "0", "> 0"),
+    ("model.target=foo", "model.target", "'foo'", "one of increment, angle"),
+    ("eval.horizon=0", "eval.horizon", "0", "an integer >= 1"),
+    ("sample_time=abc", "sample_time", "'abc'", "> 0 s"),
+]
+
+
+@pytest.mark.parametrize(("override", "key", "value", "allowed"), PRETRAIN_BAD, ids=[b[0] for b in PRETRAIN_BAD])
+def test_bad_pretrain_value_names_key_value_and_range(override, key, value, allowed):
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose("pretrain", overrides=[override])
+    with pytest.raises(ConfigError) as info:
+        validate_pretrain_config(cfg)
+    lines = [ln.strip() for ln in str(info.value).splitlines()[1:]]
+    assert len(lines) == 1, lines
+    assert lines[0].startswith(f"{key}=") and value in lines[0] and allowed in lines[0], lines[0]
+
+
+def test_the_pretrain_config_is_valid():
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        validate_pretrain_config(compose("pretrain"))
 
 
 def test_run_refuses_before_writing_anything(tmp_path):

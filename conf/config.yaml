@@ -30,7 +30,9 @@ plant:
   compile: false        # torch.compile the plant's RK4 step (torch backend; pays off for long runs)
   backend: auto         # auto | torch | pinocchio: rigid-body backend of the simulated robot
   theta0: ${robot.theta0}   # rad, at rest; job=open_loop only (closed loops use scenario.theta0)
-run_dir: null           # null: Hydra's run directory (outputs/DATE/TIME), or the cwd outside Hydra
+run_dir: null           # null: outputs/DATE/HH-MM-SS-ffffff_PID (unique per run); a path: this run's directory (Hydra's files too)
+overwrite: false        # true: replace another run's files in run_dir (refused otherwise)
+debug: false            # true: user errors (bad config, checkpoint, path) show their traceback
 progress: true          # progress bar on stderr while the loop runs
 snapshot_every: 50      # samples: timeseries.npz and a partial metrics.json are refreshed this often ...
 snapshot_seconds: 10.0  # ... or after this much wall time (a SIGKILL loses at most that much)
@@ -38,3 +40,9 @@ snapshot_seconds: 10.0  # ... or after this much wall time (a SIGKILL loses at m
 hydra:
   job:
     chdir: false
+  run:
+    dir: ${nnmpc.run_dir:${run_dir},outputs/${nnmpc.now:%Y-%m-%d}/${nnmpc.now:%H-%M-%S-%f}_${nnmpc.pid:}}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S-%f}
+  help:
+    app_name: nnmpc-run

@@ -16,10 +16,11 @@ import pytest
 from hydra import compose, initialize_config_dir
 from rerun.chunk import RrdReader
 
+from nnmpc.errors import RecordingError
 from nnmpc.runner import CONF_DIR, run
-from nnmpc.sim.closed_loop import RecordingError, deferred_signals
+from nnmpc.sim.closed_loop import deferred_signals
 from nnmpc.sim.history import History
-from nnmpc.viz.rerun_logger import RerunLogger, ViewerNotReachable
+from nnmpc.viz.rerun_logger import RerunLogger
 
 ROOT = Path(CONF_DIR).parent
 
@@ -35,18 +36,27 @@ def test_a_recording_that_cannot_be_closed_loses_no_results(tmp_path, monkeypatc
         raise RuntimeError("sink gone")
 
     monkeypatch.setattr(RerunLogger, "close", broken_close)
-    with pytest.raises(RecordingError, match="results are in .* the recording could not be closed: sink gone"):
+    with pytest.raises(RecordingError, match="sink gone; metrics.json and timeseries.npz are complete"):
         run(_cfg(tmp_path))
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["complete"] is True and m["samples"] == 6 and "sink gone" in m["recording_error"]
     assert len(np.load(tmp_path / "timeseries.npz")["t"]) == 6
 
 
-def test_a_viewer_that_does_not_answer_is_refused_before_the_run(tmp_path):
-    with pytest.raises(ViewerNotReachable, match=r"no Rerun viewer answers at 127\.0\.0\.1:9"):
-        RerunLogger(path=None, connect="rerun+http://127.0.0.1:9/proxy")
-    with pytest.raises(ViewerNotReachable, match="allowed rerun"):
-        RerunLogger(path=None, connect="localhost")
+def test_a_viewer_that_stops_answering_does_not_hang_the_run(tmp_path, monkeypatch):
+    """A live sink that never takes the data: each flush waits ``logger.timeout`` s, warns once, and
+    the run finishes with its results (the close's timeout becomes the recording error)."""
+    import rerun as rr
+
+    def stuck(self, *, timeout_sec=1e38):
+        assert timeout_sec < 60, "a flush without a bounded wait would hang here"
+        raise TimeoutError(f"flush did not finish within {timeout_sec} s")
+
+    monkeypatch.setattr(rr.RecordingStream, "flush", stuck)
+    with pytest.raises(RecordingError, match="flush did not finish within 0.5 s"):
+        run(_cfg(tmp_path, "logger.timeout=0.5", "logger.flush_every=2"))
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["complete"] is True and m["samples"] == 6
 
 
 def test_signals_are_held_back_during_the_final_writes():

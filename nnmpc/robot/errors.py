@@ -1,5 +1,7 @@
 """The error every robot description and robot config check raises."""
 
+from nnmpc.errors import UserError
 
-class RobotConfigError(ValueError):
+
+class RobotConfigError(UserError, ValueError):
     """A robot description or robot config value is invalid; the message names the key."""

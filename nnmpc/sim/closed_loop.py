@@ -9,8 +9,8 @@ Nothing is lost: while the run goes on, ``timeseries.npz`` and a partial ``metri
 (``"complete": false``) are refreshed atomically every ``snapshot_every`` samples or
 ``snapshot_seconds`` of wall time, and the recording is flushed as often; at the end (or on an
 interrupt) the metrics and time series are written before the recording is closed, with SIGINT
-and SIGTERM held back until the writes are done, and a failure to close the recording is reported
-after the results are safe (:class:`RecordingError`).
+and SIGTERM held back until the writes are done, and a failure to close the recording is recorded
+as ``recording_error`` in the metrics once the results are safe (the runner then reports it).
 """
 
 from __future__ import annotations
@@ -43,16 +43,12 @@ from nnmpc.sim.progress import Progress
 from nnmpc.sim.world import World
 from nnmpc.viz.scene import log_sample, log_static_scene
 
-__all__ = ["RecordingError", "deferred_signals", "run_closed_loop"]
+__all__ = ["deferred_signals", "resolve_path", "run_closed_loop"]
 
 log = logging.getLogger(__name__)
 
 #: time-series keys shared by all robots (one value per sample); the others have a robot axis
 SHARED_KEYS = ("t", "solve_time", "forecast_time")
-
-
-class RecordingError(RuntimeError):
-    """The run finished and its results are written, but the recording could not be closed."""
 
 
 @contextlib.contextmanager
@@ -179,7 +175,7 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
                   str(cfg.plant.get("backend", "auto")))
     controller = build_controller(cfg, robot, scenarios, world.plant)
     n_samples = int(math.floor(min(s.duration for s in scenarios) / T + 1e-9))
-    logger = instantiate(cfg.logger, path=_resolve(cfg.logger.get("path"), run_dir))
+    logger = instantiate(cfg.logger, path=resolve_path(cfg.logger.get("path"), run_dir))
     state = _RunState(cfg, world, controller, run_dir, n_samples, sorted(set(warnings)))
     snap_every = int(cfg.get("snapshot_every", 50))
     snap_seconds = float(cfg.get("snapshot_seconds", 10.0))
@@ -262,7 +258,7 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
     finally:
         bar.close()
     with deferred_signals() as received:
-        metrics = state.write(complete=interrupted is None and not received)
+        metrics = state.write(complete=interrupted is None)
         if interrupted is not None:
             metrics["error"] = repr(interrupted)
             write_json_atomic(run_dir / "metrics.json", metrics)
@@ -272,19 +268,17 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
         try:
             logger.close()
         except Exception as exc:
-            metrics["recording_error"] = repr(exc)
+            metrics["recording_error"] = f"{type(exc).__name__}: {exc}"
             write_json_atomic(run_dir / "metrics.json", metrics)
-            if interrupted is None:
-                interrupted = RecordingError(f"the results are in {run_dir}, but the recording could not be "
-                                             f"closed: {exc}")
-    if interrupted is None and received:
-        interrupted = KeyboardInterrupt(f"signal {received[0]} during the final writes")
+    if received:
+        log.warning("%d interrupt(s) arrived while the results were written; they are complete", len(received))
     if interrupted is not None:
         raise interrupted
     return metrics
 
 
-def _resolve(path: str | None, run_dir: Path) -> str | None:
+def resolve_path(path: str | None, run_dir: Path) -> str | None:
+    """A recording path: absolute as given, relative ones inside ``run_dir``."""
     if path is None:
         return None
     return path if Path(path).is_absolute() else str(run_dir / path)

@@ -59,27 +59,6 @@ def _capsule_poses(segments: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nda
     return length, start, np.concatenate([axis, angle[:, None]], -1)
 
 
-class ViewerNotReachable(ValueError):
-    """``logger.connect`` names a viewer that does not answer; the message names the address."""
-
-
-def _check_viewer(url: str, timeout: float = 2.0) -> None:
-    """Refuse a ``logger.connect`` URL (``rerun+http://HOST:PORT/proxy``) where nothing listens,
-    before the run starts (rerun itself would only notice when the run ends, and wait)."""
-    import socket
-    from urllib.parse import urlparse
-
-    parsed = urlparse(url.removeprefix("rerun+"))
-    host, port = parsed.hostname, parsed.port
-    if not host or not port:
-        raise ViewerNotReachable(f"logger.connect={url!r} is invalid: allowed rerun+http://HOST:PORT/proxy")
-    try:
-        socket.create_connection((host, port), timeout=timeout).close()
-    except OSError as exc:
-        raise ViewerNotReachable(f"logger.connect={url!r}: no Rerun viewer answers at {host}:{port} ({exc}); start "
-                                 "one with `.venv/bin/rerun` or leave logger.connect out") from exc
-
-
 class RerunLogger:
     """Writes a run to a Rerun recording.
 
@@ -142,7 +121,6 @@ class RerunLogger:
         if spawn:
             self._rec.spawn()
         if connect:
-            _check_viewer(connect)
             self._rec.connect_grpc(connect)
         self._rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
 

@@ -16,20 +16,18 @@ from typing import Any
 import numpy as np
 import torch
 
-from nnmpc.errors import UserError
+from nnmpc.errors import ConfigError
+from nnmpc.scenarios.motions import Motion, PaperSphere, PaperTarget, Static, make_motion
 from nnmpc.scenarios.trajectories import (
     Box,
-    paper_sphere_center,
-    paper_target,
     rectangle_duration,
     rectangle_path,
 )
 
-REFERENCES = ("point", "rectangle", "paper_target")
-MOTIONS = ("paper_sphere", "static")
+REFERENCES = ("point", "rectangle", "target", "paper_target")
 
 
-class ScenarioConfigError(UserError, ValueError):
+class ScenarioConfigError(ConfigError):
     """A scenario value is out of range; the message names the key."""
 
 
@@ -96,20 +94,30 @@ def _joint_event(key: str, value: object, n_joints: int, extra: str, extra_defau
 
 @dataclass(frozen=True)
 class MovingSphere:
-    """A sphere obstacle whose centre follows ``motion`` (``paper_sphere``: eqs. [50]-[51] with
-    its clock started at ``t0``; ``static``: fixed at ``center``). It exists from ``appear_at`` s."""
+    """A sphere obstacle whose centre follows ``motion`` (:mod:`nnmpc.scenarios.motions`); it
+    exists from ``appear_at`` s."""
 
     name: str
     radius: float
-    motion: str = "paper_sphere"
-    t0: float = 10.0
-    center: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    motion: Motion
     appear_at: float = 0.0
 
-    def position(self, t: float) -> np.ndarray:
-        if self.motion == "paper_sphere":
-            return paper_sphere_center(float(t), t0=self.t0).numpy()
-        return np.asarray(self.center, dtype=np.float64)
+    def position(self, t: float | np.ndarray) -> np.ndarray:
+        """Centre (*t.shape, 3) m at time(s) t s."""
+        return self.motion.position(t)
+
+
+def sphere_motion(key: str, s: Mapping[str, object]) -> Motion:
+    """A sphere's motion: a ``{kind: ...}`` mapping, or the short forms ``motion: paper_sphere``
+    (with ``t0``) and ``motion: static`` (with ``center``)."""
+    spec = s.get("motion", "paper_sphere")
+    if isinstance(spec, Mapping):
+        return make_motion(spec, f"{key}.motion")
+    if spec == "paper_sphere":
+        return PaperSphere(_number(f"{key}.t0", s.get("t0", 10.0)), key=key)
+    if spec == "static":
+        return Static(s.get("center", (0.0, 0.0, 0.0)), key=key)  # type: ignore[arg-type]
+    return make_motion(str(spec), f"{key}.motion")
 
 
 @dataclass(frozen=True)
@@ -155,7 +163,9 @@ class Scenario:
         name: scenario name (``reach``, ``rectangle_static``, ...).
         duration: run length, s.
         reference: ``{kind: point, point: [x, y, z]}``, ``{kind: rectangle, corners, hold, speed,
-            laps}`` or ``{kind: paper_target}`` (a moving target, forecast by the controller).
+            laps}``, or a moving target the controller must forecast: ``{kind: target, motion:
+            {kind: ..., ...}}`` (:mod:`nnmpc.scenarios.motions`) or ``{kind: paper_target}``
+            ([52]–[53]).
         boxes: {name: {center: [3], side: float or [3]}} static axis-aligned boxes.
         spheres: {name: {radius, motion, t0, center, appear_at}} moving (or static) spheres.
         theta0: initial joint angles, rad.
@@ -209,6 +219,12 @@ class Scenario:
                 raise ScenarioConfigError(f"scenario.reference.hold={self.hold!r} is invalid: allowed >= 0 s")
             if not self.laps > 0:
                 raise ScenarioConfigError(f"scenario.reference.laps={self.laps!r} is invalid: allowed > 0")
+        elif kind == "target":
+            if ref.get("motion") is None:
+                raise ScenarioConfigError("scenario.reference.motion: a moving target needs a motion {kind: ...}")
+            self.target_motion: Motion = make_motion(ref["motion"], "scenario.reference.motion")  # type: ignore[arg-type]
+        else:
+            self.target_motion = PaperTarget()
         self.box_list: list[tuple[str, Box]] = []
         for name, b in dict(self.boxes).items():
             try:
@@ -221,16 +237,12 @@ class Scenario:
             radius = _number(f"scenario.spheres.{name}.radius", s.get("radius", 0.1), "> 0 m")
             if not radius > 0:
                 raise ScenarioConfigError(f"scenario.spheres.{name}.radius={radius!r} is invalid: allowed > 0 m")
-            motion = str(s.get("motion", "paper_sphere"))
-            if motion not in MOTIONS:
-                raise ScenarioConfigError(f"scenario.spheres.{name}.motion={motion!r}: allowed {list(MOTIONS)}")
+            motion = sphere_motion(f"scenario.spheres.{name}", s)
             appear = _number(f"scenario.spheres.{name}.appear_at", s.get("appear_at", 0.0), "a time >= 0 s")
             if not 0.0 <= appear < self.duration:
                 raise ScenarioConfigError(f"scenario.spheres.{name}.appear_at={appear!r} is invalid: allowed "
                                           f"[0, duration={self.duration}) s")
-            center = tuple(float(c) for c in s.get("center", (0.0, 0.0, 0.0)))  # type: ignore[attr-defined]
-            self.sphere_list.append(MovingSphere(name, radius, motion, float(s.get("t0", 10.0)),  # type: ignore[arg-type]
-                                                 center, appear))  # type: ignore[arg-type]
+            self.sphere_list.append(MovingSphere(name, radius, motion, appear))
         self.mass_event: MassChange | None = None
         if self.mass_change is not None:
             mc = dict(self.mass_change)
@@ -281,7 +293,7 @@ class Scenario:
     @property
     def target_is_moving_object(self) -> bool:
         """True when the reference is a target the controller must measure and forecast (S3)."""
-        return self.reference_kind == "paper_target"
+        return self.reference_kind in ("target", "paper_target")
 
     @property
     def hold_time(self) -> float:
@@ -293,11 +305,11 @@ class Scenario:
         t = np.asarray(t, dtype=np.float64)
         if self.reference_kind == "point":
             return np.broadcast_to(self.point, (*t.shape, 3)).copy()
-        tt = torch.as_tensor(t, dtype=torch.float64)
         if self.reference_kind == "rectangle":
+            tt = torch.as_tensor(t, dtype=torch.float64)
             return rectangle_path(tt, torch.as_tensor(self.corners), hold=self.hold, speed=self.speed,
                                   laps=self.laps).numpy()
-        return paper_target(tt).numpy()
+        return self.target_motion.position(t)
 
     def desired_path_points(self, samples: int = 400) -> np.ndarray:
         """The whole reference as a polyline (P, 3), for display."""

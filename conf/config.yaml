@@ -6,6 +6,7 @@ defaults:
   - adaptation: lyapunov
   - object_predictor: nn
   - solver: pnewton
+  - disturbance: input
   - cost: paper
   - logger: rerun
   - profile: steps
@@ -15,24 +16,33 @@ defaults:
 job: closed_loop        # closed_loop: the NMPC against the scenario; open_loop: drive the plant with `profile`
 seed: 0
 torch_threads: 1        # small-tensor code is much slower with 2 threads under any other load
-sample_time: 0.5        # T, s (SPEC §4)
+sample_time: ${robot.sample_time}   # T, s: the robot's (paper4dof: 0.5 s, SPEC §4)
 duration: 20.0          # s, open_loop only (a scenario sets its own duration)
 mpc:
-  horizon: 5            # N_P
-  control_horizon: 2    # N_C, 1 <= N_C <= N_P
+  horizon: ${robot.horizon}                  # N_P: the robot's (paper4dof: 5)
+  control_horizon: ${robot.control_horizon}  # N_C, 1 <= N_C <= N_P (paper4dof: 2)
 controller:
-  disturbance: input          # offset-free MPC estimate: input (voltage offset) | residual (output offset) | none (the paper)
-  disturbance_weights: prior  # estimate with the weights in force before adapting (prior) or the adapted ones (posterior)
-  disturbance_filter: 0.0     # beta in [0, 1): d(k) = beta d(k-1) + (1 - beta) estimate(k)
-  disturbance_noise_scale: 1.5  # q > 0 (V for input; target units for residual): noise-adaptive gain K = q^2/(q^2 + s^2), s a robust noise level; null: off (the raw estimate)
-  disturbance_window: 16      # W >= 3 raw estimates the noise level s is taken over
+  max_error: 1.0          # rad: an identification error above this (or non-finite) is not learned from
+  measurement_gate: 2.0   # rad: a measured angle that jumped more than this in one sample is treated as missing
+  max_rejections: 2       # ... at most this many samples in a row
 plant:
   substeps: 10          # RK4 steps per sample period
-  compile: false        # torch.compile the plant's RK4 step (pays off for long runs)
-  theta0: [0.0, 0.6, -1.2, 0.6]   # rad, at rest; job=open_loop only (closed loops use scenario.theta0)
-run_dir: null           # null: Hydra's run directory (outputs/DATE/TIME), or the cwd outside Hydra
+  compile: false        # torch.compile the plant's RK4 step (torch backend; pays off for long runs)
+  backend: auto         # auto | torch | pinocchio: rigid-body backend of the simulated robot
+  theta0: ${robot.theta0}   # rad, at rest; job=open_loop only (closed loops use scenario.theta0)
+run_dir: null           # null: outputs/DATE/HH-MM-SS-ffffff_PID (unique per run); a path: this run's directory (Hydra's files too)
+overwrite: false        # true: replace another run's files in run_dir (refused otherwise)
+debug: false            # true: user errors (bad config, checkpoint, path) show their traceback
 progress: true          # progress bar on stderr while the loop runs
+snapshot_every: 50      # samples: timeseries.npz and a partial metrics.json are refreshed this often ...
+snapshot_seconds: 10.0  # ... or after this much wall time (a SIGKILL loses at most that much)
 
 hydra:
   job:
     chdir: false
+  run:
+    dir: ${nnmpc.run_dir:${run_dir},outputs/${nnmpc.now:%Y-%m-%d}/${nnmpc.now:%H-%M-%S-%f}_${nnmpc.pid:}}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S-%f}
+  help:
+    app_name: nnmpc-run

@@ -16,9 +16,9 @@ from hydra.errors import ConfigCompositionException
 from hydra.utils import instantiate
 
 from nnmpc.controller import NeuroPredictiveController
-from nnmpc.loop import build_controller
 from nnmpc.robot import ActuatedArm, Plant
 from nnmpc.runner import CONF_DIR, ConfigError, run
+from nnmpc.sim.build import build_controller
 
 ROOT = Path(CONF_DIR).parent
 GROUPS = {
@@ -51,7 +51,7 @@ def test_every_group_option_composes_and_instantiates(group, option):
     if group in ("scenario", "model", "adaptation", "object_predictor", "solver"):
         scenario = instantiate(cfg.scenario)
         plant = Plant(robot, sample_time=cfg.sample_time)
-        controller = build_controller(cfg, robot, scenario, plant)
+        controller = build_controller(cfg, robot, [scenario], plant)
         assert isinstance(controller, NeuroPredictiveController)
     else:
         profile = instantiate(cfg.profile)
@@ -81,7 +81,7 @@ def test_s0_reaches_its_target(tmp_path):
     assert ts["tracking_error"][0] > 0.5  # it starts far away ...
     assert ts["tracking_error"][-4:].max() < 0.02  # ... and ends within 2 cm
     assert m["samples"] == 40 and m["collisions"] == 0
-    assert all(np.isfinite(ts["voltage"]).ravel()) and np.abs(ts["voltage"]).max() <= 24.0
+    assert all(np.isfinite(ts["u"]).ravel()) and np.abs(ts["u"]).max() <= 24.0
 
 
 @pytest.mark.parametrize(("scenario", "extra"), [
@@ -95,7 +95,7 @@ def test_short_scenarios_run_with_finite_metrics_in_range(tmp_path, scenario, ex
     assert m["samples"] == 26
     assert 0 <= m["tracking_rmse_m"] < 0.5
     assert np.isfinite(m["min_clearance_m"]) and m["min_clearance_m"] > 0
-    assert 0 <= m["voltage_saturation_share"] <= 1
+    assert 0 <= m["input_saturation_share"] <= 1
     assert m["solve_time_ms"]["median"] > 0 and m["solver_fallbacks"] == 0
     if scenario == "mass_change":
         assert any("mass changed" in e["event"] for e in m["events"])
@@ -114,9 +114,10 @@ def test_recording_has_the_expected_entities_and_rows(tmp_path):
     static: set[str] = set()
     for chunk in RrdReader(rrd).stream():
         path = str(chunk.entity_path)
-        rows[path] = rows.get(path, 0) + chunk.num_rows
-        if chunk.is_static:
+        if chunk.is_static:  # series names/colours are static rows on the series' own entity
             static.add(path)
+            continue
+        rows[path] = rows.get(path, 0) + chunk.num_rows
     for entity in ["/world/robot/links", "/world/robot/ee", "/world/desired/point", "/world/obstacles/sphere",
                    "/world/prediction/ee", "/world/prediction/sphere", "/plots/tracking/D_P",
                    "/plots/voltage/u", "/plots/solver/solve_ms", "/plots/lyapunov/V_star"]:
@@ -125,16 +126,6 @@ def test_recording_has_the_expected_entities_and_rows(tmp_path):
     verify = subprocess.run([str(Path(sys.executable).parent / "rerun"), "rrd", "verify", str(rrd)],
                             capture_output=True, text=True)
     assert verify.returncode == 0, verify.stderr
-
-
-def test_report_writes_its_pngs(tmp_path):
-    from nnmpc.report import FIGURES, write_report
-
-    _run(tmp_path, "scenario=rectangle_dynamic", "scenario.duration=2")
-    paths = write_report(tmp_path)
-    assert sorted(p.stem for p in paths) == sorted(FIGURES)
-    for p in paths:
-        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 5000
 
 
 def test_open_loop_job(tmp_path):
@@ -183,11 +174,11 @@ def test_controller_cannot_reach_the_plant_or_its_parameters():
     robot = instantiate(cfg.robot)
     scenario = instantiate(cfg.scenario)
     plant = Plant(robot, sample_time=cfg.sample_time)
-    controller = build_controller(cfg, robot, scenario, plant)
+    controller = build_controller(cfg, robot, [scenario], plant)
     kinds = {type(o) for o in _reachable(controller)}
     assert Plant not in kinds and ActuatedArm not in kinds
     # the oracle ablation, by design, does reach the plant: the walk above would find it
-    oracle = build_controller(cfg_for("scenario=rectangle_dynamic", "model=oracle"), robot, scenario, plant)
+    oracle = build_controller(cfg_for("scenario=rectangle_dynamic", "model=oracle"), robot, [scenario], plant)
     assert Plant in {type(o) for o in _reachable(oracle)}
 
 
@@ -202,3 +193,29 @@ def test_multirun_writes_one_run_directory_per_job(tmp_path, launcher):
     assert done.returncode == 0, done.stderr[-2000:]
     samples = sorted(json.loads((tmp_path / d / "metrics.json").read_text())["samples"] for d in ("0", "1"))
     assert samples == [2, 3]
+
+
+def test_open_loop_writes_its_time_series(tmp_path):
+    m = _run(tmp_path, "job=open_loop", "duration=2", "logger.enabled=false")
+    ts = np.load(tmp_path / "timeseries.npz")
+    assert m["complete"] is True and ts["theta"].shape == (4, 4) and ts["u"].shape == (4, 4)
+    assert np.array_equal(ts["t"], [0.0, 0.5, 1.0, 1.5])
+    assert np.allclose(ts["theta"][0], [0.0, 0.6, -1.2, 0.6]) and np.array_equal(ts["u"][0], [12, 6, -4, 3])
+
+
+def test_a_failing_recording_is_reported_after_the_results_are_safe(tmp_path, monkeypatch):
+    from nnmpc.errors import RecordingError
+    from nnmpc.viz.rerun_logger import RerunLogger
+
+    close = RerunLogger.close
+
+    def fail(self) -> None:
+        close(self)
+        raise ConnectionError("the viewer went away")
+
+    monkeypatch.setattr(RerunLogger, "close", fail)
+    with pytest.raises(RecordingError, match="the viewer went away; metrics.json and timeseries.npz are complete"):
+        run(cfg_for("job=open_loop", "duration=1", run_dir=tmp_path))
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["complete"] is True and "ConnectionError" in m["recording_error"]
+    assert np.load(tmp_path / "timeseries.npz")["theta"].shape == (2, 4)

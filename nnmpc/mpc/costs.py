@@ -37,6 +37,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from nnmpc.errors import ConfigError
 from nnmpc.mpc.rollout import Prediction
 
 __all__ = [
@@ -328,7 +329,7 @@ def build_cost(cfg: Mapping[str, Any], context: CostContext) -> MPCCost:
 
     terms_cfg = cfg.get("terms") if hasattr(cfg, "get") else None
     if not terms_cfg:
-        raise ValueError("cost.terms: needs a dict of terms, each {_target_: ..., weight: ...}")
+        raise ConfigError("cost.terms: needs a dict of terms, each {_target_: ..., weight: ...}")
     terms: dict[str, CostTerm] = {}
     for name, term_cfg in terms_cfg.items():
         if term_cfg is None:
@@ -340,7 +341,7 @@ def build_cost(cfg: Mapping[str, Any], context: CostContext) -> MPCCost:
             term.bind(context)
         except Exception as exc:  # Hydra wraps constructor errors; name the key either way
             cause = exc.__cause__ or exc
-            raise ValueError(f"cost.terms.{name}: {cause}") from exc
+            raise ConfigError(f"cost.terms.{name}: {cause}") from exc
         terms[name] = term
     return MPCCost(terms)
 

@@ -6,6 +6,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from nnmpc.errors import ConfigError
+
 
 class StepVoltageProfile:
     """Piecewise-constant voltages: row i applies from ``times[i]`` to ``times[i+1]``.
@@ -19,11 +21,11 @@ class StepVoltageProfile:
         self.times = np.asarray(times, dtype=np.float64)
         self.voltages = np.asarray(voltages, dtype=np.float64)
         if self.times.ndim != 1 or self.times.size == 0 or self.times[0] != 0.0:
-            raise ValueError(f"profile.times: must be a non-empty list starting at 0, got {list(times)}")
+            raise ConfigError(f"profile.times: must be a non-empty list starting at 0, got {list(times)}")
         if np.any(np.diff(self.times) <= 0):
-            raise ValueError(f"profile.times: must be strictly increasing, got {list(times)}")
+            raise ConfigError(f"profile.times: must be strictly increasing, got {list(times)}")
         if self.voltages.ndim != 2 or self.voltages.shape[0] != self.times.size:
-            raise ValueError(f"profile.voltages: expected ({self.times.size}, n_joints) values, "
+            raise ConfigError(f"profile.voltages: expected ({self.times.size}, n_joints) values, "
                              f"got shape {self.voltages.shape}")
 
     @property
@@ -41,9 +43,9 @@ class RandomVoltageProfile:
 
     def __init__(self, amplitude: float = 24.0, hold: float = 2.0, seed: int = 0, n_joints: int = 4):
         if not amplitude >= 0:
-            raise ValueError(f"profile.amplitude: must be >= 0, got {amplitude}")
+            raise ConfigError(f"profile.amplitude: must be >= 0, got {amplitude}")
         if not hold > 0:
-            raise ValueError(f"profile.hold: must be > 0, got {hold}")
+            raise ConfigError(f"profile.hold: must be > 0, got {hold}")
         self.amplitude, self.hold, self.seed, self._n = float(amplitude), float(hold), int(seed), int(n_joints)
         self._levels = np.zeros((0, self._n))
         self._rng = np.random.default_rng(self.seed)

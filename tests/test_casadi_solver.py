@@ -175,6 +175,36 @@ def test_objective_paper_inputs_angle_target_exact_min(robot):
         torch.testing.assert_close(terms[name], ref.terms[name], rtol=1e-12, atol=1e-9)
 
 
+def test_objective_equals_on_a_panda_with_capsules_per_link():
+    """Another arm: the Panda's 7 joints, 12 capsules (several on some links), its own limits and
+    per-joint torque bounds, a random 7-joint MLP; J, terms and dJ/du at random plans."""
+    robot = build_robot("panda")
+    kin = robot.kinematics
+    assert len(set(kin.capsule_links.tolist())) < kin.capsule_radii.shape[0]  # several per link
+    g = torch.Generator().manual_seed(7)
+    n = kin.n_joints
+    model = JointMLPPredictor(n_joints=n, hidden=6, inputs="paper+prev_voltage", generator=g, dtype=F64)
+    model.freeze_hidden()
+    objective = MPCObjective(model, kin, paper_cost(CostContext.of(robot, T)), 3, 2)
+    solver = CasadiSolver(objective, robot.u_max)
+    b = 4
+    th = 0.5 * torch.randn(b, n, generator=g, dtype=F64)
+    problem = MPCProblem(th, th - 0.05 * torch.randn(b, n, generator=g, dtype=F64),
+                         kin.ee_position(th)[:, None] + 0.1 * torch.randn(b, 3, 3, generator=g, dtype=F64),
+                         _obstacles(b, 3, g, spheres=1, boxes=1), torch.randn(b, n, generator=g, dtype=F64))
+    plan = robot.u_max * (2 * torch.rand(b, 2, n, generator=g, dtype=F64) - 1)
+    total, terms = solver.casadi_objective(problem, plan)
+    with torch.no_grad():
+        ref = objective(problem, plan)
+    assert ref.prediction.distances.shape[2] == kin.capsule_radii.shape[0]
+    torch.testing.assert_close(total, ref.total, rtol=1e-12, atol=1e-9)
+    for name in terms:
+        torch.testing.assert_close(terms[name], ref.terms[name], rtol=1e-12, atol=1e-9)
+    x = plan.clone().requires_grad_(True)
+    (grad,) = torch.autograd.grad(objective(problem, x).total.sum(), x)
+    torch.testing.assert_close(solver.casadi_gradient(problem, plan), grad, rtol=1e-9, atol=1e-9)
+
+
 def test_adapted_weights_and_offsets_need_no_rebuild(robot, learned, cost):
     """Changing w_out and the offsets (online adaptation) changes J without a new build."""
     model = learned.expand(1)

@@ -30,12 +30,16 @@ Shapes are batch-first; ``...`` denotes arbitrary broadcastable leading dimensio
 from __future__ import annotations
 
 import itertools
+import math
+from typing import NamedTuple
 
 import torch
 
 __all__ = [
+    "LinkContacts",
     "capsule_box_distance",
     "capsule_sphere_distance",
+    "link_obstacle_contacts",
     "link_obstacle_distances",
     "min_clearance",
     "point_box_sdf",
@@ -44,6 +48,25 @@ __all__ = [
 
 # Pairs (i, j), i < j, of the six lines l_k(t) = s_k t + b_k of the penetrating box case.
 _PAIRS_I, _PAIRS_J = (list(p) for p in zip(*itertools.combinations(range(6), 2), strict=True))
+_CONSTANTS: dict[tuple[str, torch.dtype, torch.device], torch.Tensor] = {}
+
+
+def _constant(name: str, like: torch.Tensor) -> torch.Tensor:
+    """Small constant tensors in ``like``'s dtype and device, made once: ``ends`` (2,) the end
+    points t = 0, 1 of a segment; ``pair_diff`` (6, 15), column p = e_i − e_j for line pair p;
+    ``line_grads`` (6, 3), the gradients of the lines ±x_i − h_i."""
+    key = (name, like.dtype, like.device)
+    if key not in _CONSTANTS:
+        if name == "ends":
+            value = torch.tensor([0.0, 1.0])
+        elif name == "pair_diff":
+            value = torch.zeros(6, 15)
+            value[_PAIRS_I, range(15)] = 1.0
+            value[_PAIRS_J, range(15)] = -1.0
+        else:
+            value = torch.cat([torch.eye(3), -torch.eye(3)])
+        _CONSTANTS[key] = value.to(dtype=like.dtype, device=like.device)
+    return _CONSTANTS[key]
 
 
 def _check_segments(segments: torch.Tensor) -> None:
@@ -77,6 +100,11 @@ def _as_nonnegative(
     if value < 0:
         raise ValueError(f"{name} must be non-negative, got {value}")
     return value
+
+
+def _as_tensor_like(name: str, value: float | torch.Tensor, like: torch.Tensor) -> torch.Tensor | float:
+    """A radius-like quantity in ``like``'s dtype and device, unchecked."""
+    return value.to(dtype=like.dtype, device=like.device) if isinstance(value, torch.Tensor) else float(value)
 
 
 def point_box_sdf(
@@ -307,38 +335,24 @@ def capsule_box_distance(
     return segment_box_sdf(segments, centers, half_extents) - capsule_radius
 
 
-def link_obstacle_distances(
+def _obstacle_inputs(
     segments: torch.Tensor,
     capsule_radius: float | torch.Tensor,
-    sphere_centers: torch.Tensor | None = None,
-    sphere_radii: float | torch.Tensor | None = None,
-    box_centers: torch.Tensor | None = None,
-    box_half_extents: torch.Tensor | None = None,
-) -> torch.Tensor:
-    """Signed surface distances between every link capsule and every obstacle.
-
-    B may be a flattened batch (e.g. B·H configurations of a prediction horizon); obstacle
-    tensors with a batch dimension of 1 broadcast over B.
-
-    Args:
-        segments: (B, L, 2, 3) m, link axis end points.
-        capsule_radius: float, or tensor broadcastable to (B, L) (e.g. (L,) per link), m.
-        sphere_centers: (B, S, 3) m, or None for no spheres.
-        sphere_radii: (S,) or (B, S) m (a float is accepted too); required with spheres.
-        box_centers: (B, K, 3) m, or None for no boxes.
-        box_half_extents: (K, 3) or (B, K, 3) m; required with boxes.
-
-    Returns:
-        (B, L, S + K) distances in m: spheres first, then boxes. (B, L, 0) with no obstacles.
-    """
+    sphere_centers: torch.Tensor | None,
+    sphere_radii: float | torch.Tensor | None,
+    box_centers: torch.Tensor | None,
+    box_half_extents: torch.Tensor | None,
+    check_radii: bool = True,
+) -> tuple[torch.Tensor | float, torch.Tensor | float | None, torch.Tensor | None]:
+    """Validate the inputs of :func:`link_obstacle_distances`; returns the capsule radius, the
+    sphere radii as (B|1, 1, S) (or a float) and the box half extents as (B|1, K, 3)."""
     _check_segments(segments)
     if segments.dim() != 4:
         raise ValueError(f"segments must have shape (B, L, 2, 3), got {tuple(segments.shape)}")
-    bsz, n_links = segments.shape[:2]
-    r = _as_nonnegative("capsule_radius", capsule_radius, segments)
-    parts: list[torch.Tensor] = []
-    seg = segments.unsqueeze(2)  # (B, L, 1, 2, 3)
-
+    bsz = segments.shape[0]
+    nonnegative = _as_nonnegative if check_radii else _as_tensor_like
+    r = nonnegative("capsule_radius", capsule_radius, segments)
+    radii: torch.Tensor | float | None = None
     if sphere_centers is not None:
         _check_points("sphere_centers", sphere_centers)
         if sphere_centers.dim() != 3 or sphere_centers.shape[0] not in (1, bsz):
@@ -349,7 +363,7 @@ def link_obstacle_distances(
         n_sph = sphere_centers.shape[1]
         if sphere_radii is None:
             raise ValueError("sphere_radii is required when sphere_centers is given")
-        radii = _as_nonnegative("sphere_radii", sphere_radii, segments)
+        radii = nonnegative("sphere_radii", sphere_radii, segments)
         if isinstance(radii, torch.Tensor):
             if radii.dim() == 1 and radii.shape[0] == n_sph:
                 radii = radii.unsqueeze(0)
@@ -359,10 +373,9 @@ def link_obstacle_distances(
                     f"got {tuple(sphere_radii.shape)}"  # type: ignore[union-attr]
                 )
             radii = radii.unsqueeze(1)  # (B|1, 1, S)
-        parts.append(capsule_sphere_distance(seg, 0.0, sphere_centers.unsqueeze(1), radii))
     elif sphere_radii is not None:
         raise ValueError("sphere_radii given without sphere_centers")
-
+    he: torch.Tensor | None = None
     if box_centers is not None:
         _check_points("box_centers", box_centers)
         if box_centers.dim() != 3 or box_centers.shape[0] not in (1, bsz):
@@ -382,16 +395,217 @@ def link_obstacle_distances(
                 f"box_half_extents must have shape (K, 3) or (B, K, 3) with K = {n_box}, "
                 f"B = {bsz}, got {tuple(box_half_extents.shape)}"
             )
-        parts.append(segment_box_sdf(seg, box_centers.unsqueeze(1), he.unsqueeze(1)))
     elif box_half_extents is not None:
         raise ValueError("box_half_extents given without box_centers")
+    return r, radii, he
 
+
+def _subtract_capsule_radius(dist: torch.Tensor, r: torch.Tensor | float) -> torch.Tensor:
+    """(B, L, M) centre-line distances minus the capsule radius (one value or (L,) / (B, L))."""
+    if isinstance(r, torch.Tensor):
+        r = r.expand(dist.shape[0], dist.shape[1]).unsqueeze(-1)
+    return dist - r
+
+
+def link_obstacle_distances(
+    segments: torch.Tensor,
+    capsule_radius: float | torch.Tensor,
+    sphere_centers: torch.Tensor | None = None,
+    sphere_radii: float | torch.Tensor | None = None,
+    box_centers: torch.Tensor | None = None,
+    box_half_extents: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Signed surface distances between every link capsule and every obstacle.
+
+    B may be a flattened batch (e.g. B·H configurations of a prediction horizon); obstacle
+    tensors with a batch dimension of 1 broadcast over B. Without gradient (``torch.no_grad``,
+    or no input requiring grad) this is :func:`link_obstacle_contacts`' distance, which skips
+    the differentiable re-evaluation (same values).
+
+    Args:
+        segments: (B, L, 2, 3) m, link axis end points.
+        capsule_radius: float, or tensor broadcastable to (B, L) (e.g. (L,) per link), m.
+        sphere_centers: (B, S, 3) m, or None for no spheres.
+        sphere_radii: (S,) or (B, S) m (a float is accepted too); required with spheres.
+        box_centers: (B, K, 3) m, or None for no boxes.
+        box_half_extents: (K, 3) or (B, K, 3) m; required with boxes.
+
+    Returns:
+        (B, L, S + K) distances in m: spheres first, then boxes. (B, L, 0) with no obstacles.
+    """
+    tensors = [t for t in (segments, capsule_radius, sphere_centers, sphere_radii, box_centers, box_half_extents)
+               if isinstance(t, torch.Tensor)]
+    if not (torch.is_grad_enabled() and any(t.requires_grad for t in tensors)):
+        return link_obstacle_contacts(segments, capsule_radius, sphere_centers, sphere_radii, box_centers,
+                                      box_half_extents).distances
+    r, radii, he = _obstacle_inputs(segments, capsule_radius, sphere_centers, sphere_radii, box_centers,
+                                    box_half_extents)
+    bsz, n_links = segments.shape[:2]
+    parts: list[torch.Tensor] = []
+    seg = segments.unsqueeze(2)  # (B, L, 1, 2, 3)
+    if sphere_centers is not None:
+        assert radii is not None
+        parts.append(capsule_sphere_distance(seg, 0.0, sphere_centers.unsqueeze(1), radii))
+    if box_centers is not None:
+        assert he is not None
+        parts.append(segment_box_sdf(seg, box_centers.unsqueeze(1), he.unsqueeze(1)))
     if not parts:
         return segments.new_zeros(bsz, n_links, 0)
     dist = parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
-    if isinstance(r, torch.Tensor):
-        r = r.expand(bsz, n_links).unsqueeze(-1)
-    return dist - r
+    return _subtract_capsule_radius(dist, r)
+
+
+class LinkContacts(NamedTuple):
+    """Closest points of every capsule–obstacle pair (no gradient), B configurations, L
+    capsules, M = S + K obstacles (spheres first).
+
+    distances: (B, L, M) m, the signed surface distances of :func:`link_obstacle_distances`.
+    t: (B, L, M), the parameter of the closest point a + t (b − a) on the capsule axis.
+    normals: (B, L, M, 3), ∂distance/∂p at that point p (the unit outward normal of the
+        obstacle's distance field; for a penetrating segment whose optimum is the crossing of
+        two box faces, the combination of their normals that makes the optimum stationary).
+
+    By the envelope theorem ∂distance/∂a = (1 − t)·normal and ∂distance/∂b = t·normal for the
+    capsule end points a, b (exact wherever the distance is differentiable).
+    """
+
+    distances: torch.Tensor
+    t: torch.Tensor
+    normals: torch.Tensor
+
+
+def _sphere_contacts(a: torch.Tensor, d: torch.Tensor, centers: torch.Tensor
+                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Segment a + t d (B, L, 1, 3) against centres (B|1, 1, S, 3): axis-to-centre distance,
+    t and unit normal, (B, L, S) and (B, L, S, 3)."""
+    w = centers - a
+    len2 = (d * d).sum(-1).clamp_min(torch.finfo(d.dtype).tiny)
+    t = ((w * d).sum(-1) / len2).clamp(0.0, 1.0)
+    diff = (a + t.unsqueeze(-1) * d) - centers  # closest axis point minus centre
+    norm = torch.linalg.vector_norm(diff, dim=-1)
+    return norm, t, diff / norm.clamp_min(torch.finfo(d.dtype).tiny).unsqueeze(-1)
+
+
+def _box_outside(u: torch.Tensor, d: torch.Tensor, h: torch.Tensor
+                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Minimiser t (...) of F(t) = Σ_i relu(|u_i + t d_i| − h_i)² on [0, 1] (exact), the
+    closest point x (..., 3), its excess relu(|x| − h) (..., 3) and ‖excess‖ = √F(t) (...).
+
+    F' is continuous, non-decreasing and linear between the knots where a coordinate crosses a
+    face plane (and 0, 1): the root lies between the last knot with F' < 0 and the first with
+    F' ≥ 0, found without sorting, and is interpolated linearly. Inputs (..., 3), box frame.
+    """
+    knots = (torch.cat([h, -h], -1) - torch.cat([u, u], -1)) / torch.cat([d, d], -1)
+    knots = torch.cat([_constant("ends", u).expand(*knots.shape[:-1], 2),
+                       knots.nan_to_num(0.0, 2.0, -1.0).clamp(0.0, 1.0)], -1)  # (..., 8)
+    x = u.unsqueeze(-2) + knots.unsqueeze(-1) * d.unsqueeze(-2)  # (..., 8, 3)
+    hk = h.unsqueeze(-2)
+    slope = ((x - torch.clamp(x, -hk, hk)) * d.unsqueeze(-2)).sum(-1)  # F'/2 at the knots
+    neg = slope < 0
+    pos = ~neg
+    t_lo = knots.masked_fill(pos, 0.0).amax(-1)
+    t_hi = knots.masked_fill(neg, 1.0).amin(-1)
+    g_lo = slope.masked_fill(pos, -math.inf).amax(-1)
+    g_hi = slope.masked_fill(neg, math.inf).amin(-1)
+    frac = (g_lo / (g_lo - g_hi)).nan_to_num(0.0, 0.0, 0.0).clamp(0.0, 1.0)
+    t = torch.lerp(t_lo, t_hi, frac)
+    x = u + t.unsqueeze(-1) * d
+    excess = (x.abs() - h).clamp_min(0.0)
+    return t, x, excess, torch.linalg.vector_norm(excess, dim=-1)
+
+
+def _box_inside(u: torch.Tensor, d: torch.Tensor, h: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """min over t ∈ [0, 1] of the envelope max_k l_k(t) of the six lines l = ±x_i(t) − h_i
+    (the signed distance where the segment meets the box), its t and the normal (..., 3).
+
+    The envelope is convex and piecewise linear: its minimum is at an end point or where two
+    lines cross (17 candidates). At a crossing of lines with slopes s_i, s_j of opposite sign the
+    derivative is λ ∇l_i + (1 − λ) ∇l_j, λ = s_j / (s_j − s_i) (the combination in which t drops
+    out); elsewhere that of the highest line."""
+    s = torch.cat([d, -d], -1)  # (..., 6) slopes
+    b = torch.cat([u, -u], -1) - torch.cat([h, h], -1)  # offsets
+    diff = _constant("pair_diff", u)
+    t = (-(b @ diff) / (s @ diff)).nan_to_num(0.0, 0.0, 0.0).clamp(0.0, 1.0)  # (..., 15) crossings
+    t = torch.cat([_constant("ends", u).expand(*t.shape[:-1], 2), t], -1)
+    value, i = (t.unsqueeze(-1) * s.unsqueeze(-2) + b.unsqueeze(-2)).amax(-1).min(-1)
+    t = t.gather(-1, i.unsqueeze(-1)).squeeze(-1)
+    top, idx = (t.unsqueeze(-1) * s + b).topk(2, dim=-1)
+    s2 = s.expand(*idx.shape[:-1], 6).gather(-1, idx)
+    scale = u.abs().amax(-1) + d.abs().amax(-1) + h.amax(-1)
+    vertex = ((top[..., 0] - top[..., 1] <= 64.0 * torch.finfo(u.dtype).eps * scale)
+              & (s2[..., 0] * s2[..., 1] < 0) & (t > 0) & (t < 1))
+    lam = torch.where(vertex, s2[..., 1] / (s2[..., 1] - s2[..., 0]).where(vertex, 1.0), 1.0).unsqueeze(-1)
+    g2 = _constant("line_grads", u)[idx]  # (..., 2, 3)
+    return value, t, lam * g2[..., 0, :] + (1.0 - lam) * g2[..., 1, :]
+
+
+def _box_contacts(u: torch.Tensor, d: torch.Tensor, h: torch.Tensor
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Segment u + t d against the box [−h, h] (inputs (..., 3), box frame): signed
+    distance, t (...) and normal (..., 3) (see :class:`LinkContacts`).
+
+    The closest point of the segment outside the box (:func:`_box_outside`) decides; where the
+    segment may meet the box (F(t*) ≈ 0) the envelope of :func:`_box_inside` gives the
+    (negative) distance. That second part runs only when some segment needs it (eager), always
+    when traced (no data-dependent branch in a graph).
+    """
+    t, x, excess, out = _box_outside(u, d, h)
+    n_out = torch.sign(x) * excess / out.clamp_min(torch.finfo(x.dtype).tiny).unsqueeze(-1)
+    # √F(t*) is zero up to rounding where the segment meets the box (metre-scale scenes)
+    maybe = out <= 1e3 * torch.finfo(x.dtype).eps
+    if not torch.compiler.is_compiling() and not bool(maybe.any()):
+        return out, t, n_out
+    v_in, t_in, n_in = _box_inside(u, d, h)
+    inside = maybe & (v_in <= 0)
+    return (torch.where(inside, v_in, out), torch.where(inside, t_in, t),
+            torch.where(inside.unsqueeze(-1), n_in, n_out))
+
+
+@torch.no_grad()
+def link_obstacle_contacts(
+    segments: torch.Tensor,
+    capsule_radius: float | torch.Tensor,
+    sphere_centers: torch.Tensor | None = None,
+    sphere_radii: float | torch.Tensor | None = None,
+    box_centers: torch.Tensor | None = None,
+    box_half_extents: torch.Tensor | None = None,
+    check_radii: bool = True,
+) -> LinkContacts:
+    """Distances, closest points and normals of every capsule–obstacle pair (no gradient).
+
+    Same arguments and distances as :func:`link_obstacle_distances`; the closest points and
+    normals give the distances' derivatives in the capsule end points (:class:`LinkContacts`),
+    which is what the analytic NMPC derivatives (:mod:`nnmpc.mpc.rollout`) use. Shapes are
+    always checked; ``check_radii=False`` skips the value check of the radii (≥ 0), for callers
+    that evaluate the same validated geometry many times.
+    """
+    r, radii, he = _obstacle_inputs(segments, capsule_radius, sphere_centers, sphere_radii, box_centers,
+                                    box_half_extents, check_radii)
+    bsz, n_links = segments.shape[:2]
+    seg = segments.unsqueeze(2)  # (B, L, 1, 2, 3)
+    a = seg[..., 0, :]
+    d = seg[..., 1, :] - a
+    dist, ts, normals = [], [], []
+    if sphere_centers is not None:
+        assert radii is not None
+        norm, t, nrm = _sphere_contacts(a, d, sphere_centers.unsqueeze(1))
+        dist.append(norm - radii)
+        ts.append(t)
+        normals.append(nrm)
+    if box_centers is not None:
+        assert he is not None
+        value, t, nrm = _box_contacts(a - box_centers.unsqueeze(1), d, he.unsqueeze(1).to(a.dtype))
+        shape = (bsz, n_links, box_centers.shape[1])
+        dist.append(value.expand(shape))
+        ts.append(t.expand(shape))
+        normals.append(nrm.expand(*shape, 3))
+    if not dist:
+        empty = segments.new_zeros(bsz, n_links, 0)
+        return LinkContacts(empty, empty, segments.new_zeros(bsz, n_links, 0, 3))
+    if len(dist) == 1:
+        return LinkContacts(_subtract_capsule_radius(dist[0], r), ts[0], normals[0])
+    return LinkContacts(_subtract_capsule_radius(torch.cat(dist, -1), r), torch.cat(ts, -1), torch.cat(normals, -2))
 
 
 def min_clearance(distances: torch.Tensor) -> torch.Tensor:

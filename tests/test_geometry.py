@@ -10,6 +10,7 @@ import torch
 from nnmpc.geometry import (
     capsule_box_distance,
     capsule_sphere_distance,
+    link_obstacle_contacts,
     link_obstacle_distances,
     min_clearance,
     point_box_sdf,
@@ -506,3 +507,49 @@ def test_negative_sizes_raise():
         capsule_box_distance(seg, torch.tensor(-0.01), c, h)
     with pytest.raises(ValueError, match="half_extents must be non-negative"):
         capsule_box_distance(seg, 0.03, c, -h)
+
+
+# ----------------------------------------------------------------------------- closest points, normals
+def _contact_gradients_match(seg, r, sc, sr, bc, bh):
+    """link_obstacle_contacts' (1 − t)·n and t·n are the autograd gradients of every distance
+    in the capsule end points (the envelope theorem), and its distances are the distances."""
+    seg = seg.clone().requires_grad_(True)
+    d = link_obstacle_distances(seg, r, sc, sr, bc, bh)
+    c = link_obstacle_contacts(seg.detach(), r, sc, sr, bc, bh)
+    torch.testing.assert_close(c.distances, d.detach(), atol=1e-14, rtol=0)
+    for link in range(d.shape[1]):
+        for m in range(d.shape[2]):
+            (grad,) = torch.autograd.grad(d[:, link, m].sum(), seg, retain_graph=True)
+            t, n = c.t[:, link, m, None], c.normals[:, link, m]
+            torch.testing.assert_close(grad[:, link, 0], (1 - t) * n, atol=1e-12, rtol=0)
+            torch.testing.assert_close(grad[:, link, 1], t * n, atol=1e-12, rtol=0)
+    return c
+
+
+def test_contacts_give_the_distance_gradients_apart_and_penetrating():
+    seg, sc, sr, bc, bh = _scene(64, seed=21)
+    bh[0] = 0.12  # a cube: crossings of different face pairs coincide on its diagonals
+    c = _contact_gradients_match(seg, torch.tensor([0.03, 0.02, 0.04, 0.03], dtype=F64), sc, sr, bc, bh)
+    assert bool((c.distances < 0).any()) and bool((c.distances > 0).any())
+    assert bool(((c.t > 0) & (c.t < 1)).any()) and bool((c.t == 0).any())
+    # the hand-made penetrating cases of the box gradcheck: vertex, face, end point, inside
+    h = torch.tensor([[0.3, 0.25, 0.35]], dtype=F64)
+    pen = torch.tensor([[[-1.0, -0.9, 0.05], [1.0, 1.1, -0.02]], [[0.02, 0.01, -1.0], [0.05, -0.03, 1.0]],
+                        [[0.05, 0.03, 0.1], [0.8, 0.9, 0.7]], [[-0.1, 0.05, -0.08], [0.12, -0.04, 0.1]]],
+                       dtype=F64)[:, None]
+    box = torch.tensor([0.01, -0.02, 0.03], dtype=F64).expand(4, 1, 3)
+    c = _contact_gradients_match(pen, 0.03, None, None, box, h)
+    assert bool((c.distances < -0.05).all())
+
+
+def test_contacts_without_obstacles_and_shapes():
+    seg, sc, sr, bc, bh = _scene(3, seed=22)
+    c = link_obstacle_contacts(seg, 0.03)
+    assert c.distances.shape == (3, 4, 0) and c.normals.shape == (3, 4, 0, 3)
+    c = link_obstacle_contacts(seg, 0.03, sc, sr, bc, bh)
+    assert c.distances.shape == c.t.shape == (3, 4, 5) and c.normals.shape == (3, 4, 5, 3)
+    # outside every obstacle the normals are unit vectors
+    apart = c.distances > 1e-6
+    torch.testing.assert_close(c.normals.norm(dim=-1)[apart], torch.ones(int(apart.sum()), dtype=F64))
+    with pytest.raises(ValueError, match="sphere_radii"):
+        link_obstacle_contacts(seg, 0.03, sc, None)

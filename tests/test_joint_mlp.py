@@ -401,3 +401,36 @@ def test_lyapunov_on_prev_voltage_model_meets_the_bound():
     with torch.no_grad():
         eps = nxt - m.step(th, tp, v[:, 0], vp)
     assert bool((eps.abs() < 0.9 * e.abs()).all())
+
+
+# ----------------------------------------------------------------------------- forward-mode jets
+def _jacobian(m, th, tp, v, vp, extra):
+    """Autograd ∂θ̂/∂inputs (B, H, n, H·n), problem by problem (rows are independent)."""
+    def f(x):
+        return m.rollout(th, tp, x, u_prev=vp, **extra).sum(0)
+
+    jac = torch.autograd.functional.jacobian(f, v)  # (H, n, B, H, n)
+    return torch.stack([jac[:, :, b].reshape(*jac.shape[:2], -1) for b in range(v.shape[0])])
+
+
+@pytest.mark.parametrize("inputs", ["paper", PREV])
+@pytest.mark.parametrize("instances", [1, 3])
+@pytest.mark.parametrize("target", ["angle", "increment"])
+def test_rollout_jet_is_the_rollout_and_its_jacobian(inputs, instances, target):
+    """rollout_jet = rollout, and its tangents along the identity = the autograd Jacobian, for
+    both input kinds and targets, shared or per-instance output layers, with both offsets."""
+    m, g = (_prev_model if inputs == PREV else _model)(seed=4, batch=instances, target=target)
+    th, tp, v = _inputs(g, batch=3, horizon=4)
+    vp = 24 * (2 * torch.rand(3, 4, generator=g, dtype=F64) - 1) if inputs == PREV else None
+    extra = {"offset": 0.01 * torch.randn(3, 4, generator=g, dtype=F64),
+             "input_offset": torch.randn(3, 4, generator=g, dtype=F64)}
+    eye = torch.eye(16, dtype=F64).view(1, 4, 4, 16)
+    value, tangent = m.rollout_jet(th, tp, v, eye, u_prev=vp, **extra)
+    assert torch.allclose(value, m.rollout(th, tp, v, u_prev=vp, **extra), atol=1e-13, rtol=0)
+    assert torch.allclose(tangent, _jacobian(m, th, tp, v, vp, extra), atol=1e-12, rtol=0)
+    # per-row tangents along 2 random directions: the Jacobian applied to them
+    dirs = torch.randn(3, 4, 4, 2, generator=g, dtype=F64)
+    _, t2 = m.rollout_jet(th, tp, v, dirs, u_prev=vp, **extra)
+    assert torch.allclose(t2, torch.einsum("bhnk,bkd->bhnd", tangent, dirs.reshape(3, 16, 2)), atol=1e-12)
+    with pytest.raises(ValueError, match="d_inputs"):
+        m.rollout_jet(th, tp, v, eye[:, :2], u_prev=vp)

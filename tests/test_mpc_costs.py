@@ -295,3 +295,90 @@ def test_objective_gradient_matches_finite_differences(robot):
         atol=1e-6,
         rtol=1e-4,
     )
+
+
+# ----------------------------------------------------------------------------- analytic derivatives
+def _active_jet(robot, seed=3):
+    """A prediction and its jet (in the plan entries) where every term is active somewhere:
+    tight joint and velocity limits, a sphere 8 cm from the predicted EE path."""
+    model = FirstOrderJointModel.paper_motors()
+    cost = paper_cost(_context(lower=-math.radians(60.0), upper=math.radians(60.0), velocity=math.radians(20.0)))
+    obj = MPCObjective(model, robot.kinematics, cost, horizon=4, control_horizon=2)
+    problem = _problem(robot, n_p=4, batch=3, seed=seed)
+    plan = (torch.rand(3, 2, 4, generator=torch.Generator().manual_seed(5), dtype=F64) * 2 - 1) * 20
+    problem.obstacles.sphere_centers = obj(problem, plan).prediction.ee[:, :, None] + 0.08
+    seed_plan = torch.eye(8, dtype=F64).view(1, 2, 4, 8)
+    pred, jet = obj.rollout.jet(problem, plan, seed_plan)
+    return obj, problem, plan, pred, jet
+
+
+class _TrackingMajorizer(TrackingCost):
+    """φ(D0 + (‖e‖² − ‖e0‖²)/(2 s0)) with e0 of a fixed prediction: the function whose
+    Hessian TrackingCost.second_order uses (and whose gradient at e0 is the exact one)."""
+
+    def __init__(self, e0):
+        super().__init__()
+        self.s0 = (e0.pow(2).sum(-1) + self.epsilon**2).sqrt()
+        self.sq0 = e0.pow(2).sum(-1)
+
+    def forward(self, prediction):
+        e = prediction.ee - prediction.desired
+        d = self.s0 - self.epsilon + (e.pow(2).sum(-1) - self.sq0) / (2 * self.s0)
+        return (self.scale * self.offset) * torch.expm1(d.clamp(self.d_min, self.d_max))
+
+
+def test_term_second_order_matches_autograd(robot):
+    """Every term's closed form: values of forward(), the exact gradient (autograd through the
+    prediction's fields), the Hessian of the term in its fields pulled back (the majorizer's for
+    tracking); the sum over terms is the objective's gradient in the plan."""
+    from nnmpc.mpc.costs import autograd_second_order
+
+    obj, problem, plan, pred, jet = _active_jet(robot)
+    total_grad = torch.zeros(3, 8, dtype=F64)
+    for name, term in obj.cost.terms.items():
+        value, grad, hess = term.second_order(pred, jet)
+        ref_value, ref_grad, ref_hess = autograd_second_order(term, pred, jet)
+        assert float(ref_value.abs().sum()) > 0, name  # active
+        torch.testing.assert_close(value, term(pred), atol=1e-12, rtol=0)
+        torch.testing.assert_close(grad, ref_grad, atol=1e-9, rtol=1e-9)
+        if name == "tracking":
+            _, _, ref_hess = autograd_second_order(_TrackingMajorizer(pred.ee - pred.desired), pred, jet)
+        torch.testing.assert_close(hess, ref_hess, atol=1e-8, rtol=1e-8)
+        assert bool((torch.linalg.eigvalsh(hess) > -1e-9 * hess.abs().amax()).all()), name  # PSD
+        total_grad += grad
+    total, _, grad, _ = obj.cost.second_order(pred, jet)
+    p = plan.clone().requires_grad_(True)
+    (auto,) = torch.autograd.grad(obj(problem, p).total.sum(), p)
+    # the first-order model's tangents are central differences (rounding ~1e-11 rad per rad)
+    torch.testing.assert_close(grad, auto.flatten(1), atol=1e-6, rtol=1e-7)
+    torch.testing.assert_close(total_grad, grad)
+    torch.testing.assert_close(total, obj(problem, plan).total, atol=1e-12, rtol=0)
+
+
+def test_second_order_of_inactive_penalties_is_zero(robot):
+    problem = _problem(robot, batch=2, boxes=False)
+    problem.theta_prev = problem.theta.clone()
+    problem.obstacles.sphere_centers = problem.obstacles.sphere_centers + 5.0  # far away
+    obj = MPCObjective(FirstOrderJointModel.paper_motors(), robot.kinematics, paper_cost(_context()), 5, 2)
+    plan = torch.zeros(2, 2, 4, dtype=F64)
+    pred, jet = obj.rollout.jet(problem, plan, torch.eye(8, dtype=F64).view(1, 2, 4, 8))
+    for name in ("joint_velocity", "joint_limits", "clearance"):
+        value, grad, hess = obj.cost.terms[name].second_order(pred, jet)
+        assert float(value.abs().max()) == 0 and grad is None and hess is None, name
+    free = _problem(robot, batch=2, spheres=False, boxes=False)
+    pred, jet = obj.rollout.jet(free, plan, torch.eye(8, dtype=F64).view(1, 2, 4, 8))
+    value, grad, _ = obj.cost.terms["obstacle"].second_order(pred, jet)
+    assert float(value.abs().max()) == 0 and grad is None
+
+
+def test_exact_minimum_obstacle_term_second_order(robot):
+    """smoothing = 0: D_O is the smallest pair; its derivative is that pair's."""
+    from nnmpc.mpc.costs import autograd_second_order
+
+    _, _, _, pred, jet = _active_jet(robot, seed=4)
+    term = ObstacleCost(smoothing=0.0)
+    value, grad, hess = term.second_order(pred, jet)
+    _, ref_grad, ref_hess = autograd_second_order(term, pred, jet)
+    torch.testing.assert_close(value, term(pred))
+    torch.testing.assert_close(grad, ref_grad, atol=1e-10, rtol=1e-10)
+    torch.testing.assert_close(hess, ref_hess, atol=1e-9, rtol=1e-9)

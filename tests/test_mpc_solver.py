@@ -13,15 +13,24 @@ from nnmpc.mpc.models import FirstOrderJointModel
 from nnmpc.mpc.objective import MPCObjective
 from nnmpc.mpc.oracle import OraclePredictor
 from nnmpc.mpc.rollout import MPCProblem, Obstacles
-from nnmpc.mpc.solvers import BFGS, LBFGS, SLSQP, Adam, ProjectedNewton, Solver, SquashedNewton
+from nnmpc.mpc.solvers import (
+    BFGS,
+    LBFGS,
+    SLSQP,
+    Adam,
+    ProjectedGaussNewton,
+    ProjectedNewton,
+    Solver,
+    SquashedNewton,
+)
 from nnmpc.predictors.base import JointPredictionModel
 from nnmpc.robot import Plant, build_robot
 
 F64 = torch.float64
 THETA0 = torch.tensor([[0.0, 0.6, -1.2, 0.6]], dtype=F64)
-SOLVERS = {"pnewton": ProjectedNewton, "newton": SquashedNewton, "bfgs": BFGS, "lbfgs": LBFGS, "adam": Adam,
-           "slsqp": SLSQP}
-OPTIMIZERS = ["pnewton", "newton", "bfgs", "lbfgs", "adam"]
+SOLVERS = {"pgn": ProjectedGaussNewton, "pnewton": ProjectedNewton, "newton": SquashedNewton, "bfgs": BFGS,
+           "lbfgs": LBFGS, "adam": Adam, "slsqp": SLSQP}
+OPTIMIZERS = ["pgn", "pnewton", "newton", "bfgs", "lbfgs", "adam"]
 
 
 def make(objective, name: str, **kw) -> Solver:
@@ -121,15 +130,27 @@ def _compare_with_slsqp(robot, objective, n, seed):
     the shooting solver uses its batched multi-start, which is part of the method)."""
     problems, warm = random_problems(robot, n, seed)
     ref = make(objective, "slsqp", max_iter=200, ftol=1e-9).solve(problems, warm)
-    res = make(objective, "pnewton", max_iter=30, multi_start=4, initial_step=2.0).solve(problems, warm)
-    ratio = res.cost / ref.cost
-    assert bool((ratio <= 1.01).all()), (
-        f"worst ratio {float(ratio.max()):.4f} at {int(ratio.argmax())}"
-    )
-    assert not bool(res.fallback.any()) and not bool(ref.fallback.any())
+    for res in (make(objective, "pnewton", max_iter=30, multi_start=4, initial_step=2.0).solve(problems, warm),
+                make(objective, "pgn", max_iter=30, multi_start=4).solve(problems, warm)):
+        ratio = res.cost / ref.cost
+        assert bool((ratio <= 1.01).all()), (
+            f"{res.method}: worst ratio {float(ratio.max()):.4f} at {int(ratio.argmax())}"
+        )
+        assert not bool(res.fallback.any()) and not bool(ref.fallback.any())
 
 
-@pytest.mark.parametrize("optimizer", ["pnewton", "bfgs"])
+def test_pgn_reaches_the_pnewton_optimum_on_random_problems(robot, objective):
+    """Converged (enough iterations, the same starts), pgn and pnewton find the same optimum
+    to 1e-8 on most problems (nonconvex: from the same starts a few land in other local optima,
+    none more than 3 % apart)."""
+    problems, warm = random_problems(robot, 12, seed=7)
+    a = make(objective, "pnewton", max_iter=60, multi_start=4, tol=1e-12, gtol=1e-9).solve(problems, warm)
+    b = make(objective, "pgn", max_iter=60, multi_start=4, tol=1e-12, gtol=1e-9).solve(problems, warm)
+    rel = (b.cost - a.cost).abs() / a.cost
+    assert float((rel <= 1e-8).double().mean()) >= 0.8 and float(rel.max()) <= 0.03, rel
+
+
+@pytest.mark.parametrize("optimizer", ["pgn", "pnewton", "bfgs"])
 def test_batch_solves_problems_independently(robot, objective, optimizer):
     problems, warm = random_problems(robot, 3, seed=4)
     solver = make(objective, optimizer, max_iter=8)
@@ -333,7 +354,7 @@ def test_cost_config_instantiates_every_term_bound_to_the_robot(robot):
         build_cost(cfg, CostContext.of(robot, 0.5))
 
 
-@pytest.mark.parametrize("optimizer", ["pnewton", "bfgs"])
+@pytest.mark.parametrize("optimizer", ["pgn", "pnewton", "bfgs"])
 def test_per_instance_models_batched_equals_looped(robot, optimizer):
     """B robots, each with its own adapted output layers: one batched solve = B single solves."""
     from nnmpc.predictors.checkpoint import load_default_predictor

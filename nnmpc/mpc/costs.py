@@ -25,6 +25,14 @@ Terms (j = 1 … N_P, all distances in m):
 
 Every penalty has the form weight · Σ relu(violation)²: exactly zero strictly inside its
 constraint (and on its boundary), positive outside, C¹ everywhere.
+
+Derivatives for the solvers: :meth:`CostTerm.second_order` takes the prediction and its
+derivatives in the d decision variables (:class:`~nnmpc.mpc.rollout.PredictionJet`) and returns
+the term's values, gradient and generalized Gauss–Newton Hessian: the exact Hessian of the term
+in the predicted quantities it reads (EE position, distances, angles), pulled back through their
+Jacobians (J_fᵀ ∇²_f c J_f; the curvature of the model, the kinematics and the distances is left
+out). Each term of this module writes it in closed form (a penalty weight·Σ r² gives
+2·weight·Σ J_rᵀ J_r); a term without one gets :func:`autograd_second_order`.
 """
 
 from __future__ import annotations
@@ -37,7 +45,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from nnmpc.mpc.rollout import Prediction
+from nnmpc.mpc.rollout import Prediction, PredictionJet
 
 __all__ = [
     "ClearancePenalty",
@@ -48,6 +56,7 @@ __all__ = [
     "MPCCost",
     "ObstacleCost",
     "TrackingCost",
+    "autograd_second_order",
     "build_cost",
     "paper_cost",
 ]
@@ -73,6 +82,11 @@ class CostContext:
         return cls(float(sample_time), d.lower.clone(), d.upper.clone(), d.velocity_limits.clone())
 
 
+#: values (B, N_P), gradient (B, d) and Hessian (B, d, d) of a cost term in d decision
+#: variables; None: zero (a penalty with nothing active)
+SecondOrder = tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]
+
+
 class CostTerm(nn.Module):
     """Base class: ``forward(prediction) -> (B, N_P)`` weighted, unreduced values.
 
@@ -84,6 +98,76 @@ class CostTerm(nn.Module):
 
     def forward(self, prediction: Prediction) -> torch.Tensor:  # pragma: no cover - interface
         raise NotImplementedError
+
+    def second_order(self, prediction: Prediction, jet: PredictionJet) -> SecondOrder:
+        """Values (B, N_P), gradient (B, d) and Gauss–Newton Hessian (B, d, d) of the term in the
+        decision variables of ``jet`` (see the module docstring). Default: by autograd
+        (:func:`autograd_second_order`); the terms of this module override it in closed form."""
+        return autograd_second_order(self, prediction, jet)
+
+
+_FIELDS = ("theta", "inputs", "ee", "distances", "clearance")
+
+
+def _field_tangent(jet: PredictionJet, prediction: Prediction, name: str) -> torch.Tensor:
+    return jet.clearance(prediction) if name == "clearance" else getattr(jet, name)
+
+
+def _inactive(violation: torch.Tensor) -> bool:
+    """No violation of a penalty is nonzero (eager only: its value is then zero and its
+    derivatives are skipped; traced graphs always compute them)."""
+    return not torch.compiler.is_compiling() and not bool(violation.any())
+
+
+def _gram(x: torch.Tensor) -> torch.Tensor:
+    """Σ over the middle dimensions of x xᵀ: (B, ..., d) → (B, d, d)."""
+    flat = x.reshape(x.shape[0], -1, x.shape[-1])
+    return flat.transpose(1, 2) @ flat
+
+
+def _weighted_gram(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """Σ_j w_j x_jᵀ x_j for x (B, N, k, d), w (B, N) (any sign): (B, d, d)."""
+    flat = x.reshape(x.shape[0], -1, x.shape[-1])
+    wx = (x * w[..., None, None]).reshape(flat.shape)
+    return wx.transpose(1, 2) @ flat
+
+
+def autograd_second_order(term: nn.Module, prediction: Prediction, jet: PredictionJet) -> SecondOrder:
+    """:meth:`CostTerm.second_order` of any term by autograd: the gradient and the exact
+    Hessian of the term in the prediction's fields, contracted with the field derivatives of
+    ``jet`` (one Hessian-vector product per decision variable: for terms without a closed form,
+    and as the reference of those with one)."""
+    d = jet.theta.shape[-1]
+    with torch.enable_grad():
+        leaves = {f: getattr(prediction, f).detach().requires_grad_(True) for f in _FIELDS}
+        pred = Prediction(leaves["theta"], prediction.theta_now, leaves["inputs"], leaves["ee"], prediction.desired,
+                          leaves["distances"], leaves["clearance"])
+        value = term(pred)
+        grads = torch.autograd.grad(value.sum(), list(leaves.values()), create_graph=True, allow_unused=True)
+        tangents = [_field_tangent(jet, prediction, f).expand(*leaves[f].shape, d) for f in _FIELDS]
+        used = [(g, t) for g, t in zip(grads, tangents, strict=True) if g is not None]
+
+        def contract(vs: list[torch.Tensor | None]) -> torch.Tensor:
+            out = value.new_zeros(value.shape[0], d)
+            for v, (_, t) in zip(vs, used, strict=True):
+                if v is not None:
+                    prod = torch.nan_to_num(v.unsqueeze(-1) * t, nan=0.0, posinf=0.0, neginf=0.0)
+                    out = out + prod.reshape(prod.shape[0], -1, d).sum(1)
+            return out
+
+        grad = contract([g for g, _ in used])
+        cols = []
+        for k in range(d):
+            s_k = sum(((g * torch.nan_to_num(t[..., k], nan=0.0, posinf=0.0, neginf=0.0)).sum() for g, t in used),
+                      value.new_zeros(()))
+            if not s_k.requires_grad:
+                cols.append(value.new_zeros(value.shape[0], d))
+                continue
+            hv = torch.autograd.grad(s_k, [leaves[f] for f, g in zip(_FIELDS, grads, strict=True) if g is not None],
+                                     retain_graph=True, allow_unused=True)
+            cols.append(contract(list(hv)))
+        hess = torch.stack(cols, -1)
+    return value.detach(), grad.detach(), (0.5 * (hess + hess.transpose(1, 2))).detach()
 
 
 def _check_range(lo: float, hi: float) -> None:
@@ -135,6 +219,28 @@ class TrackingCost(CostTerm):
         # = scale (e^{D_P} − e^{D_Pmin}), written so that it is exactly 0 at D_Pmin
         return (self.scale * self.offset) * torch.expm1(d - self.d_min)
 
+    def second_order(self, prediction: Prediction, jet: PredictionJet) -> SecondOrder:
+        """φ(D_P(e)), e = p − p_d, s = √(‖e‖² + ε²), φ'' = φ' (exponential): the gradient
+        φ' e/s and the curvature (φ'/s) I + (φ''/s²) eeᵀ in e, the Hessian of φ at the
+        quadratic majorizer D_P ≤ D_P0 + (‖e‖² − ‖e0‖²)/(2 s0) of the concave square root
+        (iteratively reweighted least squares). Along e it is φ'/s larger than the exact
+        (φ'/s)(I − eeᵀ/s²) + (φ''/s²) eeᵀ: the cost is nearly a norm (kinked but for ε = 1 mm),
+        whose tangent model overshoots the kink by far; the majorizer's minimum does not."""
+        e = prediction.ee - prediction.desired
+        s = ((e * e).sum(-1) + self.epsilon**2).sqrt()
+        dist = s - self.epsilon if self.epsilon else s
+        dc = dist.clamp(self.d_min, self.d_max)
+        k = self.scale * self.offset
+        value = k * torch.expm1(dc - self.d_min if self.d_min else dc)
+        s = s.clamp_min(torch.finfo(e.dtype).tiny)
+        w1 = (value + k) * (dc == dist) / s  # φ'/s (zero where D_P is clamped)
+        de = jet.ee  # (B, N_P, 3, d)
+        a = (e.unsqueeze(-2) @ de).squeeze(-2)  # eᵀ ∂e (B, N_P, d)
+        grad = (w1.unsqueeze(-2) @ a).squeeze(-2)
+        flat = de.flatten(1, 2)
+        hess = (flat * w1.repeat_interleave(3, 1).unsqueeze(-1)).transpose(1, 2) @ flat
+        return value, grad, torch.baddbmm(hess, (a * (w1 / s).unsqueeze(-1)).transpose(1, 2), a)
+
 
 class ObstacleCost(CostTerm):
     """R (e^{−D_O} − e^{−D_Omax}) / (e^{−D_Omin} − e^{−D_Omax}) per step, eq. [4] (B, N_P).
@@ -174,6 +280,36 @@ class ObstacleCost(CostTerm):
         d = self.distance(prediction).clamp(self.d_min, self.d_max)
         # = scale (e^{−D_O} − e^{−D_Omax}), written so that it is exactly 0 at D_Omax
         return (self.scale * self.offset) * torch.expm1(self.d_max - d)
+
+    def second_order(self, prediction: Prediction, jet: PredictionJet) -> SecondOrder:
+        """φ(D_O(d)) with the soft minimum D_O = −τ log Σ e^{−d/τ}: ∇_d D_O = p = softmax(−d/τ),
+        ∇²_d D_O = −(diag p − ppᵀ)/τ; φ decreasing and convex (φ'' = −φ'), so
+        ∇²_d φ = φ'' ppᵀ + (φ''/τ)(diag p − ppᵀ) is PSD. τ = 0: the smallest pair, no curvature
+        of the minimum."""
+        dist = prediction.distances
+        if dist.shape[-1] == 0:
+            return prediction.clearance.new_zeros(prediction.clearance.shape), None, None
+        k = self.scale * self.offset
+        dd = jet.distances.flatten(2, 3)  # (B, N_P, P, d)
+        if self.smoothing == 0.0:
+            d_o, p = prediction.clearance, None
+            d_do = jet.clearance(prediction)
+        else:
+            logits = dist.flatten(2) * (-1.0 / self.smoothing)
+            d_o = -self.smoothing * torch.logsumexp(logits, -1)
+            p = torch.softmax(logits, -1)  # (B, N_P, P)
+            d_do = (p.unsqueeze(-2) @ dd).squeeze(-2)  # (B, N_P, d)
+        dc = d_o.clamp(self.d_min, self.d_max)
+        value = k * torch.expm1(self.d_max - dc)
+        phi2 = (value + k) * (dc == d_o)  # φ'' = −φ' (zero where D_O is clamped)
+        grad = -(phi2.unsqueeze(-2) @ d_do).squeeze(-2)
+        if p is None:
+            return value, grad, (d_do * phi2.unsqueeze(-1)).transpose(1, 2) @ d_do
+        c = phi2 * (1.0 / self.smoothing)
+        hess = (d_do * (phi2 - c).unsqueeze(-1)).transpose(1, 2) @ d_do
+        flat = dd.flatten(1, 2)  # (B, N_P·P, d)
+        return value, grad, torch.baddbmm(hess, (flat * (c.unsqueeze(-1) * p).flatten(1).unsqueeze(-1)).transpose(1, 2),
+                                          flat)
 
 
 class JointVelocityPenalty(CostTerm):
@@ -218,6 +354,22 @@ class JointVelocityPenalty(CostTerm):
             raise RuntimeError("JointVelocityPenalty: bind() it to a CostContext first")
         v = (self.velocity(prediction).abs() - self.limit).clamp_min(0.0)
         return self.weight * (v * v).sum(-1)
+
+    def second_order(self, prediction: Prediction, jet: PredictionJet) -> SecondOrder:
+        """Gauss–Newton of weight·Σ r², r = relu(|θ̇| − θ̇_max): 2·weight·Σ ∂rᵀ∂r (exact where
+        every active r is smooth)."""
+        if not self.sample_time > 0:
+            raise RuntimeError("JointVelocityPenalty: bind() it to a CostContext first")
+        vel = self.velocity(prediction)
+        r = (vel.abs() - self.limit).clamp_min(0.0)
+        if _inactive(r):
+            return r.new_zeros(r.shape[:2]), None, None
+        value = self.weight * (r * r).sum(-1)
+        dth = jet.theta
+        d_prev = torch.cat([torch.zeros_like(dth[:, :1]), dth[:, :-1]], 1)
+        dr = (dth - d_prev) * (torch.sign(vel) * (r > 0).to(vel.dtype) / self.sample_time).unsqueeze(-1)
+        grad = 2 * self.weight * (r.unsqueeze(-1) * dr).flatten(1, 2).sum(1)
+        return value, grad, 2 * self.weight * _gram(dr)
 
 
 class JointLimitPenalty(CostTerm):
@@ -265,6 +417,17 @@ class JointLimitPenalty(CostTerm):
         under = (self.lower - th).clamp_min(0.0)
         return self.weight * (over * over + under * under).sum(-1)
 
+    def second_order(self, prediction: Prediction, jet: PredictionJet) -> SecondOrder:
+        """Gauss–Newton of weight·Σ (relu(θ̂ − upper)² + relu(lower − θ̂)²)."""
+        th = prediction.theta
+        res = (th - self.upper).clamp_min(0.0) - (self.lower - th).clamp_min(0.0)  # signed violation
+        if _inactive(res):
+            return res.new_zeros(res.shape[:2]), None, None
+        value = self.weight * (res * res).sum(-1)
+        grad = 2 * self.weight * (res.unsqueeze(-1) * jet.theta).flatten(1, 2).sum(1)
+        dm = jet.theta * (res != 0).to(th.dtype).unsqueeze(-1)
+        return value, grad, 2 * self.weight * _gram(dm)
+
 
 class ClearancePenalty(CostTerm):
     """weight · Σ_{links, obstacles} relu(d_safe − d)² per step (B, N_P); SPEC §8 D_O ≥ d_safe.
@@ -287,6 +450,20 @@ class ClearancePenalty(CostTerm):
             return prediction.clearance.new_zeros(prediction.clearance.shape)
         v = (self.d_safe - d).clamp_min(0.0)
         return self.weight * (v * v).flatten(2).sum(-1)
+
+    def second_order(self, prediction: Prediction, jet: PredictionJet) -> SecondOrder:
+        """Gauss–Newton of weight·Σ relu(d_safe − d)² over every pair."""
+        d = prediction.distances
+        if d.shape[-1] == 0:
+            return prediction.clearance.new_zeros(prediction.clearance.shape), None, None
+        v = (self.d_safe - d).clamp_min(0.0)
+        if _inactive(v):
+            return v.new_zeros(v.shape[:2]), None, None
+        value = self.weight * (v * v).flatten(2).sum(-1)
+        dd = jet.distances
+        grad = -2 * self.weight * (v.unsqueeze(-1) * dd).flatten(1, 3).sum(1)
+        dm = dd * (v > 0).to(d.dtype).unsqueeze(-1)
+        return value, grad, 2 * self.weight * _gram(dm)
 
 
 class MPCCost(nn.Module):
@@ -318,6 +495,26 @@ class MPCCost(nn.Module):
         for p in it:
             per_step = per_step + p
         return per_step.sum(-1), parts
+
+    def second_order(self, prediction: Prediction, jet: PredictionJet
+                     ) -> tuple[torch.Tensor, dict[str, torch.Tensor], torch.Tensor, torch.Tensor]:
+        """(total (B,), breakdown {name: (B, N_P)}, gradient (B, d), Gauss–Newton Hessian
+        (B, d, d)) in the decision variables of ``jet`` (:meth:`CostTerm.second_order`)."""
+        parts: dict[str, torch.Tensor] = {}
+        grad = hess = per_step = None
+        for name, term in self.terms.items():
+            value, g, h = term.second_order(prediction, jet)  # type: ignore[operator]
+            parts[name] = value
+            per_step = value if per_step is None else per_step + value
+            if g is not None:
+                grad = g if grad is None else grad + g
+            if h is not None:
+                hess = h if hess is None else hess + h
+        assert per_step is not None
+        b, d = per_step.shape[0], jet.theta.shape[-1]
+        grad = per_step.new_zeros(b, d) if grad is None else grad
+        hess = per_step.new_zeros(b, d, d) if hess is None else hess
+        return per_step.sum(-1), parts, grad, hess
 
 
 def build_cost(cfg: Mapping[str, Any], context: CostContext) -> MPCCost:

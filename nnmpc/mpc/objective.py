@@ -75,6 +75,16 @@ class MPCObjective(nn.Module):
         total, terms = self.cost(prediction)
         return Evaluation(total, terms, prediction)
 
+    def second_order(self, problem: MPCProblem, plan: torch.Tensor, plan_tangent: torch.Tensor
+                     ) -> tuple[Evaluation, torch.Tensor, torch.Tensor]:
+        """The evaluation of ``plan`` (B, N_C, n) with the exact gradient (B, d) and the
+        Gauss–Newton Hessian (B, d, d) of J in the decision variables z, given
+        ``plan_tangent`` = ∂plan/∂z (B or 1, N_C, n, d); forward mode, no autograd
+        (:meth:`HorizonRollout.jet`, :meth:`MPCCost.second_order`)."""
+        prediction, jet = self.rollout.jet(problem, plan, plan_tangent)
+        total, terms, grad, hess = self.cost.second_order(prediction, jet)
+        return Evaluation(total, terms, prediction), grad, hess
+
 
 @dataclass
 class SolveResult:

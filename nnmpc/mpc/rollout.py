@@ -7,22 +7,39 @@ predicted configurations then go through **one** kinematics call (end effector a
 and one distance call against the forecast obstacle positions. The result is a
 :class:`Prediction`, which is everything the cost terms of :mod:`nnmpc.mpc.costs` read.
 
+:meth:`HorizonRollout.jet` computes the same :class:`Prediction` together with its derivatives
+in d decision variables (a :class:`PredictionJet`), in forward mode and without autograd: the
+model's tangents (:func:`rollout_tangents`), the geometric Jacobian of the capsule end points and
+the end effector (∂p/∂q_j = a_j × (p − o_j) for the joints j that move p's link), and the
+distances' derivatives from the closest points (:func:`~nnmpc.geometry.link_obstacle_contacts`).
+The cost terms turn it into a gradient and a Gauss–Newton Hessian (:mod:`nnmpc.mpc.costs`).
+
 Shapes (batch-first): B problems, n joints, N_C decision steps, N_P prediction steps, C link
-capsules, S spheres, K boxes, M = S + K obstacles.
+capsules, S spheres, K boxes, M = S + K obstacles, d decision variables.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
+from typing import Protocol, runtime_checkable
 
 import torch
 from torch import nn
 
-from nnmpc.geometry import link_obstacle_distances
+from nnmpc.geometry import link_obstacle_contacts, link_obstacle_distances
 from nnmpc.predictors.base import JointPredictionModel
 from nnmpc.robot.kinematics import SerialChainKinematics
 
-__all__ = ["HorizonRollout", "MPCProblem", "Obstacles", "Prediction", "hold_plan"]
+__all__ = [
+    "HorizonRollout",
+    "MPCProblem",
+    "Obstacles",
+    "Prediction",
+    "PredictionJet",
+    "TangentRolloutModel",
+    "hold_plan",
+    "rollout_tangents",
+]
 
 
 def _repeat(x: torch.Tensor | None, times: int) -> torch.Tensor | None:
@@ -176,6 +193,79 @@ class Prediction:
         return Prediction(*(getattr(self, f.name)[index] for f in fields(self)))
 
 
+@dataclass
+class PredictionJet:
+    """Derivatives of a :class:`Prediction`'s fields in d decision variables (last dimension).
+
+    Attributes:
+        theta: ∂θ̂ (B, N_P, n, d). inputs: ∂u (B or 1, N_P, n, d). ee: ∂ee (B, N_P, 3, d).
+        distances: ∂distances (B, N_P, C, M, d).
+    (``theta_now`` and ``desired`` are constants.)
+    """
+
+    theta: torch.Tensor
+    inputs: torch.Tensor
+    ee: torch.Tensor
+    distances: torch.Tensor
+
+    def clearance(self, prediction: Prediction) -> torch.Tensor:
+        """∂D_O (B, N_P, d) of ``prediction``'s clearance: that of its smallest pair (zero
+        without obstacles)."""
+        b, n_p, d = self.theta.shape[0], self.theta.shape[1], self.theta.shape[-1]
+        if prediction.distances.shape[-1] == 0:
+            return self.theta.new_zeros(b, n_p, d)
+        arg = prediction.distances.flatten(2).argmin(-1)
+        return self.distances.flatten(2, 3).gather(2, arg[..., None, None].expand(-1, -1, 1, d)).squeeze(2)
+
+
+@runtime_checkable
+class TangentRolloutModel(Protocol):
+    """A joint prediction model with its own forward-mode derivative (e.g.
+    :meth:`~nnmpc.predictors.joint_mlp.JointMLPPredictor.rollout_jet`)."""
+
+    def rollout_jet(self, theta: torch.Tensor, theta_prev: torch.Tensor, inputs: torch.Tensor,
+                    d_inputs: torch.Tensor, u_prev: torch.Tensor | None = None
+                    ) -> tuple[torch.Tensor, torch.Tensor]: ...
+
+
+def rollout_tangents(model: JointPredictionModel, theta: torch.Tensor, theta_prev: torch.Tensor,
+                     inputs: torch.Tensor, d_inputs: torch.Tensor, u_prev: torch.Tensor | None = None,
+                     step: float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """θ̂ (B, N_P, n) = ``model.rollout(...)`` and ∂θ̂ (B, N_P, n, d) along ``d_inputs``
+    (B or 1, N_P, n, d), without autograd.
+
+    A :class:`TangentRolloutModel` gives them itself; any other model by central differences,
+    all 2d + 1 rollouts in one batched call (the model contract: batches that are multiples of
+    B, problem-major), with the step ``step`` along each tangent (default 1e-5 in float64,
+    1e-2 in float32; truncation error O(step²))."""
+    if isinstance(model, TangentRolloutModel):
+        return model.rollout_jet(theta, theta_prev, inputs, d_inputs, u_prev=u_prev)
+    batch, horizon, n = inputs.shape
+    n_dir = d_inputs.shape[-1]
+    h = step if step is not None else (1e-5 if inputs.dtype == torch.float64 else 1e-2)
+    with torch.no_grad():
+        signs = torch.cat([inputs.new_zeros(1), inputs.new_ones(n_dir), -inputs.new_ones(n_dir)])
+        eye = torch.eye(n_dir, dtype=inputs.dtype, device=inputs.device)
+        dirs = torch.cat([eye.new_zeros(1, n_dir), eye, eye])  # (2d + 1, d)
+        pert = torch.einsum("bhnd,sd->bshn", d_inputs.expand(batch, -1, -1, -1), dirs * signs[:, None])
+        rows = (inputs.unsqueeze(1) + h * pert).reshape(batch * (2 * n_dir + 1), horizon, n)
+        rep = 2 * n_dir + 1
+        out = model.rollout(theta.repeat_interleave(rep, 0), theta_prev.repeat_interleave(rep, 0), rows,
+                            u_prev=None if u_prev is None else u_prev.repeat_interleave(rep, 0))
+        out = out.view(batch, rep, horizon, n)
+        tangent = (out[:, 1 : n_dir + 1] - out[:, n_dir + 1 :]) / (2 * h)  # (B, d, N_P, n)
+        return out[:, 0], tangent.permute(0, 2, 3, 1)
+
+
+def _point_links(kinematics: SerialChainKinematics, n_capsules: int) -> torch.Tensor:
+    """(2C + 1,) long: the link each capsule end point (then the end effector) is fixed to."""
+    links = getattr(kinematics, "capsule_links", None)  # agreed robot API; one capsule per link before it
+    if links is None:
+        links = torch.arange(n_capsules)
+    links = torch.as_tensor(links, dtype=torch.long)
+    return torch.cat([links.repeat_interleave(2), links.new_full((1,), kinematics.n_joints - 1)])
+
+
 def hold_plan(plan: torch.Tensor, horizon: int) -> torch.Tensor:
     """Input sequence over the horizon: u_0 … u_{N_C−1}, then u_{N_C−1} held (eq. [3]).
 
@@ -219,6 +309,7 @@ class HorizonRollout(nn.Module):
         self.horizon = int(horizon)
         self.control_horizon = int(control_horizon)
         self.n_joints = kinematics.n_joints
+        self._moves_cache: dict[tuple[int, torch.dtype, torch.device], torch.Tensor] = {}
 
     def forward(self, problem: MPCProblem, plan: torch.Tensor) -> Prediction:
         """Predict the horizon for ``plan`` (B, N_C, n) (already within ±u_max)."""
@@ -260,3 +351,81 @@ class HorizonRollout(nn.Module):
             clearance = theta.new_full((B, n_p), float("inf"))
         desired = problem.desired.expand(B, -1, -1)
         return Prediction(theta, problem.theta, inputs, ee, desired, dist, clearance)
+
+    def _moves(self, n_points: int, like: torch.Tensor) -> torch.Tensor:
+        """(P, n) 1 where joint j moves point p: the capsule end points (2C, then the end
+        effector, P = 2C + 1) or the end effector alone (P = 1); cached per P, dtype, device."""
+        key = (n_points, like.dtype, like.device)
+        cache = self._moves_cache
+        if key not in cache:
+            n = self.n_joints
+            links = (_point_links(self.kinematics, (n_points - 1) // 2) if n_points > 1
+                     else torch.tensor([n - 1]))
+            cache[key] = (torch.arange(n)[None, :] <= links[:, None]).to(dtype=like.dtype, device=like.device)
+        return cache[key]
+
+    def jet(self, problem: MPCProblem, plan: torch.Tensor, plan_tangent: torch.Tensor
+            ) -> tuple[Prediction, PredictionJet]:
+        """The :class:`Prediction` of ``plan`` (B, N_C, n) (as :meth:`forward`, without autograd)
+        and its derivatives along ``plan_tangent`` = ∂plan/∂z (B or 1, N_C, n, d)."""
+        B, n_p, n = problem.theta.shape[0], self.horizon, self.n_joints
+        n_c = self.control_horizon
+        if plan.shape != (B, n_c, n):
+            raise ValueError(f"plan: expected ({B}, {n_c}, {n}), got {tuple(plan.shape)}")
+        if plan_tangent.dim() != 4 or plan_tangent.shape[1:3] != (n_c, n) or plan_tangent.shape[0] not in (1, B):
+            raise ValueError(f"plan_tangent: expected (B or 1, {n_c}, {n}, d), got {tuple(plan_tangent.shape)}")
+        if problem.desired.shape[1:] != (n_p, 3):
+            raise ValueError(f"desired: expected (B, {n_p}, 3), got {tuple(problem.desired.shape)}")
+        if self.model.uses_previous_input and problem.u_prev is None:
+            raise ValueError("problem.u_prev: the model takes u(k-1); give the last applied input")
+        d = plan_tangent.shape[-1]
+        with torch.no_grad():
+            inputs = hold_plan(plan, n_p)
+            d_inputs = plan_tangent if n_c == n_p else torch.cat(
+                [plan_tangent, plan_tangent[:, -1:].expand(-1, n_p - n_c, -1, -1)], 1)
+            theta, d_theta = rollout_tangents(self.model, problem.theta, problem.theta_prev, inputs, d_inputs,
+                                              problem.u_prev)
+            q = theta.reshape(B * n_p, n)
+            kin = self.kinematics
+            frames = kin.frames(q)
+            obs = problem.obstacles
+            segments = kin.capsule_segments(q, frames) if obs.count else None
+            if segments is not None:
+                points = torch.cat([segments.flatten(1, 2), frames.ee.unsqueeze(1)], 1)  # (B·N_P, 2C + 1, 3)
+            else:
+                points = frames.ee.unsqueeze(1)
+            n_pts = points.shape[1]
+            # geometric Jacobian of revolute joints, (B·N_P, P, 3, n): ∂p/∂q_j = a_j × (p − o_j)
+            # where joint j moves p's link
+            jac = torch.linalg.cross(frames.axes.transpose(1, 2).unsqueeze(1),
+                                     points.unsqueeze(-1) - frames.origins.transpose(1, 2).unsqueeze(1), dim=-2)
+            jac = jac * self._moves(n_pts, q).unsqueeze(1)
+            d_points = jac.view(B * n_p, n_pts * 3, n) @ d_theta.reshape(B * n_p, n, d)  # (B·N_P, 3P, d)
+            ee = frames.ee.view(B, n_p, 3)
+            d_ee = d_points[:, -3:].reshape(B, n_p, 3, d)
+            if segments is not None:
+                sph = obs.sphere_centers
+                if sph is not None:
+                    if sph.shape[1] != n_p:
+                        raise ValueError(f"sphere_centers: expected (B, {n_p}, S, 3), got {tuple(sph.shape)}")
+                    sph = sph.expand(B, -1, -1, -1).reshape(B * n_p, sph.shape[2], 3)
+                box = obs.box_centers
+                if box is not None and box.shape[0] != 1:
+                    box = box[:, None].expand(-1, n_p, -1, -1).reshape(B * n_p, box.shape[1], 3)
+                contacts = link_obstacle_contacts(segments, kin.capsule_radii, sph, obs.sphere_radii, box,
+                                                  obs.box_half_extents, check_radii=False)
+                n_caps, n_obs = contacts.distances.shape[1:]
+                t = contacts.t.unsqueeze(-1)
+                weights = torch.cat([contacts.normals - t * contacts.normals, t * contacts.normals], -1)  # (·, C, M, 6)
+                d_dist = weights @ d_points[:, : 6 * n_caps].view(B * n_p, n_caps, 6, d)  # (B·N_P, C, M, d)
+                dist = contacts.distances.view(B, n_p, n_caps, n_obs)
+                clearance = dist.flatten(2).amin(-1)
+                d_dist = d_dist.view(B, n_p, n_caps, n_obs, d)
+            else:
+                n_caps = kin.capsule_radii.shape[0]
+                dist = theta.new_zeros(B, n_p, n_caps, 0)
+                d_dist = theta.new_zeros(B, n_p, n_caps, 0, d)
+                clearance = theta.new_full((B, n_p), float("inf"))
+            desired = problem.desired.expand(B, -1, -1)
+            prediction = Prediction(theta, problem.theta, inputs, ee, desired, dist, clearance)
+            return prediction, PredictionJet(d_theta, d_inputs, d_ee, d_dist)

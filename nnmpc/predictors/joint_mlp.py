@@ -231,26 +231,29 @@ class JointMLPPredictor(OffsetModel):
         return entry
 
     def _input_map(self, horizon: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """G ((H+1)·n, H·n·h) and c ((H·n·h,)) for prev-input models: the u and bias part
-        of all H steps' pre-activations is [u(k−1), u(k), …, u(k+H−1)] (B, (H+1)·n) @ G + c.
+        """G ((H+1)·n, H·n·h) and c ((H·n·h,)): the u and bias part of all H steps'
+        pre-activations is [u(k−1), u(k), …, u(k+H−1)] (B, (H+1)·n) @ G + c.
 
-        Step j's block of G takes u(k+j) through Wv and u(k+j−1) through Wp, block-diagonal in
-        the joints (joint i's units see u_i only). One ``addmm`` for the whole horizon is the
-        fastest form at NMPC sizes; G is cached per horizon with the hidden weights.
+        Step j's block of G takes u(k+j) through Wv and u(k+j−1) through Wp (zero rows for
+        "paper" inputs), block-diagonal in the joints (joint i's units see u_i only). One
+        ``addmm`` for the whole horizon is the fastest form at NMPC sizes; G is cached per
+        horizon with the hidden weights.
         """
         _, weights, maps = self._cached()
         if horizon in maps:
             return maps[horizon]
         _, _, wv, wp, b = weights
-        assert wv is not None and wp is not None and b is not None
+        assert wv is not None and b is not None
         n, h = self.n_joints, self.hidden
         eye = torch.eye(n, dtype=wv.dtype, device=wv.device)
         bd_v = (eye.unsqueeze(-1) * wv).reshape(n, n * h)  # (n, n·h), block-diagonal
-        bd_p = (eye.unsqueeze(-1) * wp).reshape(n, n * h)
         # row t of the sequence is u(k+t−1): step j's own u is row j+1, its previous row j
         shift = torch.eye(horizon + 1, dtype=wv.dtype, device=wv.device)
         s_own, s_prev = shift[:, 1:], shift[:, :-1]  # (H+1, H)
-        g = torch.einsum("tj,ik->tijk", s_own, bd_v) + torch.einsum("tj,ik->tijk", s_prev, bd_p)
+        g = torch.einsum("tj,ik->tijk", s_own, bd_v)
+        if wp is not None:
+            bd_p = (eye.unsqueeze(-1) * wp).reshape(n, n * h)
+            g = g + torch.einsum("tj,ik->tijk", s_prev, bd_p)
         out = (g.reshape((horizon + 1) * n, horizon * n * h), b.reshape(-1).repeat(horizon))
         if not torch.compiler.is_compiling() and self._cache is not None:
             maps[horizon] = out
@@ -533,6 +536,89 @@ class JointMLPPredictor(OffsetModel):
             outs.append(nxt)
             prev, cur = cur, nxt
         return torch.stack(outs, dim=1)
+
+    def rollout_jet(
+        self,
+        theta: torch.Tensor,
+        theta_prev: torch.Tensor,
+        inputs: torch.Tensor,
+        d_inputs: torch.Tensor,
+        u_prev: torch.Tensor | None = None,
+        offset: torch.Tensor | None = None,
+        input_offset: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`rollout` and its forward-mode derivative, without autograd.
+
+        ``d_inputs`` (B or 1, H, n, d): the tangents of the inputs along d directions (e.g. the
+        derivative of the held plan in the solver's decision variables); θ(k), θ(k−1),
+        u(k−1) and the offsets are constants. Returns θ̂ (B, H, n) (the values of
+        :meth:`rollout`, up to rounding) and ∂θ̂ (B, H, n, d).
+
+        Value and tangents travel as one jet of (1 + d)·B rows (the B values first, then the B
+        rows of each tangent) through the chain: the pre-activations are linear (one ``addmm``
+        pair per step for all rows), tanh' = 1 − tanh² scales the tangent rows, and the output
+        layer is one ``addmm`` with the block-diagonal output weights (one instance) or a
+        per-row dot product (per-instance weights), so a step costs a few ops more than the
+        value alone. The input part of every step's pre-activation tangents is d_inputs @ G
+        (:meth:`_input_map`), formed once per call.
+        """
+        if inputs.dim() != 3 or d_inputs.dim() != 4 or d_inputs.shape[1:3] != inputs.shape[1:]:
+            raise ValueError(f"inputs (B, H, n) and d_inputs (B|1, H, n, d) expected, got "
+                             f"{tuple(inputs.shape)} and {tuple(d_inputs.shape)}")
+        n, h, horizon = self.n_joints, self.hidden, inputs.shape[1]
+        batch, n_dir = theta.shape[0], d_inputs.shape[-1]
+        self._check(theta, theta_prev, inputs[:, 0] if horizon else theta, u_prev)
+        if horizon == 0:
+            return theta.new_zeros(batch, 0, n), theta.new_zeros(batch, 0, n, n_dir)
+        with torch.no_grad():
+            v_off = self._offset_rows(input_offset, batch, "input_offset")
+            if v_off is not None:
+                inputs = inputs + v_off.unsqueeze(1)
+                u_prev = None if u_prev is None else u_prev + v_off
+            m1, m2, wv, wp, b = self._rollout_weights()
+            assert m1 is not None and m2 is not None and wv is not None and b is not None
+            nh = n * h
+            g, c0 = self._input_map(horizon)
+            if wp is None:
+                c = (inputs.unsqueeze(-1) * wv + b).reshape(batch, horizon, nh)
+            else:
+                assert u_prev is not None  # _check enforces it
+                seq = torch.cat([u_prev, inputs.reshape(batch, horizon * n)], 1)
+                c = torch.addmm(c0, seq, g).view(batch, horizon, nh)
+            # tangents of the input part (B', d, H, n·h); u(k−1) is a constant
+            dc = (d_inputs.reshape(-1, horizon * n, n_dir).transpose(1, 2) @ g[n:]).view(-1, n_dir, horizon, nh)
+            jet_c = torch.cat([c.transpose(0, 1).unsqueeze(1),
+                               dc.permute(2, 1, 0, 3).expand(horizon, n_dir, batch, nh)], 1)
+            steps = jet_c.reshape(horizon, (1 + n_dir) * batch, nh).unbind(0)  # (1 + d)·B rows each
+            w_h, bias = self._instance_weights(batch)  # (I', n, h), (I', n)
+            d_off = self._offset_rows(offset, batch)
+            if d_off is not None:
+                bias = bias + d_off
+            rows = (1 + n_dir) * batch
+            bias_jet = torch.cat([bias.expand(batch, n), bias.new_zeros(n_dir * batch, n)])
+            single = w_h.shape[0] == 1
+            if single:  # block-diagonal (n·h, n): row (i, k) holds w_ik in column i
+                w_bd = (w_h[0].unsqueeze(-1) * torch.eye(n, dtype=w_h.dtype, device=w_h.device).unsqueeze(1))
+                w_bd = w_bd.reshape(nh, n)
+            zeros = theta.new_zeros(n_dir * batch, n)
+            cur = torch.cat([theta, zeros])  # ((1 + d)·B, n)
+            prev = torch.cat([theta_prev, zeros])
+            increment = self.target == "increment"
+            outs = []
+            for c_j in steps:
+                pre = torch.addmm(torch.addmm(c_j, cur, m1), prev, m2)
+                act = torch.tanh(pre[:batch])
+                dact = torch.ops.aten.tanh_backward(pre[batch:].view(n_dir, batch, nh), act)  # ∂ · (1 − tanh²)
+                act = torch.cat([act, dact.view(n_dir * batch, nh)])
+                base = cur + bias_jet if increment else bias_jet
+                if single:
+                    nxt = torch.addmm(base, act, w_bd)
+                else:
+                    nxt = base + torch.linalg.vecdot(act.view(1 + n_dir, batch, n, h), w_h).view(rows, n)
+                outs.append(nxt)
+                prev, cur = cur, nxt
+            out = torch.stack(outs)  # (H, (1 + d)·B, n)
+            return out[:, :batch].transpose(0, 1), out[:, batch:].view(horizon, n_dir, batch, n).permute(2, 0, 3, 1)
 
     def extra_repr(self) -> str:
         return (

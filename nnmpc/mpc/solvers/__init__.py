@@ -5,6 +5,7 @@ from nnmpc.mpc.solvers.base import Optimum, Solver, SquashedSolver
 from nnmpc.mpc.solvers.bfgs import BFGS
 from nnmpc.mpc.solvers.compiled import CompiledProjectedNewton
 from nnmpc.mpc.solvers.first_order import LBFGS, Adam
+from nnmpc.mpc.solvers.gauss_newton import ProjectedGaussNewton
 from nnmpc.mpc.solvers.newton import SquashedNewton
 from nnmpc.mpc.solvers.pnewton import ProjectedNewton
 from nnmpc.mpc.solvers.slsqp import SLSQP
@@ -16,6 +17,7 @@ __all__ = [
     "Adam",
     "CompiledProjectedNewton",
     "Optimum",
+    "ProjectedGaussNewton",
     "ProjectedNewton",
     "Solver",
     "SquashedNewton",

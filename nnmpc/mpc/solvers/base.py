@@ -57,12 +57,14 @@ def per_joint_bound(u_max: float | torch.Tensor, n_joints: int, key: str = "solv
 @dataclass
 class Optimum:
     """What :meth:`Solver.optimize` returns for R rows: z (R, d), f (R,) (the objective at z;
-    non-finite where the row failed), iterations (R,) long, converged (R,) bool."""
+    non-finite where the row failed), iterations (R,) long, converged (R,) bool, and optionally
+    the :class:`Evaluation` at ``to_plan(z)`` (then the result needs no final evaluation)."""
 
     z: torch.Tensor
     f: torch.Tensor
     iterations: torch.Tensor
     converged: torch.Tensor
+    evaluation: Evaluation | None = None
 
 
 class Solver(nn.Module):
@@ -148,14 +150,17 @@ class Solver(nn.Module):
         rows = problem.repeat_interleave(s) if s > 1 else problem
         counter = [0]
         opt = self.optimize(rows, self.starts(warm), counter)
-        z, iterations, converged = opt.z, opt.iterations, opt.converged
+        z, iterations, converged, evaluation = opt.z, opt.iterations, opt.converged, opt.evaluation
         if s > 1:
             fs = torch.where(torch.isfinite(opt.f), opt.f, torch.full_like(opt.f, math.inf)).view(batch, s)
             best = fs.argmin(1) + torch.arange(batch, device=fs.device) * s
             z, iterations, converged = z[best], iterations.view(batch, s).sum(1), converged[best]
+            if evaluation is not None:
+                evaluation = Evaluation(evaluation.total[best], {k: v[best] for k, v in evaluation.terms.items()},
+                                        evaluation.prediction.select(best))
         with torch.no_grad():
             plan = self.to_plan(z)
-        return self._result(problem, plan, previous_plan, iterations, converged, counter[0], start)
+        return self._result(problem, plan, previous_plan, iterations, converged, counter[0], start, evaluation)
 
     def evaluate(self, problem: MPCProblem, plan: torch.Tensor) -> Evaluation:
         """The objective at ``plan`` (B, N_C, n), without gradient."""
@@ -163,14 +168,19 @@ class Solver(nn.Module):
             return self.objective(problem.to(dtype=self.dtype), plan.to(self.dtype))
 
     def _result(self, problem: MPCProblem, plan: torch.Tensor, previous_plan: torch.Tensor | None,
-                iterations: torch.Tensor, converged: torch.Tensor, evaluations: int, start: float) -> SolveResult:
-        """Evaluate the plan once more, apply the fallback where the plan or its cost is not
-        finite or the plan leaves the bounds, and pack the result."""
+                iterations: torch.Tensor, converged: torch.Tensor, evaluations: int, start: float,
+                evaluation: Evaluation | None = None) -> SolveResult:
+        """Evaluate the plan once more (unless ``evaluation``, the optimizer's evaluation of it,
+        is given), apply the fallback where the plan or its cost is not finite or the plan
+        leaves the bounds, and pack the result."""
         fb = fallback_plan(previous_plan, tuple(plan.shape), self.u_max, plan.dtype, plan.device)  # type: ignore[arg-type]
         with torch.no_grad():
             bad = ~finite_rows(plan) | (plan.abs() > self.u_max).flatten(1).any(-1)
-            plan = torch.where(bad[:, None, None], fb, plan)
-            ev = self.final_evaluation(problem, plan)
+            if evaluation is None or bool(bad.any()):
+                plan = torch.where(bad[:, None, None], fb, plan)
+                ev = self.final_evaluation(problem, plan)
+            else:
+                ev = evaluation
             bad_cost = ~torch.isfinite(ev.total)
             if bool(bad_cost.any()):
                 plan = torch.where(bad_cost[:, None, None], fb, plan)

@@ -160,9 +160,15 @@ class ProjectedNewton(Solver):
         return best, acc, radius
 
     # ------------------------------------------------------------------ the loop
+    def derivatives(self, problem: MPCProblem, counter: list[int]) -> _Fgh:
+        """x (R, C, d) → J (R, C), g (R, C, d), H (R, C, d, d) for the R rows of ``problem``
+        and C points per row (C = 1 or K; one batched evaluation, counted in ``counter[0]``):
+        autograd gradients and their forward differences, every stencil row inside the box."""
+        return value_grad_hessian(self.objective, problem, self.to_plan, self.fd_step, counter,
+                                  candidates=(1, self.n_candidates), into_box=True)
+
     def optimize(self, problem: MPCProblem, z0: torch.Tensor, counter: list[int]) -> Optimum:
-        fgh = value_grad_hessian(self.objective, problem, self.to_plan, self.fd_step, counter,
-                                 candidates=(1, self.n_candidates), into_box=True)
+        fgh = self.derivatives(problem, counter)
         batch, d = z0.shape
         x, f, g, hess, finite = self.first_point(lambda xx: tuple(t[:, 0] for t in fgh(xx[:, None])),
                                                  z0.clamp(-1.0, 1.0))

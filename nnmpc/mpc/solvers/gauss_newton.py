@@ -1,0 +1,204 @@
+"""Projected Gauss–Newton with analytic forward-mode derivatives (``solver=pgn``, the default).
+
+On x = u / u_max ∈ [−1, 1]^d, d = N_C·n (the box is the bound [5]; every iterate and every
+candidate is clipped onto it, so u never leaves it). Each evaluation returns the cost, its exact
+gradient and a Gauss–Newton curvature together, in forward mode and without autograd
+(:meth:`~nnmpc.mpc.objective.MPCObjective.second_order`: the model's tangents, the arm's
+geometric Jacobian, the distances' closest-point derivatives and each cost term's closed form;
+the tracking term's curvature is that of its quadratic majorizer, see
+:meth:`~nnmpc.mpc.costs.TrackingCost.second_order`).
+
+An iteration (all R rows at once, per-row state):
+
+1. free set (Bertsekas): a coordinate at a bound whose gradient points outward is fixed;
+2. the model on the free set, eigendecomposed: H_f = V diag(λ) Vᵀ, curvature |λ| with a floor;
+3. K Levenberg–Marquardt candidates x_k = clip(x − V (Vᵀg_f / (|λ| + μ_k))), μ_k = μ·factor_k
+   (``damping_factors``), evaluated in one batched call with their own derivatives;
+4. the best candidate that lowers J by at least 1e-4 of the model's predicted decrease is taken,
+   with the value, gradient and curvature already evaluated at it (no second evaluation); μ
+   follows the winner (halved when the model predicted well, doubled when poorly); with no
+   winner μ grows ×4 beyond the largest tried.
+
+A row stops when its Newton decrement ½ g_fᵀ H_f⁻¹ g_f is below ``tol``·(1 + |J|), its free
+gradient below ``gtol``, or μ beyond 1e12 (no descent left); the loop stops when every row has,
+or after ``max_iter`` iterations (``max_iter`` = 3–5 is the real-time iteration regime: from the
+shifted previous plan a few steps reach the optimum to 1e-5, and the next sample continues).
+The result reuses the evaluation of the accepted point (no final evaluation).
+
+Shapes: R rows (problems × starts), d decision variables, K candidates per row.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+
+from nnmpc.mpc.objective import Evaluation, MPCObjective
+from nnmpc.mpc.rollout import MPCProblem, Prediction
+from nnmpc.mpc.solvers.base import Optimum, Solver
+
+__all__ = ["ProjectedGaussNewton"]
+
+_EDGE = 1.0 - 1e-12
+_MU_MAX = 1e12
+#: per-row solver state, see :meth:`ProjectedGaussNewton.iteration`
+State = tuple[torch.Tensor, ...]
+
+
+def concat_evaluations(evaluations: Sequence[Evaluation]) -> Evaluation:
+    """One :class:`Evaluation` of the rows of several (same terms, concatenated in order)."""
+    if len(evaluations) == 1:
+        return evaluations[0]
+    first = evaluations[0]
+    pred = Prediction(*(torch.cat([getattr(e.prediction, f) for e in evaluations])
+                        for f in first.prediction.__dataclass_fields__))
+    terms = {k: torch.cat([e.terms[k] for e in evaluations]) for k in first.terms}
+    return Evaluation(torch.cat([e.total for e in evaluations]), terms, pred)
+
+
+def select_evaluation(ev: Evaluation, index: torch.Tensor) -> Evaluation:
+    """Rows ``index`` (long) of an evaluation."""
+    return Evaluation(ev.total[index], {k: v[index] for k, v in ev.terms.items()}, ev.prediction.select(index))
+
+
+class ProjectedGaussNewton(Solver):
+    """Projected Gauss–Newton / Levenberg–Marquardt on the input box (see the module docstring).
+
+    Args (besides :class:`~nnmpc.mpc.solvers.base.Solver`'s; ``multi_start`` defaults to 2:
+    the warm start and zero input):
+        max_iter: iteration cap (one batched evaluation each).
+        tol: relative Newton-decrement tolerance.
+        gtol: free-gradient tolerance (∞-norm, x units).
+        initial_damping: μ of the first iteration, relative to the largest curvature |λ|.
+        damping_factors: the K damping values μ·factor tried per iteration (one batched call);
+            0 is the undamped Gauss–Newton step.
+        curvature_floor: eigenvalue floor of the model, relative to the largest |λ|.
+    """
+
+    name = "pgn"
+    _factors: torch.Tensor
+
+    def __init__(self, objective: MPCObjective, u_max: float | torch.Tensor, multi_start: int = 2, seed: int = 0,
+                 dtype: torch.dtype = torch.float64, max_iter: int = 4, tol: float = 1e-7, gtol: float = 1e-6,
+                 initial_damping: float = 1e-3, damping_factors: Sequence[float] = (0.0, 0.1, 1.0, 10.0, 100.0),
+                 curvature_floor: float = 1e-6):
+        super().__init__(objective, u_max, multi_start, seed, dtype)
+        if int(max_iter) != max_iter or max_iter < 0:
+            raise ValueError(f"solver.max_iter={max_iter!r} is invalid: allowed an integer >= 0")
+        factors = sorted(float(f) for f in damping_factors)
+        if not factors or factors[0] < 0 or not all(math.isfinite(f) for f in factors):
+            raise ValueError(f"solver.damping_factors={list(damping_factors)!r} is invalid: allowed finite "
+                             "factors >= 0")
+        if not initial_damping > 0:
+            raise ValueError(f"solver.initial_damping={initial_damping!r} is invalid: allowed > 0")
+        self.max_iter = int(max_iter)
+        self.tol, self.gtol = float(tol), float(gtol)
+        self.initial_damping, self.curvature_floor = float(initial_damping), float(curvature_floor)
+        self.register_buffer("_factors", torch.tensor(factors, dtype=dtype), persistent=False)
+
+    def plan_tangent(self) -> torch.Tensor:
+        """∂plan/∂x (1, N_C, n, d) = u_max on the diagonal (x inside the box)."""
+        n_c, n = self.objective.control_horizon, self.objective.n_joints
+        eye = torch.eye(n_c * n, dtype=self.u_max.dtype, device=self.u_max.device)
+        return (eye * self.u_max.repeat(n_c)[:, None]).view(1, n_c, n, n_c * n)
+
+    # ------------------------------------------------------------------ one iteration
+    def iteration(self, state: State, problem: MPCProblem, seed: torch.Tensor) -> tuple[State, Evaluation]:
+        """One iteration of every row (frozen rows keep their state); ``problem`` holds each row's
+        problem K times (row-major: row i's candidates are rows i·K … i·K + K − 1). Returns the
+        new state and the evaluation of the R·K candidates. Shapes as in the module docstring;
+        the state is (x, f, g, H, μ_rel, active, converged, iterations, accepted candidate)."""
+        x, f, g, hess, mu, active, converged, iterations, _ = state
+        r, d = x.shape
+        k = self._factors.shape[0]
+        # 1.-2. free set, model on it, stop test
+        free = (~((x.abs() >= _EDGE) & (x * g < 0))).to(x.dtype)
+        gf = g * free
+        hf = torch.diag_embed(1.0 - free).addcmul_(hess, free.unsqueeze(-1) * free.unsqueeze(-2))
+        lam, vec = torch.linalg.eigh(hf)
+        lam = lam.abs()
+        top = lam.amax(-1, keepdim=True)
+        curv = lam + self.curvature_floor * (1.0 + top)
+        gt = (gf.unsqueeze(-2) @ vec).squeeze(-2)
+        decrement = 0.5 * (gt * gt / curv).sum(-1)
+        done = (decrement <= self.tol * (1.0 + f.abs())) | (gf.abs().amax(-1) <= self.gtol)
+        converged = converged | (active & done)
+        active = active & ~converged
+        # 3. K damped candidates, evaluated with their derivatives
+        mu = torch.where(torch.isnan(mu), self.initial_damping * top.squeeze(-1), mu)  # first: relative
+        mus = mu.unsqueeze(-1) * self._factors  # (R, K)
+        steps = (gt.unsqueeze(-2) / (curv.unsqueeze(-2) + mus.unsqueeze(-1))) @ vec.transpose(-1, -2)
+        cand = torch.where(active[:, None, None], (x.unsqueeze(-2) - steps).clamp(-1.0, 1.0), x.unsqueeze(-2))
+        ev, gc, hc = self.objective.second_order(problem, self.to_plan(cand.view(r * k, d)), seed)
+        fc = ev.total.view(r, k)
+        finite = torch.isfinite(fc + gc.sum(-1).view(r, k) + hc.sum((-1, -2)).view(r, k))
+        # 4. ratio test against the model's predicted decrease; damping follows the winner
+        step = cand - x.unsqueeze(-2)
+        st = step @ vec
+        pred = -((step @ gf.unsqueeze(-1)).squeeze(-1) + 0.5 * ((st * st) @ curv.unsqueeze(-1)).squeeze(-1))
+        ratio = (f.unsqueeze(-1) - fc) / pred.clamp_min(1e-300)
+        good = finite & (ratio > 1e-4) & (fc < f.unsqueeze(-1))
+        best = fc.masked_fill(~good, math.inf).argmin(-1)
+        pick = torch.arange(r, device=x.device) * k + best  # candidate row
+        acc = active & good.view(-1)[pick]
+        r_best = ratio.view(-1)[pick]
+        grow = torch.where(r_best > 0.75, 0.5, torch.where(r_best < 0.25, 2.0, 1.0))
+        won = torch.maximum(mu * self._factors[best] * grow, 1e-3 * self.initial_damping * top.squeeze(-1))
+        mu = torch.where(acc, won, torch.where(active, 4.0 * mu * self._factors[-1], mu))
+        a1 = acc.unsqueeze(-1)
+        x = torch.where(a1, cand.view(r * k, d)[pick], x)
+        f = torch.where(acc, fc.view(-1)[pick], f)
+        g = torch.where(a1, gc[pick], g)
+        hess = torch.where(a1.unsqueeze(-1), hc[pick], hess)
+        iterations = iterations + active.long()
+        converged = converged | (active & ~acc & (mu > _MU_MAX * top.squeeze(-1)))
+        active = active & ~converged
+        return (x, f, g, hess, mu, active, converged, iterations, torch.where(acc, pick, -1)), ev
+
+    # ------------------------------------------------------------------ the loop
+    def first_evaluation(self, problem: MPCProblem, x: torch.Tensor, seed: torch.Tensor
+                         ) -> tuple[State, list[Evaluation], torch.Tensor]:
+        """The starting state at x (R, d): rows the model cannot evaluate restart at zero input
+        (then stay frozen if that fails too). Returns the state, the evaluations made and the
+        (R,) index of each row's evaluation in their concatenation."""
+        r = x.shape[0]
+        ev, g, hess = self.objective.second_order(problem, self.to_plan(x), seed)
+        evaluations = [ev]
+        f = ev.total
+        ok = torch.isfinite(f + g.sum(-1) + hess.sum((-1, -2)))
+        src = torch.arange(r, device=x.device)
+        if not bool(ok.all()):
+            x = torch.where(ok[:, None], x, torch.zeros_like(x))
+            ev2, g2, h2 = self.objective.second_order(problem, self.to_plan(x), seed)
+            evaluations.append(ev2)
+            f, g = torch.where(ok, f, ev2.total), torch.where(ok[:, None], g, g2)
+            hess = torch.where(ok[:, None, None], hess, h2)
+            src = torch.where(ok, src, src + r)
+            ok = torch.isfinite(f + g.sum(-1) + hess.sum((-1, -2)))
+        g = torch.where(ok[:, None], g, torch.zeros_like(g))
+        hess = torch.where(ok[:, None, None], hess, torch.zeros_like(hess))
+        mu = torch.full_like(f, math.nan)  # set at the first iteration, relative to the curvature
+        iterations = torch.zeros(r, dtype=torch.long, device=x.device)
+        state = (x, f, g, hess, mu, ok.clone(), ~ok, iterations, src)
+        return state, evaluations, src
+
+    def optimize(self, problem: MPCProblem, z0: torch.Tensor, counter: list[int]) -> Optimum:
+        seed = self.plan_tangent()
+        k = self._factors.shape[0]
+        state, evaluations, src = self.first_evaluation(problem, z0.clamp(-1.0, 1.0), seed)
+        counter[0] += len(evaluations)
+        cand_problem = problem.repeat_interleave(k) if k > 1 else problem
+        offset = sum(e.total.shape[0] for e in evaluations)
+        for _ in range(self.max_iter):
+            if not bool(state[5].any()):
+                break
+            state, ev = self.iteration(state, cand_problem, seed)
+            counter[0] += 1
+            evaluations.append(ev)
+            src = torch.where(state[8] >= 0, state[8] + offset, src)
+            offset += ev.total.shape[0]
+        evaluation = select_evaluation(concat_evaluations(evaluations), src)
+        x, f, _, _, _, _, converged, iterations, _ = state
+        return Optimum(x, f, iterations, converged, evaluation)

@@ -1,65 +1,96 @@
-"""NMPC solver speed and quality (issue 4): autograd shooting against scipy SLSQP.
+"""NMPC solver speed and quality (issue 11): the shooting solvers against scipy SLSQP.
 
-    .venv/bin/python benchmarks/solver.py                 # everything (model: learned, else oracle)
-    .venv/bin/python benchmarks/solver.py --model first-order --problems 100
-    .venv/bin/python benchmarks/solver.py --quick         # N_P = 5 only, 20 problems
+    .venv/bin/python benchmarks/solver.py                  # everything, wall-clock medians
+    .venv/bin/python benchmarks/solver.py --cpu-time       # thread CPU time (on a shared machine)
+    .venv/bin/python benchmarks/solver.py --quick          # 20 problems, B = 256, no sweep
+    .venv/bin/python benchmarks/solver.py --no-compile     # skip the compiled solver
 
 Problems: states along scenario S2 (rectangle path, static cube A, the moving sphere of SPEC §9
 [50]-[51] with τ = t − 10), recorded from a closed loop in which the oracle model drives the
 plant with the shooting solver; each problem carries that run's previous plan as warm start and
 the true future sphere centres as its forecast. The recording is cached in
-``benchmarks/results/solver_s2_states.pt`` (``--regen`` redoes it).
+``benchmarks/results/solver_s2_states.pt`` (``--regen`` redoes it). The model is the learned one
+(the packaged checkpoint), N_P = 5, N_C = 2, one torch thread.
 
-Every problem is solved alone (B = 1) by the shooting solver and by SLSQP (same objective, same
-warm start); then all of them in one batched shooting call (B = 256, problems repeated). A
-profile splits one solver iteration into rollout, kinematics, distances, cost, backward and the
-optimizer's own step. Bars at N_P = 5, N_C = 2: shooting median ≤ 10 ms, ≥ 2× faster than
-SLSQP at equal or lower median cost; time growing no faster than linearly in N_P.
+Figures (all in one run; SLSQP in the same process as the shooting solvers):
+
+1. every problem solved alone (B = 1) by each solver from the same warm start: median and p95
+   time, median cost, the median-cost ratio and the speed-up against SLSQP, the share of
+   problems within 1e-4 of SLSQP's cost;
+2. the cold compile time of the compiled solver: its first solve in a fresh process whose
+   ``TORCHINDUCTOR_CACHE_DIR`` is an empty temporary directory (wall clock: inductor compiles in
+   worker processes);
+3. one batched solve of B distinct problems (default 1024): the recorded states with perturbed
+   angles, velocities, sphere phases, previous inputs and warm starts, each problem its own;
+   problems per second, and the batched costs against the same problems solved one by one;
+4. solve time against N_P (N_C = 2);
+5. a profile of one solve of the default solver: where the time goes.
+
+Each solver is one entry of :data:`SOLVERS` (name → constructor on the objective).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from collections import Counter
+from collections.abc import Callable
 
 import numpy as np
 import torch
 from _common import RESULTS, print_table, setup, write_json
 
 from nnmpc.mpc.costs import CostContext, paper_cost
-from nnmpc.mpc.models import FirstOrderJointModel
 from nnmpc.mpc.objective import MPCObjective
 from nnmpc.mpc.oracle import OraclePredictor
 from nnmpc.mpc.rollout import MPCProblem, Obstacles, hold_plan
-from nnmpc.mpc.solvers import BFGS, LBFGS, SLSQP, Adam, CompiledProjectedNewton, ProjectedNewton, SquashedNewton
-from nnmpc.robot import Plant, build_robot
-from nnmpc.scenarios.trajectories import (
-    CUBE_A,
-    PAPER_SPHERE_RADIUS,
-    paper_sphere_center,
-    rectangle_path,
+from nnmpc.mpc.solvers import (
+    SLSQP,
+    CompiledProjectedGaussNewton,
+    CompiledProjectedNewton,
+    ProjectedGaussNewton,
+    ProjectedNewton,
+    Solver,
 )
+from nnmpc.robot import Plant, build_robot
+from nnmpc.scenarios.trajectories import CUBE_A, PAPER_SPHERE_RADIUS, paper_sphere_center, rectangle_path
 
 F64 = torch.float64
 T = 0.5
 STATES = RESULTS / "solver_s2_states.pt"
-COMPILED = "pnewton_compiled"
-V_MAX = 24.0
+DEFAULT = "pgn"
+COMPILED = "pgn_compiled"
+SLSQP_NAME = "slsqp"
+
+#: the solvers compared: name → constructor (objective, u_max) → Solver
+SOLVERS: dict[str, Callable[[MPCObjective, torch.Tensor], Solver]] = {
+    SLSQP_NAME: lambda obj, u: SLSQP(obj, u),
+    DEFAULT: lambda obj, u: ProjectedGaussNewton(obj, u),
+    COMPILED: lambda obj, u: CompiledProjectedGaussNewton(obj, u),
+    "pnewton": lambda obj, u: ProjectedNewton(obj, u),
+    "pnewton_compiled": lambda obj, u: CompiledProjectedNewton(obj, u),
+}
+COMPILED_SOLVERS = {COMPILED, "pnewton_compiled"}
 
 
 # ----------------------------------------------------------------------------- problems
-def s2_problem(theta, theta_prev, t: float, n_p: int, voltage_prev=None) -> MPCProblem:
-    """The S2 problem at time t: desired path points and true sphere centres at t + jT;
-    ``voltage_prev`` V(k−1) for models that take it."""
-    tj = t + T * torch.arange(1, n_p + 1, dtype=F64)
+def s2_problem(theta, theta_prev, t, n_p: int, u_prev=None) -> MPCProblem:
+    """S2 problems at times t (B,): desired path points and true sphere centres at t + jT."""
+    t = torch.as_tensor(t, dtype=F64).reshape(-1)
+    tj = t[:, None] + T * torch.arange(1, n_p + 1, dtype=F64)
     obs = Obstacles(
-        paper_sphere_center(tj)[None, :, None],
+        paper_sphere_center(tj)[:, :, None],
         torch.tensor([PAPER_SPHERE_RADIUS], dtype=F64),
         torch.tensor([CUBE_A.center], dtype=F64)[None],
         torch.tensor([CUBE_A.half_extents], dtype=F64),
     )
-    return MPCProblem(theta, theta_prev, rectangle_path(tj)[None], obs, voltage_prev)
+    return MPCProblem(theta, theta_prev, rectangle_path(tj), obs, u_prev)
 
 
 def record_states(robot, seconds: float = 110.0) -> dict[str, torch.Tensor]:
@@ -73,14 +104,9 @@ def record_states(robot, seconds: float = 110.0) -> dict[str, torch.Tensor]:
     rows: dict[str, list] = {k: [] for k in ("t", "theta", "theta_prev", "theta_dot", "warm")}
     for k in range(int(round(seconds / T))):
         t = k * T
-        warm = torch.zeros(1, 2, 4, dtype=F64) if plan is None else plan
-        for key, v in (
-            ("t", torch.tensor([t])),
-            ("theta", theta),
-            ("theta_prev", prev),
-            ("theta_dot", plant.theta_dot.clone()),
-            ("warm", warm),
-        ):
+        warm = torch.zeros(1, 2, robot.n_joints, dtype=F64) if plan is None else plan
+        for key, v in (("t", torch.tensor([t])), ("theta", theta), ("theta_prev", prev),
+                       ("theta_dot", plant.theta_dot.clone()), ("warm", warm)):
             rows[key].append(v)
         res = solver.solve(s2_problem(theta, prev, t, 5, warm[:, 0]), plan)
         plan, prev = res.plan, theta
@@ -99,427 +125,299 @@ def load_states(robot, regen: bool) -> dict[str, torch.Tensor]:
     return states
 
 
-# ----------------------------------------------------------------------------- models
-def make_model(name: str, robot):
-    if name in ("auto", "learned"):
-        try:
-            from nnmpc.predictors.checkpoint import load_default_predictor
-
-            return "learned", load_default_predictor(dtype=F64, robot=robot, sample_time=T)
-        except (FileNotFoundError, ImportError) as exc:
-            if name == "learned":
-                raise
-            print(f"learned model unavailable ({exc}); using the oracle")
-            name = "oracle"
-    if name == "oracle":
-        return "oracle", OraclePredictor(robot, T, substeps=2)
-    if name == "first-order":
-        return "first-order", FirstOrderJointModel.paper_motors(T)
-    if name == "mlp-untrained":  # the learned model's op count, random weights: timing only
-        from nnmpc.predictors.joint_mlp import JointMLPPredictor
-
-        gen = torch.Generator().manual_seed(0)
-        return "mlp-untrained", JointMLPPredictor(generator=gen, dtype=F64).freeze_hidden()
-    raise ValueError(f"unknown model {name!r}")
-
-
 class Problems:
-    """The recorded states as per-problem solves for a given N_P, N_C."""
+    """Problem i of the recorded states for a given N_P, N_C (its warm start: the recorded plan)."""
 
-    def __init__(self, states, model, indices):
-        self.s, self.model, self.idx = states, model, list(indices)
+    def __init__(self, states: dict[str, torch.Tensor]):
+        self.s = states
 
     def problem(self, i: int, n_p: int) -> MPCProblem:
         s = self.s
-        if isinstance(self.model, OraclePredictor):
-            self.model.observe(s["theta_dot"][i : i + 1])
-        return s2_problem(s["theta"][i : i + 1], s["theta_prev"][i : i + 1], float(s["t"][i]), n_p,
+        return s2_problem(s["theta"][i : i + 1], s["theta_prev"][i : i + 1], s["t"][i : i + 1], n_p,
                           s["warm"][i : i + 1, 0])
 
     def warm(self, i: int, n_c: int) -> torch.Tensor:
         w = self.s["warm"][i : i + 1]
         return hold_plan(w, n_c) if n_c >= w.shape[1] else w[:, :n_c]
 
-    def batch(self, rows: list[int], n_p: int, n_c: int) -> tuple[MPCProblem, torch.Tensor]:
-        s = self.s
-        probs = [
-            s2_problem(s["theta"][i : i + 1], s["theta_prev"][i : i + 1], float(s["t"][i]), n_p)
-            for i in rows
-        ]
-        if isinstance(self.model, OraclePredictor):
-            self.model.observe(s["theta_dot"][rows])
-        obs = Obstacles(
-            torch.cat([p.obstacles.sphere_centers for p in probs]),
-            probs[0].obstacles.sphere_radii,
-            probs[0].obstacles.box_centers,
-            probs[0].obstacles.box_half_extents,
-        )
-        problem = MPCProblem(s["theta"][rows], s["theta_prev"][rows], torch.cat([p.desired for p in probs]), obs,
-                             s["warm"][rows, 0])
-        return problem, torch.cat([self.warm(i, n_c) for i in rows])
+
+def distinct_problems(states: dict[str, torch.Tensor], count: int, seed: int = 0, n_p: int = 5
+                      ) -> tuple[MPCProblem, torch.Tensor]:
+    """``count`` distinct problems with their own warm starts: recorded state ``i mod 220`` with
+    θ(k) moved by N(0, 0.02 rad), θ(k−1) by N(0, 0.005 rad) more, the sphere's phase by
+    U(−2, 2) s, the previous input by N(0, 1 V) and the warm start by N(0, 1.5 V) (clipped to
+    ±24 V)."""
+    g = torch.Generator().manual_seed(seed)
+    n = states["theta"].shape[0]
+    rows = torch.arange(count) % n
+    theta = states["theta"][rows] + 0.02 * torch.randn(count, 4, generator=g, dtype=F64)
+    theta_prev = theta - (states["theta"][rows] - states["theta_prev"][rows]) \
+        + 0.005 * torch.randn(count, 4, generator=g, dtype=F64)
+    t = states["t"][rows].to(F64)
+    problem = s2_problem(theta, theta_prev, t, n_p, None)
+    sph_t = t + 4.0 * torch.rand(count, generator=g, dtype=F64) - 2.0
+    tj = sph_t[:, None] + T * torch.arange(1, n_p + 1, dtype=F64)
+    problem.obstacles.sphere_centers = paper_sphere_center(tj)[:, :, None]
+    warm = (states["warm"][rows] + 1.5 * torch.randn(count, 2, 4, generator=g, dtype=F64)).clamp(-24.0, 24.0)
+    problem.u_prev = (states["warm"][rows, 0] + torch.randn(count, 4, generator=g, dtype=F64)).clamp(-24.0, 24.0)
+    return problem, warm
 
 
+def model_and_objective(robot, n_p: int = 5, n_c: int = 2):
+    from nnmpc.predictors.checkpoint import load_default_predictor
+
+    model = load_default_predictor(dtype=F64, robot=robot, sample_time=T)
+    return model, MPCObjective(model, robot.kinematics, paper_cost(CostContext.of(robot, T)), n_p, n_c)
+
+
+# ----------------------------------------------------------------------------- measurement
 def _p95(x: list[float]) -> float:
     return float(np.percentile(np.asarray(x), 95))
 
 
-def run_solver(solver, probs: Problems, n_p: int, n_c: int) -> dict[str, list[float]]:
-    times, costs, iters = [], [], []
-    solver.solve(probs.problem(probs.idx[0], n_p), probs.warm(probs.idx[0], n_c))  # warm-up
-    for i in probs.idx:
+def run_solver(solver: Solver, probs: Problems, idx: list[int], n_p: int, n_c: int, clock) -> dict[str, list]:
+    solver.solve(probs.problem(idx[0], n_p), probs.warm(idx[0], n_c))  # warm-up (and compile)
+    out: dict[str, list] = {"time": [], "cost": [], "evals": [], "iterations": []}
+    for i in idx:
         problem, warm = probs.problem(i, n_p), probs.warm(i, n_c)
-        t0 = time.perf_counter()
+        t0 = clock()
         res = solver.solve(problem, warm)
-        times.append(time.perf_counter() - t0)
-        costs.append(float(res.cost))
-        iters.append(float(res.evaluations))
-    return {"time": times, "cost": costs, "evals": iters}
+        out["time"].append(clock() - t0)
+        out["cost"].append(float(res.cost))
+        out["evals"].append(float(res.evaluations))
+        out["iterations"].append(float(res.iterations))
+    return out
 
 
 def summarize(name: str, n_p: int, n_c: int, r: dict, ref: dict | None) -> dict[str, object]:
     row: dict[str, object] = {
-        "solver": name,
-        "N_P": n_p,
-        "N_C": n_c,
-        "n": len(r["time"]),
-        "median_ms": 1e3 * statistics.median(r["time"]),
-        "p95_ms": 1e3 * _p95(r["time"]),
-        "median_cost": statistics.median(r["cost"]),
-        "mean_evals": statistics.mean(r["evals"]),
+        "solver": name, "N_P": n_p, "N_C": n_c, "n": len(r["time"]),
+        "median_ms": 1e3 * statistics.median(r["time"]), "p95_ms": 1e3 * _p95(r["time"]),
+        "median_cost": statistics.median(r["cost"]), "mean_evals": statistics.mean(r["evals"]),
     }
     if ref is not None:
         row["speedup_vs_slsqp"] = statistics.median(ref["time"]) / statistics.median(r["time"])
         row["cost_ratio_vs_slsqp"] = statistics.median(r["cost"]) / statistics.median(ref["cost"])
-        rel = np.asarray(r["cost"]) / np.asarray(ref["cost"])
-        row["share_within_1pct"] = float(np.mean(rel <= 1.01))
+        rel = np.asarray(r["cost"]) / np.asarray(ref["cost"]) - 1.0
+        row["share_within_1e-4"] = float(np.mean(rel <= 1e-4))
+        row["worst_rel_cost"] = float(rel.max())
     return row
 
 
-# ----------------------------------------------------------------------------- profile
-def profile_iteration(
-    objective: MPCObjective,
-    solver: ProjectedNewton,
-    problem: MPCProblem,
-    warm: torch.Tensor,
-    repeats: int = 30,
-) -> dict[str, float]:
-    """Median ms of the parts of one pnewton iteration (B = 1, N_P = 5, N_C = 2): the batched
-    evaluation of C candidates × (d + 1) stencil rows, and the optimizer's own step."""
-    from _common import median_time
-
-    from nnmpc.geometry import link_obstacle_distances
-
-    n_c, n = objective.control_horizon, objective.n_joints
-    d = n_c * n
-    cand = solver.n_candidates
-    rows = solver.multi_start * cand * (d + 1)  # what one iteration of this solver evaluates
-    big = problem.repeat_interleave(rows)
-    x = (warm / V_MAX).repeat_interleave(rows, 0)  # (rows, N_C, n)
-    kin, model = objective.rollout.kinematics, objective.model
-    volts = hold_plan(V_MAX * x, objective.horizon)
-    kw = {"u_prev": big.u_prev} if model.uses_previous_input else {}
-    with torch.no_grad():
-        theta = model.rollout(big.theta, big.theta_prev, volts, **kw)
-        q = theta.reshape(-1, n)
-        seg = kin.capsule_segments(q)
-        pred = objective.rollout(big, V_MAX * x)
-    obs = big.obstacles
-    sph = obs.sphere_centers.expand(rows, -1, -1, -1).reshape(-1, obs.sphere_centers.shape[2], 3)
-
-    def fwd_bwd():
-        xx = x.clone().requires_grad_(True)
-        objective(big, V_MAX * xx).total.sum().backward()
-
-    def fwd():
-        with torch.no_grad():
-            objective(big, V_MAX * x)
-
-    out = {"rows_per_iteration": float(rows)}
-    with torch.no_grad():
-        out["rollout_ms"] = 1e3 * median_time(
-            lambda: model.rollout(big.theta, big.theta_prev, volts, **kw), repeats
-        )
-        out["kinematics_ms"] = 1e3 * median_time(
-            lambda: kin.capsule_segments(q, kin.frames(q)), repeats
-        )
-        out["distances_ms"] = 1e3 * median_time(
-            lambda: link_obstacle_distances(
-                seg,
-                kin.capsule_radii,
-                sph,
-                obs.sphere_radii,
-                obs.box_centers,
-                obs.box_half_extents,
-            ),
-            repeats,
-        )
-        out["cost_ms"] = 1e3 * median_time(lambda: objective.cost(pred), repeats)
-    out["forward_ms"] = 1e3 * median_time(fwd, repeats)
-    out["forward_backward_ms"] = 1e3 * median_time(fwd_bwd, repeats)
-    out["backward_ms"] = out["forward_backward_ms"] - out["forward_ms"]
-    # a whole solve with k and k + 4 iterations: the difference / 4 is one iteration
-    s_lo = ProjectedNewton(objective, V_MAX, max_iter=2, tol=0.0, gtol=0.0)
-    s_hi = ProjectedNewton(objective, V_MAX, max_iter=6, tol=0.0, gtol=0.0)
-    t_lo = median_time(lambda: s_lo.solve(problem, warm), max(5, repeats // 3))
-    t_hi = median_time(lambda: s_hi.solve(problem, warm), max(5, repeats // 3))
-    out["iteration_ms"] = 1e3 * (t_hi - t_lo) / 4
-    out["optimizer_step_ms"] = out["iteration_ms"] - out["forward_backward_ms"]
-    out["solve_overhead_ms"] = (
-        1e3 * t_lo - 2 * out["iteration_ms"]
-    )  # set-up, first and final evaluation
-    single = problem
-    xs = (warm / V_MAX).clone()
-
-    def fwd_bwd_one():
-        xx = xs.clone().requires_grad_(True)
-        objective(single, V_MAX * xx).total.sum().backward()
-
-    out["forward_backward_one_row_ms"] = 1e3 * median_time(fwd_bwd_one, repeats)
-    return out
+def compile_probe(args: argparse.Namespace) -> None:
+    """(In a fresh process with an empty inductor cache.) Time the compiled solver's first solve
+    and print it as JSON."""
+    setup(1)
+    robot = build_robot()
+    states = load_states(robot, False)
+    _, obj = model_and_objective(robot)
+    probs = Problems(states)
+    solver = SOLVERS[args.compile_probe](obj, robot.u_max)
+    t0 = time.perf_counter()
+    solver.solve(probs.problem(0, 5), probs.warm(0, 2))
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    solver.solve(probs.problem(1, 5), probs.warm(1, 2))
+    print(json.dumps({"solver": args.compile_probe, "compile_s": first, "second_solve_s": time.perf_counter() - t0}))
 
 
-def profile_compiled(solver: CompiledProjectedNewton, problem: MPCProblem, warm: torch.Tensor,
-                     repeats: int = 30) -> dict[str, float]:
-    """Median ms of the compiled solver's parts (B = 1): the whole solve, one iteration graph
-    (K candidates without gradient + d + 1 gradient rows at the accepted point + the next
-    eigendecomposition), the first evaluation, the final evaluation, and the eager rest."""
-    from _common import median_time
+def cold_compile(name: str) -> dict[str, object]:
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": cache}
+        out = subprocess.run([sys.executable, __file__, "--compile-probe", name], env=env, capture_output=True,
+                             text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
-    fgh, start, _, iterate = solver._compiled()
+
+class _OpCounter(torch.utils._python_dispatch.TorchDispatchMode):
+    """Counts dispatched ATen ops (views included) under a mode."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.ops: Counter[str] = Counter()
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        self.ops[func.overloadpacket.__name__] += 1
+        return func(*args, **(kwargs or {}))
+
+
+def profile_solve(solver: ProjectedGaussNewton, problem: MPCProblem, warm: torch.Tensor, clock,
+                  repeats: int = 50) -> dict[str, float]:
+    """Where the time of one default solve (B = 1) goes: the whole solve, one evaluation with
+    derivatives (split into the model's jets, the kinematics, the Jacobians and distances, the
+    cost), one iteration (evaluation + the step's own work), and the ATen ops of each."""
+    def med(fn: Callable[[], object]) -> float:
+        for _ in range(3):
+            fn()
+        samples = []
+        for _ in range(repeats):
+            t0 = clock()
+            fn()
+            samples.append(clock() - t0)
+        return 1e3 * statistics.median(samples)
+
+    def ops(fn: Callable[[], object]) -> int:
+        with torch.no_grad(), _OpCounter() as c:
+            fn()
+        return sum(c.ops.values())
+
+    obj = solver.objective
     res = solver.solve(problem, warm)
-    n_iter = float(res.evaluations)
-    big = problem.to(dtype=solver.dtype).repeat_interleave(solver.multi_start)
-    x0 = solver.starts(res.plan)
-    d = x0.shape[1]
-    stencil, cand = big.repeat_interleave(d + 1), big.repeat_interleave(solver.n_candidates)
-    with torch.no_grad():
-        f, g, h = fgh(x0, stencil)
-        state = start((x0, f, g, h, torch.full_like(f, solver.initial_step), torch.ones_like(f, dtype=torch.bool),
-                       torch.zeros_like(f, dtype=torch.bool), torch.zeros_like(f, dtype=torch.long)))
-        out = {
-            "compiled_solve_ms": 1e3 * median_time(lambda: solver.solve(problem, warm), repeats),
-            "compiled_evaluations": n_iter,
-            "compiled_iteration_ms": 1e3 * median_time(lambda: iterate(state, cand, stencil), repeats),
-            "compiled_first_eval_ms": 1e3 * median_time(lambda: fgh(x0, stencil), repeats),
-            "compiled_final_eval_ms": 1e3 * median_time(lambda: solver.final_evaluation(problem, res.plan), repeats),
-        }
-    out["compiled_rest_ms"] = out["compiled_solve_ms"] - (
-        (n_iter - 1) * out["compiled_iteration_ms"] + out["compiled_first_eval_ms"] + out["compiled_final_eval_ms"])
+    s, k = solver.multi_start, solver._factors.shape[0]
+    rows = problem.repeat_interleave(s)
+    z0 = solver.starts(res.plan)
+    seed = solver.plan_tangent()
+    cand = rows.repeat_interleave(k)
+    plan = solver.to_plan(z0.repeat_interleave(k, 0))
+    state, _, _ = solver.first_evaluation(rows, z0, seed)
+    model, kin = obj.model, obj.rollout.kinematics
+    inputs = hold_plan(plan, obj.horizon)
+    d_in = torch.cat([seed, seed[:, -1:].expand(-1, obj.horizon - obj.control_horizon, -1, -1)], 1)
+    pred, jet = obj.rollout.jet(cand, plan, seed)
+    q = pred.theta.reshape(-1, obj.n_joints)
+    parts: dict[str, Callable[[], object]] = {
+        "solve": lambda: solver.solve(problem, warm),
+        "iteration": lambda: solver.iteration(state, cand, seed),
+        "evaluation": lambda: obj.second_order(cand, plan, seed),
+        "model_jet": lambda: model.rollout_jet(cand.theta, cand.theta_prev, inputs, d_in, u_prev=cand.u_prev),
+        "kinematics": lambda: kin.capsule_segments(q, kin.frames(q)),
+        "rollout_jet": lambda: obj.rollout.jet(cand, plan, seed),
+        "cost_second_order": lambda: obj.cost.second_order(pred, jet),
+    }
+    out: dict[str, float] = {"evaluations": float(res.evaluations), "rows_per_evaluation": float(s * k)}
+    for name, fn in parts.items():
+        out[f"{name}_ms"] = med(fn)
+        out[f"{name}_ops"] = float(ops(fn))
+    out["jacobians_distances_ms"] = out["rollout_jet_ms"] - out["model_jet_ms"] - out["kinematics_ms"]
+    out["step_logic_ms"] = out["iteration_ms"] - out["evaluation_ms"]
+    out["set_up_and_result_ms"] = out["solve_ms"] - out["evaluation_ms"] - (res.evaluations - 1) * out["iteration_ms"]
+    out["us_per_op"] = 1e3 * out["solve_ms"] / out["solve_ops"]
     return out
 
 
 # ----------------------------------------------------------------------------- main
 def main() -> None:
-    ap = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    ap.add_argument(
-        "--model",
-        default="auto",
-        choices=["auto", "learned", "oracle", "first-order", "mlp-untrained"],
-    )
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--problems", type=int, default=100, help="problems at N_P = 5, N_C = 2")
-    ap.add_argument(
-        "--sweep-problems",
-        type=int,
-        default=None,
-        help="problems per point of the N_P sweep (default: --problems, 10 with the oracle)",
-    )
+    ap.add_argument("--solvers", nargs="+", default=[SLSQP_NAME, DEFAULT, COMPILED, "pnewton"],
+                    choices=sorted(SOLVERS), help="solvers of figure 1 (SLSQP is always the reference)")
+    ap.add_argument("--batch", type=int, default=1024, help="distinct problems in the batched solve")
+    ap.add_argument("--batch-check", type=int, default=32, help="of them, solved one by one to compare")
     ap.add_argument("--horizons", type=int, nargs="+", default=[5, 10, 20, 50])
-    ap.add_argument("--batch", type=int, default=256)
-    ap.add_argument(
-        "--quick", action="store_true", help="N_P = 5 only, 20 problems, no optimizer comparison"
-    )
-    ap.add_argument("--no-compile", action="store_true", help="skip the compiled solver (solver=pnewton_compiled)")
-    ap.add_argument("--compile-horizons", type=int, nargs="+", default=[5, 10, 20],
-                    help="N_P of the sweep that also run compiled (each compiles once, longer for larger N_P)")
-    ap.add_argument("--growth-only", action="store_true",
-                    help="sweep: N_C = 2 and the shooting solvers only (no SLSQP there)")
+    ap.add_argument("--sweep-problems", type=int, default=20)
+    ap.add_argument("--quick", action="store_true", help="20 problems, B = 256, no N_P sweep, no cold compile")
+    ap.add_argument("--no-compile", action="store_true", help="skip the compiled solvers")
+    ap.add_argument("--cpu-time", action="store_true",
+                    help="time with time.thread_time() (CPU time of this thread: robust on a shared machine)")
     ap.add_argument("--regen", action="store_true", help="re-record the S2 states")
-    ap.add_argument("--profile-only", action="store_true", help="print the iteration profile only")
+    ap.add_argument("--compile-probe", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.compile_probe:
+        compile_probe(args)
+        return
     setup(1)
+    clock = time.thread_time if args.cpu_time else time.perf_counter
     robot = build_robot()
     states = load_states(robot, args.regen)
-    model_name, model = make_model(args.model, robot)
-    n_states = len(states["t"])
+    probs = Problems(states)
+    n_states = states["theta"].shape[0]
     n_main = 20 if args.quick else args.problems
-    main_idx = np.linspace(0, n_states - 1, n_main).round().astype(int).tolist()
-    n_sweep = args.sweep_problems or (10 if model_name == "oracle" else n_main)
-    sweep_idx = np.linspace(0, n_states - 1, n_sweep).round().astype(int).tolist()
-    horizons = [5] if args.quick else args.horizons
-    print(f"model: {model_name}; {n_main} problems at N_P = 5, N_C = 2; {n_sweep} per sweep point")
-    cost = paper_cost(CostContext.of(robot, T))
-    rows: list[dict[str, object]] = []
-    if args.profile_only:
-        probs = Problems(states, model, main_idx)
-        i = main_idx[len(main_idx) // 2]
-        obj = MPCObjective(model, robot.kinematics, cost, 5, 2)
-        prof = profile_iteration(obj, ProjectedNewton(obj, V_MAX), probs.problem(i, 5), probs.warm(i, 2))
-        print_table([prof], list(prof))
-        return
+    idx = np.linspace(0, n_states - 1, n_main).round().astype(int).tolist()
+    names = [n for n in dict.fromkeys([SLSQP_NAME, *args.solvers])
+             if not (args.no_compile and n in COMPILED_SOLVERS)]
+    _, obj = model_and_objective(robot)
+    u_max = robot.u_max
+    print(f"{n_main} S2 problems, N_P = 5, N_C = 2, learned model; clock: "
+          f"{'thread CPU time' if args.cpu_time else 'wall'}")
 
-    def objective(n_p: int, n_c: int) -> MPCObjective:
-        return MPCObjective(model, robot.kinematics, cost, n_p, n_c)
+    # 1. one problem at a time
+    results = {name: run_solver(SOLVERS[name](obj, u_max), probs, idx, 5, 2, clock) for name in names}
+    ref = results[SLSQP_NAME]
+    rows = [summarize(name, 5, 2, r, None if name == SLSQP_NAME else ref) for name, r in results.items()]
 
-    # 1. N_P = 5, N_C = 2: the default shooting solver, the other optimizers, SLSQP
-    obj = objective(5, 2)
-    probs = Problems(states, model, main_idx)
-    ref = run_solver(SLSQP(obj, V_MAX), probs, 5, 2)
-    rows.append(summarize("slsqp", 5, 2, ref, None))
-    shoot = run_solver(ProjectedNewton(obj, V_MAX), probs, 5, 2)
-    rows.append(summarize("pnewton (default)", 5, 2, shoot, ref))
-    compiled = None
-    if not args.no_compile:
-        t0 = time.perf_counter()
-        compiled = CompiledProjectedNewton(obj, V_MAX)
-        compiled.solve(probs.problem(main_idx[0], 5), probs.warm(main_idx[0], 2))
-        compile_s = time.perf_counter() - t0
-        rows.append(summarize(COMPILED, 5, 2, run_solver(compiled, probs, 5, 2), ref))
-        rows[-1]["compile_s"] = compile_s
-    if not args.quick:
-        for name, cls, kw in [
-            ("pnewton ms=1", ProjectedNewton, {"multi_start": 1, "max_iter": 10}),
-            ("pnewton ms=3", ProjectedNewton, {"multi_start": 3, "max_iter": 10}),
-            ("newton (tanh)", SquashedNewton, {"max_iter": 15, "multi_start": 1}),
-            ("bfgs (tanh)", BFGS, {"max_iter": 30, "multi_start": 1}),
-            ("lbfgs (tanh)", LBFGS, {"max_iter": 30, "multi_start": 1}),
-            ("adam (tanh)", Adam, {"max_iter": 50, "lr": 0.2, "multi_start": 1}),
-        ]:
-            rows.append(summarize(name, 5, 2, run_solver(cls(obj, V_MAX, **kw), probs, 5, 2), ref))
-    # 2. N_P sweep, N_C = 2 and N_C = N_P
-    sweep = Problems(states, model, sweep_idx)
-    for n_p in horizons:
-        for n_c in [2] if args.growth_only else sorted({2, n_p}):
-            if n_p == 5 and n_c == 2 and sweep_idx == main_idx:
-                continue
-            o = objective(n_p, n_c)
-            r_ref = None
-            if not args.growth_only:
-                r_ref = run_solver(SLSQP(o, V_MAX), sweep, n_p, n_c)
-                rows.append(summarize("slsqp", n_p, n_c, r_ref, None))
-            rows.append(
-                summarize(
-                    "pnewton (default)",
-                    n_p,
-                    n_c,
-                    run_solver(ProjectedNewton(o, V_MAX), sweep, n_p, n_c),
-                    r_ref,
-                )
-            )
-            if not args.no_compile and n_p in args.compile_horizons and n_c == 2:
-                t0 = time.perf_counter()
-                cs = CompiledProjectedNewton(o, V_MAX)
-                cs.solve(sweep.problem(sweep_idx[0], n_p), sweep.warm(sweep_idx[0], n_c))
-                compile_s = time.perf_counter() - t0
-                rows.append(summarize(COMPILED, n_p, n_c, run_solver(cs, sweep, n_p, n_c), r_ref))
-                rows[-1]["compile_s"] = compile_s
-    # 3. one batched call, B problems (the recorded states, repeated)
-    batch_rows = [main_idx[i % len(main_idx)] for i in range(args.batch)]
-    problem, warm = probs.batch(batch_rows, 5, 2)
-    solver = ProjectedNewton(obj, V_MAX)
-    solver.solve(problem, warm)
-    t0 = time.perf_counter()
+    # 2. cold compile, in a fresh process with an empty cache
+    compile_rows = []
+    if not args.no_compile and not args.quick:
+        for name in names:
+            if name in COMPILED_SOLVERS:
+                compile_rows.append(cold_compile(name))
+
+    # 3. B distinct problems in one call
+    b = 256 if args.quick else args.batch
+    problem, warm = distinct_problems(states, b)
+    solver = SOLVERS[DEFAULT](obj, u_max)
+    small, small_warm = problem.select(slice(0, 8)), warm[:8]
+    solver.solve(small, small_warm)
+    t0 = clock()
     res = solver.solve(problem, warm)
-    t_batch = time.perf_counter() - t0
-    ref_cost = {i: c for i, c in zip(main_idx, ref["cost"], strict=True)}
-    ratio = res.cost.numpy() / np.asarray([ref_cost[i] for i in batch_rows])
+    t_batch = clock() - t0
+    n_check = min(args.batch_check, b)
+    looped = torch.cat([solver.solve(problem.select(i), warm[i : i + 1]).cost for i in range(n_check)])
     batch_row = {
-        "solver": f"pnewton batched B={args.batch}",
-        "N_P": 5,
-        "N_C": 2,
-        "n": args.batch,
-        "batch_call_ms": 1e3 * t_batch,
-        "per_problem_ms": 1e3 * t_batch / args.batch,
-        "median_cost": float(res.cost.median()),
-        "share_within_1pct": float(np.mean(ratio <= 1.01)),
-        "slsqp_sequential_ms": 1e3 * statistics.median(ref["time"]) * args.batch,
+        "solver": f"{DEFAULT} batched", "B": b, "batch_call_s": t_batch, "problems_per_s": b / t_batch,
+        "median_cost": float(res.cost.median()), "evaluations": res.evaluations,
+        "looped_max_rel_diff": float(((res.cost[:n_check] - looped).abs() / looped).max()),
+        "fallbacks": int(res.fallback.sum()),
     }
-    # 4. profile of one iteration
-    prof = profile_iteration(
-        obj,
-        solver,
-        probs.problem(main_idx[len(main_idx) // 2], 5),
-        probs.warm(main_idx[len(main_idx) // 2], 2),
-    )
-    if compiled is not None:
-        prof.update(profile_compiled(compiled, probs.problem(main_idx[len(main_idx) // 2], 5),
-                                     probs.warm(main_idx[len(main_idx) // 2], 2)))
 
-    # growth in N_P (N_C = 2): time(N_P) / time(5) against N_P / 5
-    def growth_of(name: str) -> dict[str, float]:
-        med = {r["N_P"]: r["median_ms"] for r in rows if r["solver"] == name and r["N_C"] == 2}
-        return {str(k): med[k] / med[5] for k in sorted(med)} if 5 in med else {}
+    # 4. N_P growth (N_C = 2)
+    sweep_rows = []
+    if not args.quick:
+        sweep_idx = np.linspace(0, n_states - 1, args.sweep_problems).round().astype(int).tolist()
+        for n_p in args.horizons:
+            _, o = model_and_objective(robot, n_p, 2)
+            r = run_solver(SOLVERS[DEFAULT](o, u_max), probs, sweep_idx, n_p, 2, clock)
+            sweep_rows.append(summarize(DEFAULT, n_p, 2, r, None))
+        base = sweep_rows[0]["median_ms"] if sweep_rows and sweep_rows[0]["N_P"] == 5 else None
+        for row in sweep_rows:
+            if base:
+                row["time_vs_np5"] = row["median_ms"] / base  # type: ignore[operator]
+                row["linear_would_be"] = row["N_P"] / 5  # type: ignore[operator]
 
-    growth = growth_of("pnewton (default)")
-    growth_compiled = growth_of(COMPILED)
+    # 5. profile of one default solve
+    mid = idx[len(idx) // 2]
+    default = SOLVERS[DEFAULT](obj, u_max)
+    assert isinstance(default, ProjectedGaussNewton)
+    prof = profile_solve(default, probs.problem(mid, 5), probs.warm(mid, 2), clock)
 
-    cols = [
-        "solver",
-        "N_P",
-        "N_C",
-        "n",
-        "median_ms",
-        "p95_ms",
-        "median_cost",
-        "mean_evals",
-        "speedup_vs_slsqp",
-        "cost_ratio_vs_slsqp",
-        "share_within_1pct",
-        "compile_s",
-    ]
-    print_table(rows, cols)
+    # report
+    print_table(rows, ["solver", "n", "median_ms", "p95_ms", "median_cost", "cost_ratio_vs_slsqp",
+                       "speedup_vs_slsqp", "share_within_1e-4", "worst_rel_cost", "mean_evals"])
+    if compile_rows:
+        print("\ncold compile (fresh process, empty TORCHINDUCTOR_CACHE_DIR, wall clock):")
+        print_table(compile_rows, ["solver", "compile_s", "second_solve_s"])
     print()
-    print_table(
-        [batch_row],
-        [
-            "solver",
-            "n",
-            "batch_call_ms",
-            "per_problem_ms",
-            "slsqp_sequential_ms",
-            "median_cost",
-            "share_within_1pct",
-        ],
-    )
-    print("\nprofile of one iteration of the default solver (B = 1, N_P = 5, N_C = 2), ms:")
-    print_table([{k: v for k, v in prof.items()}], list(prof))
-    for label, gr in (("eager", growth), ("compiled", growth_compiled)):
-        if gr:
-            print(
-                f"\ntime(N_P) / time(5), N_C = 2, {label}:",
-                {k: round(v, 2) for k, v in gr.items()},
-                "(linear would be N_P / 5)",
-            )
-    d = rows[2] if compiled is not None else rows[1]
-    bars = {
-        "solver": d["solver"],
-        "median_ms_le_10": d["median_ms"] <= 10.0,
-        "speedup_ge_2": d["speedup_vs_slsqp"] >= 2.0,
-        "cost_le_slsqp": d["cost_ratio_vs_slsqp"] <= 1.0 + 1e-6,
-        "growth_at_most_linear": all(
-            v <= int(k) / 5 * 1.1 for gr in (growth, growth_compiled) for k, v in gr.items()
-        ),
-    }
-    print("bars:", bars)
-    path = write_json(
-        "solver",
-        {
-            "model": model_name,
-            "rows": rows,
-            "batched": batch_row,
-            "profile": prof,
-            "growth_vs_np": growth,
-            "growth_vs_np_compiled": growth_compiled,
-            "bars": bars,
-            "command": "python benchmarks/solver.py "
-            + " ".join(
-                f"--{k.replace('_', '-')} {v}"
-                for k, v in vars(args).items()
-                if v not in (None, False)
-            ),
-        },
-    )
+    print_table([batch_row], list(batch_row))
+    if sweep_rows:
+        print("\nsolve time against N_P (N_C = 2):")
+        print_table(sweep_rows, ["solver", "N_P", "median_ms", "p95_ms", "time_vs_np5", "linear_would_be"])
+    print(f"\nprofile of one {DEFAULT} solve (B = 1, {int(prof['rows_per_evaluation'])} rows per evaluation), ms "
+          "and ATen ops (views included):")
+    keys = [k[:-3] for k in prof if k.endswith("_ms")]
+    print_table([{"part": k, "ms": prof[f"{k}_ms"], "ops": prof.get(f"{k}_ops", "")} for k in keys],
+                ["part", "ms", "ops"])
+    by = {r["solver"]: r for r in rows}
+    bars: dict[str, object] = {}
+    if DEFAULT in by:
+        d = by[DEFAULT]
+        bars.update({"default_median_ms_le_10": d["median_ms"] <= 10.0,
+                     "default_speedup_ge_8": d["speedup_vs_slsqp"] >= 8.0,  # type: ignore[operator]
+                     "default_cost_le_slsqp": d["cost_ratio_vs_slsqp"] <= 1.0 + 1e-6})  # type: ignore[operator]
+    if COMPILED in by:
+        c = by[COMPILED]
+        bars.update({"compiled_median_ms_le_2": c["median_ms"] <= 2.0,
+                     "compiled_speedup_ge_40": c["speedup_vs_slsqp"] >= 40.0,  # type: ignore[operator]
+                     "compiled_cost_le_slsqp": c["cost_ratio_vs_slsqp"] <= 1.0 + 1e-6})  # type: ignore[operator]
+    for cr in compile_rows:
+        if cr["solver"] == COMPILED:
+            bars["cold_compile_le_30_s"] = cr["compile_s"] <= 30.0  # type: ignore[operator]
+    bars[f"batched_B{b}_ge_1000_per_s"] = batch_row["problems_per_s"] >= 1000.0
+    print("\nbars:", bars)
+    path = write_json("solver", {
+        "clock": "thread_time" if args.cpu_time else "wall", "model": "learned", "rows": rows,
+        "cold_compile": compile_rows, "batched": batch_row, "sweep": sweep_rows, "profile": prof, "bars": bars,
+        "command": "python benchmarks/solver.py " + " ".join(sys.argv[1:]),
+    })
     print(f"\nJSON: {path}")
 
 

@@ -5,7 +5,7 @@ defaults:
   - model: learned
   - adaptation: lyapunov
   - object_predictor: nn
-  - solver: pnewton
+  - solver: pgn
   - cost: paper
   - logger: rerun
   - profile: steps

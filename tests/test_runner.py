@@ -26,7 +26,7 @@ GROUPS = {
     "model": ["learned", "oracle"],
     "adaptation": ["lyapunov", "sgd", "adam", "none"],
     "object_predictor": ["nn", "const_velocity", "const_accel"],
-    "solver": ["pnewton", "pnewton_compiled", "newton", "bfgs", "lbfgs", "adam", "slsqp"],
+    "solver": ["pgn", "pgn_compiled", "pnewton", "pnewton_compiled", "newton", "bfgs", "lbfgs", "adam", "slsqp"],
     "profile": ["steps", "random"],
 }
 EXPERIMENTS = ["paper_fig6", "paper_fig15", "paper_fig22", "paper_fig28"]

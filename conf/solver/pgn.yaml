@@ -7,7 +7,7 @@ _partial_: true
 max_iter: 4               # iteration cap (real-time iterations from the shifted previous plan)
 tol: 1.0e-7               # relative Newton-decrement tolerance
 gtol: 1.0e-6              # free-gradient tolerance
-initial_damping: 1.0e-3   # μ of the first iteration, relative to the largest curvature
+initial_damping: 1.0       # μ of the first iteration, relative to the largest curvature
 damping_factors: [0.0, 0.1, 1.0, 10.0, 100.0]   # μ·factor tried per iteration (one batched call)
 curvature_floor: 1.0e-6   # eigenvalue floor of the model (relative)
 multi_start: 2            # starts solved as one batch: the warm start, zero input, then random ones

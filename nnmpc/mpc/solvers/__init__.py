@@ -4,6 +4,7 @@ each with its own ``conf/solver/<name>.yaml``."""
 from nnmpc.mpc.solvers.base import Optimum, Solver, SquashedSolver
 from nnmpc.mpc.solvers.bfgs import BFGS
 from nnmpc.mpc.solvers.compiled import CompiledProjectedNewton
+from nnmpc.mpc.solvers.compiled_gauss_newton import CompiledProjectedGaussNewton
 from nnmpc.mpc.solvers.first_order import LBFGS, Adam
 from nnmpc.mpc.solvers.gauss_newton import ProjectedGaussNewton
 from nnmpc.mpc.solvers.newton import SquashedNewton
@@ -15,6 +16,7 @@ __all__ = [
     "LBFGS",
     "SLSQP",
     "Adam",
+    "CompiledProjectedGaussNewton",
     "CompiledProjectedNewton",
     "Optimum",
     "ProjectedGaussNewton",

@@ -82,7 +82,7 @@ class ProjectedGaussNewton(Solver):
 
     def __init__(self, objective: MPCObjective, u_max: float | torch.Tensor, multi_start: int = 2, seed: int = 0,
                  dtype: torch.dtype = torch.float64, max_iter: int = 4, tol: float = 1e-7, gtol: float = 1e-6,
-                 initial_damping: float = 1e-3, damping_factors: Sequence[float] = (0.0, 0.1, 1.0, 10.0, 100.0),
+                 initial_damping: float = 1.0, damping_factors: Sequence[float] = (0.0, 0.1, 1.0, 10.0, 100.0),
                  curvature_floor: float = 1e-6):
         super().__init__(objective, u_max, multi_start, seed, dtype)
         if int(max_iter) != max_iter or max_iter < 0:
@@ -109,10 +109,15 @@ class ProjectedGaussNewton(Solver):
         """One iteration of every row (frozen rows keep their state); ``problem`` holds each row's
         problem K times (row-major: row i's candidates are rows i·K … i·K + K − 1). Returns the
         new state and the evaluation of the R·K candidates. Shapes as in the module docstring;
-        the state is (x, f, g, H, μ_rel, active, converged, iterations, accepted candidate)."""
+        the state is (x, f, g, H, μ, active, converged, iterations, accepted candidate row or
+        −1). A row with f = +inf has not been evaluated: its candidates are x itself, and the
+        call evaluates it (so one graph also makes the first evaluation, see
+        :class:`~nnmpc.mpc.solvers.compiled_gauss_newton.CompiledProjectedGaussNewton`); μ = NaN
+        is set from the model's curvature at the next iteration."""
         x, f, g, hess, mu, active, converged, iterations, _ = state
         r, d = x.shape
         k = self._factors.shape[0]
+        evaluated = torch.isfinite(f)  # f = +inf: x not evaluated yet (its candidates are x itself)
         # 1.-2. free set, model on it, stop test
         free = (~((x.abs() >= _EDGE) & (x * g < 0))).to(x.dtype)
         gf = g * free
@@ -123,7 +128,7 @@ class ProjectedGaussNewton(Solver):
         curv = lam + self.curvature_floor * (1.0 + top)
         gt = (gf.unsqueeze(-2) @ vec).squeeze(-2)
         decrement = 0.5 * (gt * gt / curv).sum(-1)
-        done = (decrement <= self.tol * (1.0 + f.abs())) | (gf.abs().amax(-1) <= self.gtol)
+        done = ((decrement <= self.tol * (1.0 + f.abs())) | (gf.abs().amax(-1) <= self.gtol)) & evaluated
         converged = converged | (active & done)
         active = active & ~converged
         # 3. K damped candidates, evaluated with their derivatives
@@ -147,12 +152,13 @@ class ProjectedGaussNewton(Solver):
         grow = torch.where(r_best > 0.75, 0.5, torch.where(r_best < 0.25, 2.0, 1.0))
         won = torch.maximum(mu * self._factors[best] * grow, 1e-3 * self.initial_damping * top.squeeze(-1))
         mu = torch.where(acc, won, torch.where(active, 4.0 * mu * self._factors[-1], mu))
+        mu = torch.where(evaluated, mu, math.nan)  # no model yet: μ is set at the next iteration
         a1 = acc.unsqueeze(-1)
         x = torch.where(a1, cand.view(r * k, d)[pick], x)
         f = torch.where(acc, fc.view(-1)[pick], f)
         g = torch.where(a1, gc[pick], g)
         hess = torch.where(a1.unsqueeze(-1), hc[pick], hess)
-        iterations = iterations + active.long()
+        iterations = iterations + (active & evaluated).long()
         converged = converged | (active & ~acc & (mu > _MU_MAX * top.squeeze(-1)))
         active = active & ~converged
         return (x, f, g, hess, mu, active, converged, iterations, torch.where(acc, pick, -1)), ev

@@ -377,3 +377,13 @@ def test_per_instance_models_batched_equals_looped(robot, optimizer):
         r1 = alone.solve(problems.select(b), warm[b : b + 1])
         assert torch.allclose(res.plan[b], r1.plan[0], atol=1e-9)
         assert abs(float(res.cost[b]) - float(r1.cost)) < 1e-9
+
+
+def test_pgn_candidate_values_only_takes_the_same_steps(robot, objective):
+    """Derivatives at every candidate or only at the accepted points (large batches): the same
+    iterates (the candidates, the ratio test and the curvature at each accepted point agree)."""
+    problems, warm = random_problems(robot, 5, seed=8)
+    a = make(objective, "pgn", candidate_derivatives=True).solve(problems, warm)
+    b = make(objective, "pgn", candidate_derivatives=False).solve(problems, warm)
+    assert torch.allclose(a.plan, b.plan, atol=1e-9) and torch.allclose(a.cost, b.cost, rtol=1e-10)
+    assert torch.equal(a.iterations, b.iterations) and b.evaluations > a.evaluations - 1

@@ -257,13 +257,12 @@ def rollout_tangents(model: JointPredictionModel, theta: torch.Tensor, theta_pre
         return out[:, 0], tangent.permute(0, 2, 3, 1)
 
 
-def _point_links(kinematics: SerialChainKinematics, n_capsules: int) -> torch.Tensor:
-    """(2C + 1,) long: the link each capsule end point (then the end effector) is fixed to."""
+def _capsule_links(kinematics: SerialChainKinematics, n_capsules: int) -> torch.Tensor:
+    """(C,) long: the (0-based) link each capsule is fixed to."""
     links = getattr(kinematics, "capsule_links", None)  # agreed robot API; one capsule per link before it
     if links is None:
         links = torch.arange(n_capsules)
-    links = torch.as_tensor(links, dtype=torch.long)
-    return torch.cat([links.repeat_interleave(2), links.new_full((1,), kinematics.n_joints - 1)])
+    return torch.as_tensor(links, dtype=torch.long).cpu()
 
 
 def hold_plan(plan: torch.Tensor, horizon: int) -> torch.Tensor:
@@ -309,7 +308,7 @@ class HorizonRollout(nn.Module):
         self.horizon = int(horizon)
         self.control_horizon = int(control_horizon)
         self.n_joints = kinematics.n_joints
-        self._moves_cache: dict[tuple[int, torch.dtype, torch.device], torch.Tensor] = {}
+        self._moves_cache: dict[tuple[int, int, torch.dtype, torch.device], torch.Tensor] = {}
 
     def forward(self, problem: MPCProblem, plan: torch.Tensor) -> Prediction:
         """Predict the horizon for ``plan`` (B, N_C, n) (already within ±u_max)."""
@@ -352,16 +351,15 @@ class HorizonRollout(nn.Module):
         desired = problem.desired.expand(B, -1, -1)
         return Prediction(theta, problem.theta, inputs, ee, desired, dist, clearance)
 
-    def _moves(self, n_points: int, like: torch.Tensor) -> torch.Tensor:
-        """(P, n) 1 where joint j moves point p: the capsule end points (2C, then the end
-        effector, P = 2C + 1) or the end effector alone (P = 1); cached per P, dtype, device."""
-        key = (n_points, like.dtype, like.device)
+    def _moves(self, n_capsules: int, n_obstacles: int, like: torch.Tensor) -> torch.Tensor:
+        """(C·M, n): 1 where joint j moves the link of pair (c, m)'s capsule; cached per C, M,
+        dtype and device."""
+        key = (n_capsules, n_obstacles, like.dtype, like.device)
         cache = self._moves_cache
         if key not in cache:
-            n = self.n_joints
-            links = (_point_links(self.kinematics, (n_points - 1) // 2) if n_points > 1
-                     else torch.tensor([n - 1]))
-            cache[key] = (torch.arange(n)[None, :] <= links[:, None]).to(dtype=like.dtype, device=like.device)
+            links = _capsule_links(self.kinematics, n_capsules).repeat_interleave(n_obstacles)
+            cache[key] = (torch.arange(self.n_joints)[None, :] <= links[:, None]).to(dtype=like.dtype,
+                                                                                      device=like.device)
         return cache[key]
 
     def jet(self, problem: MPCProblem, plan: torch.Tensor, plan_tangent: torch.Tensor
@@ -386,24 +384,17 @@ class HorizonRollout(nn.Module):
             theta, d_theta = rollout_tangents(self.model, problem.theta, problem.theta_prev, inputs, d_inputs,
                                               problem.u_prev)
             q = theta.reshape(B * n_p, n)
+            dq = d_theta.reshape(B * n_p, n, d)
             kin = self.kinematics
             frames = kin.frames(q)
-            obs = problem.obstacles
-            segments = kin.capsule_segments(q, frames) if obs.count else None
-            if segments is not None:
-                points = torch.cat([segments.flatten(1, 2), frames.ee.unsqueeze(1)], 1)  # (B·N_P, 2C + 1, 3)
-            else:
-                points = frames.ee.unsqueeze(1)
-            n_pts = points.shape[1]
-            # geometric Jacobian of revolute joints, (B·N_P, P, 3, n): ∂p/∂q_j = a_j × (p − o_j)
-            # where joint j moves p's link
-            jac = torch.linalg.cross(frames.axes.transpose(1, 2).unsqueeze(1),
-                                     points.unsqueeze(-1) - frames.origins.transpose(1, 2).unsqueeze(1), dim=-2)
-            jac = jac * self._moves(n_pts, q).unsqueeze(1)
-            d_points = jac.view(B * n_p, n_pts * 3, n) @ d_theta.reshape(B * n_p, n, d)  # (B·N_P, 3P, d)
+            axes, origins = frames.axes, frames.origins  # (B·N_P, n, 3)
+            # revolute joints: ∂p/∂q_j = a_j × (p − o_j) for a point p that joint j moves
+            jac_ee = torch.linalg.cross(axes, frames.ee.unsqueeze(1) - origins, dim=-1)  # (B·N_P, n, 3)
             ee = frames.ee.view(B, n_p, 3)
-            d_ee = d_points[:, -3:].reshape(B, n_p, 3, d)
-            if segments is not None:
+            d_ee = (jac_ee.transpose(1, 2) @ dq).view(B, n_p, 3, d)
+            obs = problem.obstacles
+            if obs.count:
+                segments = kin.capsule_segments(q, frames)  # (B·N_P, C, 2, 3)
                 sph = obs.sphere_centers
                 if sph is not None:
                     if sph.shape[1] != n_p:
@@ -415,12 +406,18 @@ class HorizonRollout(nn.Module):
                 contacts = link_obstacle_contacts(segments, kin.capsule_radii, sph, obs.sphere_radii, box,
                                                   obs.box_half_extents, check_radii=False)
                 n_caps, n_obs = contacts.distances.shape[1:]
-                t = contacts.t.unsqueeze(-1)
-                weights = torch.cat([contacts.normals - t * contacts.normals, t * contacts.normals], -1)  # (·, C, M, 6)
-                d_dist = weights @ d_points[:, : 6 * n_caps].view(B * n_p, n_caps, 6, d)  # (B·N_P, C, M, d)
+                # the closest point p on each capsule axis moves with its link (t held: envelope
+                # theorem), so ∂d/∂q_j = n·(a_j × (p − o_j)) = a_j·(p × n) − n·(a_j × o_j)
+                a = segments[:, :, :1]
+                p = a + contacts.t.unsqueeze(-1) * (segments[:, :, 1:] - a)  # (B·N_P, C, M, 3)
+                nrm = contacts.normals.reshape(B * n_p, n_caps * n_obs, 3)
+                grad_q = torch.linalg.cross(p.reshape(B * n_p, n_caps * n_obs, 3), nrm, dim=-1) @ axes.transpose(1, 2)
+                grad_q = torch.baddbmm(grad_q, nrm, torch.linalg.cross(axes, origins, dim=-1).transpose(1, 2),
+                                       alpha=-1.0)  # (B·N_P, C·M, n)
+                grad_q = grad_q * self._moves(n_caps, n_obs, q)
+                d_dist = (grad_q @ dq).view(B, n_p, n_caps, n_obs, d)
                 dist = contacts.distances.view(B, n_p, n_caps, n_obs)
                 clearance = dist.flatten(2).amin(-1)
-                d_dist = d_dist.view(B, n_p, n_caps, n_obs, d)
             else:
                 n_caps = kin.capsule_radii.shape[0]
                 dist = theta.new_zeros(B, n_p, n_caps, 0)

@@ -75,7 +75,18 @@ class ProjectedGaussNewton(Solver):
         damping_factors: the K damping values μ·factor tried per iteration (one batched call);
             0 is the undamped Gauss–Newton step.
         curvature_floor: eigenvalue floor of the model, relative to the largest |λ|.
+        candidate_derivatives: evaluate every candidate with its derivatives (one batched call
+            per iteration, best while per-op overhead dominates), or the candidates' values only
+            and the derivatives at the accepted points (less work per row: large batches).
+            None: the former up to :attr:`JET_ROWS` candidate rows, else the latter.
     """
+
+    #: candidate rows (R·K) up to which ``candidate_derivatives=None`` evaluates derivatives at
+    #: every candidate
+    JET_ROWS = 256
+    #: rows per block of one evaluation call (large batches are evaluated in blocks that stay
+    #: in cache: about twice as fast from a few thousand rows on)
+    BLOCK_ROWS = 256
 
     name = "pgn"
     _factors: torch.Tensor
@@ -83,7 +94,7 @@ class ProjectedGaussNewton(Solver):
     def __init__(self, objective: MPCObjective, u_max: float | torch.Tensor, multi_start: int = 2, seed: int = 0,
                  dtype: torch.dtype = torch.float64, max_iter: int = 4, tol: float = 1e-7, gtol: float = 1e-6,
                  initial_damping: float = 1.0, damping_factors: Sequence[float] = (0.0, 0.1, 1.0, 10.0, 100.0),
-                 curvature_floor: float = 1e-6):
+                 curvature_floor: float = 1e-6, candidate_derivatives: bool | None = None):
         super().__init__(objective, u_max, multi_start, seed, dtype)
         if int(max_iter) != max_iter or max_iter < 0:
             raise ValueError(f"solver.max_iter={max_iter!r} is invalid: allowed an integer >= 0")
@@ -96,6 +107,7 @@ class ProjectedGaussNewton(Solver):
         self.max_iter = int(max_iter)
         self.tol, self.gtol = float(tol), float(gtol)
         self.initial_damping, self.curvature_floor = float(initial_damping), float(curvature_floor)
+        self.candidate_derivatives = candidate_derivatives
         self.register_buffer("_factors", torch.tensor(factors, dtype=dtype), persistent=False)
 
     def plan_tangent(self) -> torch.Tensor:
@@ -104,8 +116,35 @@ class ProjectedGaussNewton(Solver):
         eye = torch.eye(n_c * n, dtype=self.u_max.dtype, device=self.u_max.device)
         return (eye * self.u_max.repeat(n_c)[:, None]).view(1, n_c, n, n_c * n)
 
+    # ------------------------------------------------------------------ evaluations
+    def _blocks(self, rows: int) -> list[slice]:
+        """Row blocks of at most :attr:`BLOCK_ROWS` (eager; one block when traced)."""
+        if torch.compiler.is_compiling() or rows <= self.BLOCK_ROWS:
+            return [slice(0, rows)]
+        return [slice(i, min(i + self.BLOCK_ROWS, rows)) for i in range(0, rows, self.BLOCK_ROWS)]
+
+    def values(self, problem: MPCProblem, x: torch.Tensor) -> Evaluation:
+        """The objective at x (R, d), no derivatives, in row blocks."""
+        blocks = self._blocks(x.shape[0])
+        with torch.no_grad():  # the model's adaptable weights require grad
+            if len(blocks) == 1:
+                return self.objective(problem, self.to_plan(x))
+            return concat_evaluations([self.objective(problem.select(b), self.to_plan(x[b])) for b in blocks])
+
+    def derivatives(self, problem: MPCProblem, x: torch.Tensor, seed: torch.Tensor
+                     ) -> tuple[Evaluation, torch.Tensor, torch.Tensor]:
+        """Evaluation, gradient (R, d) and Gauss–Newton Hessian (R, d, d) at x (R, d), in row
+        blocks (large batches stay in cache)."""
+        blocks = self._blocks(x.shape[0])
+        if len(blocks) == 1:
+            return self.objective.second_order(problem, self.to_plan(x), seed)
+        parts = [self.objective.second_order(problem.select(b), self.to_plan(x[b]), seed) for b in blocks]
+        return (concat_evaluations([p[0] for p in parts]), torch.cat([p[1] for p in parts]),
+                torch.cat([p[2] for p in parts]))
+
     # ------------------------------------------------------------------ one iteration
-    def iteration(self, state: State, problem: MPCProblem, seed: torch.Tensor) -> tuple[State, Evaluation]:
+    def iteration(self, state: State, problem: MPCProblem, seed: torch.Tensor,
+                  rows: MPCProblem | None = None) -> tuple[State, Evaluation]:
         """One iteration of every row (frozen rows keep their state); ``problem`` holds each row's
         problem K times (row-major: row i's candidates are rows i·K … i·K + K − 1). Returns the
         new state and the evaluation of the R·K candidates. Shapes as in the module docstring;
@@ -113,7 +152,9 @@ class ProjectedGaussNewton(Solver):
         −1). A row with f = +inf has not been evaluated: its candidates are x itself, and the
         call evaluates it (so one graph also makes the first evaluation, see
         :class:`~nnmpc.mpc.solvers.compiled_gauss_newton.CompiledProjectedGaussNewton`); μ = NaN
-        is set from the model's curvature at the next iteration."""
+        is set from the model's curvature at the next iteration. With ``rows`` (each row's problem
+        once) the candidates are evaluated without derivatives and the accepted points with them
+        (eager only)."""
         x, f, g, hess, mu, active, converged, iterations, _ = state
         r, d = x.shape
         k = self._factors.shape[0]
@@ -136,9 +177,14 @@ class ProjectedGaussNewton(Solver):
         mus = mu.unsqueeze(-1) * self._factors  # (R, K)
         steps = (gt.unsqueeze(-2) / (curv.unsqueeze(-2) + mus.unsqueeze(-1))) @ vec.transpose(-1, -2)
         cand = torch.where(active[:, None, None], (x.unsqueeze(-2) - steps).clamp(-1.0, 1.0), x.unsqueeze(-2))
-        ev, gc, hc = self.objective.second_order(problem, self.to_plan(cand.view(r * k, d)), seed)
-        fc = ev.total.view(r, k)
-        finite = torch.isfinite(fc + gc.sum(-1).view(r, k) + hc.sum((-1, -2)).view(r, k))
+        if rows is None:
+            ev, gc, hc = self.derivatives(problem, cand.view(r * k, d), seed)
+            fc = ev.total.view(r, k)
+            finite = torch.isfinite(fc + gc.sum(-1).view(r, k) + hc.sum((-1, -2)).view(r, k))
+        else:
+            ev = self.values(problem, cand.view(r * k, d))
+            fc = ev.total.view(r, k)
+            finite = torch.isfinite(fc)
         # 4. ratio test against the model's predicted decrease; damping follows the winner
         step = cand - x.unsqueeze(-2)
         st = step @ vec
@@ -156,8 +202,19 @@ class ProjectedGaussNewton(Solver):
         a1 = acc.unsqueeze(-1)
         x = torch.where(a1, cand.view(r * k, d)[pick], x)
         f = torch.where(acc, fc.view(-1)[pick], f)
-        g = torch.where(a1, gc[pick], g)
-        hess = torch.where(a1.unsqueeze(-1), hc[pick], hess)
+        if rows is None:
+            g = torch.where(a1, gc[pick], g)
+            hess = torch.where(a1.unsqueeze(-1), hc[pick], hess)
+        elif bool(acc.any()):
+            taken = acc.nonzero().squeeze(-1)
+            _, g_new, h_new = self.derivatives(rows.select(taken), x[taken], seed)
+            ok = torch.isfinite(g_new.sum(-1) + h_new.sum((-1, -2)))
+            acc = acc.index_put((taken,), ok)  # a point without finite derivatives is not taken
+            taken, g_new, h_new = taken[ok], g_new[ok], h_new[ok]
+            x = torch.where(acc.unsqueeze(-1), x, state[0])
+            f = torch.where(acc, f, state[1])
+            g = g.index_put((taken,), g_new)
+            hess = hess.index_put((taken,), h_new)
         iterations = iterations + (active & evaluated).long()
         converged = converged | (active & ~acc & (mu > _MU_MAX * top.squeeze(-1)))
         active = active & ~converged
@@ -170,14 +227,14 @@ class ProjectedGaussNewton(Solver):
         (then stay frozen if that fails too). Returns the state, the evaluations made and the
         (R,) index of each row's evaluation in their concatenation."""
         r = x.shape[0]
-        ev, g, hess = self.objective.second_order(problem, self.to_plan(x), seed)
+        ev, g, hess = self.derivatives(problem, x, seed)
         evaluations = [ev]
         f = ev.total
         ok = torch.isfinite(f + g.sum(-1) + hess.sum((-1, -2)))
         src = torch.arange(r, device=x.device)
         if not bool(ok.all()):
             x = torch.where(ok[:, None], x, torch.zeros_like(x))
-            ev2, g2, h2 = self.objective.second_order(problem, self.to_plan(x), seed)
+            ev2, g2, h2 = self.derivatives(problem, x, seed)
             evaluations.append(ev2)
             f, g = torch.where(ok, f, ev2.total), torch.where(ok[:, None], g, g2)
             hess = torch.where(ok[:, None, None], hess, h2)
@@ -196,11 +253,14 @@ class ProjectedGaussNewton(Solver):
         state, evaluations, src = self.first_evaluation(problem, z0.clamp(-1.0, 1.0), seed)
         counter[0] += len(evaluations)
         cand_problem = problem.repeat_interleave(k) if k > 1 else problem
+        jets = self.candidate_derivatives
+        if jets is None:
+            jets = problem.batch_size * k <= self.JET_ROWS
         offset = sum(e.total.shape[0] for e in evaluations)
         for _ in range(self.max_iter):
             if not bool(state[5].any()):
                 break
-            state, ev = self.iteration(state, cand_problem, seed)
+            state, ev = self.iteration(state, cand_problem, seed, None if jets else problem)
             counter[0] += 1
             evaluations.append(ev)
             src = torch.where(state[8] >= 0, state[8] + offset, src)

@@ -60,9 +60,9 @@ class CompiledProjectedGaussNewton(ProjectedGaussNewton):
         cand_problem = _contiguous(problem.repeat_interleave(k) if k > 1 else problem)
         x = _dense(z0.clamp(-1.0, 1.0))
         unevaluated = torch.full((r,), math.inf, dtype=x.dtype, device=x.device)
-        flags = {"dtype": torch.bool, "device": x.device}
+        yes = torch.ones(r, dtype=torch.bool, device=x.device)
         state: State = (x, unevaluated, torch.zeros_like(x), x.new_zeros(r, d, d),
-                        torch.full_like(unevaluated, math.nan), torch.ones(r, **flags), torch.zeros(r, **flags),
+                        torch.full_like(unevaluated, math.nan), yes, ~yes,
                         torch.zeros(r, dtype=torch.long, device=x.device), torch.full((r,), -1, device=x.device))
         evaluations: list[Evaluation] = []
         src = torch.zeros(r, dtype=torch.long, device=x.device)

@@ -8,7 +8,7 @@ cost terms.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import torch
 from torch import nn
@@ -124,6 +124,15 @@ class SolveResult:
     def breakdown(self) -> dict[str, torch.Tensor]:
         """Per-term cost summed over the horizon {name: (B,)}, for logging."""
         return {k: v.sum(-1) for k, v in self.terms.items()}
+
+    def clone(self) -> SolveResult:
+        """A copy with every tensor cloned (e.g. out of ``torch.inference_mode``)."""
+        pred = Prediction(*(getattr(self.prediction, f.name).clone() for f in fields(Prediction)))
+        return SolveResult(
+            self.u.clone(), self.plan.clone(), pred, self.cost.clone(), {k: v.clone() for k, v in self.terms.items()},
+            self.iterations.clone(), self.evaluations, self.solve_time, self.converged.clone(), self.fallback.clone(),
+            self.status, self.method,
+        )
 
 
 def shift_plan(plan: torch.Tensor) -> torch.Tensor:

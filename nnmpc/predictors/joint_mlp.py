@@ -220,7 +220,8 @@ class JointMLPPredictor(OffsetModel):
             a, wv, wp, b = self._effective_hidden()
             return None, (a[:n] + a[n:], -a[n:], wv, wp, b), {}
         tensors = (self.W1, self.b1, self.in_scale, self.in_offset)
-        key = tuple((t._version, t.data_ptr(), t.dtype, t.device) for t in tensors)
+        # tensors made under inference_mode cannot be saved for backward: not shared across modes
+        key = (*((t._version, t.data_ptr(), t.dtype, t.device) for t in tensors), torch.is_inference_mode_enabled())
         if frozen and self._cache is not None and self._cache[0] == key:
             return self._cache
         n = self.n_joints

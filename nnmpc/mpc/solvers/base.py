@@ -80,6 +80,9 @@ class Solver(nn.Module):
 
     #: name in :attr:`SolveResult.method` and logs
     name = "solver"
+    #: run the solve under ``torch.inference_mode`` (optimizers that need no autograd: less
+    #: per-op overhead); the result's tensors are copied out of it
+    inference_mode = False
     u_max: torch.Tensor
 
     def __init__(self, objective: MPCObjective, u_max: float | torch.Tensor, multi_start: int = 1, seed: int = 0,
@@ -141,6 +144,13 @@ class Solver(nn.Module):
     def solve(self, problem: MPCProblem, previous_plan: torch.Tensor | None = None) -> SolveResult:
         """Solve B problems; ``previous_plan`` (B, N_C, n) is the last call's ``result.plan``
         (shifted here). Never returns an input outside ±u_max or a non-finite one."""
+        if not self.inference_mode:
+            return self._solve(problem, previous_plan)
+        with torch.inference_mode():
+            result = self._solve(problem, previous_plan)
+        return result.clone()
+
+    def _solve(self, problem: MPCProblem, previous_plan: torch.Tensor | None) -> SolveResult:
         start = time.perf_counter()
         problem = problem.to(dtype=self.dtype)
         batch = problem.batch_size

@@ -39,6 +39,7 @@ class CompiledProjectedGaussNewton(ProjectedGaussNewton):
     compiled graph (same arguments)."""
 
     name = "pgn_compiled"
+    inference_mode = False  # the graphs are traced and run under no_grad
 
     def __init__(self, *args: Any, **kwargs: Any):
         super().__init__(*args, **kwargs)

@@ -89,6 +89,7 @@ class ProjectedGaussNewton(Solver):
     BLOCK_ROWS = 256
 
     name = "pgn"
+    inference_mode = True
     _factors: torch.Tensor
 
     def __init__(self, objective: MPCObjective, u_max: float | torch.Tensor, multi_start: int = 2, seed: int = 0,

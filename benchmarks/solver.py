@@ -289,9 +289,14 @@ def profile_solve(solver: ProjectedGaussNewton, problem: MPCProblem, warm: torch
         out[f"{name}_ms"] = med(fn)
         out[f"{name}_ops"] = float(ops(fn))
     out["jacobians_distances_ms"] = out["rollout_jet_ms"] - out["model_jet_ms"] - out["kinematics_ms"]
+    out["jacobians_distances_ops"] = out["rollout_jet_ops"] - out["model_jet_ops"] - out["kinematics_ops"]
     out["step_logic_ms"] = out["iteration_ms"] - out["evaluation_ms"]
-    out["set_up_and_result_ms"] = out["solve_ms"] - out["evaluation_ms"] - (res.evaluations - 1) * out["iteration_ms"]
+    out["step_logic_ops"] = out["iteration_ops"] - out["evaluation_ops"]
     out["us_per_op"] = 1e3 * out["solve_ms"] / out["solve_ops"]
+    # what the solve spends outside its evaluations and steps (set-up, starts, result), by ops
+    rest = out["solve_ops"] - out["evaluations"] * out["evaluation_ops"] - (out["evaluations"] - 1) * out["step_logic_ops"]
+    out["set_up_and_result_ops"] = rest
+    out["set_up_and_result_ms"] = rest * out["us_per_op"] / 1e3
     return out
 
 

@@ -294,7 +294,8 @@ def profile_solve(solver: ProjectedGaussNewton, problem: MPCProblem, warm: torch
     out["step_logic_ops"] = out["iteration_ops"] - out["evaluation_ops"]
     out["us_per_op"] = 1e3 * out["solve_ms"] / out["solve_ops"]
     # what the solve spends outside its evaluations and steps (set-up, starts, result), by ops
-    rest = out["solve_ops"] - out["evaluations"] * out["evaluation_ops"] - (out["evaluations"] - 1) * out["step_logic_ops"]
+    n_eval = out["evaluations"]
+    rest = out["solve_ops"] - n_eval * out["evaluation_ops"] - (n_eval - 1) * out["step_logic_ops"]
     out["set_up_and_result_ops"] = rest
     out["set_up_and_result_ms"] = rest * out["us_per_op"] / 1e3
     return out

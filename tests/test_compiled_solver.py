@@ -44,3 +44,25 @@ def test_compiled_bounds_from_adversarial_starts(robot, solvers):  # noqa: F811
         assert torch.isfinite(res.u).all() and res.u.abs().max() <= 24.0
         assert torch.isfinite(res.cost).all()
 
+
+
+@pytest.mark.slow  # one cold compile of the iteration graph: 1-2 min on a 2-core machine
+def test_compiled_pgn_matches_eager_pgn(robot, objective):  # noqa: F811
+    """pgn_compiled = pgn: the same iterates (one graph for the first evaluation and every
+    iteration), within ±V_max from adversarial starts, and no recompilation per problem."""
+    import torch._dynamo
+
+    from nnmpc.mpc.solvers import CompiledProjectedGaussNewton, ProjectedGaussNewton
+
+    eager, compiled = ProjectedGaussNewton(objective, 24.0), CompiledProjectedGaussNewton(objective, 24.0)
+    problems, warm = random_problems(robot, 4, seed=3)
+    torch._dynamo.reset()
+    for b in range(4):
+        p, w = problems.select(b), warm[b : b + 1]
+        r_e, r_c = eager.solve(p, w), compiled.solve(p, w)
+        assert r_c.method == "pgn_compiled"
+        assert abs(float(r_c.cost) - float(r_e.cost)) <= 1e-9 * (1 + abs(float(r_e.cost)))
+        assert int(r_c.iterations) == int(r_e.iterations)
+    res = compiled.solve(problems.select(0), torch.full((1, 2, 4), float("nan"), dtype=F64))
+    assert torch.isfinite(res.u).all() and res.u.abs().max() <= 24.0
+    assert torch._dynamo.utils.counters["stats"]["unique_graphs"] <= 2

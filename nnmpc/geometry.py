@@ -56,7 +56,8 @@ def _constant(name: str, like: torch.Tensor) -> torch.Tensor:
     points t = 0, 1 of a segment; ``pair_diff`` (6, 15), column p = e_i − e_j for line pair p;
     ``line_grads`` (6, 3), the gradients of the lines ±x_i − h_i."""
     key = (name, like.dtype, like.device)
-    if key not in _CONSTANTS:
+    compiling = torch.compiler.is_compiling()  # traced: a graph constant (a cache would be a guard)
+    if compiling or key not in _CONSTANTS:
         if name == "ends":
             value = torch.tensor([0.0, 1.0])
         elif name == "pair_diff":
@@ -65,7 +66,10 @@ def _constant(name: str, like: torch.Tensor) -> torch.Tensor:
             value[_PAIRS_J, range(15)] = -1.0
         else:
             value = torch.cat([torch.eye(3), -torch.eye(3)])
-        _CONSTANTS[key] = value.to(dtype=like.dtype, device=like.device)
+        value = value.to(dtype=like.dtype, device=like.device)
+        if compiling:
+            return value
+        _CONSTANTS[key] = value
     return _CONSTANTS[key]
 
 

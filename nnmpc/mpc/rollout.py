@@ -356,10 +356,13 @@ class HorizonRollout(nn.Module):
         dtype and device."""
         key = (n_capsules, n_obstacles, like.dtype, like.device)
         cache = self._moves_cache
-        if key not in cache:
+        compiling = torch.compiler.is_compiling()  # traced: a graph constant (a cache would be a guard)
+        if compiling or key not in cache:
             links = _capsule_links(self.kinematics, n_capsules).repeat_interleave(n_obstacles)
-            cache[key] = (torch.arange(self.n_joints)[None, :] <= links[:, None]).to(dtype=like.dtype,
-                                                                                      device=like.device)
+            moves = (torch.arange(self.n_joints)[None, :] <= links[:, None]).to(dtype=like.dtype, device=like.device)
+            if compiling:
+                return moves
+            cache[key] = moves
         return cache[key]
 
     def jet(self, problem: MPCProblem, plan: torch.Tensor, plan_tangent: torch.Tensor

@@ -243,9 +243,12 @@ class _OpCounter(torch.utils._python_dispatch.TorchDispatchMode):
 
 def profile_solve(solver: ProjectedGaussNewton, problem: MPCProblem, warm: torch.Tensor, clock,
                   repeats: int = 50) -> dict[str, float]:
-    """Where the time of one default solve (B = 1) goes: the whole solve, one evaluation with
-    derivatives (split into the model's jets, the kinematics, the Jacobians and distances, the
-    cost), one iteration (evaluation + the step's own work), and the ATen ops of each."""
+    """Where the time of one default solve (B = 1) goes: the whole solve, the first evaluation,
+    one iteration (its candidates' evaluation with derivatives + the step's own work) from the
+    first point, that evaluation split into the model's jets, the kinematics, the Jacobians and
+    distances and the cost, and the ATen ops dispatched by each (views included: at these sizes
+    the time is ~3.5 µs per op whatever the op). Measured alone, each part as from the first
+    point (an evaluation whose candidates meet the cube adds the box's penetration branch)."""
     def med(fn: Callable[[], object]) -> float:
         for _ in range(3):
             fn()
@@ -277,6 +280,7 @@ def profile_solve(solver: ProjectedGaussNewton, problem: MPCProblem, warm: torch
     q = pred.theta.reshape(-1, obj.n_joints)
     parts: dict[str, Callable[[], object]] = {
         "solve": lambda: solver.solve(problem, warm),
+        "first_evaluation": lambda: solver.first_evaluation(rows, z0, seed),
         "iteration": lambda: solver.iteration(state, cand, seed),
         "evaluation": lambda: obj.second_order(cand, plan, seed),
         "model_jet": lambda: model.rollout_jet(cand.theta, cand.theta_prev, inputs, d_in, u_prev=cand.u_prev),
@@ -293,11 +297,6 @@ def profile_solve(solver: ProjectedGaussNewton, problem: MPCProblem, warm: torch
     out["step_logic_ms"] = out["iteration_ms"] - out["evaluation_ms"]
     out["step_logic_ops"] = out["iteration_ops"] - out["evaluation_ops"]
     out["us_per_op"] = 1e3 * out["solve_ms"] / out["solve_ops"]
-    # what the solve spends outside its evaluations and steps (set-up, starts, result), by ops
-    n_eval = out["evaluations"]
-    rest = out["solve_ops"] - n_eval * out["evaluation_ops"] - (n_eval - 1) * out["step_logic_ops"]
-    out["set_up_and_result_ops"] = rest
-    out["set_up_and_result_ms"] = rest * out["us_per_op"] / 1e3
     return out
 
 

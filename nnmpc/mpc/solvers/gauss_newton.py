@@ -21,9 +21,17 @@ An iteration (all R rows at once, per-row state):
 
 A row stops when its Newton decrement ½ g_fᵀ H_f⁻¹ g_f is below ``tol``·(1 + |J|), its free
 gradient below ``gtol``, or μ beyond 1e12 (no descent left); the loop stops when every row has,
-or after ``max_iter`` iterations (``max_iter`` = 3–5 is the real-time iteration regime: from the
-shifted previous plan a few steps reach the optimum to 1e-5, and the next sample continues).
-The result reuses the evaluation of the accepted point (no final evaluation).
+or after ``max_iter`` iterations (the default 4 is the real-time iteration regime: from the
+shifted previous plan a few steps reach the optimum to about 1e-6 in the median, and the next
+sample continues from there). The first damping is μ = ``initial_damping``·|λ|_max: a
+conservative first step, which also keeps the closed loop's posture (the arm is redundant,
+SPEC §11) close to the warm start's. The result reuses the evaluation of the accepted point (no
+final evaluation). Solves run under ``torch.inference_mode``.
+
+Large batches (more than :attr:`ProjectedGaussNewton.JET_ROWS` candidate rows) evaluate the
+candidates' values only and the derivatives at the accepted points, and every evaluation in
+blocks of :attr:`ProjectedGaussNewton.BLOCK_ROWS` rows (less work per row, tensors that stay in
+cache); both schedules take the same iterates.
 
 Shapes: R rows (problems × starts), d decision variables, K candidates per row.
 """

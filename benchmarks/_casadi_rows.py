@@ -29,7 +29,7 @@ from _common import print_table, write_json
 
 from nnmpc.mpc.costs import CostContext, paper_cost
 from nnmpc.mpc.objective import MPCObjective
-from nnmpc.mpc.solvers import SLSQP, CompiledProjectedNewton, ProjectedNewton
+from nnmpc.mpc.solvers import SLSQP, CompiledProjectedGaussNewton, ProjectedGaussNewton, ProjectedNewton
 
 T = 0.5
 POINTS = ((5, 2), (10, 10))
@@ -48,13 +48,13 @@ def _p95(x: list[float]) -> float:
     return float(np.percentile(np.asarray(x), 95))
 
 
-def _timed_run(solver, probs, n_p: int, n_c: int) -> dict[str, list[float]]:
-    """Every problem once (after one warm-up solve): thread time, cost, iterations, and for
-    CasADi solvers the time CasADi reports."""
-    first = probs.idx[0]
+def _timed_run(solver, probs, idx: list[int], n_p: int, n_c: int) -> dict[str, list[float]]:
+    """Every problem ``idx`` once (after one warm-up solve): thread time, cost, iterations, and
+    for CasADi solvers the time CasADi reports."""
+    first = idx[0]
     solver.solve(probs.problem(first, n_p), probs.warm(first, n_c))
     out: dict[str, list[float]] = {"time": [], "cost": [], "iters": [], "core": [], "process": []}
-    for i in probs.idx:
+    for i in idx:
         problem, warm = probs.problem(i, n_p), probs.warm(i, n_c)
         t0, p0 = time.thread_time(), time.process_time()
         res = solver.solve(problem, warm)
@@ -130,20 +130,21 @@ def casadi_rows(robot, model, states, problems_cls: Callable, n_main: int, n_swe
     for n_p, n_c in POINTS:
         n_prob = n_main if (n_p, n_c) == (5, 2) else n_sweep
         idx = np.linspace(0, n_states - 1, n_prob).round().astype(int).tolist()
-        probs = problems_cls(states, model, idx)
+        probs = problems_cls(states)
         obj = MPCObjective(model, robot.kinematics, cost, n_p, n_c)
         runs: dict[str, dict[str, list[float]]] = {}
         refs: dict[str, dict[str, list[float]]] = {}
         print(f"casadi rows: N_P = {n_p}, N_C = {n_c}, {n_prob} problems")
-        runs["slsqp"] = refs["slsqp"] = _timed_run(SLSQP(obj, u_max), probs, n_p, n_c)
-        runs["pnewton (default)"] = refs["shooting"] = _timed_run(ProjectedNewton(obj, u_max), probs, n_p, n_c)
+        runs["slsqp"] = refs["slsqp"] = _timed_run(SLSQP(obj, u_max), probs, idx, n_p, n_c)
+        runs["pgn (default)"] = refs["shooting"] = _timed_run(ProjectedGaussNewton(obj, u_max), probs, idx, n_p, n_c)
+        runs["pnewton"] = _timed_run(ProjectedNewton(obj, u_max), probs, idx, n_p, n_c)
         if compile:
             t0 = time.perf_counter()
-            compiled = CompiledProjectedNewton(obj, u_max)
+            compiled = CompiledProjectedGaussNewton(obj, u_max)
             compiled.solve(probs.problem(idx[0], n_p), probs.warm(idx[0], n_c))
-            builds.append({"solver": "pnewton compiled", "N_P": n_p, "N_C": n_c,
+            builds.append({"solver": "pgn compiled", "N_P": n_p, "N_C": n_c,
                            "build_s": time.perf_counter() - t0, "clock": "wall (compiles in worker processes)"})
-            runs["pnewton compiled"] = refs["compiled"] = _timed_run(compiled, probs, n_p, n_c)
+            runs["pgn compiled"] = refs["compiled"] = _timed_run(compiled, probs, idx, n_p, n_c)
         for name, kw in (("casadi-ipopt", {}), ("casadi-sqpmethod qpoases", {"method": "sqpmethod"}),
                          ("casadi-sqpmethod osqp", {"method": "sqpmethod", "qpsol": "osqp"})):
             solver = CasadiSolver(obj, u_max, **kw)
@@ -151,7 +152,7 @@ def casadi_rows(robot, model, states, problems_cls: Callable, n_main: int, n_swe
             solver.symbolic(probs.problem(idx[0], n_p))
             builds.append({"solver": name, "N_P": n_p, "N_C": n_c, "build_s": time.thread_time() - t0,
                            "clock": "thread CPU"})
-            runs[name] = _timed_run(solver, probs, n_p, n_c)
+            runs[name] = _timed_run(solver, probs, idx, n_p, n_c)
             if name == "casadi-ipopt" and (n_p, n_c) == (5, 2):
                 mid = idx[len(idx) // 2]
                 profile = profile_ipopt(solver, probs.problem(mid, n_p), probs.warm(mid, n_c))
@@ -160,7 +161,7 @@ def casadi_rows(robot, model, states, problems_cls: Callable, n_main: int, n_swe
             "mean_iters", "cost_ratio_vs_shooting", "worst_cost_ratio_vs_shooting", "cost_ratio_vs_compiled",
             "cost_ratio_vs_slsqp", "time_vs_shooting", "time_vs_compiled", "time_vs_slsqp"]
     print("\nCasADi against nnmpc (thread CPU time per solve, ms; ratios are medians over problems;\n"
-          "vs shooting = vs pnewton eager, the default solver):")
+          "vs shooting = vs pgn eager, the default solver):")
     print_table(rows, cols)
     print("\nset-up (CasADi: symbolic J, derivatives, nlpsol; compiled shooting: first solve), s:")
     print_table(builds, ["solver", "N_P", "N_C", "build_s", "clock"])

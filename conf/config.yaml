@@ -5,7 +5,7 @@ defaults:
   - model: learned
   - adaptation: lyapunov
   - object_predictor: nn
-  - solver: pnewton
+  - solver: pgn
   - disturbance: input
   - cost: paper
   - logger: rerun

@@ -8,7 +8,7 @@ cost terms.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import torch
 from torch import nn
@@ -75,6 +75,16 @@ class MPCObjective(nn.Module):
         total, terms = self.cost(prediction)
         return Evaluation(total, terms, prediction)
 
+    def second_order(self, problem: MPCProblem, plan: torch.Tensor, plan_tangent: torch.Tensor
+                     ) -> tuple[Evaluation, torch.Tensor, torch.Tensor]:
+        """The evaluation of ``plan`` (B, N_C, n) with the exact gradient (B, d) and the
+        Gauss–Newton Hessian (B, d, d) of J in the decision variables z, given
+        ``plan_tangent`` = ∂plan/∂z (B or 1, N_C, n, d); forward mode, no autograd
+        (:meth:`HorizonRollout.jet`, :meth:`MPCCost.second_order`)."""
+        prediction, jet = self.rollout.jet(problem, plan, plan_tangent)
+        total, terms, grad, hess = self.cost.second_order(prediction, jet)
+        return Evaluation(total, terms, prediction), grad, hess
+
 
 @dataclass
 class SolveResult:
@@ -114,6 +124,15 @@ class SolveResult:
     def breakdown(self) -> dict[str, torch.Tensor]:
         """Per-term cost summed over the horizon {name: (B,)}, for logging."""
         return {k: v.sum(-1) for k, v in self.terms.items()}
+
+    def clone(self) -> SolveResult:
+        """A copy with every tensor cloned (e.g. out of ``torch.inference_mode``)."""
+        pred = Prediction(*(getattr(self.prediction, f.name).clone() for f in fields(Prediction)))
+        return SolveResult(
+            self.u.clone(), self.plan.clone(), pred, self.cost.clone(), {k: v.clone() for k, v in self.terms.items()},
+            self.iterations.clone(), self.evaluations, self.solve_time, self.converged.clone(), self.fallback.clone(),
+            self.status, self.method,
+        )
 
 
 def shift_plan(plan: torch.Tensor) -> torch.Tensor:

@@ -597,10 +597,6 @@ class JointMLPPredictor(OffsetModel):
                 bias = bias + d_off
             rows = (1 + n_dir) * batch
             bias_jet = torch.cat([bias.expand(batch, n), bias.new_zeros(n_dir * batch, n)])
-            single = w_h.shape[0] == 1
-            if single:  # block-diagonal (n·h, n): row (i, k) holds w_ik in column i
-                w_bd = (w_h[0].unsqueeze(-1) * torch.eye(n, dtype=w_h.dtype, device=w_h.device).unsqueeze(1))
-                w_bd = w_bd.reshape(nh, n)
             zeros = theta.new_zeros(n_dir * batch, n)
             cur = torch.cat([theta, zeros])  # ((1 + d)·B, n)
             prev = torch.cat([theta_prev, zeros])
@@ -612,10 +608,8 @@ class JointMLPPredictor(OffsetModel):
                 dact = torch.ops.aten.tanh_backward(pre[batch:].view(n_dir, batch, nh), act)  # ∂ · (1 − tanh²)
                 act = torch.cat([act, dact.view(n_dir * batch, nh)])
                 base = cur + bias_jet if increment else bias_jet
-                if single:
-                    nxt = torch.addmm(base, act, w_bd)
-                else:
-                    nxt = base + torch.linalg.vecdot(act.view(1 + n_dir, batch, n, h), w_h).view(rows, n)
+                # one form for one and for B output layers: a batch of robots rounds as each alone
+                nxt = base + torch.linalg.vecdot(act.view(1 + n_dir, batch, n, h), w_h).view(rows, n)
                 outs.append(nxt)
                 prev, cur = cur, nxt
             out = torch.stack(outs)  # (H, (1 + d)·B, n)

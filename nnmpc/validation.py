@@ -12,6 +12,11 @@ user typed it, the value, what is allowed):
   limits, no obstacle through the arm at t = 0, reference points the arm can reach, no mass
   change that makes a mass negative.
 
+A scenario family (values that are distributions, :mod:`nnmpc.scenarios.families`) is checked in
+two steps: :func:`validate_config` checks the distributions themselves, and each robot's draw is
+checked as a plain scenario (:func:`check_scenario_draw`, :func:`snap_scenario_times`, then
+:func:`validate_worlds`), the messages naming the robot (:func:`robot_errors`).
+
 :func:`validate_pretrain_config` checks ``conf/pretrain.yaml``.
 """
 
@@ -24,8 +29,10 @@ from typing import Any
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from nnmpc.errors import ConfigError
+from nnmpc.scenarios import families
 
-__all__ = ["ConfigError", "snap_event_times", "validate_config", "validate_pretrain_config", "validate_world"]
+__all__ = ["ConfigError", "check_scenario_draw", "robot_errors", "snap_event_times", "snap_scenario_times",
+           "validate_config", "validate_pretrain_config", "validate_world", "validate_worlds"]
 
 Rule = tuple[str, Callable[[Any], bool], str]
 
@@ -130,7 +137,14 @@ RULES: list[Rule] = [
     ("snapshot_seconds", gt(0), "> 0 s"),
     ("logger.trace_length", int_ge(2), "an integer >= 2"),
     ("logger.flush_every", int_ge(1), "an integer >= 1"),
+    ("campaign.robots", int_ge(1), "an integer >= 1 (B, robots run together)"),
+    ("campaign.record", int_ge(0), "an integer >= 0 (robots shown in the recording)"),
+    ("campaign.shards", int_ge(1), "an integer >= 1"),
+    ("campaign.shard", int_ge(0), "an integer >= 0 (below campaign.shards)"),
 ]
+
+#: how many robots' messages a campaign's validation error lists before it counts the rest
+SHOWN_ROBOTS = 5
 
 
 FAULT_KEYS = ("joint_noise_std", "joint_dropout", "obstacle_dropout", "motor_gain_loss", "joint_spike",
@@ -339,6 +353,8 @@ def validate_config(cfg: DictConfig, n_joints: int | None = None) -> None:
         present, value = _select(cfg, key)
         if not present or value is None:
             continue
+        if key.startswith("scenario.") and families.has_distributions(value):
+            continue  # checked by families.check, and each robot's draw by check_scenario_draw
         if not pred(value):
             errors.append(_bad(key, value, allowed))
 
@@ -360,12 +376,92 @@ def validate_config(cfg: DictConfig, n_joints: int | None = None) -> None:
             _per_joint_length(cfg, key, n, errors)
     T = get("sample_time")
     T = float(T) if _num(T) and T > 0 else None
+    _check_campaign(cfg, errors)
     if cfg.get("job", "closed_loop") == "closed_loop":
-        _check_scenario(cfg, n, T, errors)
+        scenario = get("scenario")
+        if scenario is not None and families.has_distributions(scenario):
+            errors += families.check(scenario)  # the draws are checked robot by robot (check_scenario_draw)
+        else:
+            _check_scenario(cfg, n, T, errors)
     else:
         _check_open_loop(cfg, n, T, errors)
     if errors:
         raise ConfigError("invalid config:\n  " + "\n  ".join(errors))
+
+
+def _check_campaign(cfg: DictConfig, errors: list[str]) -> None:
+    """The campaign's shard inside its shard count and robots, and a device that is there."""
+    robots, shard, shards = (_select(cfg, f"campaign.{k}")[1] for k in ("robots", "shard", "shards"))
+    if _int(shard) and _int(shards) and shards >= 1 and not 0 <= shard < shards:
+        errors.append(_bad("campaign.shard", shard, f"an integer in 0..{shards - 1} (campaign.shards={shards})"))
+    if _int(shards) and _int(robots) and robots >= 1 and shards > robots:
+        errors.append(_bad("campaign.shards", shards, f"at most campaign.robots={robots} (each shard runs >= 1 robot)"))
+    present, device = _select(cfg, "campaign.device")
+    if present:
+        err = device_error(device)
+        if err:
+            errors.append(_bad("campaign.device", device, err))
+
+
+def device_error(device: Any) -> str | None:
+    """Why ``device`` cannot run a campaign here (what is allowed), or None when it can."""
+    import torch
+
+    allowed = "cpu, or cuda / cuda:N where a CUDA device is present"
+    if not isinstance(device, str):
+        return allowed
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, ValueError):
+        return allowed
+    if dev.type == "cpu":
+        return None
+    if dev.type != "cuda":
+        return allowed
+    count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+    if count == 0:
+        return "cpu (no CUDA device here)"
+    if dev.index is not None and dev.index >= count:
+        return f"cpu, cuda, or cuda:0..cuda:{count - 1} ({count} CUDA device(s) here)"
+    return None
+
+
+def check_scenario_draw(cfg: DictConfig, scenario: Any, n_joints: int | None) -> list[str]:
+    """The checks :func:`validate_config` makes of ``scenario.*``, for one robot's drawn scenario
+    ``scenario`` (a plain mapping, no distributions left): one message per bad key."""
+    node = OmegaConf.create({"job": "closed_loop", "sample_time": _select(cfg, "sample_time")[1],
+                             "scenario": scenario})
+    errors: list[str] = []
+    for key, pred, allowed in RULES:
+        if not key.startswith("scenario."):
+            continue
+        present, value = _select(node, key)
+        if present and value is not None and not pred(value):
+            errors.append(_bad(key, value, allowed))
+    T = node.get("sample_time")
+    _check_scenario(node, n_joints, float(T) if _num(T) and T > 0 else None, errors)
+    return errors
+
+
+def robot_errors(messages: list[tuple[int, str]], robots: int) -> list[str]:
+    """Per-robot messages (robot index, message) as the lines of one error: a message every one
+    of the ``robots`` robots has is listed once without a robot; the others are listed for the
+    first :data:`SHOWN_ROBOTS` robots that have them, then counted."""
+    by_message: dict[str, list[int]] = {}
+    for b, msg in messages:
+        by_message.setdefault(msg, []).append(b)
+    lines = [msg for msg, bs in by_message.items() if len(set(bs)) == robots and robots > 1]
+    common = set(lines)
+    rest = [(b, msg) for b, msg in messages if msg not in common]
+    if robots == 1:
+        return [msg for _, msg in rest]
+    shown = sorted({b for b, _ in rest})[:SHOWN_ROBOTS]
+    lines += [f"robot {b}: {msg}" for b, msg in rest if b in shown]
+    more = len({b for b, _ in rest}) - len(shown)
+    if more > 0:
+        lines.append(f"... and {more} more robot(s) with invalid draws (robots are numbered from 0; each draw "
+                     "comes from seed and the robot's number)")
+    return lines
 
 
 def snap_event_times(cfg: DictConfig) -> list[str]:
@@ -376,7 +472,19 @@ def snap_event_times(cfg: DictConfig) -> list[str]:
     when each event happens. Call after :func:`validate_config`. Returns one note per moved time.
     """
     T = float(cfg.sample_time)
-    notes: list[str] = []
+    scenario = _select(cfg, "scenario")[1]
+    if not _is_map(scenario):
+        return []
+    return [f"{key}={old:g} s is between samples (T={T:g} s): moved to the next sample, {new:g} s"
+            for key, old, new in snap_scenario_times(scenario, T)]
+
+
+def snap_scenario_times(scenario: Any, sample_time: float) -> list[tuple[str, float, float]]:
+    """Move the event times of the scenario config ``scenario`` (a mapping: ``cfg.scenario`` or
+    one robot's draw) that fall between samples to the next sample, in place; returns (key, old
+    time, new time) for each moved one. Distributions are left alone (their draws are snapped)."""
+    T = float(sample_time)
+    moved: list[tuple[str, float, float]] = []
 
     def snap(key: str, node: Any, field: Any) -> None:
         t = node[field]
@@ -385,20 +493,26 @@ def snap_event_times(cfg: DictConfig) -> list[str]:
         new = next_sample_time(float(t), T)
         if abs(new - float(t)) > GRID_TOL:
             node[field] = new
-            notes.append(f"{key}={float(t):g} s is between samples (T={T:g} s): moved to the next sample, {new:g} s")
+            moved.append((key, float(t), new))
 
-    for name, sph in (_select(cfg, "scenario.spheres")[1] or {}).items():
+    def sub(key: str) -> Any:
+        node = scenario
+        for part in key.split(".")[1:]:
+            node = node.get(part) if _is_map(node) else None
+        return node
+
+    for name, sph in (sub("scenario.spheres") or {}).items():
         if _is_map(sph) and "appear_at" in sph:
             snap(f"scenario.spheres.{name}.appear_at", sph, "appear_at")
     for key in EVENT_KEYS:
-        node = _select(cfg, key)[1]
+        node = sub(key)
         if _is_map(node) and "time" in node:
             snap(f"{key}.time", node, "time")
-    times = _select(cfg, "scenario.faults.solver_fault_at")[1]
+    times = sub("scenario.faults.solver_fault_at")
     if _is_seq(times):
         for i in range(len(times)):
             snap(f"scenario.faults.solver_fault_at[{i}]", times, i)
-    return notes
+    return moved
 
 
 # --- the built world --------------------------------------------------------------------------
@@ -549,6 +663,33 @@ def validate_world(cfg: DictConfig, robot: Any, scenario: Any | None) -> list[st
     change leaves every mass >= 0; no obstacle present at t = 0 intersects the arm at θ0; every
     desired point of a path (point, rectangle) within reach, a moving target's path warned about.
     """
+    errors, warnings = _world_problems(cfg, robot, scenario, {})
+    if errors:
+        raise ConfigError("invalid config:\n  " + "\n  ".join(errors))
+    return warnings
+
+
+def validate_worlds(cfg: DictConfig, robot: Any, scenarios: Any, robots: Any = None) -> list[str]:
+    """:func:`validate_world` for each robot's scenario of a campaign (``robots``: their numbers,
+    default 0, 1, ...): one :class:`ConfigError` naming the robots (:func:`robot_errors`), else
+    the warnings (each once). Robots with the same reference share its reach check."""
+    scenarios = list(scenarios)
+    robots = list(range(len(scenarios))) if robots is None else list(robots)
+    messages: list[tuple[int, str]] = []
+    warnings: list[str] = []
+    reach: dict[str, tuple[list[str], list[str]]] = {}
+    for b, scenario in zip(robots, scenarios, strict=True):
+        errors, warn = _world_problems(cfg, robot, scenario, reach)
+        messages += [(b, e) for e in errors]
+        warnings += [w for w in warn if w not in warnings]
+    if messages:
+        raise ConfigError("invalid config:\n  " + "\n  ".join(robot_errors(messages, len(scenarios))))
+    return warnings
+
+
+def _world_problems(cfg: DictConfig, robot: Any, scenario: Any | None,
+                    reach: dict[str, tuple[list[str], list[str]]]) -> tuple[list[str], list[str]]:
+    """(errors, warnings) of :func:`validate_world`; ``reach`` caches reach checks by reference."""
     import torch
 
     desc = robot.description
@@ -573,12 +714,14 @@ def validate_world(cfg: DictConfig, robot: Any, scenario: Any | None) -> list[st
                               f"{mass:g} kg, so its mass would become {mass + ev.delta:g} kg; allowed >= {-mass:g} kg")
         if not errors:
             errors += _intersections_at_start(robot, scenario, theta0)
-            reach_err, reach_warn = _reach_checks(robot, scenario, cfg, theta0)
+            ref = repr((scenario.reference_kind, getattr(scenario, "point", None), getattr(scenario, "corners", None),
+                        dict(scenario.reference), scenario.duration))
+            if ref not in reach:
+                reach[ref] = _reach_checks(robot, scenario, cfg, theta0)
+            reach_err, reach_warn = reach[ref]
             errors += reach_err
             warnings += reach_warn
-    if errors:
-        raise ConfigError("invalid config:\n  " + "\n  ".join(errors))
-    return warnings
+    return errors, warnings
 
 
 # --- pretraining ------------------------------------------------------------------------------

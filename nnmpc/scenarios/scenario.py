@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from nnmpc.errors import ConfigError
+from nnmpc.scenarios.families import generator, is_distribution
 from nnmpc.scenarios.motions import Motion, PaperSphere, PaperTarget, Static, make_motion
 from nnmpc.scenarios.trajectories import (
     Box,
@@ -151,6 +152,37 @@ class Faults:
     solver_fault_at: tuple[float, ...] = ()
 
 
+def _offset(ref: Mapping[str, object]) -> np.ndarray:
+    """The reference's ``offset`` (3,) m (zero when absent)."""
+    allowed = "3 numbers [dx, dy, dz], m"
+    value = ref.get("offset")
+    if value is None:
+        return np.zeros(3)
+    out = np.asarray([_number("scenario.reference.offset", x, allowed)
+                      for x in _seq("scenario.reference.offset", value, allowed)], dtype=np.float64)
+    if out.shape != (3,):
+        raise ScenarioConfigError(f"scenario.reference.offset={_plain(value)!r} is invalid: allowed {allowed}")
+    return out
+
+
+def _refuse_distributions(scenario: Scenario) -> None:
+    """A distribution left in a scenario's values: it was not drawn (see the module docstring)."""
+
+    def walk(value: object, key: str) -> None:
+        if is_distribution(value):
+            raise ScenarioConfigError(f"{key}={_plain(value)!r} is a distribution: a scenario family is drawn "
+                                      "per robot first (nnmpc.scenarios.families.draw; the runner does it)")
+        if isinstance(value, Mapping):
+            for k, v in value.items():
+                walk(v, f"{key}.{k}")
+        elif isinstance(value, Sequence) and not isinstance(value, (str, bytes)):
+            for i, v in enumerate(value):
+                walk(v, f"{key}[{i}]")
+
+    for name in scenario.__dataclass_fields__:
+        walk(getattr(scenario, name), f"scenario.{name}")
+
+
 def _in_windows(t: float, windows: Sequence[Sequence[float]]) -> bool:
     return any(a <= t < b for a, b in windows)
 
@@ -165,7 +197,8 @@ class Scenario:
         reference: ``{kind: point, point: [x, y, z]}``, ``{kind: rectangle, corners, hold, speed,
             laps}``, or a moving target the controller must forecast: ``{kind: target, motion:
             {kind: ..., ...}}`` (:mod:`nnmpc.scenarios.motions`) or ``{kind: paper_target}``
-            ([52]–[53]).
+            ([52]–[53]). A point or rectangle may have ``offset: [dx, dy, dz]`` m, a translation
+            of the whole path (its placement, drawn per robot in a campaign).
         boxes: {name: {center: [3], side: float or [3]}} static axis-aligned boxes.
         spheres: {name: {radius, motion, t0, center, appear_at}} moving (or static) spheres.
         theta0: initial joint angles, rad.
@@ -173,7 +206,11 @@ class Scenario:
         mass_delta: overrides ``mass_change.delta`` (``scenario.mass_delta=20``).
         capture_radius, capture_hold: S3's catch criterion (D_P < radius for hold s).
         faults: see :class:`Faults`.
-        seed: for measurement noise.
+        seed, robot: the measurement noise of robot ``robot`` of a campaign is drawn from its own
+            stream, seeded by (seed, robot) (:func:`nnmpc.scenarios.families.generator`).
+
+    Every value is a plain number here: a scenario family's distributions
+    (:mod:`nnmpc.scenarios.families`) are drawn per robot before the scenario is built.
     """
 
     name: str
@@ -188,8 +225,10 @@ class Scenario:
     capture_hold: float = 5.0
     faults: Mapping[str, object] | None = None
     seed: int = 0
+    robot: int = 0
 
     def __post_init__(self) -> None:
+        _refuse_distributions(self)
         if not (isinstance(self.duration, (int, float)) and math.isfinite(self.duration) and self.duration > 0):
             raise ScenarioConfigError(f"scenario.duration={self.duration!r} is invalid: allowed > 0 s")
         theta0 = _seq("scenario.theta0", self.theta0, "a list of finite angles, rad (one per joint)")
@@ -206,6 +245,7 @@ class Scenario:
                                      for x in point], dtype=np.float64)
             if self.point.shape != (3,):
                 raise ScenarioConfigError(f"scenario.reference.point={ref.get('point')!r}: expected 3 numbers, m")
+            self.point = self.point + _offset(ref)
         elif kind == "rectangle":
             self.corners = np.asarray(ref["corners"], dtype=np.float64)
             self.hold = float(ref.get("hold", 10.0))  # type: ignore[arg-type]
@@ -213,6 +253,7 @@ class Scenario:
             self.laps = float(ref.get("laps", 2))  # type: ignore[arg-type]
             if self.corners.ndim != 2 or self.corners.shape[1] != 3 or self.corners.shape[0] < 2:
                 raise ScenarioConfigError("scenario.reference.corners: expected a list of >= 2 points [x, y, z]")
+            self.corners = self.corners + _offset(ref)
             if not self.speed > 0:
                 raise ScenarioConfigError(f"scenario.reference.speed={self.speed!r} is invalid: allowed > 0 m/s")
             if not self.hold >= 0:
@@ -287,7 +328,7 @@ class Scenario:
                                       "allowed >= 0 (a gain factor)")
         if not self.capture_radius > 0:
             raise ScenarioConfigError(f"scenario.capture_radius={self.capture_radius!r}: allowed > 0 m")
-        self._rng = np.random.default_rng(self.seed)
+        self._rng = generator(int(self.seed), int(self.robot), "measurement_noise")
 
     # --- the reference -------------------------------------------------------------------------
     @property

@@ -9,6 +9,7 @@ defaults:
   - disturbance: input
   - cost: paper
   - logger: rerun
+  - campaign: single
   - profile: steps
   - _self_
   - experiment: null

@@ -40,7 +40,7 @@ from nnmpc.cli import conf_dir, exit_user_error, precheck, without_hydra
 from nnmpc.errors import ConfigError, RecordingError, UserError, debug_requested, describe, find_user_error
 from nnmpc.io import atomic_write_bytes, write_json_atomic
 from nnmpc.rundir import RunLock, claim_run_dir, default_run_dir, register_resolvers
-from nnmpc.validation import snap_event_times, validate_config, validate_world
+from nnmpc.validation import snap_event_times, validate_config, validate_world, validate_worlds
 
 log = logging.getLogger(__name__)
 
@@ -59,13 +59,23 @@ def validate(cfg: DictConfig) -> None:
 
 @dataclass
 class Prepared:
-    """What :func:`prepare` built and found: the robot, the scenario (None for the open loop),
+    """What :func:`prepare` built and found: the robot, each robot's draw of the scenario
+    (:class:`~nnmpc.sim.campaign.Draw`, one per robot of this shard; none for the open loop),
     notes (times moved onto the sample grid) and warnings (a moving target out of reach)."""
 
     robot: Any
-    scenario: Any | None
+    draws: list[Any] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+
+    @property
+    def scenario(self) -> Any | None:
+        """The first robot's scenario (a single run's), None for the open loop."""
+        return self.draws[0].scenario if self.draws else None
+
+    @property
+    def scenarios(self) -> list[Any]:
+        return [d.scenario for d in self.draws]
 
 
 def _as_user_error(exc: BaseException) -> BaseException | None:
@@ -150,14 +160,37 @@ def prepare(cfg: DictConfig) -> Prepared:
     validate(cfg)
     notes = snap_event_times(cfg)
     robot = _build(cfg, "robot")
-    scenario = _build(cfg, "scenario") if cfg.job == "closed_loop" else None
-    warnings = validate_world(cfg, robot, scenario)
-    if scenario is not None:
+    if cfg.job == "closed_loop":
+        from nnmpc.sim.campaign import draw_scenarios
+
+        draws = draw_scenarios(cfg, n_joints=robot.n_joints)
+        notes += _snapped_notes(draws, float(cfg.sample_time))
+        warnings = validate_worlds(cfg, robot, [d.scenario for d in draws], [d.robot for d in draws])
         _check_model(cfg, robot)
     else:
+        draws = []
+        warnings = validate_world(cfg, robot, None)
         _check_profile(cfg, robot)
     _check_logger(cfg)
-    return Prepared(robot, scenario, notes, warnings)
+    return Prepared(robot, draws, notes, warnings)
+
+
+def _snapped_notes(draws: list[Any], sample_time: float) -> list[str]:
+    """One note per drawn event time moved onto the sample grid (one per key for a campaign)."""
+    by_key: dict[str, list[tuple[int, float, float]]] = {}
+    for d in draws:
+        for key, old, new in d.snapped:
+            by_key.setdefault(key, []).append((d.robot, old, new))
+    notes = []
+    for key, moved in by_key.items():
+        if len(draws) == 1:
+            _, old, new = moved[0]
+            notes.append(f"{key}={old:g} s (drawn) is between samples (T={sample_time:g} s): moved to the next "
+                         f"sample, {new:g} s")
+        else:
+            notes.append(f"{key}: the drawn times of {len(moved)} of {len(draws)} robots were between samples "
+                         f"(T={sample_time:g} s) and moved to the next sample")
+    return notes
 
 
 class _Interrupts:
@@ -256,9 +289,9 @@ def run(cfg: DictConfig, prepared: Prepared | None = None) -> dict[str, Any]:
                 else:
                     from nnmpc.sim.closed_loop import run_closed_loop
 
-                    assert prepared.scenario is not None  # prepare() builds it for closed loops
+                    assert prepared.draws  # prepare() draws them for closed loops
                     metrics = run_closed_loop(cfg, run_dir, progress=bool(cfg.get("progress", True)),
-                                              robot=prepared.robot, scenarios=[prepared.scenario])
+                                              robot=prepared.robot, scenarios=prepared.draws)
             except BaseException:
                 wrote_results = (run_dir / "metrics.json").exists()
                 raise
@@ -286,7 +319,12 @@ def run(cfg: DictConfig, prepared: Prepared | None = None) -> dict[str, Any]:
 
 
 def summary_table(metrics: dict[str, Any]) -> str:
-    """The metrics as an aligned two-column table (nested values flattened with dots)."""
+    """The metrics as an aligned two-column table (nested values flattened with dots); a
+    campaign's as its aggregate table (:func:`nnmpc.sim.campaign.summary_table`)."""
+    if isinstance(metrics.get("robots"), list):
+        from nnmpc.sim.campaign import summary_table as campaign_table
+
+        return campaign_table(metrics)
     flat: list[tuple[str, str]] = []
 
     def walk(prefix: str, v: Any) -> None:
@@ -344,6 +382,9 @@ def main() -> None:
     """Console script ``nnmpc-run``: Hydra command line around :func:`run`."""
     import hydra
 
+    from nnmpc.sim.blas import request_batch_invariance
+
+    request_batch_invariance()  # before the first BLAS call (the precheck's reach check makes one)
     register_resolvers()
     _SIGNALS.install()
     try:

@@ -1,7 +1,12 @@
-"""Shared test set-up: one torch thread (small-tensor code is 10-250x slower under load with two)."""
+"""Shared test set-up: one torch thread (small-tensor code is 10-250x slower under load with two),
+MKL's batch-invariant mode (set before torch's first BLAS call; see nnmpc/sim/blas.py)."""
 
 import pytest
 import torch
+
+from nnmpc.sim.blas import request_batch_invariance
+
+request_batch_invariance()  # MKL reads it at the first BLAS call, not at import
 
 
 @pytest.fixture(autouse=True, scope="session")

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 
+import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
@@ -19,22 +21,27 @@ __all__ = ["build_controller"]
 
 
 def build_controller(cfg: DictConfig, robot: ActuatedArm, scenarios: Sequence[Scenario],
-                     plant: Plant | None = None) -> NeuroPredictiveController:
+                     plant: Plant | None = None, device: torch.device | str = "cpu") -> NeuroPredictiveController:
     """The controller of ``len(scenarios)`` robots for ``cfg``: the model (one adapted instance
     per robot), its adaptation, the object forecaster, the cost bound to the robot, the solver,
-    the disturbance estimator and the task. ``plant`` is only handed to the oracle model (an
-    ablation that reads the true state)."""
+    the disturbance estimator and the task, every tensor on ``device`` (``campaign.device``).
+    ``plant`` is only handed to the oracle model (an ablation that reads the true state)."""
     sample_time = float(cfg.sample_time)
     batch = len(scenarios)
+    device = torch.device(device)
     model = instantiate(cfg.model)(robot=robot, sample_time=sample_time, plant=plant)
     if batch > 1 and hasattr(model, "expand"):
         model = model.expand(batch)
+    kinematics = robot.kinematics
+    if device.type != "cpu":  # the robot's own kinematics stay where the world uses them
+        model = model.to(device)
+        kinematics = copy.deepcopy(kinematics).to(device)
     params = model.adaptable_parameters()
     adaptation = instantiate(cfg.adaptation)(params=params) if params else None
     forecaster = instantiate(cfg.object_predictor) if scenarios[0].n_objects else None
-    cost = build_cost(cfg.cost, CostContext.of(robot, sample_time))
-    objective = MPCObjective(model, robot.kinematics, cost, int(cfg.mpc.horizon), int(cfg.mpc.control_horizon))
-    solver = instantiate(cfg.solver)(objective, u_max=robot.u_max)
+    cost = build_cost(cfg.cost, CostContext.of(robot, sample_time)).to(device)
+    objective = MPCObjective(model, kinematics, cost, int(cfg.mpc.horizon), int(cfg.mpc.control_horizon))
+    solver = instantiate(cfg.solver)(objective, u_max=robot.u_max.to(device))
     ctrl = dict(cfg.get("controller") or {})
-    return NeuroPredictiveController(solver, control_task(scenarios, sample_time), adaptation, forecaster,
-                                     instantiate(cfg.disturbance), **ctrl)
+    return NeuroPredictiveController(solver, control_task(scenarios, sample_time, device=device), adaptation,
+                                     forecaster, instantiate(cfg.disturbance), **ctrl)

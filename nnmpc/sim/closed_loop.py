@@ -5,6 +5,13 @@ and solves → apply the first input to the plants → record. The world side co
 metrics of SPEC §10 (true clearance at every RK4 node, tracking error, capture time, ...) from
 the plants' state, which the controller never sees.
 
+B robots run in one batched loop (a campaign, :mod:`nnmpc.sim.campaign`): one batched solve
+per sample, every robot with its own plant, scenario draw, adapted weights and disturbance
+estimate. A campaign's results hold every robot's metrics and their aggregate (``metrics.json``:
+``robots``, ``aggregate``, ``counts``, ``campaign``) and its time series have a robot axis
+(``timeseries.npz``: ``t`` (N,), every other series (B, N, ...)); its recording shows the first
+``campaign.record`` robots and the aggregate series (:mod:`nnmpc.viz.campaign`).
+
 Nothing is lost: while the run goes on, ``timeseries.npz`` and a partial ``metrics.json``
 (``"complete": false``) are refreshed atomically every ``snapshot_every`` samples or
 ``snapshot_seconds`` of wall time, and the recording is flushed as often; at the end (or on an
@@ -36,11 +43,14 @@ from nnmpc.io import write_json_atomic
 from nnmpc.robot import check_actuators
 from nnmpc.robot.arm import ActuatedArm
 from nnmpc.scenarios import Scenario
+from nnmpc.sim.blas import request_batch_invariance, warn_if_not_batch_invariant
 from nnmpc.sim.build import build_controller
+from nnmpc.sim.campaign import Campaign, Draw, draw_scenarios
 from nnmpc.sim.history import History
-from nnmpc.sim.metrics import horizon_error, robot_metrics
+from nnmpc.sim.metrics import aggregate, campaign_counts, horizon_error, robot_metrics
 from nnmpc.sim.progress import Progress
 from nnmpc.sim.world import World
+from nnmpc.viz.campaign import log_campaign_sample, log_campaign_scene
 from nnmpc.viz.scene import log_sample, log_static_scene
 
 __all__ = ["deferred_signals", "resolve_path", "run_closed_loop"]
@@ -76,22 +86,34 @@ def _robot_arrays(a: dict[str, np.ndarray], b: int) -> dict[str, np.ndarray]:
     return {k: v if k in SHARED_KEYS else v[:, b] for k, v in a.items()}
 
 
-def _saved_arrays(a: dict[str, np.ndarray], batch: int) -> dict[str, np.ndarray]:
-    """What ``timeseries.npz`` holds: (T, ...) series for a single robot, (B, T, ...) for B > 1
-    (shared series stay (T,))."""
-    if batch == 1:
+def _saved_arrays(a: dict[str, np.ndarray], batch: int, campaign: bool) -> dict[str, np.ndarray]:
+    """What ``timeseries.npz`` holds: (T, ...) series for a single run; for a campaign ``t`` (T,)
+    and every other series (B, T, ...) (a series shared by the batch, such as the solve time, is
+    repeated for each robot, so that shards concatenate along the robot axis)."""
+    if not campaign:
         return {k: v if k in SHARED_KEYS else v[:, 0] for k, v in a.items()}
-    return {k: v if k in SHARED_KEYS else np.moveaxis(v, 1, 0) for k, v in a.items()}
+    out = {}
+    for k, v in a.items():
+        if k == "t":
+            out[k] = v
+        elif k in SHARED_KEYS:
+            out[k] = np.broadcast_to(v, (batch, *v.shape)).copy()
+        else:
+            out[k] = np.moveaxis(v, 1, 0)
+    return out
 
 
 class _RunState:
     """What the loop has done so far, and how it becomes ``metrics.json`` / ``timeseries.npz``."""
 
     def __init__(self, cfg: DictConfig, world: World, controller: Any, run_dir: Path, n_samples: int,
-                 actuator_warnings: list[str]):
+                 actuator_warnings: list[str], campaign: Campaign, draws: Sequence[Draw]):
         self.cfg, self.world, self.controller, self.run_dir = cfg, world, controller, run_dir
         self.n_samples = n_samples
         self.actuator_warnings = actuator_warnings
+        self.campaign = campaign
+        self.draws = list(draws)
+        self.is_campaign = campaign.is_campaign or world.batch_size > 1
         self.hist = History()
         self.events: list[tuple[float, int, str]] = []
         self.timing = {"solve": 0.0, "plant": 0.0, "adapt": 0.0, "forecast": 0.0, "log": 0.0, "monitor": 0.0}
@@ -101,7 +123,8 @@ class _RunState:
     def metrics(self, complete: bool) -> dict[str, Any]:
         cfg, world = self.cfg, self.world
         wall = time.perf_counter() - self.wall0
-        m: dict[str, Any] = {"job": "closed_loop", "complete": complete, "samples_planned": self.n_samples}
+        m: dict[str, Any] = {"job": "campaign" if self.is_campaign else "closed_loop", "complete": complete,
+                             "samples_planned": self.n_samples}
         n = len(self.hist)
         a = self.hist.arrays(n) if n else {}
         robot = world.robot
@@ -109,19 +132,29 @@ class _RunState:
         per_robot = []
         if n:
             final = self.theta_next.numpy()  # what the last sample's one-step prediction is compared with
-            for b, sc in enumerate(world.scenarios):
-                per_robot.append(robot_metrics(
+            for b, (sc, draw) in enumerate(zip(world.scenarios, self.draws, strict=True)):
+                rm = robot_metrics(
                     _robot_arrays(a, b), sc, final[b], robot.u_max.numpy(), desc.lower.numpy(), desc.upper.numpy(),
-                    desc.velocity_limits.numpy(), int(world.plant.clip_count[b].sum()), float(cfg.sample_time)))
-        if world.batch_size == 1 and per_robot:
-            m.update(per_robot[0])
-        elif per_robot:
+                    desc.velocity_limits.numpy(), int(world.plant.clip_count[b].sum()), float(cfg.sample_time))
+                if self.is_campaign:
+                    rm = {"robot": draw.robot, **rm, "draw": draw.values}
+                elif draw.values:
+                    rm["draw"] = draw.values
+                per_robot.append(rm)
+        if not self.is_campaign:
+            if per_robot:
+                m.update(per_robot[0])
+        else:
+            m["campaign"] = self.campaign.describe()
             m["robots"] = per_robot
+            m["aggregate"] = aggregate(per_robot)
+            m["counts"] = campaign_counts(per_robot)
         m["samples"] = n
         m["wall_time_s"] = wall
         m["time_share"] = {k: v / wall for k, v in self.timing.items()}
         m["settings"] = self.settings()
-        m["events"] = [{"t": t, "robot": b, "event": e} if world.batch_size > 1 else {"t": t, "event": e}
+        numbers = [d.robot for d in self.draws]
+        m["events"] = [{"t": t, "robot": numbers[b], "event": e} if self.is_campaign else {"t": t, "event": e}
                        for t, b, e in self.events]
         m["actuator_warnings"] = self.actuator_warnings
         return m
@@ -137,20 +170,24 @@ class _RunState:
                 "cost_terms": sorted(k for k, v in cfg.cost.terms.items() if v is not None),
                 "horizon": int(cfg.mpc.horizon), "control_horizon": int(cfg.mpc.control_horizon),
                 "disturbance": self.controller.disturbance.name,
-                "robots": self.world.batch_size}
+                "robots": self.campaign.robots if self.is_campaign else self.world.batch_size}
 
     def write(self, complete: bool) -> dict[str, Any]:
         """metrics.json and timeseries.npz, atomically (timeseries only when there are samples)."""
         metrics = self.metrics(complete)
         if len(self.hist):
             self.hist.save(self.run_dir / "timeseries.npz",
-                           _saved_arrays(self.hist.arrays(), self.world.batch_size))
+                           _saved_arrays(self.hist.arrays(), self.world.batch_size, self.is_campaign))
         write_json_atomic(self.run_dir / "metrics.json", metrics)
         return metrics
 
 
-def _scenarios(cfg: DictConfig) -> list[Scenario]:
-    return [instantiate(cfg.scenario)]
+def _draws(cfg: DictConfig, scenarios: Sequence[Scenario | Draw] | None) -> list[Draw]:
+    """Each robot's :class:`Draw`: as given, a bare scenario as its robot's (``Scenario.robot``)
+    draw with no drawn values, or by default the campaign's draws from ``cfg``."""
+    if scenarios is None:
+        return draw_scenarios(cfg)
+    return [s if isinstance(s, Draw) else Draw(int(s.robot), s) for s in scenarios]
 
 
 def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
@@ -159,12 +196,19 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
     """Run ``cfg`` (job=closed_loop) and return the metrics of SPEC §10 (also written to
     ``run_dir/metrics.json``, with the time series in ``timeseries.npz``).
 
-    ``robot`` and ``scenarios`` (one per robot) may be given already built; by default they come
-    from ``cfg.robot`` and ``cfg.scenario`` (one robot). ``on_sample(k)`` is called after each
-    completed sample (benchmarks, monitoring)."""
+    ``robot`` and ``scenarios`` (one per robot: a :class:`~nnmpc.scenarios.Scenario` or a
+    robot's :class:`~nnmpc.sim.campaign.Draw`) may be given already built; by default they come
+    from ``cfg.robot`` and the draws of ``cfg.scenario`` for the robots of ``cfg.campaign``.
+    ``on_sample(k)`` is called after each completed sample (benchmarks, monitoring)."""
+    request_batch_invariance()
     T = float(cfg.sample_time)
     robot = instantiate(cfg.robot) if robot is None else robot
-    scenarios = _scenarios(cfg) if scenarios is None else list(scenarios)
+    draws = _draws(cfg, scenarios)
+    scenarios = [d.scenario for d in draws]
+    campaign = Campaign.of(cfg)
+    device = torch.device(campaign.device)
+    if campaign.is_campaign or len(draws) > 1:
+        warn_if_not_batch_invariant()
     warnings: list[str] = []
     for sc in scenarios[:1] if len({id(s) for s in scenarios}) == 1 else scenarios:
         if sc.mass_event is not None:
@@ -172,14 +216,16 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
             masses[sc.mass_event.link - 1] += sc.mass_event.delta
             warnings += check_actuators(robot, masses).messages()
     world = World(copy.deepcopy(robot), scenarios, T, int(cfg.plant.substeps), bool(cfg.plant.get("compile", False)),
-                  str(cfg.plant.get("backend", "auto")))
-    controller = build_controller(cfg, robot, scenarios, world.plant)
+                  str(cfg.plant.get("backend", "auto")), device=device)
+    controller = build_controller(cfg, robot, scenarios, world.plant, device=device)
     n_samples = int(math.floor(min(s.duration for s in scenarios) / T + 1e-9))
     logger = instantiate(cfg.logger, path=resolve_path(cfg.logger.get("path"), run_dir))
-    state = _RunState(cfg, world, controller, run_dir, n_samples, sorted(set(warnings)))
+    state = _RunState(cfg, world, controller, run_dir, n_samples, sorted(set(warnings)), campaign, draws)
+    numbers = [d.robot for d in draws]
     snap_every = int(cfg.get("snapshot_every", 50))
     snap_seconds = float(cfg.get("snapshot_seconds", 10.0))
     last_snap = time.perf_counter()
+    snap_cost = 0.0  # wall time of the last snapshot: snapshots take at most ~10 % of the run
     bar = Progress(n_samples, enabled=progress)
     interrupted: BaseException | None = None
     n_p = controller.horizon
@@ -187,8 +233,13 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
     applied: deque[torch.Tensor] = deque(maxlen=n_p + 2)
     hist, timing, kin = state.hist, state.timing, world.kin
     scenario = world.scenario
+    record = set(range(min(campaign.record, world.batch_size))) if state.is_campaign else {0}
     try:
-        layout = log_static_scene(logger, scenario, world.robot, controller.adaptation)
+        if state.is_campaign:
+            camp_layout = log_campaign_scene(logger, world.scenarios, world.robot, numbers, campaign.record,
+                                             controller.adaptation)
+        else:
+            layout = log_static_scene(logger, scenario, world.robot, controller.adaptation)
         clearance = world.true_clearance(world.plant.theta[:, None], np.array([0.0]))
         for k in range(n_samples):
             t = world.t
@@ -230,28 +281,40 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
                 err = np.where(np.isfinite(err), err, -np.inf).max(axis=1)
                 forecast_error = np.where(np.isfinite(err), err, np.nan)
                 hist.add(object_forecast_error=forecast_error)
-            log_sample(logger, layout, k, t, kinematics=kin, scenario=scenario, theta=theta[0], theta_dot=theta_dot[0],
-                       ee=ee[0], desired=ref[0].numpy(), tracking_error=float(dp[0]), clearance=float(clearance[0]),
-                       step=step, link_masses=world.plant.link_masses[0],
-                       forecast_error=None if forecast_error is None else forecast_error[0])
+            if state.is_campaign:
+                log_campaign_sample(logger, camp_layout, k, t, kinematics=kin, scenarios=world.scenarios, theta=theta,
+                                    theta_dot=theta_dot, ee=ee, desired=ref.numpy(), tracking_error=dp.numpy(),
+                                    clearance=clearance.numpy(), step=step, link_masses=world.plant.link_masses,
+                                    forecast_error=forecast_error)
+            else:
+                log_sample(logger, layout, k, t, kinematics=kin, scenario=scenario, theta=theta[0],
+                           theta_dot=theta_dot[0], ee=ee[0], desired=ref[0].numpy(), tracking_error=float(dp[0]),
+                           clearance=float(clearance[0]), step=step, link_masses=world.plant.link_masses[0],
+                           forecast_error=None if forecast_error is None else forecast_error[0])
             for b, e in events:
                 state.events.append((t, b, e))
-                text = e if world.batch_size == 1 else f"robot {b}: {e}"
-                logger.log_event(f"t={t:.1f}s: {text}")
+                text = f"robot {numbers[b]}: {e}" if state.is_campaign else e
+                if b in record:  # the recording holds the recorded robots' events (its size must not grow with B)
+                    logger.log_event(f"t={t:.1f}s: {text}")
                 log.info("t=%.1f s: %s", t, text)
             clearance = clearance_period
-            measured.append(theta)
+            measured.append(theta.to(device))
             applied.append(step.u)
             hist.add(horizon_error=horizon_error(controller.model, measured, applied, n_p))
             state.theta_next = world.plant.theta.clone()
             timing["log"] += time.perf_counter() - t0
-            bar.update(k + 1, f"D_P {100 * float(dp[0]):6.2f} cm  clearance {100 * float(clearance[0]):6.2f} cm")
+            if state.is_campaign:
+                bar.update(k + 1, f"D_P median {100 * float(dp.median()):6.2f} cm  max {100 * float(dp.max()):6.2f} cm"
+                                  f"  clearance min {100 * float(clearance.min()):6.2f} cm")
+            else:
+                bar.update(k + 1, f"D_P {100 * float(dp[0]):6.2f} cm  clearance {100 * float(clearance[0]):6.2f} cm")
             if on_sample is not None:
                 on_sample(k)
             now = time.perf_counter()
-            if (k + 1) % snap_every == 0 or now - last_snap >= snap_seconds:
+            if ((k + 1) % snap_every == 0 or now - last_snap >= snap_seconds) and now - last_snap >= 10 * snap_cost:
                 state.write(complete=False)
                 logger.flush()
+                snap_cost = time.perf_counter() - now
                 last_snap = time.perf_counter()
     except BaseException as exc:  # KeyboardInterrupt/SIGTERM included: keep what was done
         interrupted = exc

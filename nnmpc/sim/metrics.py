@@ -1,4 +1,5 @@
-"""What a closed-loop run reports (SPEC §10), computed per robot from its time series."""
+"""What a closed-loop run reports (SPEC §10), computed per robot from its time series, and a
+campaign's aggregate over its robots (SPEC §13)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,16 @@ import torch
 from nnmpc.predictors.base import JointPredictionModel
 from nnmpc.scenarios import Scenario
 
-__all__ = ["capture_time", "horizon_error", "robot_metrics"]
+__all__ = ["AGGREGATED", "HIGHER_IS_BETTER", "aggregate", "campaign_counts", "capture_time", "horizon_error",
+           "robot_metrics", "summary_stats"]
+
+#: the per-robot metrics a campaign aggregates (those its robots have), in display order
+AGGREGATED = ("tracking_rmse_m", "tracking_max_m", "tracking_rmse_after_change_m", "min_clearance_m", "collisions",
+              "capture_time_s", "solver_fallbacks", "measurement_holds", "adaptation_skipped_rows",
+              "input_saturation_share", "joint_velocity_violations", "joint_limit_violations",
+              "solver_iterations_mean", "ete_final", "v_star_median")
+#: metrics where larger is better (their worst robot has the smallest value)
+HIGHER_IS_BETTER = ("min_clearance_m",)
 
 
 def capture_time(t: np.ndarray, dp: np.ndarray, radius: float, hold: float, sample_time: float) -> float:
@@ -39,7 +49,7 @@ def horizon_error(model: JointPredictionModel, measured: deque[torch.Tensor], ap
     u_prev = a[k - n_p - 1] if model.uses_previous_input else None
     with torch.no_grad():
         pred = model.rollout(m[k - n_p], m[k - n_p - 1], torch.stack(a[k - n_p:k], 1), u_prev=u_prev)
-    return (measured[k] - pred[:, -1]).abs().numpy()
+    return (measured[k] - pred[:, -1]).abs().cpu().numpy()
 
 
 def _nanstat(x: np.ndarray, fn) -> float:
@@ -101,3 +111,54 @@ def robot_metrics(a: dict[str, np.ndarray], scenario: Scenario, final_theta: np.
         w = (t >= scenario.mass_event.time) & (t < scenario.mass_event.time + 40.0)
         m["tracking_rmse_after_change_m"] = _nanstat(dp[w], _rmse)
     return m
+
+
+def _finite_values(values: list[Any]) -> np.ndarray:
+    out = [float(v) for v in values
+           if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v))]
+    return np.asarray(out, dtype=np.float64)
+
+
+def summary_stats(values: list[Any], higher_is_better: bool = False) -> dict[str, Any]:
+    """Mean, standard deviation, median, 5th and 95th percentiles, worst value and the 95 %
+    confidence interval of the mean (Student's t, n − 1 degrees of freedom) of the finite
+    ``values``; ``n`` counts them, ``undefined`` the others (None, NaN: e.g. a capture time of a
+    robot that never caught its target). NaN where there are too few values (the interval needs 2)."""
+    from scipy import stats
+
+    x = _finite_values(values)
+    n = int(x.size)
+    out: dict[str, Any] = {"n": n, "undefined": len(values) - n}
+    if n == 0:
+        return {**out, **{k: math.nan for k in ("mean", "std", "median", "p05", "p95", "worst")},
+                "ci95": [math.nan, math.nan]}
+    mean = float(np.mean(x))
+    std = float(np.std(x, ddof=1)) if n > 1 else math.nan
+    half = float(stats.t.ppf(0.975, n - 1) * std / math.sqrt(n)) if n > 1 else math.nan
+    out.update(mean=mean, std=std, median=float(np.median(x)), p05=float(np.percentile(x, 5)),
+               p95=float(np.percentile(x, 95)), worst=float(np.min(x) if higher_is_better else np.max(x)),
+               ci95=[mean - half, mean + half])
+    return out
+
+
+def campaign_counts(robots: list[dict[str, Any]]) -> dict[str, int]:
+    """How many robots ``collided`` (a true clearance < 0 at some RK4 node), ``fell_back`` (the
+    solver applied a shifted previous plan at least once) and, when the scenario has a target,
+    were ``not_caught``."""
+    counts = {"robots": len(robots),
+              "collided": sum(1 for m in robots if (m.get("collisions") or 0) > 0),
+              "fell_back": sum(1 for m in robots if (m.get("solver_fallbacks") or 0) > 0)}
+    if any("capture_time_s" in m for m in robots):
+        counts["not_caught"] = sum(1 for m in robots if "capture_time_s" in m and not _finite_values(
+            [m["capture_time_s"]]).size)
+    return counts
+
+
+def aggregate(robots: list[dict[str, Any]]) -> dict[str, Any]:
+    """The campaign aggregate of per-robot metrics (:func:`robot_metrics` each, or read back from
+    ``metrics.json``): :func:`summary_stats` of each :data:`AGGREGATED` metric the robots have."""
+    out: dict[str, Any] = {}
+    for key in AGGREGATED:
+        if any(key in m for m in robots):
+            out[key] = summary_stats([m.get(key) for m in robots], key in HIGHER_IS_BETTER)
+    return out

@@ -29,11 +29,11 @@ def _structure(s: Scenario) -> tuple:
     return (s.reference_kind, len(s.box_list), len(s.sphere_list), s.target_is_moving_object)
 
 
-def control_task(scenarios: Sequence[Scenario], sample_time: float, dtype: torch.dtype = torch.float64
-                 ) -> ControlTask:
+def control_task(scenarios: Sequence[Scenario], sample_time: float, dtype: torch.dtype = torch.float64,
+                 device: torch.device | str | None = None) -> ControlTask:
     """What the controller of B robots is told about their tasks: the reference path (or which
     forecast object is the target), the static boxes and the sphere radii (per robot when they
-    differ)."""
+    differ), the tensors on ``device`` (default: the CPU)."""
     first = scenarios[0]
     target = first.n_objects - 1 if first.target_is_moving_object else None
 
@@ -54,7 +54,24 @@ def control_task(scenarios: Sequence[Scenario], sample_time: float, dtype: torch
     if first.sphere_list:
         r = np.stack([s.sphere_radii() for s in scenarios])
         radii = torch.as_tensor(r[0] if np.all(r == r[0]) else r, dtype=dtype)
+    def to(x: torch.Tensor | None) -> torch.Tensor | None:
+        return None if x is None or device is None else x.to(device)
+
+    if device is not None and torch.device(device).type != "cpu":
+        box_c, box_h, radii = to(box_c), to(box_h), to(radii)
+        if reference is not None:  # desired points arrive as tensors on the device
+            reference = _on_device(reference, torch.device(device))
     return ControlTask(sample_time, reference, target, box_c, box_h, radii)
+
+
+def _on_device(reference: Callable[[np.ndarray], np.ndarray], device: torch.device
+               ) -> Callable[[np.ndarray], np.ndarray]:
+    """The reference with its points (..., 3) m as a tensor on ``device``."""
+
+    def on_device(times: np.ndarray) -> np.ndarray:
+        return torch.as_tensor(reference(times), device=device)  # type: ignore[return-value]
+
+    return on_device
 
 
 class World:
@@ -65,11 +82,12 @@ class World:
         scenarios: one per robot (B ≥ 1), of the same structure.
         sample_time: T, s. substeps: RK4 steps per period. compile_plant: ``torch.compile`` the
         plant's RK4 step. backend: the plant's rigid-body backend (``auto``, ``torch``,
-        ``pinocchio``).
+        ``pinocchio``). device: where the measurements go (the controller's device); the plants
+        and the true clearance stay on the CPU.
     """
 
     def __init__(self, robot: ActuatedArm, scenarios: Sequence[Scenario], sample_time: float, substeps: int,
-                 compile_plant: bool = False, backend: str = "auto"):
+                 compile_plant: bool = False, backend: str = "auto", device: torch.device | str = "cpu"):
         if not scenarios:
             raise ValueError("world: needs at least one scenario")
         kinds = {_structure(s) for s in scenarios}
@@ -79,6 +97,7 @@ class World:
         self.scenarios = list(scenarios)
         self.scenario = self.scenarios[0]
         self.batch_size = len(self.scenarios)
+        self.device = torch.device(device)
         theta0 = torch.tensor([list(s.theta0) for s in self.scenarios], dtype=torch.float64)
         self.plant = Plant(robot, sample_time=sample_time, substeps=substeps, batch_size=self.batch_size,
                            theta0=theta0, compile=compile_plant, backend=backend)
@@ -130,12 +149,12 @@ class World:
         rows = [s.measure_joints(theta[b : b + 1], t)[0] for b, s in enumerate(self.scenarios)]
         objects = None
         if self.scenario.n_objects:
-            objects = torch.as_tensor(np.stack([s.measure_objects(t) for s in self.scenarios]))
-        return Measurement(t, torch.as_tensor(np.stack(rows)), objects)
+            objects = torch.as_tensor(np.stack([s.measure_objects(t) for s in self.scenarios]), device=self.device)
+        return Measurement(t, torch.as_tensor(np.stack(rows), device=self.device), objects)
 
     def solver_faults(self) -> torch.Tensor:
         """(B,) bool: the robots whose NMPC problem is to be poisoned now (fault injection)."""
-        return torch.tensor([s.solver_fault(self.t) for s in self.scenarios])
+        return torch.tensor([s.solver_fault(self.t) for s in self.scenarios], device=self.device)
 
     def true_clearance(self, thetas: torch.Tensor, times: np.ndarray) -> torch.Tensor:
         """Smallest surface distance between each plant's capsules and its obstacles over the
@@ -176,10 +195,10 @@ class World:
         return d.numpy()
 
     def step(self, u: torch.Tensor) -> torch.Tensor:
-        """Apply the inputs u (B, n) for one period; returns the true clearance (B,) m over its RK4
-        nodes."""
+        """Apply the inputs u (B, n) (on any device) for one period; returns the true clearance
+        (B,) m over its RK4 nodes."""
         t_start = self.t
-        self.plant.step(u)
+        self.plant.step(u.detach().to("cpu", torch.float64))
         nodes = self.plant.substep_theta  # (B, substeps + 1, n)
         times = t_start + np.linspace(0.0, self.plant.sample_time, nodes.shape[1])
         return self.true_clearance(nodes, times)

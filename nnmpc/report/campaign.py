@@ -24,6 +24,7 @@ from nnmpc.report.figures import DPI, Context, FigureResult, Skip, _finish, _log
 #: per-robot metric → (axis label, scale to display units, lower is better)
 METRICS = {"tracking_rmse_m": ("tracking RMSE (cm)", 100.0, True),
            "min_clearance_m": ("minimum clearance (cm)", 100.0, False),
+           "tracking_rmse_after_change_m": ("tracking RMSE after the change (cm)", 100.0, True),
            "capture_time_s": ("capture time (s)", 1.0, True)}
 
 
@@ -79,9 +80,9 @@ def campaign_tracking(runs: list[RunData], ctx: Context) -> FigureResult:
     run = runs[0]
     ts = run.ts
     panels = [(k, lab) for k, lab in (("tracking_error", "D_P (cm)"), ("clearance", "true clearance (cm)"))
-              if k in ts and ts[k].ndim == 2]
+              if k in ts and ts[k].ndim == 2 and bool(np.isfinite(ts[k]).any())]
     if not panels:
-        return Skip("timeseries.npz has no per-robot (B, N) tracking_error or clearance")
+        return Skip("timeseries.npz has no per-robot (B, N) tracking_error or clearance with finite values")
     fig = Figure(figsize=(8.0, 0.9 + 2.4 * len(panels)), dpi=DPI)
     axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
     t = run.t

@@ -6,12 +6,17 @@ A **run directory** (``nnmpc-run``) holds ``timeseries.npz`` (one row per sample
 A **campaign directory** holds the same three files for B robots run together; the expected
 format (what :func:`load_run` recognises as a campaign, and what :mod:`nnmpc.report.campaign` reads):
 
-- ``metrics.json``: ``{"job": "campaign", "robots": [m_0, …, m_{B−1}], …}`` with each ``m_b`` a
-  single run's metrics (``tracking_rmse_m``, ``min_clearance_m``, ``capture_time_s`` when the
-  scenario has a target, …; null where undefined);
+- ``metrics.json``: ``{"job": "campaign", "robots": [m_0, …, m_{B−1}], "aggregate": {…},
+  "counts": {…}, "campaign": {…}, …}`` with each ``m_b`` a single run's metrics plus ``robot``
+  (its number in the campaign) and ``draw`` (the values drawn for it) (``tracking_rmse_m``,
+  ``min_clearance_m``, ``capture_time_s`` when the scenario has a target, …; null where
+  undefined); ``aggregate``: per metric ``{mean, std, median, p05, p95, worst, ci95, n,
+  undefined}``; ``counts``: robots that ``collided``, ``fell_back``, were ``not_caught``
+  (written by :mod:`nnmpc.sim.closed_loop`, merged from shards by :mod:`nnmpc.aggregate`);
 - ``timeseries.npz``: ``t`` (N,) s shared by all robots, every other series with a leading robot
   dimension, ``(B, N, …)`` (e.g. ``tracking_error`` (B, N), ``clearance`` (B, N));
-- ``config.yaml`` as for a single run.
+- ``config.yaml`` as for a single run (its scenario may hold distributions, :mod:`nnmpc.scenarios.families`:
+  the report draws the campaign's first robot for the scene).
 
 Errors in the inputs are :class:`ReportInputError`: they name the file and say why.
 """
@@ -152,10 +157,20 @@ def _build(cfg: dict[str, Any], key: str, path: Path):
         return None
     from hydra.utils import instantiate
 
+    from nnmpc.scenarios import families
     from nnmpc.scenarios.scenario import ScenarioConfigError
 
+    node = cfg[key]
+    if key == "scenario" and families.has_distributions(node):  # a family: its first robot's draw
+        camp = cfg.get("campaign") or {}
+        shard, shards, robots = int(camp.get("shard", 0)), int(camp.get("shards", 1)), int(camp.get("robots", 1))
+        seed = node.get("seed", cfg.get("seed", 0))
+        try:
+            node, _ = families.draw(node, int(seed or 0), shard * robots // max(shards, 1))
+        except (ValueError, TypeError) as exc:
+            raise ReportInputError(f"{path}: {exc}") from exc
     try:
-        return instantiate(cfg[key])
+        return instantiate(node)
     except ScenarioConfigError as exc:
         raise ReportInputError(f"{path}: {exc}") from exc
     except Exception as exc:  # an older or newer config than this code: report what we can
@@ -185,13 +200,16 @@ def load_run(run_dir: str | Path) -> RunData:
 
 # --- what differs --------------------------------------------------------------------------------
 def flatten(cfg: Any, prefix: str = "") -> dict[str, Any]:
-    """Nested dicts → {``a.b.c``: leaf}; lists stay leaves (compared whole)."""
-    if not isinstance(cfg, dict):
+    """Nested dicts → {``a.b.c``: leaf}; lists and distributions (a scenario family's
+    ``{uniform: [lo, hi]}``) stay leaves (compared whole)."""
+    from nnmpc.scenarios.families import is_distribution
+
+    if not isinstance(cfg, dict) or is_distribution(cfg):
         return {prefix: cfg}
     out: dict[str, Any] = {}
     for k, v in cfg.items():
         key = f"{prefix}.{k}" if prefix else str(k)
-        out.update(flatten(v, key) if isinstance(v, dict) else {key: v})
+        out.update(flatten(v, key) if isinstance(v, dict) and not is_distribution(v) else {key: v})
     return out
 
 
@@ -200,6 +218,13 @@ def _ignored(key: str) -> bool:
 
 
 def _fmt(v: Any) -> str:
+    from nnmpc.scenarios.families import is_distribution
+
+    if is_distribution(v):  # U[lo, hi], N(mean, std)
+        name, (a, b) = next(iter(v.items()))
+        return f"U[{_fmt(a)}, {_fmt(b)}]" if name == "uniform" else f"N({_fmt(a)}, {_fmt(b)})"
+    if isinstance(v, list) and any(is_distribution(x) for x in v):
+        return "[" + ", ".join(_fmt(x) for x in v) + "]"
     if isinstance(v, float):
         return f"{v:g}" if math.isfinite(v) else str(v)
     if isinstance(v, str) and "." in v and v.count(".") > 1:  # a _target_: its last component

@@ -161,7 +161,15 @@ REACH_POINTS = 32
 """Desired points of a path checked for reach (spread along it)."""
 
 
-def _select(cfg: DictConfig, key: str) -> tuple[bool, Any]:
+def _select(cfg: DictConfig | dict[str, Any], key: str) -> tuple[bool, Any]:
+    """(present, value) of the dotted ``key`` in a config, or in plain dicts (one robot's draw)."""
+    if isinstance(cfg, dict):
+        node: Any = cfg
+        for part in key.split("."):
+            if not isinstance(node, dict) or part not in node:
+                return False, None
+            node = node[part]
+        return True, node
     sentinel = object()
     value = OmegaConf.select(cfg, key, default=sentinel, throw_on_missing=False)
     return value is not sentinel, value
@@ -429,8 +437,7 @@ def device_error(device: Any) -> str | None:
 def check_scenario_draw(cfg: DictConfig, scenario: Any, n_joints: int | None) -> list[str]:
     """The checks :func:`validate_config` makes of ``scenario.*``, for one robot's drawn scenario
     ``scenario`` (a plain mapping, no distributions left): one message per bad key."""
-    node = OmegaConf.create({"job": "closed_loop", "sample_time": _select(cfg, "sample_time")[1],
-                             "scenario": scenario})
+    node = {"job": "closed_loop", "sample_time": _select(cfg, "sample_time")[1], "scenario": scenario}
     errors: list[str] = []
     for key, pred, allowed in RULES:
         if not key.startswith("scenario."):
@@ -438,8 +445,8 @@ def check_scenario_draw(cfg: DictConfig, scenario: Any, n_joints: int | None) ->
         present, value = _select(node, key)
         if present and value is not None and not pred(value):
             errors.append(_bad(key, value, allowed))
-    T = node.get("sample_time")
-    _check_scenario(node, n_joints, float(T) if _num(T) and T > 0 else None, errors)
+    T = node["sample_time"]
+    _check_scenario(node, n_joints, float(T) if _num(T) and T > 0 else None, errors)  # type: ignore[arg-type]
     return errors
 
 

@@ -42,6 +42,8 @@ def build_controller(cfg: DictConfig, robot: ActuatedArm, scenarios: Sequence[Sc
     cost = build_cost(cfg.cost, CostContext.of(robot, sample_time)).to(device)
     objective = MPCObjective(model, kinematics, cost, int(cfg.mpc.horizon), int(cfg.mpc.control_horizon))
     solver = instantiate(cfg.solver)(objective, u_max=robot.u_max.to(device))
+    if isinstance(solver, torch.nn.Module) and device.type != "cpu":
+        solver = solver.to(device)  # its own buffers (trust-radius factors, bounds)
     ctrl = dict(cfg.get("controller") or {})
     return NeuroPredictiveController(solver, control_task(scenarios, sample_time, device=device), adaptation,
                                      forecaster, instantiate(cfg.disturbance), **ctrl)

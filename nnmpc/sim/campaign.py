@@ -91,6 +91,24 @@ def _seed(cfg: DictConfig) -> int:
     return int(seed if seed is not None else cfg.get("seed", 0))
 
 
+def _build(node: dict[str, Any]) -> Scenario:
+    """The scenario of a plain drawn config: its ``_target_`` called with the values (Hydra's
+    instantiate when some value holds a ``_target_`` of its own)."""
+    from hydra.utils import get_object
+
+    from nnmpc.errors import _is_signature_error
+
+    rest = {k: v for k, v in node.items() if k != "_target_"}
+    if "_target_" not in node or "_target_" in repr(rest):
+        return instantiate(node)
+    try:
+        return get_object(node["_target_"])(**rest)
+    except TypeError as exc:
+        if _is_signature_error(exc):  # an unknown scenario key
+            raise ConfigError(f"scenario: {exc}") from None
+        raise
+
+
 def draw_scenarios(cfg: DictConfig, robots: Sequence[int] | None = None, n_joints: int | None = None,
                    check: bool = True) -> list[Draw]:
     """The scenarios of robots ``robots`` (default: this shard's, :attr:`Campaign.indices`), each
@@ -114,7 +132,7 @@ def draw_scenarios(cfg: DictConfig, robots: Sequence[int] | None = None, n_joint
             continue
         node["robot"] = b
         try:
-            scenario = instantiate(node)
+            scenario = _build(node)
         except Exception as exc:
             user = find_user_error(exc)
             if user is None:

@@ -258,7 +258,7 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
             timing["plant"] += t1 - t0
             with torch.no_grad():
                 ee = kin.frames(theta).ee
-            ref = torch.as_tensor(np.stack([s.reference_at(t) for s in world.scenarios]))
+            ref = torch.as_tensor(world.reference_at(t))
             dp = torch.linalg.vector_norm(ee - ref, dim=-1)
             timing["monitor"] += time.perf_counter() - t1
             t0 = time.perf_counter()
@@ -276,7 +276,7 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
             forecast_error = None
             if step.object_forecast is not None:
                 fut = t + T * np.arange(1, n_p + 1)
-                truth = np.stack([world.objects_truth(float(tt)) for tt in fut], 1)  # (B, N_P, n_obj, 3)
+                truth = world.objects_truth(fut)  # (B, N_P, n_obj, 3)
                 err = np.linalg.norm(step.object_forecast.numpy() - truth, axis=-1)  # (B, N_P, n_obj)
                 err = np.where(np.isfinite(err), err, -np.inf).max(axis=1)
                 forecast_error = np.where(np.isfinite(err), err, np.nan)

@@ -22,11 +22,50 @@ from nnmpc.robot import Plant
 from nnmpc.robot.arm import ActuatedArm
 from nnmpc.scenarios import Scenario
 
-__all__ = ["World", "control_task"]
+__all__ = ["References", "World", "control_task", "sphere_centers"]
 
 
 def _structure(s: Scenario) -> tuple:
     return (s.reference_kind, len(s.box_list), len(s.sphere_list), s.target_is_moving_object)
+
+
+def _reference_key(s: Scenario) -> object:
+    """Scenarios with equal keys have the same reference path (a campaign's robots usually share
+    theirs): it is computed once for them."""
+    if s.reference_kind == "point":
+        return ("point", s.point.tobytes())
+    if s.reference_kind == "rectangle":
+        return ("rectangle", s.corners.tobytes(), s.hold, s.speed, s.laps)
+    return ("motion", id(s))
+
+
+class References:
+    """The references of B scenarios at times (P,) s: (B, P, 3) m, each distinct path computed
+    once."""
+
+    def __init__(self, scenarios: Sequence[Scenario]):
+        keys = [_reference_key(s) for s in scenarios]
+        first = {k: i for i, k in reversed(list(enumerate(keys)))}
+        self.unique = [scenarios[i] for i in sorted(set(first.values()))]
+        order = {k: j for j, k in enumerate(_reference_key(s) for s in self.unique)}
+        self.index = np.array([order[k] for k in keys])
+
+    def __call__(self, times: np.ndarray | float) -> np.ndarray:
+        return np.stack([s.reference_at(times) for s in self.unique])[self.index]
+
+
+def sphere_centers(scenarios: Sequence[Scenario], times: np.ndarray) -> np.ndarray:
+    """True sphere centres (B, P, S, 3) m of B scenarios at times (P,) s; NaN for a sphere that
+    has not appeared yet (each sphere's motion is evaluated for all P times at once)."""
+    times = np.asarray(times, dtype=np.float64).reshape(-1)
+    n_s = len(scenarios[0].sphere_list)
+    out = np.full((len(scenarios), times.size, n_s, 3), np.nan)
+    for b, s in enumerate(scenarios):
+        for i, sph in enumerate(s.sphere_list):
+            here = times >= sph.appear_at
+            if here.any():
+                out[b, here, i] = sph.position(times[here])
+    return out
 
 
 def control_task(scenarios: Sequence[Scenario], sample_time: float, dtype: torch.dtype = torch.float64,
@@ -37,12 +76,9 @@ def control_task(scenarios: Sequence[Scenario], sample_time: float, dtype: torch
     first = scenarios[0]
     target = first.n_objects - 1 if first.target_is_moving_object else None
 
-    def every_reference(times: np.ndarray) -> np.ndarray:
-        return np.stack([s.reference_at(times) for s in scenarios])
-
     reference: Callable[[np.ndarray], np.ndarray] | None = None
     if target is None:
-        reference = first.reference_at if len(scenarios) == 1 else every_reference
+        reference = first.reference_at if len(scenarios) == 1 else References(scenarios)
     boxes = [s.box_arrays() for s in scenarios]
     box_c = box_h = radii = None
     if len(boxes[0][0]):
@@ -102,6 +138,7 @@ class World:
         self.plant = Plant(robot, sample_time=sample_time, substeps=substeps, batch_size=self.batch_size,
                            theta0=theta0, compile=compile_plant, backend=backend)
         self.kin = robot.kinematics
+        self.references = References(self.scenarios)
         task = control_task(self.scenarios, sample_time)
         self.box_c, self.box_h, self.radii = task.box_centers, task.box_half_extents, task.sphere_radii
         n = self.batch_size
@@ -166,7 +203,7 @@ class World:
             seg = self.kin.capsule_segments(thetas.reshape(b * p, n))
             centers = radii = None
             if self.radii is not None:
-                c = np.stack([[s.sphere_positions(float(t)) for t in times] for s in self.scenarios])  # (B, P, S, 3)
+                c = sphere_centers(self.scenarios, times)  # (B, P, S, 3)
                 centers = torch.as_tensor(np.nan_to_num(c, nan=FAR_AWAY)).reshape(b * p, -1, 3)
                 radii = self.radii if self.radii.dim() == 1 else self.radii.repeat_interleave(p, 0)
             box_c = box_h = None
@@ -188,7 +225,7 @@ class World:
                 return np.zeros((b, seg.shape[1], 0))
             centers = None
             if self.radii is not None:
-                pos = np.stack([s.sphere_positions(float(t)) for s in self.scenarios])
+                pos = sphere_centers(self.scenarios, np.array([t]))[:, 0]
                 centers = torch.as_tensor(np.nan_to_num(pos, nan=FAR_AWAY))
             d = link_obstacle_distances(seg, self.kin.capsule_radii, centers, self.radii,
                                         None if self.box_c is None else self.box_c.expand(b, -1, -1), self.box_h)
@@ -203,12 +240,15 @@ class World:
         times = t_start + np.linspace(0.0, self.plant.sample_time, nodes.shape[1])
         return self.true_clearance(nodes, times)
 
-    def objects_truth(self, t: float) -> np.ndarray:
-        """True positions of the forecast objects (B, n_obj, 3) m at t: the spheres, then the target."""
-        out = []
-        for s in self.scenarios:
-            pos = s.sphere_positions(t)
-            if s.target_is_moving_object:
-                pos = np.vstack([pos, s.reference_at(t)[None]])
-            out.append(pos)
-        return np.stack(out)
+    def reference_at(self, t: float | np.ndarray) -> np.ndarray:
+        """Every robot's desired point (or true target) (B, 3) at t s, or (B, P, 3) at times (P,)."""
+        return self.references(t)
+
+    def objects_truth(self, t: float | np.ndarray) -> np.ndarray:
+        """True positions of the forecast objects (B, n_obj, 3) m at t s, or (B, P, n_obj, 3) at
+        times (P,): the spheres, then the target."""
+        times = np.asarray(t, dtype=np.float64)
+        pos = sphere_centers(self.scenarios, times.reshape(-1))
+        if self.scenario.target_is_moving_object:
+            pos = np.concatenate([pos, self.references(times.reshape(-1))[:, :, None]], 2)
+        return pos[:, 0] if times.ndim == 0 else pos

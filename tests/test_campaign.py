@@ -125,13 +125,15 @@ def _robot_series(ts: dict, b: int | None) -> dict:
 
 
 def test_robot_b_of_a_campaign_is_its_single_run(tmp_path):
-    """B = 3 draws of S2 (start posture, sphere phase, cube place), robot 1 alone with a solver
-    fault and a joint dropout: each robot equals its single run to 1e-9 (float64)."""
+    """B = 3 draws of S2 (start posture, sphere phase and size, cube place and size: per-robot
+    obstacle sizes), robot 1 alone with a solver fault and a joint dropout: each robot equals its
+    single run to 1e-9 (float64)."""
     assert batch_invariant(), "MKL is not in its batch-invariant mode (see nnmpc/sim/blas.py)"
     cfg = cfg_for("scenario=rectangle_dynamic", "scenario.duration=6", "scenario.reference.hold=1",
                   "logger.enabled=false", "scenario.theta0=[{uniform:[-0.1,0.1]},{uniform:[0.5,0.7]},-1.2,0.6]",
-                  "scenario.spheres.sphere.t0={uniform:[0,20]}",
-                  "scenario.boxes.cube_a.center=[{uniform:[0.28,0.32]},-0.2,0.2]")
+                  "scenario.spheres.sphere.t0={uniform:[0,20]}", "scenario.spheres.sphere.radius={uniform:[0.08,0.1]}",
+                  "scenario.boxes.cube_a.center=[{uniform:[0.28,0.32]},-0.2,0.2]",
+                  "scenario.boxes.cube_a.side={uniform:[0.12,0.14]}")
     robot = instantiate(cfg.robot)
     draws = draw_scenarios(cfg, range(3))
     faulty = dataclasses.replace(draws[1].scenario, faults={"solver_fault_at": [2.0], "joint_dropout": [[3.0, 3.5]]})
@@ -222,7 +224,7 @@ def test_campaign_experiments_compose_with_their_draws():
     draws = draw_scenarios(s2, range(3))
     assert {k for k in draws[0].values} == {
         "scenario.boxes.cube_a.center[0]", "scenario.boxes.cube_a.center[1]", "scenario.boxes.cube_a.center[2]",
-        "scenario.boxes.cube_a.side", "scenario.spheres.sphere.motion.t0", *(f"scenario.theta0[{j}]" for j in range(4))}
+        "scenario.spheres.sphere.motion.t0", *(f"scenario.theta0[{j}]" for j in range(4))}
     assert draws[0].scenario.name == "rectangle_dynamic" and s2.campaign.robots == 16
     s4 = cfg_for("experiment=campaign_s4", "adaptation=none", "disturbance=none", "object_predictor=const_velocity")
     ev = draw_scenarios(s4, [0])[0].scenario.mass_event

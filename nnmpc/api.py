@@ -7,6 +7,11 @@
     result.timeseries["tracking_error"]      # (samples,) numpy array from timeseries.npz
     result.run_dir                           # outputs/DATE/HH-MM-SS-ffffff_PID
 
+    campaign = nnmpc.run(["experiment=campaign_s2", "campaign.robots=16"])
+    campaign.metrics["aggregate"]["tracking_rmse_m"]   # mean, median, p95, worst, ci95 over the robots
+    campaign.timeseries["tracking_error"]              # (robots, samples)
+    print(campaign.summary())                          # the table nnmpc-run prints
+
 ``overrides`` are the command line's (``nnmpc-run`` takes the same); a composed ``DictConfig``
 may be passed instead. Each call composes its config afresh (Hydra's compose API), writes to a
 new run directory unless ``run_dir`` is given, and can be repeated in one process. Invalid input
@@ -31,9 +36,11 @@ class RunResult:
     """One run's results.
 
     Attributes:
-        metrics: the run's ``metrics.json`` (tracking RMSE in m, clearance, solve times, ...).
+        metrics: the run's ``metrics.json`` (tracking RMSE in m, clearance, solve times, ...); a
+            campaign's holds ``robots`` (each robot's), ``aggregate`` and ``counts``.
         timeseries: per-sample arrays from ``timeseries.npz`` (``t`` (K,) s, ``theta`` (K, n) rad,
-            ``voltage`` (K, n), ``tracking_error`` (K,) m, ...).
+            ``u`` (K, n), ``tracking_error`` (K,) m, ...); a campaign's have a leading robot axis
+            (``theta`` (B, K, n)), ``t`` stays (K,).
         run_dir: the run directory, absolute (``config.yaml``, ``run.rrd``, ``metrics.json``,
             ``timeseries.npz``).
         config: the config that ran (resolved).
@@ -43,6 +50,12 @@ class RunResult:
     timeseries: dict[str, Any] = field(repr=False)
     run_dir: Path
     config: DictConfig = field(repr=False)
+
+    def summary(self) -> str:
+        """The metrics as ``nnmpc-run`` prints them (a campaign: its aggregate table)."""
+        from nnmpc.runner import summary_table
+
+        return summary_table(self.metrics)
 
 
 def _check_overrides(overrides: object) -> None:

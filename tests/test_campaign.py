@@ -77,6 +77,7 @@ def test_a_campaign_holds_every_robot_and_the_aggregate(campaign):
     saved = json.loads((campaign.run_dir / "metrics.json").read_text())
     assert saved["robots"][2]["tracking_rmse_m"] == pytest.approx(rmse[2])
     table = summary_table(m)
+    assert campaign.summary() == table
     assert table.splitlines()[0] == "campaign: 4 robots" and "tracking RMSE (cm)" in table
     assert table.splitlines()[-1] == "0 collided, 0 fell back"
 

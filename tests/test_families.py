@@ -154,3 +154,17 @@ def test_cuda_is_refused_where_there_is_none(monkeypatch):
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     with pytest.raises(ConfigError, match=r"campaign.device='cuda' is invalid: allowed cpu \(no CUDA device here\)"):
         prepare(cfg_for("scenario=reach", "campaign.device=cuda"))
+
+
+def test_a_reference_offset_places_the_whole_path():
+    base = cfg_for("scenario=rectangle_static").scenario
+    moved = cfg_for("scenario=rectangle_static", "+scenario.reference.offset=[0.0,{uniform:[-0.05,0.05]},0.02]").scenario
+    a = draw_scenarios(cfg_for("scenario=rectangle_static"), [0])[0].scenario
+    d = draw_scenarios(cfg_for("scenario=rectangle_static",
+                               "+scenario.reference.offset=[0.0,{uniform:[-0.05,0.05]},0.02]"), [0])[0]
+    dy = d.values["scenario.reference.offset[1]"]
+    t = np.linspace(0.0, 100.0, 50)
+    assert np.allclose(d.scenario.reference_at(t) - a.reference_at(t), [0.0, dy, 0.02], atol=1e-12)
+    assert base.reference.corners == moved.reference.corners  # the config's corners are left as written
+    with pytest.raises(ConfigError, match=r"scenario.reference.offset=\[1, 2\] is invalid"):
+        draw_scenarios(cfg_for("scenario=reach", "+scenario.reference.offset=[1,2]"), [0])

@@ -120,11 +120,12 @@ def draw_scenarios(cfg: DictConfig, robots: Sequence[int] | None = None, n_joint
     robots = list(Campaign.of(cfg).indices if robots is None else robots)
     seed = _seed(cfg)
     T = float(cfg.sample_time)
-    drawn_any = families.has_distributions(cfg.scenario)
+    base = families.plain(cfg.scenario)  # resolved once
+    drawn_any = families.has_distributions(base)
     draws: list[Draw] = []
     messages: list[tuple[int, str]] = []
     for b in robots:
-        node, values = families.draw(cfg.scenario, seed, b)
+        node, values = families.draw(base, seed, b)
         snapped = snap_scenario_times(node, T) if drawn_any else []
         errors = check_scenario_draw(cfg, node, n_joints) if check and drawn_any else []
         if errors:

@@ -182,6 +182,30 @@ class _RunState:
         return metrics
 
 
+def _actuator_warnings(robot: ActuatedArm, draws: Sequence[Draw], campaign: bool) -> list[str]:
+    """What the actuator check says of each robot's link masses after its mass change (one check
+    per distinct change), each message once; in a campaign with the robots it concerns."""
+    by_change: dict[tuple[int, float], list[int]] = {}
+    for d in draws:
+        ev = d.scenario.mass_event
+        if ev is not None:
+            by_change.setdefault((ev.link, ev.delta), []).append(d.robot)
+    robots_of: dict[str, list[int]] = {}
+    for (link, delta), robots in by_change.items():
+        masses = robot.link_masses.clone()
+        masses[link - 1] += delta
+        for msg in check_actuators(robot, masses, warn=False).messages():
+            robots_of.setdefault(msg, []).extend(robots)
+    out = []
+    for msg, robots in sorted(robots_of.items()):
+        if campaign:
+            shown = ", ".join(map(str, sorted(robots)[:8])) + (", ..." if len(robots) > 8 else "")
+            msg = f"{msg} ({len(robots)} robot(s): {shown})"
+        log.warning("actuator check: %s", msg)
+        out.append(msg)
+    return out
+
+
 def _draws(cfg: DictConfig, scenarios: Sequence[Scenario | Draw] | None) -> list[Draw]:
     """Each robot's :class:`Draw`: as given, a bare scenario as its robot's (``Scenario.robot``)
     draw with no drawn values, or by default the campaign's draws from ``cfg``."""
@@ -209,18 +233,13 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
     device = torch.device(campaign.device)
     if campaign.is_campaign or len(draws) > 1:
         warn_if_not_batch_invariant()
-    warnings: list[str] = []
-    for sc in scenarios[:1] if len({id(s) for s in scenarios}) == 1 else scenarios:
-        if sc.mass_event is not None:
-            masses = robot.link_masses.clone()
-            masses[sc.mass_event.link - 1] += sc.mass_event.delta
-            warnings += check_actuators(robot, masses).messages()
+    warnings = _actuator_warnings(robot, draws, campaign.is_campaign or len(draws) > 1)
     world = World(copy.deepcopy(robot), scenarios, T, int(cfg.plant.substeps), bool(cfg.plant.get("compile", False)),
                   str(cfg.plant.get("backend", "auto")), device=device)
     controller = build_controller(cfg, robot, scenarios, world.plant, device=device)
     n_samples = int(math.floor(min(s.duration for s in scenarios) / T + 1e-9))
     logger = instantiate(cfg.logger, path=resolve_path(cfg.logger.get("path"), run_dir))
-    state = _RunState(cfg, world, controller, run_dir, n_samples, sorted(set(warnings)), campaign, draws)
+    state = _RunState(cfg, world, controller, run_dir, n_samples, warnings, campaign, draws)
     numbers = [d.robot for d in draws]
     snap_every = int(cfg.get("snapshot_every", 50))
     snap_seconds = float(cfg.get("snapshot_seconds", 10.0))

@@ -3,6 +3,7 @@ campaign's aggregate over its robots (SPEC §13)."""
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from typing import Any
@@ -113,6 +114,14 @@ def robot_metrics(a: dict[str, np.ndarray], scenario: Scenario, final_theta: np.
     return m
 
 
+@functools.lru_cache(maxsize=64)
+def _t975(dof: int) -> float:
+    """The 97.5 % quantile of Student's t with ``dof`` degrees of freedom."""
+    from scipy import stats
+
+    return float(stats.t.ppf(0.975, dof))
+
+
 def _finite_values(values: list[Any]) -> np.ndarray:
     out = [float(v) for v in values
            if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v))]
@@ -124,8 +133,6 @@ def summary_stats(values: list[Any], higher_is_better: bool = False) -> dict[str
     confidence interval of the mean (Student's t, n − 1 degrees of freedom) of the finite
     ``values``; ``n`` counts them, ``undefined`` the others (None, NaN: e.g. a capture time of a
     robot that never caught its target). NaN where there are too few values (the interval needs 2)."""
-    from scipy import stats
-
     x = _finite_values(values)
     n = int(x.size)
     out: dict[str, Any] = {"n": n, "undefined": len(values) - n}
@@ -134,7 +141,7 @@ def summary_stats(values: list[Any], higher_is_better: bool = False) -> dict[str
                 "ci95": [math.nan, math.nan]}
     mean = float(np.mean(x))
     std = float(np.std(x, ddof=1)) if n > 1 else math.nan
-    half = float(stats.t.ppf(0.975, n - 1) * std / math.sqrt(n)) if n > 1 else math.nan
+    half = float(_t975(n - 1) * std / math.sqrt(n)) if n > 1 else math.nan
     out.update(mean=mean, std=std, median=float(np.median(x)), p05=float(np.percentile(x, 5)),
                p95=float(np.percentile(x, 95)), worst=float(np.min(x) if higher_is_better else np.max(x)),
                ci95=[mean - half, mean + half])

@@ -157,11 +157,11 @@ def test_cuda_is_refused_where_there_is_none(monkeypatch):
 
 
 def test_a_reference_offset_places_the_whole_path():
+    offset = "+scenario.reference.offset=[0.0,{uniform:[-0.05,0.05]},0.02]"
     base = cfg_for("scenario=rectangle_static").scenario
-    moved = cfg_for("scenario=rectangle_static", "+scenario.reference.offset=[0.0,{uniform:[-0.05,0.05]},0.02]").scenario
+    moved = cfg_for("scenario=rectangle_static", offset).scenario
     a = draw_scenarios(cfg_for("scenario=rectangle_static"), [0])[0].scenario
-    d = draw_scenarios(cfg_for("scenario=rectangle_static",
-                               "+scenario.reference.offset=[0.0,{uniform:[-0.05,0.05]},0.02]"), [0])[0]
+    d = draw_scenarios(cfg_for("scenario=rectangle_static", offset), [0])[0]
     dy = d.values["scenario.reference.offset[1]"]
     t = np.linspace(0.0, 100.0, 50)
     assert np.allclose(d.scenario.reference_at(t) - a.reference_at(t), [0.0, dy, 0.02], atol=1e-12)

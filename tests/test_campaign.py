@@ -99,7 +99,8 @@ def test_the_recording_grows_with_record_not_with_robots(tmp_path):
     size = {}
     for robots, record in ((2, 1), (8, 1), (8, 3)):
         d = tmp_path / f"{robots}_{record}"
-        nnmpc.run([*REACH, "scenario.duration=1", f"campaign.robots={robots}", f"campaign.record={record}"], run_dir=d)
+        nnmpc.run([*REACH, "scenario.duration=1", f"campaign.robots={robots}", f"campaign.record={record}",
+                   "snapshot_seconds=1000"], run_dir=d)  # chunks cut by samples only, not by the clock
         size[robots, record] = (d / "run.rrd").stat().st_size
     assert abs(size[8, 1] - size[2, 1]) < 0.05 * size[2, 1]
     assert size[8, 3] > 1.4 * size[8, 1]  # two more robots' scenes and series

@@ -22,27 +22,63 @@ from nnmpc.robot import Plant
 from nnmpc.robot.arm import ActuatedArm
 from nnmpc.scenarios import Scenario
 
-__all__ = ["World", "control_task"]
+__all__ = ["References", "World", "control_task", "sphere_centers"]
 
 
 def _structure(s: Scenario) -> tuple:
     return (s.reference_kind, len(s.box_list), len(s.sphere_list), s.target_is_moving_object)
 
 
-def control_task(scenarios: Sequence[Scenario], sample_time: float, dtype: torch.dtype = torch.float64
-                 ) -> ControlTask:
+def _reference_key(s: Scenario) -> object:
+    """Scenarios with equal keys have the same reference path (a campaign's robots usually share
+    theirs): it is computed once for them."""
+    if s.reference_kind == "point":
+        return ("point", s.point.tobytes())
+    if s.reference_kind == "rectangle":
+        return ("rectangle", s.corners.tobytes(), s.hold, s.speed, s.laps)
+    return ("motion", id(s))
+
+
+class References:
+    """The references of B scenarios at times (P,) s: (B, P, 3) m, each distinct path computed
+    once."""
+
+    def __init__(self, scenarios: Sequence[Scenario]):
+        keys = [_reference_key(s) for s in scenarios]
+        first = {k: i for i, k in reversed(list(enumerate(keys)))}
+        self.unique = [scenarios[i] for i in sorted(set(first.values()))]
+        order = {k: j for j, k in enumerate(_reference_key(s) for s in self.unique)}
+        self.index = np.array([order[k] for k in keys])
+
+    def __call__(self, times: np.ndarray | float) -> np.ndarray:
+        return np.stack([s.reference_at(times) for s in self.unique])[self.index]
+
+
+def sphere_centers(scenarios: Sequence[Scenario], times: np.ndarray) -> np.ndarray:
+    """True sphere centres (B, P, S, 3) m of B scenarios at times (P,) s; NaN for a sphere that
+    has not appeared yet (each sphere's motion is evaluated for all P times at once)."""
+    times = np.asarray(times, dtype=np.float64).reshape(-1)
+    n_s = len(scenarios[0].sphere_list)
+    out = np.full((len(scenarios), times.size, n_s, 3), np.nan)
+    for b, s in enumerate(scenarios):
+        for i, sph in enumerate(s.sphere_list):
+            here = times >= sph.appear_at
+            if here.any():
+                out[b, here, i] = sph.position(times[here])
+    return out
+
+
+def control_task(scenarios: Sequence[Scenario], sample_time: float, dtype: torch.dtype = torch.float64,
+                 device: torch.device | str | None = None) -> ControlTask:
     """What the controller of B robots is told about their tasks: the reference path (or which
     forecast object is the target), the static boxes and the sphere radii (per robot when they
-    differ)."""
+    differ), the tensors on ``device`` (default: the CPU)."""
     first = scenarios[0]
     target = first.n_objects - 1 if first.target_is_moving_object else None
 
-    def every_reference(times: np.ndarray) -> np.ndarray:
-        return np.stack([s.reference_at(times) for s in scenarios])
-
     reference: Callable[[np.ndarray], np.ndarray] | None = None
     if target is None:
-        reference = first.reference_at if len(scenarios) == 1 else every_reference
+        reference = first.reference_at if len(scenarios) == 1 else References(scenarios)
     boxes = [s.box_arrays() for s in scenarios]
     box_c = box_h = radii = None
     if len(boxes[0][0]):
@@ -54,7 +90,24 @@ def control_task(scenarios: Sequence[Scenario], sample_time: float, dtype: torch
     if first.sphere_list:
         r = np.stack([s.sphere_radii() for s in scenarios])
         radii = torch.as_tensor(r[0] if np.all(r == r[0]) else r, dtype=dtype)
+    def to(x: torch.Tensor | None) -> torch.Tensor | None:
+        return None if x is None or device is None else x.to(device)
+
+    if device is not None and torch.device(device).type != "cpu":
+        box_c, box_h, radii = to(box_c), to(box_h), to(radii)
+        if reference is not None:  # desired points arrive as tensors on the device
+            reference = _on_device(reference, torch.device(device))
     return ControlTask(sample_time, reference, target, box_c, box_h, radii)
+
+
+def _on_device(reference: Callable[[np.ndarray], np.ndarray], device: torch.device
+               ) -> Callable[[np.ndarray], np.ndarray]:
+    """The reference with its points (..., 3) m as a tensor on ``device``."""
+
+    def on_device(times: np.ndarray) -> np.ndarray:
+        return torch.as_tensor(reference(times), device=device)  # type: ignore[return-value]
+
+    return on_device
 
 
 class World:
@@ -65,11 +118,12 @@ class World:
         scenarios: one per robot (B ≥ 1), of the same structure.
         sample_time: T, s. substeps: RK4 steps per period. compile_plant: ``torch.compile`` the
         plant's RK4 step. backend: the plant's rigid-body backend (``auto``, ``torch``,
-        ``pinocchio``).
+        ``pinocchio``). device: where the measurements go (the controller's device); the plants
+        and the true clearance stay on the CPU.
     """
 
     def __init__(self, robot: ActuatedArm, scenarios: Sequence[Scenario], sample_time: float, substeps: int,
-                 compile_plant: bool = False, backend: str = "auto"):
+                 compile_plant: bool = False, backend: str = "auto", device: torch.device | str = "cpu"):
         if not scenarios:
             raise ValueError("world: needs at least one scenario")
         kinds = {_structure(s) for s in scenarios}
@@ -79,10 +133,12 @@ class World:
         self.scenarios = list(scenarios)
         self.scenario = self.scenarios[0]
         self.batch_size = len(self.scenarios)
+        self.device = torch.device(device)
         theta0 = torch.tensor([list(s.theta0) for s in self.scenarios], dtype=torch.float64)
         self.plant = Plant(robot, sample_time=sample_time, substeps=substeps, batch_size=self.batch_size,
                            theta0=theta0, compile=compile_plant, backend=backend)
         self.kin = robot.kinematics
+        self.references = References(self.scenarios)
         task = control_task(self.scenarios, sample_time)
         self.box_c, self.box_h, self.radii = task.box_centers, task.box_half_extents, task.sphere_radii
         n = self.batch_size
@@ -130,12 +186,12 @@ class World:
         rows = [s.measure_joints(theta[b : b + 1], t)[0] for b, s in enumerate(self.scenarios)]
         objects = None
         if self.scenario.n_objects:
-            objects = torch.as_tensor(np.stack([s.measure_objects(t) for s in self.scenarios]))
-        return Measurement(t, torch.as_tensor(np.stack(rows)), objects)
+            objects = torch.as_tensor(np.stack([s.measure_objects(t) for s in self.scenarios]), device=self.device)
+        return Measurement(t, torch.as_tensor(np.stack(rows), device=self.device), objects)
 
     def solver_faults(self) -> torch.Tensor:
         """(B,) bool: the robots whose NMPC problem is to be poisoned now (fault injection)."""
-        return torch.tensor([s.solver_fault(self.t) for s in self.scenarios])
+        return torch.tensor([s.solver_fault(self.t) for s in self.scenarios], device=self.device)
 
     def true_clearance(self, thetas: torch.Tensor, times: np.ndarray) -> torch.Tensor:
         """Smallest surface distance between each plant's capsules and its obstacles over the
@@ -147,7 +203,7 @@ class World:
             seg = self.kin.capsule_segments(thetas.reshape(b * p, n))
             centers = radii = None
             if self.radii is not None:
-                c = np.stack([[s.sphere_positions(float(t)) for t in times] for s in self.scenarios])  # (B, P, S, 3)
+                c = sphere_centers(self.scenarios, times)  # (B, P, S, 3)
                 centers = torch.as_tensor(np.nan_to_num(c, nan=FAR_AWAY)).reshape(b * p, -1, 3)
                 radii = self.radii if self.radii.dim() == 1 else self.radii.repeat_interleave(p, 0)
             box_c = box_h = None
@@ -169,27 +225,30 @@ class World:
                 return np.zeros((b, seg.shape[1], 0))
             centers = None
             if self.radii is not None:
-                pos = np.stack([s.sphere_positions(float(t)) for s in self.scenarios])
+                pos = sphere_centers(self.scenarios, np.array([t]))[:, 0]
                 centers = torch.as_tensor(np.nan_to_num(pos, nan=FAR_AWAY))
             d = link_obstacle_distances(seg, self.kin.capsule_radii, centers, self.radii,
                                         None if self.box_c is None else self.box_c.expand(b, -1, -1), self.box_h)
         return d.numpy()
 
     def step(self, u: torch.Tensor) -> torch.Tensor:
-        """Apply the inputs u (B, n) for one period; returns the true clearance (B,) m over its RK4
-        nodes."""
+        """Apply the inputs u (B, n) (on any device) for one period; returns the true clearance
+        (B,) m over its RK4 nodes."""
         t_start = self.t
-        self.plant.step(u)
+        self.plant.step(u.detach().to("cpu", torch.float64))
         nodes = self.plant.substep_theta  # (B, substeps + 1, n)
         times = t_start + np.linspace(0.0, self.plant.sample_time, nodes.shape[1])
         return self.true_clearance(nodes, times)
 
-    def objects_truth(self, t: float) -> np.ndarray:
-        """True positions of the forecast objects (B, n_obj, 3) m at t: the spheres, then the target."""
-        out = []
-        for s in self.scenarios:
-            pos = s.sphere_positions(t)
-            if s.target_is_moving_object:
-                pos = np.vstack([pos, s.reference_at(t)[None]])
-            out.append(pos)
-        return np.stack(out)
+    def reference_at(self, t: float | np.ndarray) -> np.ndarray:
+        """Every robot's desired point (or true target) (B, 3) at t s, or (B, P, 3) at times (P,)."""
+        return self.references(t)
+
+    def objects_truth(self, t: float | np.ndarray) -> np.ndarray:
+        """True positions of the forecast objects (B, n_obj, 3) m at t s, or (B, P, n_obj, 3) at
+        times (P,): the spheres, then the target."""
+        times = np.asarray(t, dtype=np.float64)
+        pos = sphere_centers(self.scenarios, times.reshape(-1))
+        if self.scenario.target_is_moving_object:
+            pos = np.concatenate([pos, self.references(times.reshape(-1))[:, :, None]], 2)
+        return pos[:, 0] if times.ndim == 0 else pos

@@ -387,3 +387,20 @@ def test_pgn_candidate_values_only_takes_the_same_steps(robot, objective):
     b = make(objective, "pgn", candidate_derivatives=False).solve(problems, warm)
     assert torch.allclose(a.plan, b.plan, atol=1e-9) and torch.allclose(a.cost, b.cost, rtol=1e-10)
     assert torch.equal(a.iterations, b.iterations) and b.evaluations > a.evaluations - 1
+
+
+def test_pgn_quality_check_iterates_on_only_where_the_decrement_is_still_large(robot, objective):
+    """After max_iter, only problems still far from converged go on (up to extra_iter more)."""
+    from nnmpc.mpc.solvers import ProjectedGaussNewton
+
+    problems, warm = random_problems(robot, 6, seed=7)
+    rt = ProjectedGaussNewton(objective, 24.0, max_iter=1, extra_iter=0).solve(problems, warm)
+    checked = ProjectedGaussNewton(objective, 24.0, max_iter=1, extra_iter=6, extra_tol=1e-3).solve(problems, warm)
+    converged = ProjectedGaussNewton(objective, 24.0, max_iter=7, extra_iter=0).solve(problems, warm)
+    assert bool((checked.cost <= rt.cost * (1 + 1e-12)).all())
+    more = checked.iterations > rt.iterations
+    assert bool(more.any()), "no problem needed the extra iterations: the check never fired"
+    assert int(checked.iterations.sum()) < int(converged.iterations.sum())
+    assert bool((checked.cost <= converged.cost * (1 + 1e-3) + 1e-9).all())
+    with pytest.raises(ValueError, match="solver.extra_iter"):
+        ProjectedGaussNewton(objective, 24.0, extra_iter=-1)

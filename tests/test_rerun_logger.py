@@ -49,3 +49,19 @@ def test_chunks_follow_flush_every_not_the_clock(tmp_path):
         assert rows.get(entity) == n, (entity, rows.get(entity))
         # one chunk per flush (+1 for the tail closed by close()), whatever the wall time
         assert chunks[entity] <= math.ceil(n / every) + 1, (entity, chunks[entity])
+
+
+def test_capsule_quaternions_turn_z_onto_each_segment():
+    from nnmpc.viz.rerun_logger import _capsule_poses
+
+    g = np.random.default_rng(0)
+    seg = g.normal(size=(50, 2, 3))
+    seg[0, 1] = seg[0, 0] + [0, 0, 0.3]  # along +z
+    seg[1, 1] = seg[1, 0] - [0, 0, 0.3]  # along -z
+    length, start, q = _capsule_poses(seg)
+    x, y, z, w = q.T
+    # the rotated +z axis: third column of the rotation matrix of q
+    rz = np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], -1)
+    d = seg[:, 1] - seg[:, 0]
+    assert np.allclose(np.linalg.norm(q, axis=-1), 1.0) and np.allclose(length, np.linalg.norm(d, axis=-1))
+    assert np.allclose(rz * length[:, None], d) and np.allclose(start, seg[:, 0])

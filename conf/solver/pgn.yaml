@@ -5,6 +5,8 @@
 _target_: nnmpc.mpc.solvers.ProjectedGaussNewton
 _partial_: true
 max_iter: 4               # iteration cap (real-time iterations from the shifted previous plan)
+extra_iter: 4             # quality check: up to this many more for rows still far from converged ...
+extra_tol: 1.0e-3         # ... whose Newton decrement is above extra_tol (1 + |J|) after max_iter
 tol: 1.0e-7               # relative Newton-decrement tolerance
 gtol: 1.0e-6              # free-gradient tolerance
 initial_damping: 1.0       # μ of the first iteration, relative to the largest curvature

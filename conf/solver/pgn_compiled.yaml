@@ -4,6 +4,8 @@
 _target_: nnmpc.mpc.solvers.CompiledProjectedGaussNewton
 _partial_: true
 max_iter: 4
+extra_iter: 4
+extra_tol: 1.0e-3
 tol: 1.0e-7
 gtol: 1.0e-6
 initial_damping: 1.0

@@ -89,7 +89,7 @@ class Obstacles:
             _repeat(self.box_half_extents, times) if half_b else self.box_half_extents,
         )
 
-    def select(self, index: int | slice) -> Obstacles:
+    def select(self, index: int | slice | torch.Tensor) -> Obstacles:
         """Problems ``index`` (batch dimensions of 1 are kept as they are)."""
 
         def sel(x):
@@ -150,7 +150,7 @@ class MPCProblem:
             None if self.u_prev is None else self.u_prev.repeat_interleave(times, 0),
         )
 
-    def select(self, index: int | slice) -> MPCProblem:
+    def select(self, index: int | slice | torch.Tensor) -> MPCProblem:
         """Problem(s) ``index`` as a batch (an int gives a batch of one)."""
         sl = slice(index, index + 1) if isinstance(index, int) else index
         desired = self.desired if self.desired.shape[0] == 1 else self.desired[sl]

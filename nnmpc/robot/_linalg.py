@@ -23,10 +23,9 @@ def mm(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 def mv(a: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """a @ v for (..., m, k) and (..., k) → (..., m)."""
-    if _compiling():
-        return (a * v[..., None, :]).sum(-1)
-    return (a @ v[..., None])[..., 0]
+    """a @ v for (..., m, k) and (..., k) → (..., m), as a broadcast multiply and a sum (fewer
+    dispatched ops than a batched matmul with its reshapes, and fused when compiled)."""
+    return (a * v[..., None, :]).sum(-1)
 
 
 def spd_solve(A: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

@@ -45,8 +45,8 @@ def _np(x) -> np.ndarray:
 
 
 def _capsule_poses(segments: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Segments (L, 2, 3) → lengths (L,), translations (L, 3), axis-angle rotations turning +z
-    onto each segment (axes (L, 3), angles (L,))."""
+    """Segments (L, 2, 3) → lengths (L,), translations (L, 3) and the unit quaternions (L, 4),
+    xyzw, turning +z onto each segment (all vectorised: one log call, no per-capsule objects)."""
     start, end = segments[:, 0], segments[:, 1]
     d = end - start
     length = np.linalg.norm(d, axis=-1)
@@ -56,7 +56,8 @@ def _capsule_poses(segments: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nda
     s = np.linalg.norm(axis, axis=-1)
     angle = np.arctan2(s, u @ z)
     axis = np.where(s[:, None] > 1e-9, axis / np.maximum(s, 1e-12)[:, None], np.array([1.0, 0.0, 0.0]))
-    return length, start, np.concatenate([axis, angle[:, None]], -1)
+    quat = np.concatenate([axis * np.sin(0.5 * angle)[:, None], np.cos(0.5 * angle)[:, None]], -1)
+    return length, start, quat
 
 
 class RerunLogger:
@@ -186,15 +187,13 @@ class RerunLogger:
         if self._rec is None:
             return
         seg = _np(segments)
-        length, start, axis_angle = _capsule_poses(seg)
+        length, start, quat = _capsule_poses(seg)
         r = _np(radii).reshape(-1)
         if r.size not in (1, len(length)):
             raise ValueError(f"log_robot: {r.size} radii for {len(length)} capsules (give one or one per capsule)")
         r = np.broadcast_to(r, (len(length),))
-        rotations = [self._rr.RotationAxisAngle(axis=a[:3], angle=float(a[3])) for a in axis_angle]
         self._rec.log("world/robot/links", self._rr.Capsules3D(
-            lengths=length, radii=r, translations=start, rotation_axis_angles=rotations,
-            colors=[[90, 140, 230]]))
+            lengths=length, radii=r, translations=start, quaternions=quat, colors=[[90, 140, 230]]))
         p = seg[-1, 1] if ee is None else _np(ee)
         self._rec.log("world/robot/ee", self._rr.Points3D([p], radii=[0.01], colors=[[255, 255, 255]]))
         self._trace.append(p)

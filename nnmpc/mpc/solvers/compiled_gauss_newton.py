@@ -85,7 +85,9 @@ class CompiledProjectedGaussNewton(ProjectedGaussNewton):
                 spent = 1  # the other rows made an iteration in that call
                 bad = ~torch.isfinite(state[1])  # unevaluable twice: frozen (the result falls back)
                 state = (*state[:5], state[5] & ~bad, state[6] | bad, *state[7:])
-            for _ in range(self.max_iter - spent):
+            for i in range(self.max_iter + self.extra_iter - spent):
+                if i == self.max_iter - spent:
+                    state = self.quality_check(state)
                 if not bool(state[5].any()):
                     break
                 state = call(state)

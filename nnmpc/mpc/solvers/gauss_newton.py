@@ -23,7 +23,9 @@ A row stops when its Newton decrement ½ g_fᵀ H_f⁻¹ g_f is below ``tol``·(
 gradient below ``gtol``, or μ beyond 1e12 (no descent left); the loop stops when every row has,
 or after ``max_iter`` iterations (the default 4 is the real-time iteration regime: from the
 shifted previous plan a few steps reach the optimum to about 1e-6 in the median, and the next
-sample continues from there). The first damping is μ = ``initial_damping``·|λ|_max: a
+sample continues from there). Quality check: after those, rows whose decrement is still above
+``extra_tol``·(1 + |J|) (the problem changed a lot, e.g. a payload just came on) go on for up to
+``extra_iter`` more iterations; the others stop there. The first damping is μ = ``initial_damping``·|λ|_max: a
 conservative first step, which also keeps the closed loop's posture (the arm is redundant,
 SPEC §11) close to the warm start's. The result reuses the evaluation of the accepted point (no
 final evaluation). Solves run under ``torch.inference_mode``.
@@ -87,6 +89,9 @@ class ProjectedGaussNewton(Solver):
             per iteration, best while per-op overhead dominates), or the candidates' values only
             and the derivatives at the accepted points (less work per row: large batches).
             None: the former up to :attr:`JET_ROWS` candidate rows, else the latter.
+        extra_iter, extra_tol: the quality check (module docstring): up to ``extra_iter`` more
+            iterations for the best start of a problem whose decrement is still above
+            ``extra_tol``·(1 + |J|) after ``max_iter``.
     """
 
     #: candidate rows (R·K) up to which ``candidate_derivatives=None`` evaluates derivatives at
@@ -103,7 +108,8 @@ class ProjectedGaussNewton(Solver):
     def __init__(self, objective: MPCObjective, u_max: float | torch.Tensor, multi_start: int = 2, seed: int = 0,
                  dtype: torch.dtype = torch.float64, max_iter: int = 4, tol: float = 1e-7, gtol: float = 1e-6,
                  initial_damping: float = 1.0, damping_factors: Sequence[float] = (0.0, 0.1, 1.0, 10.0, 100.0),
-                 curvature_floor: float = 1e-6, candidate_derivatives: bool | None = None):
+                 curvature_floor: float = 1e-6, candidate_derivatives: bool | None = None, extra_iter: int = 4,
+                 extra_tol: float = 1e-3):
         super().__init__(objective, u_max, multi_start, seed, dtype)
         if int(max_iter) != max_iter or max_iter < 0:
             raise ValueError(f"solver.max_iter={max_iter!r} is invalid: allowed an integer >= 0")
@@ -113,7 +119,11 @@ class ProjectedGaussNewton(Solver):
                              "factors >= 0")
         if not initial_damping > 0:
             raise ValueError(f"solver.initial_damping={initial_damping!r} is invalid: allowed > 0")
-        self.max_iter = int(max_iter)
+        if int(extra_iter) != extra_iter or extra_iter < 0:
+            raise ValueError(f"solver.extra_iter={extra_iter!r} is invalid: allowed an integer >= 0")
+        if not (math.isfinite(extra_tol) and extra_tol >= 0):
+            raise ValueError(f"solver.extra_tol={extra_tol!r} is invalid: allowed >= 0")
+        self.max_iter, self.extra_iter, self.extra_tol = int(max_iter), int(extra_iter), float(extra_tol)
         self.tol, self.gtol = float(tol), float(gtol)
         self.initial_damping, self.curvature_floor = float(initial_damping), float(curvature_floor)
         self.candidate_derivatives = candidate_derivatives
@@ -169,15 +179,7 @@ class ProjectedGaussNewton(Solver):
         k = self._factors.shape[0]
         evaluated = torch.isfinite(f)  # f = +inf: x not evaluated yet (its candidates are x itself)
         # 1.-2. free set, model on it, stop test
-        free = (~((x.abs() >= _EDGE) & (x * g < 0))).to(x.dtype)
-        gf = g * free
-        hf = torch.diag_embed(1.0 - free).addcmul_(hess, free.unsqueeze(-1) * free.unsqueeze(-2))
-        lam, vec = torch.linalg.eigh(hf)
-        lam = lam.abs()
-        top = lam.amax(-1, keepdim=True)
-        curv = lam + self.curvature_floor * (1.0 + top)
-        gt = (gf.unsqueeze(-2) @ vec).squeeze(-2)
-        decrement = 0.5 * (gt * gt / curv).sum(-1)
+        gf, vec, curv, gt, decrement, top = self.model(x, g, hess)
         done = ((decrement <= self.tol * (1.0 + f.abs())) | (gf.abs().amax(-1) <= self.gtol)) & evaluated
         converged = converged | (active & done)
         active = active & ~converged
@@ -229,6 +231,32 @@ class ProjectedGaussNewton(Solver):
         active = active & ~converged
         return (x, f, g, hess, mu, active, converged, iterations, torch.where(acc, pick, -1)), ev
 
+    def model(self, x: torch.Tensor, g: torch.Tensor, hess: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The free-set model at x (R, d): free gradient gf (R, d), eigenvectors (R, d, d),
+        curvature |λ| + floor (R, d), gf in the eigenbasis (R, d), the Newton decrement
+        ½ g_fᵀ H_f⁻¹ g_f (R,) and the largest |λ| (R, 1)."""
+        free = (~((x.abs() >= _EDGE) & (x * g < 0))).to(x.dtype)
+        gf = g * free
+        hf = torch.diag_embed(1.0 - free).addcmul_(hess, free.unsqueeze(-1) * free.unsqueeze(-2))
+        lam, vec = torch.linalg.eigh(hf)
+        lam = lam.abs()
+        top = lam.amax(-1, keepdim=True)
+        curv = lam + self.curvature_floor * (1.0 + top)
+        gt = (gf.unsqueeze(-2) @ vec).squeeze(-2)
+        decrement = 0.5 * (gt * gt / curv).sum(-1)
+        return gf, vec, curv, gt, decrement, top
+
+    def quality_check(self, state: State) -> State:
+        """After ``max_iter`` iterations: only the rows whose Newton decrement is still above
+        ``extra_tol``·(1 + |J|) and that are their problem's best start so far stay active (for up
+        to ``extra_iter`` more); rows are problem-major, ``multi_start`` per problem."""
+        x, f, g, hess = state[:4]
+        decrement = self.model(x, g, hess)[4]
+        far = decrement > self.extra_tol * (1.0 + f.abs())
+        per_problem = f.view(-1, self.multi_start)
+        best = (per_problem <= per_problem.amin(-1, keepdim=True)).reshape(-1)
+        return (*state[:5], state[5] & far & best, *state[6:])
+
     # ------------------------------------------------------------------ the loop
     def first_evaluation(self, problem: MPCProblem, x: torch.Tensor, seed: torch.Tensor
                          ) -> tuple[State, list[Evaluation], torch.Tensor]:
@@ -266,7 +294,10 @@ class ProjectedGaussNewton(Solver):
         if jets is None:
             jets = problem.batch_size * k <= self.JET_ROWS
         offset = sum(e.total.shape[0] for e in evaluations)
-        for _ in range(self.max_iter):
+        for i in range(self.max_iter + self.extra_iter):
+            if i == self.max_iter:
+                state = self.quality_check(state)
+
             if not bool(state[5].any()):
                 break
             state, ev = self.iteration(state, cand_problem, seed, None if jets else problem)

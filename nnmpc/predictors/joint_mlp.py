@@ -3,7 +3,9 @@
 Joint ``i``'s net maps z_i(k) = (θ(k), Δθ(k), u_i(k)) ∈ R^{2n+1} (9 inputs for n = 4, the paper's
 ``inputs="paper"``, where u is the motor voltage V), with Δθ(k) = θ(k) − θ(k−1), or, with
 ``inputs="paper+prev_voltage"``, z_i(k) = (θ(k), Δθ(k), u_i(k), u_i(k−1)) ∈ R^{2n+2} (10 inputs),
-through ``hidden`` tanh units to one linear output
+or with every joint's input (``inputs="all"``: z_i(k) = (θ(k), Δθ(k), u(k)) ∈ R^{3n};
+``inputs="all+prev"``: z_i(k) = (θ(k), Δθ(k), u(k), u(k−1)) ∈ R^{4n}), through ``hidden`` tanh
+units to one linear output
 
     x̂_i(k+1) = w_i φ_i(k),     φ_i(k) = [tanh(W1_i s_i(z_i(k)) + b1_i), 1] ∈ R^{hidden+1}
 
@@ -37,7 +39,14 @@ NMPC's rollout does not pass them); None means no offset and the exact previous 
 raw output :meth:`output` and :meth:`one_step_loss` (what the adaptation law sees) never include
 them.
 
-Units: θ rad, Δθ rad per sample, u in the actuator's unit (V for the paper's motors).
+Why every joint's input (``all``, ``all+prev``): a torque-driven arm's joints are coupled through
+M(θ)⁻¹ (joint i accelerates under every joint's torque), which the paper's per-joint inputs cannot
+express; behind the paper's gears (R = 1/100, 1/10) the motor inertia J_m/R² dominates M and the
+joints are nearly decoupled. The input part of every net's pre-activation is then a dense
+(n, n·h) map of u instead of a block-diagonal one; everything else is the same.
+
+Units: θ rad, Δθ rad per sample, u in the actuator's unit (V for the paper's motors, N m for
+torque-driven arms).
 """
 
 from __future__ import annotations
@@ -52,9 +61,14 @@ from nnmpc.predictors.base import OffsetModel
 
 Target = Literal["angle", "increment"]
 _TARGETS = ("angle", "increment")
-Inputs = Literal["paper", "paper+prev_voltage"]
-INPUTS = ("paper", "paper+prev_voltage")
-# (A, Wv, Wp, b) of JointMLPPredictor._effective_hidden; Wp is None for "paper" inputs
+Inputs = Literal["paper", "paper+prev_voltage", "all", "all+prev"]
+INPUTS = ("paper", "paper+prev_voltage", "all", "all+prev")
+#: the options whose nets take u(k−1) too
+PREV_INPUTS = ("paper+prev_voltage", "all+prev")
+#: the options whose nets see every joint's input
+ALL_INPUTS = ("all", "all+prev")
+# (A, Wv, Wp, b) of JointMLPPredictor._effective_hidden; Wp is None without the previous input.
+# Wv, Wp: (n, h) per-joint gains ("paper" inputs) or dense (n, n·h) maps of u ("all" inputs).
 _Hidden = tuple[torch.Tensor, torch.Tensor, "torch.Tensor | None", torch.Tensor]
 
 
@@ -70,8 +84,9 @@ class JointMLPPredictor(OffsetModel):
             joint); inputs enter the nets as (z − in_offset) / in_scale. Default 0 and 1.
         generator: RNG for the initial weights (PyTorch ``nn.Linear`` style uniform init).
         dtype: parameter dtype.
-        inputs: ``"paper"`` (z_i = (θ, Δθ, u_i(k)), n_in = 2n+1) or ``"paper+prev_voltage"``
-            (z_i = (θ, Δθ, u_i(k), u_i(k−1)), n_in = 2n+2).
+        inputs: ``"paper"`` (z_i = (θ, Δθ, u_i(k)), n_in = 2n+1), ``"paper+prev_voltage"``
+            (z_i = (θ, Δθ, u_i(k), u_i(k−1)), n_in = 2n+2), ``"all"`` (z_i = (θ, Δθ, u(k)),
+            n_in = 3n) or ``"all+prev"`` (z_i = (θ, Δθ, u(k), u(k−1)), n_in = 4n).
 
     Parameters: ``W1`` (n, h, n_in), ``b1`` (n, h), ``w_out`` (n_instances, n, h+1).
     Buffers: ``in_offset``, ``in_scale`` (n, n_in).
@@ -110,7 +125,8 @@ class JointMLPPredictor(OffsetModel):
         self.hidden = hidden
         self.target = target
         self.inputs = inputs
-        n_in = 2 * n_joints + (2 if inputs == "paper+prev_voltage" else 1)
+        n_u = n_joints if inputs in ALL_INPUTS else 1  # input entries per u(k) in each net
+        n_in = 2 * n_joints + n_u * (2 if inputs in PREV_INPUTS else 1)
         self.n_inputs = n_in
         bound1 = 1.0 / n_in**0.5
         bound2 = 1.0 / hidden**0.5
@@ -146,8 +162,13 @@ class JointMLPPredictor(OffsetModel):
 
     @property
     def uses_previous_input(self) -> bool:
-        """Whether the nets take u_i(k−1) (``inputs="paper+prev_voltage"``)."""
-        return self.inputs == "paper+prev_voltage"
+        """Whether the nets take u(k−1) (``inputs="paper+prev_voltage"`` or ``"all+prev"``)."""
+        return self.inputs in PREV_INPUTS
+
+    @property
+    def couples_inputs(self) -> bool:
+        """Whether every joint's net sees every joint's input (``inputs="all"``, ``"all+prev"``)."""
+        return self.inputs in ALL_INPUTS
 
     @property
     def n_instances(self) -> int:
@@ -190,15 +211,20 @@ class JointMLPPredictor(OffsetModel):
     def _effective_hidden(self) -> _Hidden:
         """Input scaling folded into the hidden layer.
 
-        Returns A (2n, n·h) acting on the state (θ, Δθ) shared by every joint, Wv (n, h) acting
-        on each joint's own input u_i(k), Wp (n, h) on its previous input u_i(k−1) (None for
-        "paper" inputs) and b (n, h), so that the hidden pre-activation of joint i is
-        (θ, Δθ) A[:, i] + u_i(k) Wv_i [+ u_i(k−1) Wp_i] + b_i.
+        Returns A (2n, n·h) acting on the state (θ, Δθ) shared by every joint, Wv acting on the
+        input u(k), Wp on the previous input u(k−1) (None without it) and b (n, h), so that the
+        hidden pre-activation of joint i is (θ, Δθ) A[:, i] + u_i(k) Wv_i [+ u_i(k−1) Wp_i] + b_i
+        with per-joint Wv, Wp (n, h) for "paper" inputs, and (θ, Δθ) A + u(k) Wv [+ u(k−1) Wp] + b
+        with dense Wv, Wp (n, n·h) for "all" inputs (column i·h + k: joint i's unit k).
         """
         n, h = self.n_joints, self.hidden
         w_eff = self.W1 / self.in_scale.unsqueeze(1)  # (n, h, n_in)
         b_eff = self.b1 - (w_eff * self.in_offset.unsqueeze(1)).sum(-1)  # (n, h)
         a = w_eff[..., : 2 * n].reshape(n * h, 2 * n).t()  # (2n, n*h)
+        if self.couples_inputs:
+            wv = w_eff[..., 2 * n : 3 * n].reshape(n * h, n).t()  # (n, n*h)
+            wp = w_eff[..., 3 * n : 4 * n].reshape(n * h, n).t() if self.uses_previous_input else None
+            return a, wv, wp, b_eff
         wp = w_eff[..., 2 * n + 1] if self.uses_previous_input else None
         return a, w_eff[..., 2 * n], wp, b_eff
 
@@ -235,8 +261,9 @@ class JointMLPPredictor(OffsetModel):
         of all H steps' pre-activations is [u(k−1), u(k), …, u(k+H−1)] (B, (H+1)·n) @ G + c.
 
         Step j's block of G takes u(k+j) through Wv and u(k+j−1) through Wp, block-diagonal in
-        the joints (joint i's units see u_i only). One ``addmm`` for the whole horizon is the
-        fastest form at NMPC sizes; G is cached per horizon with the hidden weights.
+        the joints for "paper" inputs (joint i's units see u_i only), dense for "all" inputs. One
+        ``addmm`` for the whole horizon is the fastest form at NMPC sizes; G is cached per horizon
+        with the hidden weights.
         """
         _, weights, maps = self._cached()
         if horizon in maps:
@@ -244,9 +271,12 @@ class JointMLPPredictor(OffsetModel):
         _, _, wv, wp, b = weights
         assert wv is not None and wp is not None and b is not None
         n, h = self.n_joints, self.hidden
-        eye = torch.eye(n, dtype=wv.dtype, device=wv.device)
-        bd_v = (eye.unsqueeze(-1) * wv).reshape(n, n * h)  # (n, n·h), block-diagonal
-        bd_p = (eye.unsqueeze(-1) * wp).reshape(n, n * h)
+        if self.couples_inputs:
+            bd_v, bd_p = wv, wp  # (n, n·h), dense
+        else:
+            eye = torch.eye(n, dtype=wv.dtype, device=wv.device)
+            bd_v = (eye.unsqueeze(-1) * wv).reshape(n, n * h)  # (n, n·h), block-diagonal
+            bd_p = (eye.unsqueeze(-1) * wp).reshape(n, n * h)
         # row t of the sequence is u(k+t−1): step j's own u is row j+1, its previous row j
         shift = torch.eye(horizon + 1, dtype=wv.dtype, device=wv.device)
         s_own, s_prev = shift[:, 1:], shift[:, :-1]  # (H+1, H)
@@ -305,6 +335,12 @@ class JointMLPPredictor(OffsetModel):
         """tanh activations (B, n, h) from state (B, 2n) = (θ, Δθ), u(k) (B, n) and, for
         prev-input inputs, u(k−1) (B, n)."""
         a, wv, wp, b = eff
+        if self.couples_inputs:
+            pre_flat = state @ a + u @ wv
+            if wp is not None:
+                assert u_prev is not None  # _check enforces it
+                pre_flat = pre_flat + u_prev @ wp
+            return torch.tanh(pre_flat.view(state.shape[0], self.n_joints, self.hidden) + b)
         pre = (state @ a).view(state.shape[0], self.n_joints, self.hidden)
         pre = pre + u.unsqueeze(-1) * wv + b
         if wp is not None:
@@ -337,7 +373,7 @@ class JointMLPPredictor(OffsetModel):
         if self.uses_previous_input:
             if u_prev is None:
                 raise ValueError(
-                    "this model has inputs='paper+prev_voltage': pass u_prev=u(k−1), "
+                    f"this model has inputs={self.inputs!r}: pass u_prev=u(k−1), "
                     f"the u applied over the previous sample, shape (B, {n})"
                 )
             if u_prev.shape != theta.shape:
@@ -391,13 +427,18 @@ class JointMLPPredictor(OffsetModel):
         iterations: int = 4,
     ) -> torch.Tensor:
         """The constant input offset v (B, n) that makes the model reproduce a measured
-        transition: w_i φ_i(θ, Δθ, u_i + v_i[, u_i(k−1) + v_i]) = x_i(θ_next) for every joint
-        (v enters both inputs, as :meth:`rollout` applies it). Joint i's net sees only its own
-        input, so these are n scalar equations, solved by Newton's method from ``start``
-        (default 0), each iterate clipped to ±``bound`` (one value or (n,); a joint whose output
-        is flat in v keeps its iterate). A load torque enters the motor equation exactly as a
-        voltage does (SPEC §3), so this is offset-free MPC's input-disturbance estimate. No
-        gradient flows.
+        transition: w_i φ_i(θ, Δθ, u + v[, u(k−1) + v]) = x_i(θ_next) for every joint (v enters
+        both inputs, as :meth:`rollout` applies it), solved by Newton's method from ``start``
+        (default 0), each iterate clipped to ±``bound`` (one value or (n,)). A load torque enters
+        the motor equation exactly as a voltage does (SPEC §3), so this is offset-free MPC's
+        input-disturbance estimate. No gradient flows.
+
+        With the paper's per-joint inputs joint i's net sees only v_i: n scalar equations (a
+        joint whose output is flat in v keeps its iterate). With every joint's input (``all``,
+        ``all+prev``) they are coupled: each iterate solves the n × n Newton system J Δv = r,
+        J_ij = ∂x̂_i/∂v_j, batched, in the damped least-squares form
+        (JᵀJ + μ diag(JᵀJ) + δ I) Δv = Jᵀ r (μ = 1e-9, δ tiny), so a singular J (an input that no
+        output sees) gives the minimum-norm step instead of a blow-up.
 
         (Giving u(k−1) the previous sample's estimate instead, so that only u(k) carries the new
         one, makes the recursion unstable with the packaged checkpoint: its estimates alternate
@@ -406,16 +447,19 @@ class JointMLPPredictor(OffsetModel):
         with torch.no_grad():
             a, wv, wp, b = self._effective_hidden()
             state = torch.cat([theta, theta - theta_prev], dim=-1)
+            w_h, bias = self._instance_weights(theta.shape[0])
+            target = self.target_of(theta_next, theta)
+            v = torch.zeros_like(theta) if start is None else start.to(theta.dtype).clone()
+            lim = torch.as_tensor(bound, dtype=theta.dtype, device=theta.device)
+            if self.couples_inputs:
+                v = self._coupled_offset(state, u, u_prev, (a, wv, wp, b), w_h, bias, target, v, lim, iterations)
+                return torch.nan_to_num(v, nan=0.0)
             pre0 = (state @ a).view(theta.shape[0], self.n_joints, self.hidden) + u.unsqueeze(-1) * wv + b
             gain = wv
             if wp is not None:
                 assert u_prev is not None  # _check enforces it
                 pre0 = pre0 + u_prev.unsqueeze(-1) * wp
                 gain = wv + wp
-            w_h, bias = self._instance_weights(theta.shape[0])
-            target = self.target_of(theta_next, theta)
-            v = torch.zeros_like(theta) if start is None else start.to(theta.dtype).clone()
-            lim = torch.as_tensor(bound, dtype=theta.dtype, device=theta.device)
             for _ in range(iterations):
                 act = torch.tanh(pre0 + v.unsqueeze(-1) * gain)
                 r = target - (torch.linalg.vecdot(act, w_h) + bias)
@@ -424,6 +468,33 @@ class JointMLPPredictor(OffsetModel):
                 v = torch.where(ok, v + r / torch.where(ok, slope, torch.ones_like(slope)), v)
                 v = torch.maximum(torch.minimum(v, lim), -lim)
             return torch.nan_to_num(v, nan=0.0)
+
+    def _coupled_offset(self, state: torch.Tensor, u: torch.Tensor, u_prev: torch.Tensor | None, eff: _Hidden,
+                        w_h: torch.Tensor, bias: torch.Tensor, target: torch.Tensor, v: torch.Tensor,
+                        lim: torch.Tensor, iterations: int) -> torch.Tensor:
+        """Batched damped Newton on the n × n Jacobian for "all" inputs (see :meth:`input_offset_for`)."""
+        a, wv, wp, b = eff
+        batch, n, h = state.shape[0], self.n_joints, self.hidden
+        pre0 = state @ a + u @ wv + b.reshape(-1)  # (B, n·h)
+        gain = wv if wp is None else wv + wp  # (n, n·h): v enters u(k) and u(k−1)
+        if wp is not None:
+            assert u_prev is not None  # _check enforces it
+            pre0 = pre0 + u_prev @ wp
+        gain3 = gain.view(n, n, h)  # [input j, joint i, unit k]
+        eye = torch.eye(n, dtype=v.dtype, device=v.device)
+        for _ in range(iterations):
+            act = torch.tanh(pre0 + v @ gain).view(batch, n, h)
+            r = target - (torch.linalg.vecdot(act, w_h) + bias)  # (B, n)
+            # J[b, i, j] = Σ_k w_ik (1 − act_ik²) gain[j, i, k]
+            jac = torch.einsum("bik,jik->bij", (1 - act * act) * w_h, gain3)
+            jtj = jac.transpose(1, 2) @ jac
+            diag = torch.diagonal(jtj, dim1=1, dim2=2)
+            scale = diag.amax(-1, keepdim=True).clamp_min(1e-300)[..., None]
+            lhs = jtj + 1e-9 * torch.diag_embed(diag) + 1e-14 * scale * eye
+            step = torch.linalg.solve(lhs, (jac.transpose(1, 2) @ r.unsqueeze(-1)))[..., 0]
+            v = torch.where(torch.isfinite(step), v + step, v)
+            v = torch.maximum(torch.minimum(v, lim), -lim)
+        return v
 
     def target_of(self, theta_next: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
         """The output layer's target x (B, n): θ(k+1) (angle) or θ(k+1) − θ(k) (increment)."""
@@ -512,7 +583,9 @@ class JointMLPPredictor(OffsetModel):
             u_prev = None if u_prev is None else u_prev + v_off
         m1, m2, wv, wp, b = self._rollout_weights()
         assert m1 is not None and m2 is not None and wv is not None and b is not None
-        if wp is None:
+        if wp is None and self.couples_inputs:
+            c = torch.addmm(b.reshape(-1), inputs.reshape(batch * horizon, n), wv).view(batch, horizon, n * h)
+        elif wp is None:
             c = (inputs.unsqueeze(-1) * wv + b).reshape(batch, horizon, n * h)  # (B, H, n*h)
         else:
             assert u_prev is not None  # _check enforces it

@@ -5,7 +5,9 @@ Every joint obeys
     (M(θ) + diag(J)) θ̈ + C(θ, θ̇) + G(θ) + D(θ̇) = k ⊙ g ⊙ u − b ⊙ θ̇
 
 with the actuator's armature J, input gain k, per-instance gain factor g and damping b
-(:mod:`nnmpc.robot.actuators`) and the joint friction D [8]. For the paper's DC motors this is
+(:mod:`nnmpc.robot.actuators`) and the joint friction D [8]; an actuator with
+``gravity_compensation`` adds G(θ) of the nominal link masses to the right-hand side (the robot's
+own compensation: with nominal masses G cancels). For the paper's DC motors this is
 eq. [12] divided by R²; for a torque-controlled arm k = 1, b = 0. It is solved for θ̈ with one
 batched linear solve. :func:`build_robot` makes the arm from a robot config (``conf/robot/*.yaml``).
 """
@@ -153,7 +155,12 @@ class ActuatedArm(nn.Module):
         """
         terms = self.dynamics.terms(q, qd, self.link_masses if masses is None else masses)
         lhs = terms.mass_matrix + torch.diag(self.actuator.armature)
-        rhs = self.actuator.joint_torque(qd, u, motor_gain) - self.friction(qd) - terms.coriolis - terms.gravity
+        rhs = self.actuator.joint_torque(qd, u, motor_gain) - self.friction(qd) - terms.coriolis
+        if not self.actuator.gravity_compensation:
+            rhs = rhs - terms.gravity
+        elif masses is not None and not torch.equal(masses, self.link_masses.to(masses).expand_as(masses)):
+            # the robot compensates its nominal gravity; the change of masses is a load it does not know
+            rhs = rhs - terms.gravity + self.dynamics.gravity(q, self.link_masses)
         return spd_solve(lhs, rhs)
 
     def total_energy(self, q: torch.Tensor, qd: torch.Tensor, masses: torch.Tensor | None = None) -> torch.Tensor:

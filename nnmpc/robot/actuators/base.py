@@ -30,6 +30,9 @@ class Actuator(nn.Module, ABC):
     input_name: ClassVar[str]
     input_unit: ClassVar[str]
     input_symbol: ClassVar[str]
+    #: the arm adds G(θ) of its nominal link masses to the joint torque (a robot whose torque
+    #: interface compensates gravity itself, as the Franka Panda's does); see ActuatedArm
+    gravity_compensation: bool = False
 
     u_max: torch.Tensor
     input_gain: torch.Tensor

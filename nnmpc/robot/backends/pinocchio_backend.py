@@ -4,6 +4,7 @@ The pinocchio model is built from the robot's :class:`~nnmpc.robot.description.S
 (the same lumped links, joint placements and axes as the torch dynamics; no second URDF parse),
 with the actuator's reflected rotor inertia as ``model.armature``. The joint torque is the
 actuator's and the friction's, k ⊙ g ⊙ u − b ⊙ θ̇ − D(θ̇) (:mod:`nnmpc.robot.actuators.base`),
+plus G(θ) of a model with the nominal masses for an actuator with ``gravity_compensation``,
 so ``pin.aba`` returns the same θ̈ as :meth:`ActuatedArm.joint_acceleration`, in float64.
 Per-instance link masses scale each body's mass and inertia (uniform density), as the torch
 dynamics do.
@@ -76,6 +77,10 @@ class PinocchioBackend:
         self.coulomb = np64(f.coulomb)
         self.smoothing = float(f.smoothing)
         self._masses = np64(robot.link_masses).copy()
+        # the robot's own gravity compensation uses the nominal masses (a separate, unchanged model)
+        self.compensation = bool(getattr(a, "gravity_compensation", False))
+        self.nominal = build_pinocchio_model(robot) if self.compensation else None
+        self.nominal_data = self.nominal.createData() if self.nominal is not None else None
 
     def set_masses(self, masses: np.ndarray) -> None:
         """Put per-link masses (n,) kg into the model (inertias scale with them)."""
@@ -94,6 +99,8 @@ class PinocchioBackend:
         mass = masses.detach().cpu().numpy().astype(np.float64)
         lin, coul, s = self.linear_damping, self.coulomb, self.smoothing
         use_coulomb = bool(np.any(coul != 0))
+        compensation, nominal, nominal_data = self.compensation, self.nominal, self.nominal_data
+        gravity = self._pin.computeGeneralizedGravity
         B = Q.shape[0]
         nodes = np.empty((B, substeps + 1, Q.shape[1]))
         h2, h6 = 0.5 * h, h / 6.0
@@ -106,6 +113,8 @@ class PinocchioBackend:
                 tau = tau0 - lin * v
                 if use_coulomb:
                     tau = tau - coul * np.tanh(v / s)
+                if compensation:
+                    tau = tau + gravity(nominal, nominal_data, x)
                 return aba(model, data, x, v, tau).copy()
 
             x, v = Q[b].copy(), V[b].copy()

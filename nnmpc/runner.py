@@ -91,9 +91,9 @@ def _check_model(cfg: DictConfig, robot: Any) -> None:
     from nnmpc.predictors.checkpoint import (
         CheckpointMismatchError,
         CheckpointNotFoundError,
-        default_checkpoint_path,
         load_checkpoint,
         resolve_checkpoint_path,
+        robot_checkpoint_path,
     )
 
     model = cfg.get("model") or {}
@@ -101,10 +101,12 @@ def _check_model(cfg: DictConfig, robot: Any) -> None:
         return
     name = model.get("checkpoint")
     try:
-        load_checkpoint(name or default_checkpoint_path(), robot, float(cfg.sample_time), target=model.get("target"))
+        path = name or robot_checkpoint_path(robot)
+        load_checkpoint(path, robot, float(cfg.sample_time), target=model.get("target"))
     except (CheckpointMismatchError, CheckpointNotFoundError) as exc:
-        msg, path = str(exc), str(resolve_checkpoint_path(name or default_checkpoint_path()))
-        msg = msg.removeprefix(f"{path}: ")
+        msg = str(exc)
+        if name:
+            msg = msg.removeprefix(f"{resolve_checkpoint_path(name)}: ")
         raise type(exc)(f"model.checkpoint={name!r}: {msg}") from None
 
 

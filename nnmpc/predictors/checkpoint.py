@@ -7,7 +7,9 @@ A checkpoint is a plain ``dict`` of tensors and Python values, loadable with
 - ``model``: constructor arguments (``n_joints``, ``hidden``, ``target``, ``inputs``; a checkpoint
   without ``inputs`` predates the option and has the paper's inputs);
 - ``state_dict``: ``W1``, ``b1``, ``w_out`` (one instance) and the input-scaling buffers;
-- ``robot``: the signature of the robot and sampling it was trained for (:func:`robot_signature`);
+- ``robot``: the signature of the robot and sampling it was trained for (:func:`robot_signature`:
+  geometry digest, masses, friction, limits, sample time and the actuator: the DC motors' gear
+  ratios and constants, any other actuator's ``constants()``);
 - ``config``: the training config (plain containers); ``metrics``: validation errors;
 - ``versions``: library versions at training time.
 
@@ -17,10 +19,12 @@ signature, model options (``hidden``, ``target``, ``inputs``) or tensor shapes d
 the caller asks for, with a :class:`CheckpointMismatchError` naming what is missing or differs
 (:class:`CheckpointNotFoundError` for a path with no file).
 
-Two checkpoints for the paper robot (T = 0.5 s) ship in ``nnmpc/predictors/checkpoints/``:
-``paper4dof.pt`` (the default) and ``paper4dof_paper_inputs.pt`` (the paper's 9 inputs). A bare
-file name that is not an existing path is looked up there, so ``model.checkpoint=
-paper4dof_paper_inputs.pt`` selects the latter.
+Checkpoints ship in ``nnmpc/predictors/checkpoints/``, one per packaged robot, named after the
+robot (its description's name): ``paper4dof.pt`` (T = 0.5 s), ``panda.pt`` and ``ur5.pt``
+(T = 0.1 s), plus ``paper4dof_paper_inputs.pt`` (the paper's 9 inputs). ``model=learned`` with
+``model.checkpoint=null`` takes the robot's own (:func:`robot_checkpoint_path`) and refuses a robot
+that has none. A bare file name that is not an existing path is looked up there, so
+``model.checkpoint=paper4dof_paper_inputs.pt`` selects the latter.
 """
 
 from __future__ import annotations
@@ -47,6 +51,8 @@ REGENERATE = {
     "output.checkpoint=nnmpc/predictors/checkpoints/paper4dof.pt",
     PAPER_INPUTS_NAME: "python -m train.pretrain model.inputs=paper "
     "output.checkpoint=nnmpc/predictors/checkpoints/paper4dof_paper_inputs.pt",
+    "panda.pt": "python -m train.pretrain robot=panda output.checkpoint=nnmpc/predictors/checkpoints/panda.pt",
+    "ur5.pt": "python -m train.pretrain robot=ur5 output.checkpoint=nnmpc/predictors/checkpoints/ur5.pt",
 }
 
 
@@ -74,6 +80,25 @@ def default_checkpoint_path() -> Path:
     return packaged_checkpoint_path(DEFAULT_NAME)
 
 
+def robot_checkpoint_path(robot: Any) -> Path:
+    """The packaged checkpoint of ``robot`` (an :class:`~nnmpc.robot.ActuatedArm`):
+    ``checkpoints/<description name>.pt``, e.g. ``panda.pt``.
+
+    Raises:
+        CheckpointNotFoundError: the robot has none (a robot nnmpc does not ship), with how to
+            make one and where to point ``model.checkpoint``.
+    """
+    name = f"{robot.description.name}.pt"
+    path = packaged_checkpoint_path(name)
+    if not path.is_file():
+        how = REGENERATE.get(name, "nnmpc-pretrain robot=<your robot config> output.checkpoint=<path>")
+        raise CheckpointNotFoundError(
+            f"no packaged joint-predictor checkpoint for robot {robot.description.name!r} "
+            f"(looked for {path}); train one with `{how}` and pass model.checkpoint=<path>"
+        )
+    return path
+
+
 def resolve_checkpoint_path(path: str | Path) -> Path:
     """``path`` itself if it exists or names a folder; else a bare file name is looked up among
     the packaged checkpoints (``"paper4dof_paper_inputs.pt"``)."""
@@ -89,11 +114,44 @@ def _floats(x: Any) -> list[float]:
     return [float(v) for v in torch.as_tensor(x, dtype=torch.float64).reshape(-1).tolist()]
 
 
+def actuator_signature(robot: Any) -> dict[str, Any]:
+    """The actuator's part of :func:`robot_signature`.
+
+    DC-motor arms keep the fields the packaged paper checkpoints were written with
+    (``gear_ratios``, ``motors``, ``v_max``); any other actuator (a torque source, a user class) is
+    described by its own constants (``actuator``: ``robot.actuator.constants()``: type, bounds,
+    armature, ...)."""
+    constants = robot.actuator.constants()
+    if constants.get("type") == "dc_motor":
+        return {
+            "gear_ratios": _floats(robot.gear_ratio),
+            "motors": {k: [float(v) for v in vals] for k, vals in asdict(robot.motors).items()},
+            "v_max": float(robot.v_max),
+        }
+    return {"actuator": _plain_constants(constants)}
+
+
+def _plain_constants(value: Any) -> Any:
+    """Actuator constants as JSON-like values (floats, lists, str), the form checkpoints store."""
+    if isinstance(value, dict):
+        return {str(k): _plain_constants(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain_constants(v) for v in value]
+    if isinstance(value, torch.Tensor):
+        return _floats(value)
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return value
+    if isinstance(value, (int, float)):
+        return float(value)
+    return str(value)
+
+
 def robot_signature(robot: Any, sample_time: float) -> dict[str, Any]:
     """What a joint predictor depends on: the nominal robot and the sample period.
 
     ``robot`` is a :class:`nnmpc.robot.ActuatedArm`. Geometry and inertia enter through a digest
-    of the description's joint origins, axes, centres of mass and inertias (rounded to 1e-9).
+    of the description's joint origins, axes, centres of mass and inertias (rounded to 1e-9); the
+    actuator through :func:`actuator_signature`.
     """
     d = robot.description
     geo = torch.cat(
@@ -108,9 +166,7 @@ def robot_signature(robot: Any, sample_time: float) -> dict[str, Any]:
         "joint_names": list(d.joint_names),
         "n_joints": int(d.n_joints),
         "link_masses": _floats(robot.link_masses),
-        "gear_ratios": _floats(robot.gear_ratio),
-        "motors": {k: [float(v) for v in vals] for k, vals in asdict(robot.motors).items()},
-        "v_max": float(robot.v_max),
+        **actuator_signature(robot),
         "viscous_friction": _floats(robot.viscous_friction),
         "coulomb_friction": _floats(robot.coulomb_friction),
         "joint_lower": _floats(d.lower),
@@ -241,8 +297,8 @@ def load_checkpoint(
         path: the checkpoint file (a bare name not found as a path: a packaged checkpoint).
         robot, sample_time: if given (both), the checkpoint's robot signature must match
             :func:`robot_signature` of them; ``expected_signature`` gives it directly instead.
-        hidden, target, inputs: if given, the checkpoint's model must have them (``inputs``:
-            ``"paper"`` or ``"paper+prev_voltage"``).
+        hidden, target, inputs: if given, the checkpoint's model must have them (``inputs``: one
+            of :data:`~nnmpc.predictors.joint_mlp.INPUTS`).
         n_instances: output layers to replicate the pretrained one into (B robots).
         dtype, device: of the returned model.
         freeze_hidden: ``requires_grad=False`` on the hidden layer (online use).

@@ -7,7 +7,7 @@ from pathlib import Path
 import torch
 
 from nnmpc.mpc.oracle import OraclePredictor
-from nnmpc.predictors.checkpoint import default_checkpoint_path, load_checkpoint
+from nnmpc.predictors.checkpoint import load_checkpoint, robot_checkpoint_path
 from nnmpc.predictors.joint_mlp import JointMLPPredictor
 from nnmpc.robot import Plant
 from nnmpc.robot.arm import ActuatedArm
@@ -18,11 +18,12 @@ __all__ = ["learned_model", "oracle_model"]
 def learned_model(robot: ActuatedArm, sample_time: float, plant: Plant | None = None, checkpoint: str | None = None,
                   target: str | None = None, n_instances: int = 1, dtype: torch.dtype = torch.float64,
                   kind: str = "learned") -> JointMLPPredictor:
-    """``model=learned``: the pretrained joint predictor, the packaged checkpoint unless one is
-    named, checked against the robot's description and the sample time (the plant is not used),
+    """``model=learned``: the pretrained joint predictor, the robot's packaged checkpoint
+    (``checkpoints/<robot name>.pt``, refused with how to train one where there is none) unless one
+    is named, checked against the robot's description and the sample time (the plant is not used),
     with ``n_instances`` output layers (one per robot, each adapted on its own). ``kind`` labels
     the run's settings."""
-    path = Path(checkpoint) if checkpoint else default_checkpoint_path()
+    path = Path(checkpoint) if checkpoint else robot_checkpoint_path(robot)
     model, _ = load_checkpoint(path, robot, sample_time, n_instances=n_instances, dtype=dtype, target=target)
     return model
 

@@ -142,9 +142,9 @@ def s2_random_plans(robot: Any, s: dict[str, torch.Tensor], per_state: int = 8) 
 @torch.no_grad()
 def joint_accuracy(model: JointMLPPredictor, data: Trajectories) -> dict[str, Any]:
     w = horizon_windows(data, H)
-    err = model.rollout(w.theta, w.theta_prev, w.voltages, w.voltage_prev) - w.future
+    err = model.rollout(w.theta, w.theta_prev, w.inputs, w.u_prev) - w.future
     # windows where V(k−1) … V(k+H−1) is constant, per joint
-    seq = torch.cat([w.voltage_prev.unsqueeze(1), w.voltages], 1)
+    seq = torch.cat([w.u_prev.unsqueeze(1), w.inputs], 1)
     steady = (seq == seq[:, :1]).all(1)  # (M, n)
     steady_rmse = [
         float(e[s].pow(2).mean().sqrt()) if bool(s.any()) else math.nan
@@ -176,7 +176,7 @@ def _adapt_run(
     b = data.n_traj
     model = _load(ckpt, robot, n_instances=b)
     opt = make_adaptation(name, model.adaptable_parameters(), **kw)
-    th, v = data.theta, data.voltage
+    th, v = data.theta, data.u
     k_end = change_at + window
     errs, ete = [], []
     for k in range(1, k_end + 1):

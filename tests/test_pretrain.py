@@ -60,14 +60,14 @@ def test_collected_data_respects_limits_and_is_seeded(robot):
     a = collect_trajectories(robot, 8, 40, seed=3)
     b = collect_trajectories(robot, 8, 40, seed=3)
     c = collect_trajectories(robot, 8, 40, seed=4)
-    assert a.theta.shape == (8, 41, 4) and a.voltage.shape == (8, 40, 4)
-    assert torch.equal(a.theta, b.theta) and torch.equal(a.voltage, b.voltage)
+    assert a.theta.shape == (8, 41, 4) and a.u.shape == (8, 40, 4)
+    assert torch.equal(a.theta, b.theta) and torch.equal(a.u, b.u)
     assert not torch.equal(a.theta, c.theta)
-    assert float(a.voltage.abs().max()) <= robot.v_max
+    assert float(a.u.abs().max()) <= robot.v_max
     upper = robot.description.upper.to(F64)
     assert bool((a.theta.abs() <= upper).all())
     # piecewise constant: far fewer switches than samples
-    switches = (a.voltage[:, 1:] != a.voltage[:, :-1]).float().mean()
+    switches = (a.u[:, 1:] != a.u[:, :-1]).float().mean()
     assert 0.02 < float(switches) < 0.5
 
 
@@ -77,15 +77,15 @@ def test_pairs_and_windows_align(robot):
     assert th.shape == (2 * 9, 4)
     torch.testing.assert_close(th[0], d.theta[0, 1])
     torch.testing.assert_close(tp[0], d.theta[0, 0])
-    torch.testing.assert_close(v[0], d.voltage[0, 1])
-    torch.testing.assert_close(vp[0], d.voltage[0, 0])
+    torch.testing.assert_close(v[0], d.u[0, 1])
+    torch.testing.assert_close(vp[0], d.u[0, 0])
     torch.testing.assert_close(nxt[0], d.theta[0, 2])
     torch.testing.assert_close(vp[1], v[0])  # V(k−1) of sample 2 is V(k) of sample 1
     w = horizon_windows(d, 5)
-    assert w.voltages.shape == (2 * 5, 5, 4) and w.future.shape == (2 * 5, 5, 4)
+    assert w.inputs.shape == (2 * 5, 5, 4) and w.future.shape == (2 * 5, 5, 4)
     torch.testing.assert_close(w.future[0], d.theta[0, 2:7])
-    torch.testing.assert_close(w.voltages[0], d.voltage[0, 1:6])
-    torch.testing.assert_close(w.voltage_prev[0], d.voltage[0, 0])
+    torch.testing.assert_close(w.inputs[0], d.u[0, 1:6])
+    torch.testing.assert_close(w.u_prev[0], d.u[0, 0])
     torch.testing.assert_close(w.theta_prev[0], d.theta[0, 0])
 
 
@@ -99,21 +99,21 @@ def test_excitation_kinds(robot):
         for kind in EXCITATION_KINDS
     }
     for kind, d in data.items():
-        assert d.voltage.shape == (n, k, 4) and float(d.voltage.abs().max()) <= vmax
+        assert d.u.shape == (n, k, 4) and float(d.u.abs().max()) <= vmax
         assert torch.equal(d.kind, torch.full((n,), EXCITATION_KINDS.index(kind)))
 
     def switch_rate(d):
-        return float((d.voltage[:, 1:] != d.voltage[:, :-1]).float().mean())
+        return float((d.u[:, 1:] != d.u[:, :-1]).float().mean())
 
     assert switch_rate(data["piecewise"]) < 0.5
     assert switch_rate(data["per_sample"]) > 0.95 and switch_rate(data["dither"]) > 0.95
     # bang-bang: one magnitude per trajectory and joint, both signs
-    bang = data["bang_bang"].voltage
+    bang = data["bang_bang"].u
     torch.testing.assert_close(bang.abs(), bang.abs()[:, :1].expand_as(bang))
     assert float(((bang > 0).any(1) & (bang < 0).any(1)).double().mean()) > 0.5
     # random walk: steps much smaller than per-sample redraws (same seed: same amplitudes)
-    walk_step = data["random_walk"].voltage.diff(dim=1).abs().median()
-    iid_step = data["per_sample"].voltage.diff(dim=1).abs().median()
+    walk_step = data["random_walk"].u.diff(dim=1).abs().median()
+    iid_step = data["per_sample"].u.diff(dim=1).abs().median()
     assert float(walk_step) < 0.5 * float(iid_step)
     mix = collect_trajectories(
         robot, 10, 5, seed=0, kinds={"piecewise": 0.5, "bang_bang": 0.3, "per_sample": 0.2}

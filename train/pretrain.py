@@ -9,11 +9,15 @@
 checkpoints, about 2–3 min each on one thread). Steps:
 
 1. Data: B parallel trajectories of the nominal plant (seeded), random initial angles within
-   the joint limits and random initial speeds, sampled at T, under a mix of voltage patterns
-   (``data.kinds``, see :func:`collect_trajectories`): SPEC §5's random piecewise-constant
-   voltages, and patterns that change every sample as the NMPC's plans do (per-sample random
-   voltages, random walks, bang-bang, dithered levels), all within ±V_max, with a guard that
-   keeps the angles inside the limits.
+   the joint limits and random initial speeds, sampled at T (the robot's ``sample_time``), under a
+   mix of input patterns (``data.kinds``, see :func:`collect_trajectories`): SPEC §5's random
+   piecewise-constant inputs, and patterns that change every sample as the NMPC's plans do
+   (per-sample random inputs, random walks, bang-bang, dithered levels), all within ±u_max per
+   joint. ``data.excitation``: ``open_loop`` (the DC-motor arm: the patterns are the voltages, a
+   guard keeps the angles inside the limits) or ``feedback`` (torque-driven arms, which fall under
+   gravity and speed up without bound under open-loop torques: a data-collection PD with gravity
+   feed-forward tracks random joint references, the patterns are added to its torque);
+   ``auto`` picks by the actuator.
 2. Fit all weights (hidden and output layer) with Adam and L-BFGS on the one-step squared error
    of the output target (angle or increment), then with Adam on the one-step plus the N-step
    rollout error (the NMPC uses 5-step rollouts), with input scaling from the training data and
@@ -43,7 +47,7 @@ from nnmpc.cli import conf_dir, exit_user_error, precheck, without_hydra
 from nnmpc.errors import ConfigError, UserError, debug_requested, describe, find_user_error
 from nnmpc.io import write_json_atomic
 from nnmpc.predictors.checkpoint import robot_signature, save_checkpoint
-from nnmpc.predictors.joint_mlp import Inputs, JointMLPPredictor, Target
+from nnmpc.predictors.joint_mlp import ALL_INPUTS, PREV_INPUTS, Inputs, JointMLPPredictor, Target
 from nnmpc.robot import Plant
 from nnmpc.rundir import register_resolvers
 from nnmpc.validation import validate_pretrain_config
@@ -52,17 +56,61 @@ log = logging.getLogger(__name__)
 
 
 EXCITATION_KINDS = ("piecewise", "per_sample", "random_walk", "bang_bang", "dither")
-"""Voltage patterns of :func:`collect_trajectories`, per trajectory (see its docstring)."""
+"""Input patterns of :func:`collect_trajectories`, per trajectory (see its docstring)."""
+
+EXCITATIONS = ("auto", "open_loop", "feedback")
+"""How the patterns drive the plant (``data.excitation``, see :func:`collect_trajectories`)."""
+
+MODEL_INPUTS = ("auto", "paper", "paper+prev_voltage", "all", "all+prev")
+"""``model.inputs`` of the pretraining config: a :data:`~nnmpc.predictors.joint_mlp.INPUTS` option, or
+``auto`` (:func:`auto_inputs`)."""
+
+
+def auto_excitation(robot: Any) -> str:
+    """``open_loop`` for DC-motor arms (their back-EMF damping bounds the speed, SPEC §3), ``feedback``
+    for every other actuator (a torque source: no such damping, and gravity to hold)."""
+    return "open_loop" if robot.actuator.constants().get("type") == "dc_motor" else "feedback"
+
+
+def auto_inputs(robot: Any) -> str:
+    """``paper+prev_voltage`` for DC-motor arms (behind the gears the joints are nearly decoupled),
+    ``all+prev`` for every other actuator (joints coupled through M⁻¹). Chosen by measurement:
+    ``benchmarks/predictors.py --robots panda ur5`` compares the options on held-out data."""
+    return "paper+prev_voltage" if robot.actuator.constants().get("type") == "dc_motor" else "all+prev"
+
+
+@dataclass(frozen=True)
+class Feedback:
+    """The data-collection controller of ``excitation="feedback"`` (ranges drawn per trajectory,
+    log-uniformly unless said otherwise).
+
+    amplitude: the patterns' amplitude, fractions of u_max (per trajectory and joint).
+    speed: the references' speed, fractions of each joint's URDF velocity limit (per trajectory
+        and joint; 1 rad/s where the URDF has none).
+    bandwidth: ω T of the computed-torque PD (per trajectory): joint-space acceleration
+        ω² (r − θ) + 2ω (ṙ − θ̇), times M(θ) + diag(armature).
+    dwell: samples a reference rests at each goal before the next (uniform integers).
+    spread: rad: θ(0) and the goals are drawn within the robot's start posture (``theta0`` of its
+        config) ± spread, inside the band (None: the whole band).
+    hold: hold time of the piecewise patterns' levels, samples (None: ``data.hold``).
+    """
+
+    amplitude: tuple[float, float] = (0.002, 0.05)
+    speed: tuple[float, float] = (0.02, 0.5)
+    bandwidth: tuple[float, float] = (0.1, 0.5)
+    dwell: tuple[int, int] = (0, 20)
+    spread: float | None = None
+    hold: tuple[int, int] | None = None
 
 
 @dataclass
 class Trajectories:
-    """Sampled plant data: theta (N, K+1, n) rad at samples 0…K, voltage (N, K, n) V applied
-    over [k, k+1), kind (N,) index of each trajectory's excitation in :data:`EXCITATION_KINDS`
-    (None: unknown)."""
+    """Sampled plant data: theta (N, K+1, n) rad at samples 0…K, u (N, K, n) the actuator input
+    (V or N m) applied over [k, k+1), kind (N,) index of each trajectory's excitation in
+    :data:`EXCITATION_KINDS` (None: unknown)."""
 
     theta: torch.Tensor
-    voltage: torch.Tensor
+    u: torch.Tensor
     kind: torch.Tensor | None = None
 
     @property
@@ -71,7 +119,7 @@ class Trajectories:
 
     def subset(self, idx: torch.Tensor | slice) -> Trajectories:
         kind = None if self.kind is None else self.kind[idx]
-        return Trajectories(self.theta[idx], self.voltage[idx], kind)
+        return Trajectories(self.theta[idx], self.u[idx], kind)
 
     def of_kind(self, name: str) -> Trajectories:
         """The trajectories excited by ``name`` (one of :data:`EXCITATION_KINDS`)."""
@@ -85,28 +133,28 @@ class Trajectories:
         kinds = [p.kind for p in parts]
         kind = None if any(k is None for k in kinds) else torch.cat(kinds)  # type: ignore[arg-type]
         return Trajectories(
-            torch.cat([p.theta for p in parts]), torch.cat([p.voltage for p in parts]), kind
+            torch.cat([p.theta for p in parts]), torch.cat([p.u for p in parts]), kind
         )
 
 
 class Pairs(NamedTuple):
-    """One-step training pairs, each (M, n): θ(k), θ(k−1) rad, V(k), V(k−1) V, θ(k+1) rad."""
+    """One-step training pairs, each (M, n): θ(k), θ(k−1) rad, u(k), u(k−1), θ(k+1) rad."""
 
     theta: torch.Tensor
     theta_prev: torch.Tensor
-    voltage: torch.Tensor
-    voltage_prev: torch.Tensor
+    u: torch.Tensor
+    u_prev: torch.Tensor
     theta_next: torch.Tensor
 
 
 class Windows(NamedTuple):
-    """H-step windows: θ(k), θ(k−1) (M, n) rad, V(k…k+H−1) (M, H, n) V, V(k−1) (M, n) V and the
+    """H-step windows: θ(k), θ(k−1) (M, n) rad, u(k…k+H−1) (M, H, n), u(k−1) (M, n) and the
     true θ(k+1…k+H) (M, H, n) rad."""
 
     theta: torch.Tensor
     theta_prev: torch.Tensor
-    voltages: torch.Tensor
-    voltage_prev: torch.Tensor
+    inputs: torch.Tensor
+    u_prev: torch.Tensor
     future: torch.Tensor
 
 
@@ -150,42 +198,66 @@ def collect_trajectories(
     lookahead: float = 4.0,
     link_masses: dict[int, float] | None = None,
     mass_change_at: int = 0,
+    excitation: str = "open_loop",
+    feedback: Feedback | None = None,
 ) -> Trajectories:
     """Excitation trajectories of the plant, all B = n_traj simulated in one batch.
 
-    Each trajectory and joint has an amplitude a drawn log-uniformly in ``amplitude`` × V_max
-    (so slow, NMPC-like motions are as common as fast ones) and one excitation kind:
+    Each trajectory and joint has an amplitude a drawn log-uniformly in ``amplitude`` × u_max
+    (``feedback.amplitude`` × u_max with ``excitation="feedback"``; so slow, NMPC-like motions are as
+    common as fast ones) and one excitation kind, the pattern p(k):
 
     - ``piecewise``: random levels in ±a held for ``hold`` samples (SPEC §5's random excitation);
-      a new level is flipped in sign when, held at no-load speed for its whole hold, it would
-      leave the guard band;
-    - ``per_sample``: a new uniform random voltage in ±a every sample (the NMPC re-plans every
+      open loop, a new level is flipped in sign when, held at no-load speed for its whole hold,
+      it would leave the guard band;
+    - ``per_sample``: a new uniform random input in ±a every sample (the NMPC re-plans every
       sample);
-    - ``random_walk``: V(k+1) = clip(V(k) + a·s·N(0, 1), ±a), s log-uniform in ``walk_step``
-      (smooth random voltage sequences);
+    - ``random_walk``: p(k+1) = clip(p(k) + a·s·N(0, 1), ±a), s log-uniform in ``walk_step``
+      (smooth random input sequences);
     - ``bang_bang``: ±a, the sign flipping with probability p per sample, p uniform in
       ``switch_prob`` (saturated, chattering plans);
     - ``dither``: a piecewise level plus a uniform per-sample dither of a second amplitude (held
-      postures with re-planning on top), clipped to ±V_max.
+      postures with re-planning on top), clipped to ±u_max.
 
-    A guard keeps the angles inside the limits: when θ_i(k) + lookahead·Δθ_i(k) leaves the band
-    [lower + margin, upper − margin], joint i gets a random voltage of 0.5–1 V_max pushing it
-    back (strong enough to beat gravity whatever the amplitude).
+    ``excitation="open_loop"`` (the DC-motor arm, SPEC §5): u(k) = p(k). A guard keeps the angles
+    inside the limits: when θ_i(k) + lookahead·Δθ_i(k) leaves the band [lower + margin,
+    upper − margin], joint i gets a random input of 0.5–1 u_max pushing it back (strong enough
+    to beat gravity whatever the amplitude).
+
+    ``excitation="feedback"`` (torque-driven arms): u(k) = clip(G(θ) + (M(θ) + diag(J))
+    (ω² (r − θ) + 2ω (ṙ − θ̇)) + p(k), ±u_max) (without G(θ) for an actuator that compensates
+    gravity itself), a computed-torque PD (critically damped at ω,
+    decoupled through the nominal robot's M, G and armature J, see :class:`Feedback`) tracking
+    per-joint references r(k) that move at random speeds to random goals inside the band and
+    dwell there; a joint whose θ + lookahead·Δθ leaves the band gets no pattern that sample.
+    This is only how the data are collected (a lab's data-collection controller); the learned
+    model sees u and θ only.
 
     Args:
         robot: the nominal :class:`nnmpc.robot.ActuatedArm`.
         n_traj, n_steps: number of trajectories and samples per trajectory (K).
-        seed: RNG seed (initial states, voltages, holds).
+        seed: RNG seed (initial states, inputs, holds).
         kinds: one kind for every trajectory, or {kind: share} (contiguous blocks of rows).
-        hold: min and max hold time of a voltage level, in samples (per joint).
-        amplitude: range of the voltage amplitude, fractions of V_max.
+        hold: min and max hold time of an input level, in samples (per joint).
+        amplitude: range of the open-loop input amplitude, fractions of u_max.
         walk_step, switch_prob: the random-walk step and bang-bang switch probability ranges.
         init_fraction: θ(0) uniform in init_fraction × [lower, upper].
-        init_speed: θ̇(0) uniform in ±init_speed × the joint's no-load speed.
+        init_speed: θ̇(0) uniform in ± this fraction of the joint's no-load speed (open loop) or
+            of its velocity limit (feedback).
         limit_margin, lookahead: the limit guard (rad, samples).
         link_masses: {link number: kg} changes to the plant (not the nominal robot), applied
             from sample ``mass_change_at`` on (0: from the start).
+        excitation: ``open_loop`` or ``feedback`` (``auto``: :func:`auto_excitation`).
+        feedback: the feedback controller's ranges (default :class:`Feedback`).
     """
+    if excitation == "auto":
+        excitation = auto_excitation(robot)
+    if excitation not in ("open_loop", "feedback"):
+        raise ValueError(f"data.excitation={excitation!r} is invalid: allowed one of {list(EXCITATIONS)}")
+    closed = excitation == "feedback"
+    fb = feedback or Feedback()
+    if closed and fb.hold is not None:
+        hold = fb.hold
     g = torch.Generator().manual_seed(seed)
     f64 = torch.float64
     n = robot.n_joints
@@ -193,43 +265,60 @@ def collect_trajectories(
     plant = Plant(robot, sample_time=sample_time, substeps=substeps, batch_size=n_traj, dtype=f64)
     lower = robot.description.lower.to(f64)
     upper = robot.description.upper.to(f64)
-    vmax = float(robot.v_max)
-    speed = robot.no_load_speed().to(f64)
+    u_max = robot.u_max.to(f64)
+    vel = robot.description.velocity_limits.to(f64)
+    vel = torch.where(torch.isfinite(vel) & (vel > 0), vel, torch.ones_like(vel))
+    speed = vel if closed else robot.no_load_speed().to(f64)
 
     def rand(*shape: int) -> torch.Tensor:
         return torch.rand(*shape, generator=g, dtype=f64)
 
-    def log_uniform(lo: float, hi: float) -> torch.Tensor:
-        return lo * (hi / lo) ** rand(n_traj, n)
+    def log_uniform(lo: float, hi: float, *shape: int) -> torch.Tensor:
+        return lo * (hi / lo) ** rand(*(shape or (n_traj, n)))
 
-    theta0 = init_fraction * (lower + (upper - lower) * rand(n_traj, n))
+    band_lo, band_hi = lower + limit_margin, upper - limit_margin
+    if closed and fb.spread is not None:  # around the start posture
+        home = torch.as_tensor(robot.run_defaults.get("theta0", (lower + upper) / 2), dtype=f64)
+        region_lo = torch.maximum(band_lo, home - fb.spread)
+        region_hi = torch.minimum(band_hi, home + fb.spread)
+        theta0 = region_lo + (region_hi - region_lo) * rand(n_traj, n)
+    else:
+        region_lo, region_hi = band_lo, band_hi
+        theta0 = init_fraction * (lower + (upper - lower) * rand(n_traj, n))
     qd0 = init_speed * speed * (2 * rand(n_traj, n) - 1)
     theta = plant.reset(theta0, qd0)
-    amp = vmax * log_uniform(*amplitude)
-    amp_dither = vmax * log_uniform(*amplitude)
+    amp_range = fb.amplitude if closed else amplitude
+    amp = u_max * log_uniform(*amp_range)
+    amp_dither = u_max * log_uniform(*amp_range)
     step_size = amp * log_uniform(*walk_step)
     p_switch = switch_prob[0] + (switch_prob[1] - switch_prob[0]) * rand(n_traj, n)
     walk = amp * (2 * rand(n_traj, n) - 1)
     sign = torch.where(rand(n_traj, n) < 0.5, -1.0, 1.0).to(f64)
-    band_lo, band_hi = lower + limit_margin, upper - limit_margin
     level = torch.zeros(n_traj, n, dtype=f64)
     left = torch.zeros(n_traj, n, dtype=torch.int64)
 
     def draw(theta: torch.Tensor, expired: torch.Tensor) -> None:
-        """New levels and holds for the expired joints, flipped when the level, held for the
-        whole hold at no-load speed, would leave the band (so the guard rarely has to act)."""
+        """New levels and holds for the expired joints; open loop, flipped when the level, held
+        for the whole hold at no-load speed, would leave the band (so the guard rarely acts)."""
         nonlocal level, left
         hold_new = torch.randint(hold[0], hold[1] + 1, (n_traj, n), generator=g)
         lvl = amp * (2 * rand(n_traj, n) - 1)
-        travel = speed * (lvl / vmax) * hold_new.to(f64) * sample_time
-        out = (theta + travel > band_hi) | (theta + travel < band_lo)
-        lvl = torch.where(out, -lvl, lvl)
+        if not closed:
+            travel = speed * (lvl / u_max) * hold_new.to(f64) * sample_time
+            out = (theta + travel > band_hi) | (theta + travel < band_lo)
+            lvl = torch.where(out, -lvl, lvl)
         level = torch.where(expired, lvl, level)
         left = torch.where(expired, hold_new, left)
 
     draw(theta, torch.ones(n_traj, n, dtype=torch.bool))
+    if closed:
+        ref, ref_speed = theta.clone(), torch.zeros_like(theta)
+        goal, goal_speed = theta.clone(), torch.zeros_like(theta)
+        dwell = torch.zeros(n_traj, n, dtype=torch.int64)
+        omega = log_uniform(*fb.bandwidth, n_traj, 1) / sample_time
+        armature = robot.actuator.armature.to(f64)
     row_kind = kind.unsqueeze(-1).expand(n_traj, n)
-    thetas, volts = [theta], []
+    thetas, inputs = [theta], []
     prev = theta
     for k in range(n_steps):
         if k == mass_change_at:
@@ -247,23 +336,42 @@ def collect_trajectories(
             amp * noise,
             walk,
             amp * sign,
-            (level + amp_dither * noise).clamp(-vmax, vmax),
+            torch.minimum(torch.maximum(level + amp_dither * noise, -u_max), u_max),
         )
         nominal = torch.stack(candidates, -1).gather(-1, row_kind.unsqueeze(-1)).squeeze(-1)
         ahead = theta + lookahead * (theta - prev)
-        push = vmax * (0.5 + 0.5 * rand(n_traj, n))
         guard_hi, guard_lo = ahead > band_hi, ahead < band_lo
-        v = torch.where(guard_hi, -push, torch.where(guard_lo, push, nominal))
-        # a guarded piecewise level is redrawn once the joint is back in the band
         guarded = guard_hi | guard_lo
-        level = torch.where(guarded, v, level)
+        if closed:
+            # references: to the goal at the goal's speed, then dwell, then a new goal
+            arrived = (goal - ref).abs() <= 1e-12
+            new_goal = arrived & (dwell <= 0)
+            goal = torch.where(new_goal, region_lo + (region_hi - region_lo) * rand(n_traj, n), goal)
+            goal_speed = torch.where(new_goal, vel * log_uniform(*fb.speed), goal_speed)
+            dwell = torch.where(new_goal, torch.randint(fb.dwell[0], fb.dwell[1] + 1, (n_traj, n), generator=g),
+                                dwell - arrived.long())
+            move = torch.minimum(torch.maximum(goal - ref, -goal_speed * sample_time), goal_speed * sample_time)
+            ref = ref + move
+            ref_speed = move / sample_time
+            terms = robot.dynamics.terms(theta, torch.zeros_like(theta), robot.link_masses)
+            inertia = terms.mass_matrix + torch.diag(armature)
+            accel = omega * (omega * (ref - theta) + 2.0 * (ref_speed - plant.theta_dot))
+            pd = (inertia @ accel.unsqueeze(-1)).squeeze(-1)
+            pattern = torch.where(guarded, torch.zeros_like(nominal), nominal)
+            holding = 0.0 if robot.actuator.gravity_compensation else terms.gravity  # the robot may compensate itself
+            v = torch.minimum(torch.maximum(holding + pd + pattern, -u_max), u_max)
+        else:
+            push = u_max * (0.5 + 0.5 * rand(n_traj, n))
+            v = torch.where(guard_hi, -push, torch.where(guard_lo, push, nominal))
+        # a guarded piecewise level is redrawn once the joint is back in the band
+        level = torch.where(guarded, v if not closed else torch.zeros_like(v), level)
         left = torch.where(guarded, torch.ones_like(left), left)
         prev = theta
         theta = plant.step(v)
         left = left - 1
         thetas.append(theta)
-        volts.append(v)
-    return Trajectories(torch.stack(thetas, 1), torch.stack(volts, 1), kind)
+        inputs.append(v)
+    return Trajectories(torch.stack(thetas, 1), torch.stack(inputs, 1), kind)
 
 
 def one_step_pairs(data: Trajectories) -> Pairs:
@@ -272,9 +380,9 @@ def one_step_pairs(data: Trajectories) -> Pairs:
     Note the information limit of the paper's inputs (θ(k), Δθ(k), V_i(k)): the joint velocity at
     sample k depends on V(k−1) as well, so with those inputs every voltage switch
     V(k) ≠ V(k−1) leaves an error no fit removes (largest on the fast joints 3–4); the
-    ``paper+prev_voltage`` inputs take V_i(k−1) too.
+    ``paper+prev_voltage`` and ``all+prev`` inputs take u(k−1) too.
     """
-    th, v = data.theta, data.voltage
+    th, v = data.theta, data.u
     n = th.shape[-1]
     return Pairs(
         th[:, 1:-1].reshape(-1, n),
@@ -287,7 +395,7 @@ def one_step_pairs(data: Trajectories) -> Pairs:
 
 def horizon_windows(data: Trajectories, horizon: int) -> Windows:
     """Every window of ``horizon`` steps, for k = 1 … K−H (see :class:`Windows`)."""
-    th, v = data.theta, data.voltage
+    th, v = data.theta, data.u
     k_max = th.shape[1] - 1
     ks = range(1, k_max - horizon + 1)
     return Windows(
@@ -302,12 +410,18 @@ def horizon_windows(data: Trajectories, horizon: int) -> Windows:
 def input_scaling(
     data: Trajectories, inputs: Inputs = "paper"
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-joint-net offset and scale (n, n_in): mean and std over the data of (θ, Δθ, V_i) and,
-    for ``inputs="paper+prev_voltage"``, of V_i(k−1) (the same statistics as V_i(k))."""
+    """Per-joint-net offset and scale (n, n_in): mean and std over the data of (θ, Δθ) and the
+    inputs: u_i for ``paper`` inputs (and u_i(k−1), with the same statistics, for
+    ``paper+prev_voltage``), every u_j for ``all`` (and u_j(k−1) for ``all+prev``)."""
     th, tp, v, _, _ = one_step_pairs(data)
     n = th.shape[-1]
     state = torch.cat([th, th - tp], -1)  # (M, 2n)
     mean_s, std_s = state.mean(0), state.std(0)
+    if inputs in ALL_INPUTS:
+        reps = 2 if inputs in PREV_INPUTS else 1
+        offset = torch.cat([mean_s, *[v.mean(0)] * reps]).expand(n, -1)
+        scale = torch.cat([std_s, *[v.std(0)] * reps]).expand(n, -1)
+        return offset.clone(), scale.clamp_min(1e-6)
     n_v = 2 if inputs == "paper+prev_voltage" else 1
     offset = torch.cat([mean_s.expand(n, 2 * n), v.mean(0).unsqueeze(-1).expand(n, n_v)], -1)
     scale = torch.cat([std_s.expand(n, 2 * n), v.std(0).unsqueeze(-1).expand(n, n_v)], -1)
@@ -317,13 +431,13 @@ def input_scaling(
 @torch.no_grad()
 def evaluate(model: JointMLPPredictor, data: Trajectories, horizon: int) -> dict[str, list[float]]:
     """One-step and ``horizon``-step RMSE per joint (rad); the N-step error is that of the last
-    prediction of every window (θ̂(k+H) − θ(k+H)), over all windows. V(k−1) is passed to every
-    model (a "paper" model ignores it)."""
+    prediction of every window (θ̂(k+H) − θ(k+H)), over all windows. u(k−1) is passed to every
+    model (one without it ignores it)."""
     dt = model.W1.dtype
     th, tp, v, vp, nxt = (t.to(dt) for t in one_step_pairs(data))
     one = model.step(th, tp, v, vp) - nxt
-    theta, theta_prev, volts, v_prev, future = (t.to(dt) for t in horizon_windows(data, horizon))
-    err = model.rollout(theta, theta_prev, volts, v_prev) - future
+    theta, theta_prev, inputs, u_prev, future = (t.to(dt) for t in horizon_windows(data, horizon))
+    err = model.rollout(theta, theta_prev, inputs, u_prev) - future
     return {
         "one_step_rmse": one.pow(2).mean(0).sqrt().tolist(),
         f"{horizon}_step_rmse": err[:, -1].pow(2).mean(0).sqrt().tolist(),
@@ -458,7 +572,7 @@ def fit(
 
     def multistep_loss(widx: torch.Tensor | slice, idx: torch.Tensor | slice) -> torch.Tensor:
         roll = model.rollout(
-            win.theta[widx], win.theta_prev[widx], win.voltages[widx], win.voltage_prev[widx]
+            win.theta[widx], win.theta_prev[widx], win.inputs[widx], win.u_prev[widx]
         )
         rollout_term = 0.5 * (roll - win.future[widx]).pow(2).sum(-1).mean()
         return one_step_loss(idx) + multistep_weight * rollout_term
@@ -531,7 +645,25 @@ def data_kwargs(dc: Any, sample_time: float, substeps: int) -> dict[str, Any]:
         "init_speed": float(dc.init_speed),
         "limit_margin": float(dc.limit_margin),
         "lookahead": float(dc.lookahead),
+        "excitation": str(dc.get("excitation", "open_loop")),
+        "feedback": feedback_settings(dc.get("feedback")),
     }
+
+
+def feedback_settings(fc: Any) -> Feedback:
+    """:class:`Feedback` from the ``data.feedback`` config block (None or missing keys: defaults)."""
+    if fc is None:
+        return Feedback()
+    base = Feedback()
+
+    def pair(key: str, cast: Any) -> Any:
+        v = fc.get(key)
+        return getattr(base, key) if v is None else (cast(v[0]), cast(v[1]))
+
+    spread = fc.get("spread")
+    return Feedback(amplitude=pair("amplitude", float), speed=pair("speed", float),
+                    bandwidth=pair("bandwidth", float), dwell=pair("dwell", int),
+                    spread=None if spread is None else float(spread), hold=pair("hold", int))
 
 
 def pretrain(cfg: DictConfig, out_dir: str | Path | None = None) -> dict[str, Any]:
@@ -545,6 +677,8 @@ def pretrain(cfg: DictConfig, out_dir: str | Path | None = None) -> dict[str, An
     out = Path(out_dir) if out_dir is not None else Path.cwd()
     dc = cfg.data
     kwargs = data_kwargs(dc, float(cfg.sample_time), int(cfg.plant.substeps))
+    if kwargs["excitation"] == "auto":
+        kwargs["excitation"] = auto_excitation(robot)
     t0 = time.perf_counter()
     n_total = int(dc.n_train) + int(dc.n_val)
     data = collect_trajectories(robot, n_total, int(dc.steps), int(cfg.seed), **kwargs)
@@ -558,7 +692,10 @@ def pretrain(cfg: DictConfig, out_dir: str | Path | None = None) -> dict[str, An
     )
     train, val = split_by_kind(data, kwargs["kinds"], int(dc.n_val), int(cfg.seed) + 1)
     dtype = getattr(torch, str(cfg.model.dtype))
-    inputs = cast(Inputs, str(cfg.model.get("inputs", "paper")))
+    inputs_choice = str(cfg.model.get("inputs", "paper"))
+    inputs = cast(Inputs, auto_inputs(robot) if inputs_choice == "auto" else inputs_choice)
+    log.info("robot %s (%d joints, %s input): excitation %s, model inputs %s, T = %g s", robot.description.name,
+             robot.n_joints, robot.input_name, kwargs["excitation"], inputs, float(cfg.sample_time))
     offset, scale = input_scaling(train, inputs)
     model = JointMLPPredictor(
         n_joints=robot.n_joints,

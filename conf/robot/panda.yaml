@@ -9,6 +9,7 @@ actuator:                # ideal joint torques bounded by the URDF efforts: 87 N
   type: torque
   u_max: null            # N m per joint; null: the URDF's effort limits
   armature: 0.1          # reflected rotor inertia per joint, kg m^2 (MuJoCo Menagerie's Panda value)
+  gravity_compensation: true  # commands are on top of the robot's own gravity compensation, as libfranka's torques are
 friction:                # viscous joint damping, N m s/rad (MuJoCo Menagerie's Panda value); no Coulomb term
   D_v: 1.0
   D_d: 0.0

@@ -10,6 +10,7 @@ actuator:                # ideal joint torques bounded by the URDF efforts: 150 
   type: torque
   u_max: null
   armature: 0.1          # reflected rotor inertia per joint, kg m^2 (not identified; as for the Panda)
+  gravity_compensation: true  # commands on top of the controller's own gravity compensation (as for the Panda)
 friction:                # viscous joint damping, N m s/rad (not identified; as for the Panda)
   D_v: 1.0
   D_d: 0.0

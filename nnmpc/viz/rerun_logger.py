@@ -4,7 +4,10 @@ Entity layout (mirrors the scene; the README's "Recording layout" lists it with 
 
     world                      ViewCoordinates, static: right-handed, z up
     world/robot/links          Capsules3D, the arm's collision capsules (C of them) at each sample
-    world/robot/meshes/<link>  reserved for the links' visual meshes (Asset3D); capsules stay apart
+    world/robot/meshes/<link>  Transform3D, the pose of moving link <link> at each sample (static for
+                               parts fixed to the world); its children <part> hold the link's
+                               meshes: static Asset3D (STL) + static Transform3D (the mesh's place
+                               in the link frame). Robots without meshes (the paper's arm) log none.
     world/robot/ee             Points3D, the end effector at each sample
     world/robot/ee_trace       LineStrips3D, the end-effector path so far (bounded)
     world/desired/path         LineStrips3D, static: the whole desired path
@@ -33,9 +36,10 @@ log = logging.getLogger(__name__)
 
 ArrayLike = np.ndarray | Sequence[float]
 
-#: Where the links' visual meshes go (``<ROBOT_MESHES>/<link name>``, rr.Asset3D + transform);
-#: the collision capsules stay in ``world/robot/links``.
+#: Where the links' meshes go (``<ROBOT_MESHES>/<link name>/<part>``, rr.Asset3D under the link's
+#: rr.Transform3D); the collision capsules stay in ``world/robot/links``.
 ROBOT_MESHES = "world/robot/meshes"
+MESH_COLOR = (200, 200, 205, 255)  # albedo of the STL meshes (they carry no colours)
 
 
 def _np(x) -> np.ndarray:
@@ -178,6 +182,30 @@ class RerunLogger:
                       self._rr.Ellipsoids3D(centers=[_np(center)], half_sizes=[[radius] * 3],
                                             colors=[[230, 150, 40, 70]], line_radii=[0.002],
                                             fill_mode="transparentfillmajorwireframe"), static=static)
+
+    def log_mesh(self, entity: str, path: str | Path, transform: ArrayLike, scale: ArrayLike = (1.0, 1.0, 1.0),
+                 color: Sequence[int] = MESH_COLOR) -> None:
+        """A mesh file (STL, OBJ, glTF; read by the viewer) at ``entity``, static, placed in its
+        parent's frame by ``transform`` (4, 4) (parent frame from mesh frame) with per-axis vertex
+        ``scale`` (3,)."""
+        if self._rec is None:
+            return
+        m = _np(transform).reshape(4, 4)
+        mat = m[:3, :3] @ np.diag(_np(scale).reshape(3))
+        self._rec.log(entity, self._rr.Asset3D(path=str(path), albedo_factor=list(color)),
+                      self._rr.Transform3D(translation=m[:3, 3], mat3x3=mat), static=True)
+
+    def log_poses(self, entities: Sequence[str], rotations: ArrayLike, translations: ArrayLike,
+                  static: bool = False) -> None:
+        """Rigid poses of ``entities`` (their frames in the parent's): rotations (L, 3, 3),
+        translations (L, 3) m; the meshes under each entity move with it."""
+        if self._rec is None:
+            return
+        rot, pos = _np(rotations).reshape(-1, 3, 3), _np(translations).reshape(-1, 3)
+        if len(rot) != len(entities) or len(pos) != len(entities):
+            raise ValueError(f"log_poses: {len(entities)} entities, {len(rot)} rotations, {len(pos)} translations")
+        for entity, r, t in zip(entities, rot, pos, strict=True):
+            self._rec.log(entity, self._rr.Transform3D(translation=t, mat3x3=r), static=static)
 
     # --- per sample -------------------------------------------------------------------------
     def log_robot(self, segments: ArrayLike, radii: float | ArrayLike, ee: ArrayLike | None = None) -> None:

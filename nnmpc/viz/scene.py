@@ -16,6 +16,7 @@ import torch
 
 from nnmpc.viz.blueprint import build_blueprint, camera_for, panels
 from nnmpc.viz.labels import JointLabels
+from nnmpc.viz.rerun_logger import ROBOT_MESHES
 
 #: Per-joint colours (RGB), joint i uses PALETTE[i % len]; lighter variants mark bounds.
 PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
@@ -43,6 +44,8 @@ class SceneLayout:
     then ``target`` when the target is forecast). desired_radius: marker radius of the desired
     point, m (the capture radius when it is a target). a_posteriori: |ε| and λ|e| are logged.
     note: the first event of the run (what the scenario holds), logged at sample 0.
+    mesh_links: the entities (``world/robot/meshes/<link>``) posed at every sample and the
+    0-based moving link of each (empty: the robot has no meshes).
     """
 
     labels: JointLabels
@@ -50,6 +53,42 @@ class SceneLayout:
     desired_radius: float = DESIRED_POINT_RADIUS
     a_posteriori: bool = False
     note: str = ""
+    mesh_links: list[tuple[str, int]] = field(default_factory=list)
+
+
+def _entity_name(name: str) -> str:
+    """A URDF name as one entity-path part (letters, digits, ``_``, ``-``, ``.``)."""
+    return "".join(c if c.isalnum() or c in "_-." else "_" for c in str(name)) or "_"
+
+
+def log_robot_meshes(logger, description) -> list[tuple[str, int]]:
+    """Log the arm's meshes once (static): per moving link an entity ``world/robot/meshes/<link>``
+    with each of its meshes as a child ``<urdf link>`` (an Asset3D placed in the link frame), and
+    the parts fixed to the world (link −1) at their place. Returns (entity, moving link) of the
+    entities :func:`log_sample` poses every sample; none for a robot without meshes."""
+    meshes = description.meshes
+    if not meshes:
+        return []
+    names = list(description.link_names)
+    posed: dict[str, int] = {}
+    fixed: list[str] = []
+    used: set[str] = set()
+    for mesh in meshes:
+        parent = f"{ROBOT_MESHES}/{_entity_name(names[mesh.link] if mesh.link >= 0 else mesh.urdf_link)}"
+        child = f"{parent}/{_entity_name(mesh.urdf_link)}"
+        k, base = 1, child
+        while child in used:  # several meshes on one URDF link
+            child, k = f"{base}_{k}", k + 1
+        used.add(child)
+        logger.log_mesh(child, mesh.path, mesh.transform, mesh.scale)
+        if mesh.link >= 0:
+            posed[parent] = mesh.link
+        elif parent not in fixed:
+            fixed.append(parent)
+    if fixed:
+        logger.log_poses(fixed, np.broadcast_to(np.eye(3), (len(fixed), 3, 3)), np.zeros((len(fixed), 3)),
+                         static=True)
+    return list(posed.items())
 
 
 def _scene_points(scenario, kinematics, theta0: Sequence[float]) -> np.ndarray:
@@ -88,6 +127,7 @@ def log_static_scene(logger, scenario, robot, adaptation=None) -> SceneLayout:
                          float(scenario.capture_radius) if scenario.target_is_moving_object else DESIRED_POINT_RADIUS,
                          isinstance(adaptation, ReportsAPosterioriError))
     layout.note = scenario_note(scenario)
+    layout.mesh_links = log_robot_meshes(logger, robot.description)
     logger.log_desired_path(scenario.desired_path_points())
     for name, box in scenario.box_list:
         logger.log_box(name, box.center, box.half_extents)
@@ -136,8 +176,8 @@ def log_sample(logger, layout: SceneLayout, k: int, t: float, *, kinematics, sce
                clearance: float, step, link_masses: torch.Tensor | None = None,
                forecast_error: np.ndarray | None = None, robot: int = 0) -> None:
     """Log sample k at time t s of robot ``robot`` of the batch: the arm (plant's true θ (n,) rad,
-    θ̇ (n,) rad/s, EE (3,) m), the desired point (3,) m, the spheres, the controller's predictions
-    and every time series.
+    θ̇ (n,) rad/s, EE (3,) m: its capsules, and its links' mesh poses where it has meshes), the
+    desired point (3,) m, the spheres, the controller's predictions and every time series.
 
     ``step`` is the controller's :class:`~nnmpc.controller.ControlStep`; ``link_masses`` (n,) kg the
     plant's true masses; ``forecast_error`` (n_obj,) m the largest forecast error of each object
@@ -148,7 +188,12 @@ def log_sample(logger, layout: SceneLayout, k: int, t: float, *, kinematics, sce
     if k == 0 and layout.note:
         logger.log_event(layout.note, level="INFO")
     with torch.no_grad():
-        logger.log_robot(kinematics.capsule_segments(theta[None])[0], kinematics.capsule_radii, ee)
+        frames = kinematics.frames(theta[None])
+        logger.log_robot(kinematics.capsule_segments(theta[None], frames)[0], kinematics.capsule_radii, ee)
+        if layout.mesh_links:
+            links = [link for _, link in layout.mesh_links]
+            logger.log_poses([entity for entity, _ in layout.mesh_links], frames.rotations[0, links],
+                             frames.origins[0, links])
     logger.log_point("world/desired/point", desired, radius=layout.desired_radius,
                      color=TARGET_COLOR if "target" in layout.objects else (80, 200, 80))
     for s, pos in zip(scenario.sphere_list, scenario.sphere_positions(t), strict=True):

@@ -1,11 +1,19 @@
-"""The paper's four experiments in full, and the ablations (issue 5).
+"""The paper's four experiments in full, and the ablations (issue 5); the Panda's and the UR5's
+scenarios with the learned model and with the oracle (issue 12).
 
-    .venv/bin/python benchmarks/experiments.py            # all runs (~5 min), README table + JSON
-    .venv/bin/python benchmarks/experiments.py --only S1   # one row
+    .venv/bin/python benchmarks/experiments.py                  # the paper's runs (~5 min), README table + JSON
+    .venv/bin/python benchmarks/experiments.py --only S1         # one row
+    .venv/bin/python benchmarks/experiments.py --group arms      # the arms' rows, README block `arms`
+    .venv/bin/python benchmarks/experiments.py --only "panda path" "panda path oracle"
 
 Bars (learned model, Lyapunov adaptation): S1 and S2 tracking RMSE after the hold ≤ 1 cm and zero
 collisions; S3 target caught within 30 s, zero collisions; S4 RMSE over the 40 s after the change
-≤ 1.5 cm and lower than with adaptation=none; S1 wall time ≤ 20 s.
+≤ 1.5 cm and lower than with adaptation=none; S1 wall time ≤ 20 s. Arms (issue 12): on the path with
+the static box and with the moving sphere, RMSE ≤ 1 cm and ≤ 2× the oracle's row, zero collisions;
+the moving target caught within half the scenario's duration (15 s); Panda's median solve time
+≤ 3× S1's in the same run. The ``... free`` rows are the placement checks: the oracle with the
+obstacle terms off must collide (the sphere's check without the box), or the obstacle tests
+nothing. The oracle rows are slow (seconds per solve: the true dynamics, differentiated).
 """
 
 from __future__ import annotations
@@ -33,8 +41,20 @@ RUNS = {
     "S4 disturbance=none": ["experiment=paper_fig28", "disturbance=none"],
     "S1 compiled": ["experiment=paper_fig6", "solver=pnewton_compiled", "plant.compile=true"],
 }
+FREE = ["model=oracle", "cost.terms.obstacle=null", "cost.terms.clearance=null"]
+ARM_RUNS = {
+    **{f"{robot} {name}{suffix}": [f"experiment={robot}_{name}", *extra]
+       for robot in ("panda", "ur5") for name in ("path", "dynamic", "target")
+       for suffix, extra in (("", []), (" oracle", ["model=oracle"]))},
+    **{f"{robot} path free": [f"experiment={robot}_path", *FREE] for robot in ("panda", "ur5")},
+    **{f"{robot} dynamic free": [f"experiment={robot}_dynamic", "~scenario.boxes.box", *FREE]
+       for robot in ("panda", "ur5")},
+}
+GROUPS = {"paper": RUNS, "arms": ARM_RUNS}
+ALL_RUNS = {**RUNS, **ARM_RUNS}
 README = Path(__file__).resolve().parents[1] / "README.md"
-START, END = "<!-- experiments:start -->", "<!-- experiments:end -->"
+MARKERS = {"paper": ("<!-- experiments:start -->", "<!-- experiments:end -->"),
+           "arms": ("<!-- arms:start -->", "<!-- arms:end -->")}
 
 
 def _cm(x: float | None) -> str:
@@ -45,7 +65,7 @@ def row(name: str, m: dict) -> dict[str, object]:
     share = m["time_share"]
     return {
         "run": name,
-        "overrides": " ".join(RUNS[name]),
+        "overrides": " ".join(ALL_RUNS[name]),
         "rmse_cm": _cm(m["tracking_rmse_m"]),
         "max_cm": _cm(m["tracking_max_m"]),
         "rmse_after_change_cm": _cm(m.get("tracking_rmse_after_change_m")),
@@ -65,7 +85,7 @@ COLUMNS = ["run", "rmse_cm", "max_cm", "rmse_after_change_cm", "min_clearance_cm
            "solve_ms_median", "wall_s", "share solve/plant/pred/log"]
 
 
-def write_readme(rows: list[dict[str, object]]) -> None:
+def write_readme(rows: list[dict[str, object]], group: str = "paper") -> None:
     head = "| " + " | ".join(COLUMNS[:1] + ["overrides"] + COLUMNS[1:]) + " |"
     sep = "|" + "---|" * (len(COLUMNS) + 1)
     lines = [head, sep]
@@ -73,9 +93,10 @@ def write_readme(rows: list[dict[str, object]]) -> None:
         lines.append("| " + " | ".join(str(r[c]) for c in COLUMNS[:1]) + f" | `{r['overrides']}` | "
                      + " | ".join(str(r[c]) for c in COLUMNS[1:]) + " |")
     text = README.read_text()
-    block = f"{START}\n" + "\n".join(lines) + f"\n{END}"
-    if START in text:
-        text = re.sub(re.escape(START) + ".*?" + re.escape(END), block, text, flags=re.S)
+    start, end = MARKERS[group]
+    block = f"{start}\n" + "\n".join(lines) + f"\n{end}"
+    if start in text:
+        text = re.sub(re.escape(start) + ".*?" + re.escape(end), block, text, flags=re.S)
     else:
         text += "\n" + block + "\n"
     README.write_text(text)
@@ -83,15 +104,17 @@ def write_readme(rows: list[dict[str, object]]) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--only", nargs="+", choices=list(RUNS), help="run these rows only")
+    ap.add_argument("--only", nargs="+", choices=list(ALL_RUNS), help="run these rows only")
+    ap.add_argument("--group", choices=list(GROUPS), default="paper", help="the rows run without --only")
     ap.add_argument("--no-readme", action="store_true")
+    ap.add_argument("--json", default="experiments", help="name of the JSON file in benchmarks/results/")
     args = ap.parse_args()
     setup(1)
-    names = args.only or list(RUNS)
+    names = args.only or list(GROUPS[args.group])
     results, rows = {}, []
     with tempfile.TemporaryDirectory() as tmp, initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         for name in names:
-            cfg = compose("config", overrides=[*RUNS[name], f"run_dir={tmp}/{len(rows)}", "progress=false",
+            cfg = compose("config", overrides=[*ALL_RUNS[name], f"run_dir={tmp}/{len(rows)}", "progress=false",
                                                "logger.enabled=true"])
             m = run(cfg)
             results[name] = m
@@ -100,10 +123,10 @@ def main() -> None:
                   f"wall {rows[-1]['wall_s']} s", flush=True)
     print()
     print_table(rows, COLUMNS)
-    path = write_json("experiments", {"runs": results, "rows": rows})
+    path = write_json(args.json, {"runs": results, "rows": rows})
     print(f"\nJSON: {path}")
     if not args.no_readme and args.only is None:
-        write_readme(rows)
+        write_readme(rows, args.group)
         print(f"README table updated: {README}")
 
 

@@ -5,6 +5,11 @@ scenarios with the learned model and with the oracle (issue 12).
     .venv/bin/python benchmarks/experiments.py --only S1         # one row
     .venv/bin/python benchmarks/experiments.py --group arms      # the arms' rows, README block `arms`
     .venv/bin/python benchmarks/experiments.py --only "panda path" "panda path oracle"
+    .venv/bin/python benchmarks/experiments.py --group arms --jobs 2 --reuse   # stored rows read back
+
+Each row runs in a process of its own and is stored in ``benchmarks/results/experiment_rows/``;
+``--jobs 2`` runs two at once (their time columns then share the cores), ``--reuse`` reads stored rows
+with the same overrides back instead of re-running them (the slow oracle rows).
 
 Bars (learned model, Lyapunov adaptation): S1 and S2 tracking RMSE after the hold ≤ 1 cm and zero
 collisions; S3 target caught within 30 s, zero collisions; S4 RMSE over the 40 s after the change
@@ -19,9 +24,13 @@ nothing. The oracle rows are slow (seconds per solve: the true dynamics, differe
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import re
+import subprocess
+import sys
 import tempfile
+import time
 from pathlib import Path
 
 from _common import print_table, setup, write_json
@@ -50,7 +59,7 @@ ARM_RUNS = {
     **{f"{robot} dynamic free": [f"experiment={robot}_dynamic", "~scenario.boxes.box", *FREE]
        for robot in ("panda", "ur5")},
 }
-GROUPS = {"paper": RUNS, "arms": ARM_RUNS}
+GROUPS = {"paper": RUNS, "arms": {"S1": RUNS["S1"], **ARM_RUNS}}  # S1: the paper arm's solve time beside
 ALL_RUNS = {**RUNS, **ARM_RUNS}
 README = Path(__file__).resolve().parents[1] / "README.md"
 MARKERS = {"paper": ("<!-- experiments:start -->", "<!-- experiments:end -->"),
@@ -102,28 +111,81 @@ def write_readme(rows: list[dict[str, object]], group: str = "paper") -> None:
     README.write_text(text)
 
 
+ROWS_DIR = Path(__file__).resolve().parent / "results" / "experiment_rows"
+
+
+def _slug(name: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_")
+
+
+def run_row(name: str, out: Path) -> None:
+    """One row in this process: the run's metrics into ``out`` (JSON)."""
+    setup(1)
+    with tempfile.TemporaryDirectory() as tmp, initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose("config", overrides=[*ALL_RUNS[name], f"run_dir={tmp}/run", "progress=false",
+                                           "logger.enabled=true"])
+        m = run(cfg)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"name": name, "overrides": ALL_RUNS[name], "metrics": m}, indent=1, default=str))
+
+
+def run_rows(names: list[str], jobs: int, reuse: bool) -> dict[str, dict]:
+    """Each row in a process of its own (``jobs`` at a time); with ``reuse``, rows already stored in
+    ``benchmarks/results/experiment_rows/`` with the same overrides are read back instead."""
+    results: dict[str, dict] = {}
+    todo: list[str] = []
+    for name in names:
+        stored = ROWS_DIR / f"{_slug(name)}.json"
+        if reuse and stored.is_file() and json.loads(stored.read_text())["overrides"] == ALL_RUNS[name]:
+            results[name] = json.loads(stored.read_text())["metrics"]
+            print(f"{name}: stored row reused ({stored.name})", flush=True)
+        else:
+            todo.append(name)
+    running: list[tuple[str, subprocess.Popen]] = []
+    while todo or running:
+        while todo and len(running) < jobs:
+            name = todo.pop(0)
+            cmd = [sys.executable, __file__, "--row", name]
+            running.append((name, subprocess.Popen(cmd, stdout=subprocess.DEVNULL)))
+        time.sleep(0.5)
+        for name, proc in list(running):
+            if proc.poll() is None:
+                continue
+            running.remove((name, proc))
+            if proc.returncode != 0:
+                raise SystemExit(f"row {name!r} failed (exit {proc.returncode}): "
+                                 f"{sys.executable} {__file__} --row {name!r}")
+            results[name] = json.loads((ROWS_DIR / f"{_slug(name)}.json").read_text())["metrics"]
+            r = row(name, results[name])
+            print(f"{name}: RMSE {r['rmse_cm']} cm, clearance {r['min_clearance_cm']} cm, "
+                  f"wall {r['wall_s']} s", flush=True)
+    return {name: results[name] for name in names}
+
+
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--only", nargs="+", choices=list(ALL_RUNS), help="run these rows only")
     ap.add_argument("--group", choices=list(GROUPS), default="paper", help="the rows run without --only")
+    ap.add_argument("--jobs", type=int, default=1,
+                    help="rows run at once, one process each (1 for the timing columns: they share the cores)")
+    ap.add_argument("--reuse", action="store_true",
+                    help="read rows stored by an earlier run (same overrides) instead of re-running them")
+    ap.add_argument("--row", choices=list(ALL_RUNS), help=argparse.SUPPRESS)
     ap.add_argument("--no-readme", action="store_true")
     ap.add_argument("--json", default="experiments", help="name of the JSON file in benchmarks/results/")
     args = ap.parse_args()
-    setup(1)
+    if args.row:
+        run_row(args.row, ROWS_DIR / f"{_slug(args.row)}.json")
+        return
+    if args.jobs < 1:
+        ap.error(f"--jobs {args.jobs}: allowed 1 or more")
     names = args.only or list(GROUPS[args.group])
-    results, rows = {}, []
-    with tempfile.TemporaryDirectory() as tmp, initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        for name in names:
-            cfg = compose("config", overrides=[*ALL_RUNS[name], f"run_dir={tmp}/{len(rows)}", "progress=false",
-                                               "logger.enabled=true"])
-            m = run(cfg)
-            results[name] = m
-            rows.append(row(name, m))
-            print(f"{name}: RMSE {rows[-1]['rmse_cm']} cm, clearance {rows[-1]['min_clearance_cm']} cm, "
-                  f"wall {rows[-1]['wall_s']} s", flush=True)
+    results = run_rows(names, args.jobs, args.reuse)
+    rows = [row(name, m) for name, m in results.items()]
     print()
     print_table(rows, COLUMNS)
-    path = write_json(args.json, {"runs": results, "rows": rows})
+    path = write_json(args.json if args.only or args.group == "paper" else f"{args.json}_{args.group}",
+                      {"runs": results, "rows": rows})
     print(f"\nJSON: {path}")
     if not args.no_readme and args.only is None:
         write_readme(rows, args.group)

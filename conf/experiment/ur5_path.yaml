@@ -1,5 +1,9 @@
 # @package _global_
 # The UR5 on its path with a static box (conf/scenario/ur5_path.yaml).
+# No disturbance estimate: on these torque-driven arms the offset estimate (input or residual, at
+# any noise_scale) drives the loop unstable within seconds of the first motion (panda_path: 70-90 cm
+# RMSE, 35-54 collisions), filter=0.9 gives 0.90 cm, none 0.52 cm. The scenarios have no load change.
 defaults:
   - override /robot: ur5
   - override /scenario: ur5_path
+  - override /disturbance: none

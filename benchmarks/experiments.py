@@ -48,7 +48,8 @@ RUNS = {
     "S2 const_velocity": ["experiment=paper_fig15", "object_predictor=const_velocity"],
     "S4 adaptation=none": ["experiment=paper_fig28", "adaptation=none"],
     "S4 disturbance=none": ["experiment=paper_fig28", "disturbance=none"],
-    "S1 compiled": ["experiment=paper_fig6", "solver=pnewton_compiled", "plant.compile=true"],
+    "S1 compiled": ["experiment=paper_fig6", "solver=pgn_compiled"],
+    "S2 casadi": ["experiment=paper_fig15", "solver=casadi"],
 }
 FREE = ["model=oracle", "cost.terms.obstacle=null", "cost.terms.clearance=null"]
 ARM_RUNS = {

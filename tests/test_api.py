@@ -3,8 +3,10 @@ and works again in the same process (a notebook)."""
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,15 +14,14 @@ import pytest
 import nnmpc
 from nnmpc.errors import ConfigError, UserError
 
-README_SNIPPET = """
-import nnmpc
+README = Path(__file__).resolve().parents[1] / "README.md"
 
-result = nnmpc.run(["scenario=reach", "scenario.duration=5"])
-print(result.metrics["tracking_rmse_m"], result.run_dir)
-d_p = result.timeseries["tracking_error"]   # (samples,) m
-theta = result.timeseries["theta"]          # (samples, n) rad
-assert d_p.shape == (10,) and theta.shape == (10, 4)
-"""
+
+def readme_example() -> str:
+    """The README's Python example (its first ``python`` block), as a user copies it."""
+    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), re.S)
+    assert blocks, "the README has no python example"
+    return blocks[0]
 
 
 def test_import_is_light_and_has_a_version():
@@ -57,5 +58,5 @@ def test_errors_are_user_errors_raised_before_anything_is_written(tmp_path, monk
 
 def test_the_readme_example_runs(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    exec(compile(README_SNIPPET, "README example", "exec"), {})  # noqa: S102 - the example, as a user runs it
+    exec(compile(readme_example(), "README example", "exec"), {})  # noqa: S102 - the example, as a user runs it
     assert len(list(tmp_path.glob("outputs/*/*/metrics.json"))) == 1

@@ -62,6 +62,27 @@ PLANS: dict[str, Plan] = {
         [*SHORT, "hydra.sweep.dir={tmp}/sweep"], slow=True),
     ".venv/bin/nnmpc-run -m hydra/launcher=submitit_slurm hydra.launcher.partition=cpu seed=0,1,2": Plan(
         skip="needs a SLURM cluster (hydra/launcher=submitit_local runs the same path: tests/test_runner.py)"),
+    ".venv/bin/nnmpc-run experiment=panda_dynamic": Plan(SHORT, slow=True),
+    ".venv/bin/nnmpc-run experiment=campaign_s2 campaign.robots=256": Plan(SHORT, replace={"=256": "=2"}),
+    ".venv/bin/nnmpc-run experiment=campaign_s4 campaign.robots=256 adaptation=none": Plan(
+        [*SHORT, "scenario.mass_change.time=0.5"], replace={"=256": "=2"}, slow=True),
+    ".venv/bin/nnmpc-run -m experiment=campaign_s2 campaign.robots=1024 campaign.shards=4 campaign.shard=0,1,2,3 "
+    "hydra/launcher=submitit_slurm": Plan(
+        [*SHORT, "hydra.sweep.dir={tmp}/shards"],
+        replace={"=1024": "=4", "submitit_slurm": "joblib"}, slow=True),
+    ".venv/bin/nnmpc-aggregate multirun/DATE/TIME": Plan(
+        skip="needs a sharded campaign's sweep directory: tests/test_campaign.py merges shards with it"),
+    ".venv/bin/python -m train.pretrain robot=panda output.checkpoint=nnmpc/predictors/checkpoints/panda.pt": Plan(
+        TINY_PRETRAIN, replace={"nnmpc/predictors/checkpoints/": "{tmp}/"}, slow=True),
+    ".venv/bin/nnmpc-pretrain robot=myarm output.checkpoint=myarm.pt": Plan(
+        skip="a placeholder robot: tests/test_new_arm.py runs this path for a generated arm"),
+    ".venv/bin/nnmpc-run robot=myarm scenario=myscenario model.checkpoint=myarm.pt": Plan(
+        skip="a placeholder robot: tests/test_new_arm.py runs this path for a generated arm"),
+    "make view RUN=outputs/DATE/TIME": Plan(skip="serves the viewer until Ctrl-C: tests/test_browser.py drives it"),
+    ".venv/bin/python benchmarks/campaign.py": Plan(skip="a benchmark (minutes)"),
+    ".venv/bin/python benchmarks/arm_models.py": Plan(skip="a benchmark (20 min)"),
+    ".venv/bin/python benchmarks/faults.py": Plan(skip="a benchmark (minutes)"),
+    ".venv/bin/python benchmarks/user_paths.py": Plan(skip="a benchmark (minutes: one subprocess per case)"),
     ".venv/bin/python benchmarks/plant.py": Plan(skip="a benchmark (minutes; the lead runs them on a quiet machine)"),
     ".venv/bin/python benchmarks/predictors.py": Plan(skip="a benchmark (minutes)"),
     ".venv/bin/python benchmarks/solver.py": Plan(skip="a benchmark (minutes)"),

@@ -41,7 +41,8 @@ def test_torque_arm_joint_acceleration():
     gain[2, 3] = 0.5
     t = robot.dynamics.terms(q, qd)
     M = t.mass_matrix + 0.1 * torch.eye(7, dtype=F64)
-    expected = torch.linalg.solve(M, gain * tau - 1.0 * qd - t.coriolis - t.gravity)
+    assert robot.actuator.gravity_compensation  # the Panda's torques come on top of its own G(q)
+    expected = torch.linalg.solve(M, gain * tau - 1.0 * qd - t.coriolis)
     assert torch.allclose(robot.joint_acceleration(q, qd, tau, motor_gain=gain), expected, rtol=1e-12, atol=1e-12)
 
 

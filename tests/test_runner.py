@@ -22,7 +22,9 @@ from nnmpc.sim.build import build_controller
 
 ROOT = Path(CONF_DIR).parent
 GROUPS = {
-    "scenario": ["reach", "rectangle_static", "rectangle_dynamic", "moving_target", "mass_change"],
+    "scenario": ["reach", "rectangle_static", "rectangle_dynamic", "moving_target", "mass_change",
+                 *(f"{arm}_{name}" for arm in ("panda", "ur5") for name in ("path", "dynamic", "target")),
+                 "panda_reach", "ur5_reach"],
     "model": ["learned", "oracle"],
     "adaptation": ["lyapunov", "sgd", "adam", "none"],
     "object_predictor": ["nn", "const_velocity", "const_accel"],
@@ -46,7 +48,9 @@ def test_group_files_exist_for_every_option():
 
 @pytest.mark.parametrize(("group", "option"), [(g, o) for g, opts in GROUPS.items() for o in opts])
 def test_every_group_option_composes_and_instantiates(group, option):
-    cfg = cfg_for(f"{group}={option}", "scenario.duration=2" if group != "scenario" else "seed=0")
+    arm = option.split("_")[0] if group == "scenario" and option.startswith(("panda_", "ur5_")) else None
+    cfg = cfg_for(f"{group}={option}", "scenario.duration=2" if group != "scenario" else "seed=0",
+                  *([f"robot={arm}"] if arm else []))
     robot = instantiate(cfg.robot)
     assert isinstance(robot, ActuatedArm)
     if group in ("scenario", "model", "adaptation", "object_predictor", "solver"):

@@ -7,3 +7,11 @@ defaults:
   - override /robot: ur5
   - override /scenario: ur5_dynamic
   - override /disturbance: none
+# A 3 cm clearance margin beyond the UR5's capsules (they already envelope its links): with the default
+# 5 cm the forearm rests on that boundary for 1.5 s beside the box (a local minimum of the penalty at a
+# 1 s horizon; more starts or N_P = 20 do not leave it): 4.5 cm tracking error, ur5_path RMSE 1.18 cm;
+# with 3 cm 0.49 cm, 0 collisions, min clearance 3.0 cm.
+cost:
+  terms:
+    clearance:
+      d_safe: 0.03

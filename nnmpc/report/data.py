@@ -41,7 +41,8 @@ log = logging.getLogger(__name__)
 PAPER_SCENARIOS = {"reach": "S0", "rectangle_static": "S1", "rectangle_dynamic": "S2", "moving_target": "S3",
                    "mass_change": "S4"}
 #: Config keys that never describe an experiment (paths, display, threads).
-IGNORED_KEYS = ("run_dir", "progress", "torch_threads", "logger.", "hydra.")
+IGNORED_KEYS = ("run_dir", "overwrite", "progress", "debug", "snapshot_every", "snapshot_seconds", "torch_threads",
+                "logger.", "hydra.")
 #: Per-group keys that name the choice made in a group (shown as ``group=value``).
 CHOICE_KEYS = ("name", "kind", "_target_")
 

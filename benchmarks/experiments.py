@@ -55,7 +55,8 @@ FREE = ["model=oracle", "cost.terms.obstacle=null", "cost.terms.clearance=null"]
 ARM_RUNS = {
     **{f"{robot} {name}{suffix}": [f"experiment={robot}_{name}", *extra]
        for robot in ("panda", "ur5") for name in ("path", "dynamic", "target")
-       for suffix, extra in (("", []), (" oracle", ["model=oracle"]))},
+       for suffix, extra in (("", []), (" lyapunov", ["adaptation=lyapunov"]), (" oracle", ["model=oracle"]))
+       if not (name == "target" and suffix)},
     **{f"{robot} path free": [f"experiment={robot}_path", *FREE] for robot in ("panda", "ur5")},
     **{f"{robot} dynamic free": [f"experiment={robot}_dynamic", "~scenario.boxes.box", *FREE]
        for robot in ("panda", "ur5")},

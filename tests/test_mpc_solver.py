@@ -354,9 +354,15 @@ def test_cost_config_instantiates_every_term_bound_to_the_robot(robot):
         build_cost(cfg, CostContext.of(robot, 0.5))
 
 
-@pytest.mark.parametrize("optimizer", ["pgn", "pnewton", "bfgs"])
-def test_per_instance_models_batched_equals_looped(robot, optimizer):
-    """B robots, each with its own adapted output layers: one batched solve = B single solves."""
+@pytest.mark.parametrize(("optimizer", "block_rows"), [("pgn", None), ("pgn", 8), ("pnewton", None), ("bfgs", None)])
+def test_per_instance_models_batched_equals_looped(robot, optimizer, block_rows, monkeypatch):
+    """B robots, each with its own adapted output layers: one batched solve = B single solves,
+    also when the batch is larger than pgn's evaluation blocks (``block_rows``: a campaign)."""
+    if block_rows is not None:
+        from nnmpc.mpc.solvers import ProjectedGaussNewton
+
+        monkeypatch.setattr(ProjectedGaussNewton, "BLOCK_ROWS", block_rows)
+        monkeypatch.setattr(ProjectedGaussNewton, "JET_ROWS", block_rows)
     from nnmpc.predictors.checkpoint import load_default_predictor
 
     base = load_default_predictor(dtype=F64, robot=robot, sample_time=0.5)

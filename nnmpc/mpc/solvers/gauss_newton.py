@@ -137,8 +137,11 @@ class ProjectedGaussNewton(Solver):
 
     # ------------------------------------------------------------------ evaluations
     def _blocks(self, rows: int) -> list[slice]:
-        """Row blocks of at most :attr:`BLOCK_ROWS` (eager; one block when traced)."""
-        if torch.compiler.is_compiling() or rows <= self.BLOCK_ROWS:
+        """Row blocks of at most :attr:`BLOCK_ROWS` (eager; one block when traced, and for models
+        with per-robot instances: their output layers and offsets map rows to robots over the
+        whole batch)."""
+        instances = getattr(self.objective.model, "n_instances", 1)
+        if torch.compiler.is_compiling() or rows <= self.BLOCK_ROWS or instances != 1:
             return [slice(0, rows)]
         return [slice(i, min(i + self.BLOCK_ROWS, rows)) for i in range(0, rows, self.BLOCK_ROWS)]
 

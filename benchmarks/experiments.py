@@ -52,14 +52,19 @@ RUNS = {
     "S2 casadi": ["experiment=paper_fig15", "solver=casadi"],
 }
 FREE = ["model=oracle", "cost.terms.obstacle=null", "cost.terms.clearance=null"]
+#: s: the placement checks run until just past where the obstacle-free motion meets the obstacle (the
+#: scenario files say where: the box near the path's lower right corner or along its lower edge, the
+#: sphere at t = 5-10 s), not the whole path: the oracle takes seconds per solve
+FREE_UNTIL = {("panda", "path"): 16.0, ("ur5", "path"): 21.0, ("panda", "dynamic"): 12.0, ("ur5", "dynamic"): 12.0}
 ARM_RUNS = {
     **{f"{robot} {name}{suffix}": [f"experiment={robot}_{name}", *extra]
        for robot in ("panda", "ur5") for name in ("path", "dynamic", "target")
        for suffix, extra in (("", []), (" lyapunov", ["adaptation=lyapunov"]), (" oracle", ["model=oracle"]))
        if not (name == "target" and suffix)},
-    **{f"{robot} path free": [f"experiment={robot}_path", *FREE] for robot in ("panda", "ur5")},
-    **{f"{robot} dynamic free": [f"experiment={robot}_dynamic", "~scenario.boxes.box", *FREE]
+    **{f"{robot} path free": [f"experiment={robot}_path", *FREE, f"scenario.duration={FREE_UNTIL[robot, 'path']}"]
        for robot in ("panda", "ur5")},
+    **{f"{robot} dynamic free": [f"experiment={robot}_dynamic", "~scenario.boxes.box", *FREE,
+                                 f"scenario.duration={FREE_UNTIL[robot, 'dynamic']}"] for robot in ("panda", "ur5")},
 }
 GROUPS = {"paper": RUNS, "arms": {"S1": RUNS["S1"], **ARM_RUNS}}  # S1: the paper arm's solve time beside
 ALL_RUNS = {**RUNS, **ARM_RUNS}

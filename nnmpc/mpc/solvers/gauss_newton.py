@@ -33,7 +33,8 @@ final evaluation). Solves run under ``torch.inference_mode``.
 Large batches (more than :attr:`ProjectedGaussNewton.JET_ROWS` candidate rows) evaluate the
 candidates' values only and the derivatives at the accepted points, and every evaluation in
 blocks of :attr:`ProjectedGaussNewton.BLOCK_ROWS` rows (less work per row, tensors that stay in
-cache); both schedules take the same iterates.
+cache); both schedules take the same iterates. Models with per-robot instances (a campaign) take
+neither: their rows map to robots over the whole batch.
 
 Shapes: R rows (problems × starts), d decision variables, K candidates per row.
 """
@@ -296,6 +297,8 @@ class ProjectedGaussNewton(Solver):
         jets = self.candidate_derivatives
         if jets is None:
             jets = problem.batch_size * k <= self.JET_ROWS
+        if getattr(self.objective.model, "n_instances", 1) != 1:
+            jets = True  # per-robot instances map rows to robots over the whole batch, not over a subset
         offset = sum(e.total.shape[0] for e in evaluations)
         for i in range(self.max_iter + self.extra_iter):
             if i == self.max_iter:

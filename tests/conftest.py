@@ -1,6 +1,8 @@
 """Shared test set-up: one torch thread (small-tensor code is 10-250x slower under load with two),
 MKL's batch-invariant mode (set before torch's first BLAS call; see nnmpc/sim/blas.py)."""
 
+import signal
+
 import pytest
 import torch
 
@@ -13,6 +15,15 @@ request_batch_invariance()  # MKL reads it at the first BLAS call, not at import
 def _one_torch_thread():
     torch.set_num_threads(1)
     yield
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _ctrl_c_raises():
+    """Ctrl-C raises KeyboardInterrupt, as in a terminal, also when the suite was started in the
+    background (a shell's ``&`` or ``nohup`` starts Python with SIGINT ignored)."""
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, before)
 
 
 def planar_chain_urdf(lengths, masses, axis="0 -1 0", name="planar") -> str:

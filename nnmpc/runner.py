@@ -121,9 +121,11 @@ def _check_model(cfg: DictConfig, robot: Any) -> None:
 
 
 def _check_profile(cfg: DictConfig, robot: Any) -> None:
-    """The open loop's voltage profile builds and drives every joint."""
+    """The open loop's input profile builds and drives every joint."""
+    from nnmpc.scenarios.profiles import build_profile
+
     try:
-        profile = instantiate(cfg.profile)
+        profile = build_profile(cfg.profile, robot)
     except Exception as exc:
         cause = exc.__cause__ if exc.__cause__ is not None else exc
         if isinstance(cause, ValueError):  # the profiles' constructors name the key they reject
@@ -131,7 +133,8 @@ def _check_profile(cfg: DictConfig, robot: Any) -> None:
         raise
     n = getattr(profile, "n_joints", robot.n_joints)
     if n != robot.n_joints:
-        raise ConfigError(f"profile: gives {n} voltages, the robot has {robot.n_joints} joints")
+        raise ConfigError(f"profile: gives {n} inputs, the robot has {robot.n_joints} joints "
+                          "(profile=random fits any arm)")
 
 
 def _check_logger(cfg: DictConfig) -> None:

@@ -59,8 +59,11 @@ def test_every_group_option_composes_and_instantiates(group, option):
         controller = build_controller(cfg, robot, [scenario], plant)
         assert isinstance(controller, NeuroPredictiveController)
     else:
-        profile = instantiate(cfg.profile)
-        assert profile(0.0).shape == (4,)
+        from nnmpc.scenarios.profiles import build_profile
+
+        profile = build_profile(cfg.profile, robot)
+        u = profile(0.0)
+        assert u.shape == (4,) and bool((abs(u) <= robot.u_max.numpy()).all())
 
 
 @pytest.mark.parametrize("experiment", EXPERIMENTS)
@@ -224,3 +227,17 @@ def test_a_failing_recording_is_reported_after_the_results_are_safe(tmp_path, mo
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["complete"] is True and "ConnectionError" in m["recording_error"]
     assert np.load(tmp_path / "timeseries.npz")["theta"].shape == (2, 4)
+
+
+@pytest.mark.parametrize("arm", ["panda", "ur5"])
+def test_random_open_loop_profile_fits_any_arm(arm, tmp_path):
+    """profile=random drives every joint of the robot within its own u_max (N m here, not 24 V)."""
+    cfg = cfg_for("job=open_loop", "profile=random", f"robot={arm}", "duration=1", "logger.enabled=false",
+                  run_dir=tmp_path)
+    metrics = run(cfg)
+    robot = instantiate(cfg.robot)
+    u = np.load(tmp_path / "timeseries.npz")["u"]
+    assert metrics["samples"] == 10 and u.shape == (10, robot.n_joints)
+    assert bool((np.abs(u) <= robot.u_max.numpy()).all()) and float(np.abs(u).max()) > 24.0  # torques, N m
+    with pytest.raises(ConfigError, match="profile: gives 4 inputs, the robot has 7 joints"):
+        run(cfg_for("job=open_loop", "profile=steps", "robot=panda", "duration=1", run_dir=tmp_path / "steps"))

@@ -1,5 +1,7 @@
-# Open-loop voltage profile: seeded random piecewise-constant voltages within +-amplitude.
-_target_: nnmpc.scenarios.profiles.RandomVoltageProfile
-amplitude: 24.0     # V
+# Open-loop input profile for any arm: seeded random piecewise-constant inputs within
+# +-amplitude * u_max per joint (u_max: the robot's, filled in at run time; paper4dof: 24 V).
+_target_: nnmpc.scenarios.profiles.RandomInputProfile
+_partial_: true
+amplitude: 1.0      # fraction of u_max, (0, 1]
 hold: 2.0           # s each level is held
 seed: 0

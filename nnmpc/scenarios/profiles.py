@@ -1,8 +1,10 @@
-"""Open-loop voltage profiles: functions of time giving the commanded motor voltages."""
+"""Open-loop input profiles: functions of time giving the commanded inputs (motor voltages, torques)."""
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -38,24 +40,46 @@ class StepVoltageProfile:
         return self.voltages[max(i, 0)]
 
 
-class RandomVoltageProfile:
-    """Seeded random piecewise-constant voltages, uniform in ±amplitude, each held ``hold`` s."""
+class RandomInputProfile:
+    """Seeded random piecewise-constant inputs, uniform in ±amplitude·u_max per joint, each level
+    held ``hold`` s: any arm (``u_max`` (n,) in the robot's input units: V, N m), filled in from the
+    robot by :func:`build_profile`.
 
-    def __init__(self, amplitude: float = 24.0, hold: float = 2.0, seed: int = 0, n_joints: int = 4):
-        if not amplitude >= 0:
-            raise ConfigError(f"profile.amplitude: must be >= 0, got {amplitude}")
+    Args:
+        u_max: (n,) the robot's input bounds.
+        amplitude: fraction of u_max in (0, 1] (1: the full range, ±24 V for the paper's arm).
+        hold: s each level is held.
+        seed: the generator's seed.
+    """
+
+    def __init__(self, u_max: Sequence[float], amplitude: float = 1.0, hold: float = 2.0, seed: int = 0):
+        if not 0.0 < amplitude <= 1.0:
+            raise ConfigError(f"profile.amplitude={amplitude!r} is invalid: allowed a fraction of u_max in (0, 1]")
         if not hold > 0:
-            raise ConfigError(f"profile.hold: must be > 0, got {hold}")
-        self.amplitude, self.hold, self.seed, self._n = float(amplitude), float(hold), int(seed), int(n_joints)
-        self._levels = np.zeros((0, self._n))
+            raise ConfigError(f"profile.hold={hold!r} is invalid: allowed > 0 s")
+        self.bound = float(amplitude) * np.asarray(u_max, dtype=np.float64).reshape(-1)
+        self.hold, self.seed = float(hold), int(seed)
+        self._levels = np.zeros((0, self.bound.size))
         self._rng = np.random.default_rng(self.seed)
 
     @property
     def n_joints(self) -> int:
-        return self._n
+        return int(self.bound.size)
 
     def __call__(self, t: float) -> np.ndarray:
+        """Inputs (n,) at time t (s)."""
         i = int(t // self.hold)
         while self._levels.shape[0] <= i:
-            self._levels = np.vstack([self._levels, self._rng.uniform(-self.amplitude, self.amplitude, self._n)])
+            self._levels = np.vstack([self._levels, self._rng.uniform(-self.bound, self.bound)])
         return self._levels[i]
+
+
+def build_profile(profile_cfg: Any, robot: Any) -> Any:
+    """The open loop's input profile from ``cfg.profile``: a partial one (``_partial_: true``,
+    e.g. :class:`RandomInputProfile`) gets the robot's ``u_max``."""
+    from hydra.utils import instantiate
+
+    profile = instantiate(profile_cfg)
+    if isinstance(profile, functools.partial):
+        profile = profile(u_max=robot.u_max.tolist())
+    return profile

@@ -19,6 +19,7 @@ from omegaconf import DictConfig
 
 from nnmpc.io import write_json_atomic
 from nnmpc.robot import Plant, check_actuators
+from nnmpc.scenarios.profiles import build_profile
 from nnmpc.sim.closed_loop import deferred_signals, resolve_path
 from nnmpc.sim.history import History
 
@@ -30,7 +31,7 @@ def run_open_loop(cfg: DictConfig, run_dir: Path, robot: Any | None = None) -> d
     metrics (``robot`` may be given already built)."""
     robot = instantiate(cfg.robot) if robot is None else robot
     report = check_actuators(robot)
-    profile = instantiate(cfg.profile)
+    profile = build_profile(cfg.profile, robot)
     plant = Plant(robot, sample_time=cfg.sample_time, substeps=cfg.plant.substeps,
                   theta0=torch.tensor(list(cfg.plant.theta0), dtype=torch.float64),
                   backend=str(cfg.plant.get("backend", "auto")))

@@ -25,8 +25,6 @@ from pathlib import Path
 
 from _common import print_table, setup, write_json
 
-from nnmpc.sim.blas import request_batch_invariance
-
 
 def _samples(cfg, robots: list[int], warmup: int, device: str) -> tuple[list[float], list[float]]:
     """Thread CPU and wall seconds of each timed sample of one closed loop of ``robots``."""
@@ -64,7 +62,6 @@ def main() -> None:
     ap.add_argument("--device", default="cpu", help="campaign.device (cpu, cuda, cuda:N)")
     ap.add_argument("--override", action="append", default=[], help="extra Hydra override (repeatable)")
     args = ap.parse_args()
-    request_batch_invariance()
     setup()
     from hydra import compose, initialize_config_dir
 

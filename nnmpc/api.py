@@ -105,9 +105,6 @@ def run(overrides: Sequence[str] | DictConfig | None = None, *, config_name: str
 
     from nnmpc.rundir import default_run_dir, register_resolvers
     from nnmpc.runner import run as run_config
-    from nnmpc.sim.blas import request_batch_invariance
-
-    request_batch_invariance()
     register_resolvers()
     if not isinstance(overrides, DictConfig):
         _check_overrides(overrides or ())

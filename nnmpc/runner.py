@@ -387,9 +387,6 @@ def main() -> None:
     """Console script ``nnmpc-run``: Hydra command line around :func:`run`."""
     import hydra
 
-    from nnmpc.sim.blas import request_batch_invariance
-
-    request_batch_invariance()  # before the first BLAS call (the precheck's reach check makes one)
     register_resolvers()
     _SIGNALS.install()
     try:

@@ -1,14 +1,27 @@
-"""Shared test set-up: one torch thread (small-tensor code is 10-250x slower under load with two),
-MKL's batch-invariant mode (set before torch's first BLAS call; see nnmpc/sim/blas.py)."""
+"""Shared test set-up: one torch thread (small-tensor code is 10-250x slower under load with two)."""
 
+import os
+import platform
 import signal
 
 import pytest
 import torch
 
-from nnmpc.sim.blas import request_batch_invariance
 
-request_batch_invariance()  # MKL reads it at the first BLAS call, not at import
+def pytest_report_header(config):
+    """The machine a run happened on: CPU model and the BLAS torch ships (a failure names it)."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
+    except OSError:
+        pass
+    build = torch.__config__.show()
+    blas = next((p.split("=", 1)[1] for p in build.replace(",", " ").split() if p.startswith("BLAS_INFO=")), "?")
+    lib = next((line.strip(" -") for line in build.splitlines() if "Math Kernel Library" in line or "OpenBLAS" in line),
+               "")
+    return [f"cpu: {cpu} ({platform.machine()}, {os.cpu_count()} cores)",
+            f"torch {torch.__version__}, BLAS {blas}{': ' + lib if lib else ''}"]
 
 
 @pytest.fixture(autouse=True, scope="session")

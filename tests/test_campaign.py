@@ -10,14 +10,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 from scipy import stats
+from torch.utils._python_dispatch import TorchDispatchMode
 
 import nnmpc
 from nnmpc.aggregate import AggregateError, merge_shards
 from nnmpc.runner import CONF_DIR, summary_table
-from nnmpc.sim.blas import batch_invariant
 from nnmpc.sim.campaign import Draw, draw_scenarios
 from nnmpc.sim.closed_loop import run_closed_loop
 from nnmpc.sim.metrics import aggregate, campaign_counts, summary_stats
@@ -126,18 +127,65 @@ def _robot_series(ts: dict, b: int | None) -> dict:
     return {k: (v if b is None else v[b]) for k, v in ts.items() if k not in skip}
 
 
+#: what round-off gives between a robot of a campaign and its single run, per series (absolute;
+#: the rest 1e-8). Products are formed so that a robot's rows do not depend on the batch
+#: (nnmpc/linalg.py), so here they agree bit for bit; where a BLAS still rounds a row differently,
+#: the NMPC's iterates (4 Gauss-Newton iterations, curvature floor 1e-6 of the largest) amplify a
+#: relative 1e-15 in every matrix product to at most 1e-6 V in u, 1e-9 rad in θ, 3e-9 rad/s in θ̇,
+#: 1e-8 rad in the predictions and 1e-9 in the cost over 4-6 s of S2 (robot 0 of the draws below,
+#: the most sensitive; measured with :class:`LastBitNoise`), with the same solver decisions
+#: (iterations, fallbacks, holds): these bounds leave a factor of 100.
+TOLERANCE = {"u": 1e-4, "theta": 1e-7, "theta_dot": 3e-7, "predicted_theta": 1e-6, "horizon_error": 1e-6,
+             "theta_pred_next": 1e-7, "cost": 1e-7, "v_star": 1e-7}
+#: integer series: equal, not close
+DECISIONS = ("iterations", "fallback", "held", "adapt_skipped")
+
+
+def _assert_robot_is_single(tb: dict, b: int, ts: dict) -> None:
+    for key, value in _robot_series(ts, None).items():
+        got = _robot_series(tb, b)[key]
+        assert np.array_equal(np.isnan(got), np.isnan(value)), key
+        if key in DECISIONS or value.dtype.kind in "biu":
+            assert np.array_equal(got, value), (b, key)
+        else:
+            tol = TOLERANCE.get(key, 1e-8)
+            assert np.allclose(got, value, rtol=0, atol=tol, equal_nan=True), (b, key, np.nanmax(np.abs(got - value)))
+
+
+class LastBitNoise(TorchDispatchMode):
+    """Every matrix product's result (mm, addmm, bmm, baddbmm) scaled by 1 + 1e-15 in a
+    pseudo-random half of its entries: a BLAS that rounds rows differently, on any machine."""
+
+    OPS = (torch.ops.aten.mm.default, torch.ops.aten.addmm.default, torch.ops.aten.bmm.default,
+           torch.ops.aten.baddbmm.default)
+
+    def __init__(self, relative: float = 1e-15):
+        super().__init__()
+        self.relative, self.generator = relative, torch.Generator().manual_seed(1)
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        out = func(*args, **(kwargs or {}))
+        if func in self.OPS and out.is_floating_point():
+            mask = torch.rand(out.shape, generator=self.generator, dtype=out.dtype) < 0.5
+            out = torch.where(mask, out * (1.0 + self.relative), out)
+        return out
+
+
+def _s2_draws(duration: float):
+    cfg = cfg_for("scenario=rectangle_dynamic", f"scenario.duration={duration}", "scenario.reference.hold=1",
+                  "logger.enabled=false", "scenario.theta0=[{uniform:[-0.1,0.1]},{uniform:[0.5,0.7]},-1.2,0.6]",
+                  "scenario.spheres.sphere.t0={uniform:[0,20]}",
+                  "scenario.spheres.sphere.radius={uniform:[0.08,0.1]}",
+                  "scenario.boxes.cube_a.center=[{uniform:[0.28,0.32]},-0.2,0.2]",
+                  "scenario.boxes.cube_a.side={uniform:[0.12,0.14]}")
+    return cfg, instantiate(cfg.robot), draw_scenarios(cfg, range(3))
+
+
 def test_robot_b_of_a_campaign_is_its_single_run(tmp_path):
     """B = 3 draws of S2 (start posture, sphere phase and size, cube place and size: per-robot
     obstacle sizes), robot 1 alone with a solver fault and a joint dropout: each robot equals its
-    single run to 1e-9 (float64)."""
-    assert batch_invariant(), "MKL is not in its batch-invariant mode (see nnmpc/sim/blas.py)"
-    cfg = cfg_for("scenario=rectangle_dynamic", "scenario.duration=6", "scenario.reference.hold=1",
-                  "logger.enabled=false", "scenario.theta0=[{uniform:[-0.1,0.1]},{uniform:[0.5,0.7]},-1.2,0.6]",
-                  "scenario.spheres.sphere.t0={uniform:[0,20]}", "scenario.spheres.sphere.radius={uniform:[0.08,0.1]}",
-                  "scenario.boxes.cube_a.center=[{uniform:[0.28,0.32]},-0.2,0.2]",
-                  "scenario.boxes.cube_a.side={uniform:[0.12,0.14]}")
-    robot = instantiate(cfg.robot)
-    draws = draw_scenarios(cfg, range(3))
+    single run (to :data:`TOLERANCE`; bit for bit where the products round rows alike)."""
+    cfg, robot, draws = _s2_draws(6)
     faulty = dataclasses.replace(draws[1].scenario, faults={"solver_fault_at": [2.0], "joint_dropout": [[3.0, 3.5]]})
     draws[1] = Draw(1, faulty, draws[1].values)
     batch = run_closed_loop(cfg, tmp_path / "batch", progress=False, robot=robot, scenarios=draws)
@@ -146,13 +194,24 @@ def test_robot_b_of_a_campaign_is_its_single_run(tmp_path):
     tb = dict(np.load(tmp_path / "batch" / "timeseries.npz"))
     for b, draw in enumerate(draws):
         single = run_closed_loop(cfg, tmp_path / f"single{b}", progress=False, robot=robot, scenarios=[draw])
-        ts = dict(np.load(tmp_path / f"single{b}" / "timeseries.npz"))
-        for key, value in _robot_series(ts, None).items():
-            got = _robot_series(tb, b)[key]
-            assert np.array_equal(np.isnan(got), np.isnan(value)), key
-            assert np.allclose(got, value, rtol=0, atol=1e-9, equal_nan=True), (b, key)
-        assert batch["robots"][b]["tracking_rmse_m"] == pytest.approx(single["tracking_rmse_m"], rel=0, abs=1e-9)
+        _assert_robot_is_single(tb, b, dict(np.load(tmp_path / f"single{b}" / "timeseries.npz")))
+        assert batch["robots"][b]["tracking_rmse_m"] == pytest.approx(single["tracking_rmse_m"], rel=1e-8)
     assert not np.allclose(tb["theta"][0], tb["theta"][2])  # the draws differ
+
+
+def test_a_campaign_whose_products_round_differently_stays_within_round_off(tmp_path):
+    """The same with every matrix product of the campaign perturbed in its last bits
+    (:class:`LastBitNoise`), as a BLAS that is not row-invariant would: the robots differ from
+    their single runs by amplified round-off (:data:`TOLERANCE`), with the same decisions."""
+    cfg, robot, draws = _s2_draws(4)
+    with LastBitNoise():
+        batch = run_closed_loop(cfg, tmp_path / "batch", progress=False, robot=robot, scenarios=draws)
+    tb = dict(np.load(tmp_path / "batch" / "timeseries.npz"))
+    single = run_closed_loop(cfg, tmp_path / "single", progress=False, robot=robot, scenarios=[draws[0]])
+    ts = dict(np.load(tmp_path / "single" / "timeseries.npz"))
+    assert not np.array_equal(tb["u"][0], ts["u"])  # the noise reached the inputs
+    _assert_robot_is_single(tb, 0, ts)
+    assert batch["robots"][0]["tracking_rmse_m"] == pytest.approx(single["tracking_rmse_m"], rel=1e-8)
 
 
 def _strip(robot: dict) -> dict:
@@ -184,7 +243,7 @@ def test_shards_merge_into_the_unsharded_campaign(tmp_path):
     assert merged["campaign"]["robots"] == 3 and merged["complete"] is True and len(merged["shards"]) == 2
     ts = dict(np.load(out / "timeseries.npz"))
     for key, value in _robot_series(whole.timeseries, None).items():
-        assert np.allclose(ts[key], value, rtol=0, atol=1e-9, equal_nan=True), key
+        assert np.allclose(ts[key], value, rtol=0, atol=TOLERANCE.get(key, 1e-8), equal_nan=True), key
     from nnmpc.report import write_report
 
     paths = write_report(out)

@@ -57,6 +57,7 @@ from typing import Literal
 import torch
 from torch import nn
 
+from nnmpc.linalg import batched_matmul, rowwise_matmul
 from nnmpc.predictors.base import OffsetModel
 
 Target = Literal["angle", "increment"]
@@ -259,11 +260,11 @@ class JointMLPPredictor(OffsetModel):
 
     def _input_map(self, horizon: int) -> tuple[torch.Tensor, torch.Tensor]:
         """G ((H+1)·n, H·n·h) and c ((H·n·h,)): the u and bias part of all H steps'
-        pre-activations is [u(k−1), u(k), …, u(k+H−1)] (B, (H+1)·n) @ G + c.
+        pre-activations is [u(k−1), u(k), …, u(k+H−1)] (B, (H+1)·n) @ G + c (row by row).
 
         Step j's block of G takes u(k+j) through Wv and u(k+j−1) through Wp (zero rows without
         previous inputs), block-diagonal in the joints for "paper" inputs (joint i's units see u_i
-        only), dense for "all" inputs. One ``addmm`` for the whole horizon is the fastest form at
+        only), dense for "all" inputs. One product for the whole horizon is the fastest form at
         NMPC sizes; G is cached per horizon with the hidden weights.
         """
         _, weights, maps = self._cached()
@@ -338,12 +339,12 @@ class JointMLPPredictor(OffsetModel):
         prev-input inputs, u(k−1) (B, n)."""
         a, wv, wp, b = eff
         if self.couples_inputs:
-            pre_flat = state @ a + u @ wv
+            pre_flat = rowwise_matmul(state, a) + rowwise_matmul(u, wv)
             if wp is not None:
                 assert u_prev is not None  # _check enforces it
-                pre_flat = pre_flat + u_prev @ wp
+                pre_flat = pre_flat + rowwise_matmul(u_prev, wp)
             return torch.tanh(pre_flat.view(state.shape[0], self.n_joints, self.hidden) + b)
-        pre = (state @ a).view(state.shape[0], self.n_joints, self.hidden)
+        pre = rowwise_matmul(state, a).view(state.shape[0], self.n_joints, self.hidden)
         pre = pre + u.unsqueeze(-1) * wv + b
         if wp is not None:
             assert u_prev is not None  # _check enforces it
@@ -456,7 +457,7 @@ class JointMLPPredictor(OffsetModel):
             if self.couples_inputs:
                 v = self._coupled_offset(state, u, u_prev, (a, wv, wp, b), w_h, bias, target, v, lim, iterations)
                 return torch.nan_to_num(v, nan=0.0)
-            pre0 = (state @ a).view(theta.shape[0], self.n_joints, self.hidden) + u.unsqueeze(-1) * wv + b
+            pre0 = rowwise_matmul(state, a).view(theta.shape[0], self.n_joints, self.hidden) + u.unsqueeze(-1) * wv + b
             gain = wv
             if wp is not None:
                 assert u_prev is not None  # _check enforces it
@@ -477,15 +478,15 @@ class JointMLPPredictor(OffsetModel):
         """Batched damped Newton on the n × n Jacobian for "all" inputs (see :meth:`input_offset_for`)."""
         a, wv, wp, b = eff
         batch, n, h = state.shape[0], self.n_joints, self.hidden
-        pre0 = state @ a + u @ wv + b.reshape(-1)  # (B, n·h)
+        pre0 = rowwise_matmul(state, a) + rowwise_matmul(u, wv) + b.reshape(-1)  # (B, n·h)
         gain = wv if wp is None else wv + wp  # (n, n·h): v enters u(k) and u(k−1)
         if wp is not None:
             assert u_prev is not None  # _check enforces it
-            pre0 = pre0 + u_prev @ wp
+            pre0 = pre0 + rowwise_matmul(u_prev, wp)
         gain3 = gain.view(n, n, h)  # [input j, joint i, unit k]
         eye = torch.eye(n, dtype=v.dtype, device=v.device)
         for _ in range(iterations):
-            act = torch.tanh(pre0 + v @ gain).view(batch, n, h)
+            act = torch.tanh(pre0 + rowwise_matmul(v, gain)).view(batch, n, h)
             r = target - (torch.linalg.vecdot(act, w_h) + bias)  # (B, n)
             # J[b, i, j] = Σ_k w_ik (1 − act_ik²) gain[j, i, k]
             jac = torch.einsum("bik,jik->bij", (1 - act * act) * w_h, gain3)
@@ -565,12 +566,12 @@ class JointMLPPredictor(OffsetModel):
         path, so it is written for few, fused ops (tensors are tiny and per-op overhead
         dominates): everything that does not depend on the fed-back angles is formed once per
         call (the scaled hidden weights, the u and bias part of every step's
-        pre-activation, (B, H, n·h)), so each of the H steps is two chained ``addmm`` (hidden
-        pre-activation from θ(k+j), θ(k+j−1)), one ``tanh``, one ``linalg.vecdot``
-        (per-instance output layers) and two adds. Measured (1 thread, float64, H = 5, B = 1):
-        forward ≈ 0.1 ms, forward + backward ≈ 0.35 ms. With the previous u, the u
-        part of all H steps is one ``cat`` and one ``addmm`` (:meth:`_input_map`), which costs
-        about what the paper inputs' mul and add do.
+        pre-activation, (B, H, n·h)), so each of the H steps is one ``cat`` and one row-wise
+        product (hidden pre-activation from θ(k+j), θ(k+j−1)), one ``tanh``, one
+        ``linalg.vecdot`` (per-instance output layers) and two adds. With the previous u, the u
+        part of all H steps is one ``cat`` and one row-wise product (:meth:`_input_map`). Every
+        product is formed row by row (:mod:`nnmpc.linalg`), so a robot's prediction does not
+        depend on how many robots share the batch.
         """
         if inputs.dim() != 3:
             raise ValueError(f"inputs must be (B, H, n), got {tuple(inputs.shape)}")
@@ -586,23 +587,24 @@ class JointMLPPredictor(OffsetModel):
         m1, m2, wv, wp, b = self._rollout_weights()
         assert m1 is not None and m2 is not None and wv is not None and b is not None
         if wp is None and self.couples_inputs:
-            c = torch.addmm(b.reshape(-1), inputs.reshape(batch * horizon, n), wv).view(batch, horizon, n * h)
+            c = rowwise_matmul(inputs, wv, b.reshape(-1))  # (B, H, n*h)
         elif wp is None:
             c = (inputs.unsqueeze(-1) * wv + b).reshape(batch, horizon, n * h)  # (B, H, n*h)
         else:
             assert u_prev is not None  # _check enforces it
             g, c0 = self._input_map(horizon)
             seq = torch.cat([u_prev, inputs.reshape(batch, horizon * n)], 1)
-            c = torch.addmm(c0, seq, g).view(batch, horizon, n * h)  # (B, H, n*h)
+            c = rowwise_matmul(seq, g, c0).view(batch, horizon, n * h)  # (B, H, n*h)
         w_h, bias = self._instance_weights(batch)  # (I', n, h), (I', n)
         d = self._offset_rows(offset, batch)
         if d is not None:
             bias = bias + d  # (B or 1, n): the constant part of every step's output
         increment = self.target == "increment"
+        m12 = torch.cat([m1, m2])  # (2n, n·h): the fed-back angles' part of a pre-activation
         cur, prev = theta, theta_prev
         outs = []
         for j in range(horizon):
-            act = torch.tanh(torch.addmm(torch.addmm(c[:, j], cur, m1), prev, m2))
+            act = torch.tanh(rowwise_matmul(torch.cat([cur, prev], -1), m12, c[:, j]))
             x = torch.linalg.vecdot(act.view(batch, n, h), w_h)  # (B, n)
             nxt = x + (cur + bias if increment else bias)
             outs.append(nxt)
@@ -626,13 +628,14 @@ class JointMLPPredictor(OffsetModel):
         u(k−1) and the offsets are constants. Returns θ̂ (B, H, n) (the values of
         :meth:`rollout`, up to rounding) and ∂θ̂ (B, H, n, d).
 
-        Value and tangents travel as one jet of (1 + d)·B rows (the B values first, then the B
-        rows of each tangent) through the chain: the pre-activations are linear (one ``addmm``
-        pair per step for all rows), tanh' = 1 − tanh² scales the tangent rows, and the output
-        layer is one ``addmm`` with the block-diagonal output weights (one instance) or a
-        per-row dot product (per-instance weights), so a step costs a few ops more than the
-        value alone. The input part of every step's pre-activation tangents is d_inputs @ G
-        (:meth:`_input_map`), formed once per call.
+        Value and tangents travel as one jet (B, 1 + d, ·) through the chain (robot b's value
+        row, then its d tangent rows): the pre-activations are linear (one product per robot
+        and step, of a shape B does not change: :func:`nnmpc.linalg.batched_matmul`),
+        tanh' = 1 − tanh² scales the tangent rows, and the output layer is a per-row dot product
+        with each robot's output weights, so a step costs a few ops more than the value alone
+        and a robot's rows round the same in a campaign as alone. The input part of every
+        step's pre-activation tangents is d_inputs @ G (:meth:`_input_map`), formed once per
+        call.
         """
         if inputs.dim() != 3 or d_inputs.dim() != 4 or d_inputs.shape[1:3] != inputs.shape[1:]:
             raise ValueError(f"inputs (B, H, n) and d_inputs (B|1, H, n, d) expected, got "
@@ -656,35 +659,36 @@ class JointMLPPredictor(OffsetModel):
             else:
                 assert u_prev is not None  # _check enforces it
                 seq = torch.cat([u_prev, inputs.reshape(batch, horizon * n)], 1)
-                c = torch.addmm(c0, seq, g).view(batch, horizon, nh)
-            # tangents of the input part (B', d, H, n·h); u(k−1) is a constant
-            dc = (d_inputs.reshape(-1, horizon * n, n_dir).transpose(1, 2) @ g[n:]).view(-1, n_dir, horizon, nh)
-            jet_c = torch.cat([c.transpose(0, 1).unsqueeze(1),
-                               dc.permute(2, 1, 0, 3).expand(horizon, n_dir, batch, nh)], 1)
-            steps = jet_c.reshape(horizon, (1 + n_dir) * batch, nh).unbind(0)  # (1 + d)·B rows each
+                c = rowwise_matmul(seq, g, c0).view(batch, horizon, nh)
+            # tangents of the input part (B', d, H·n·h), one product per row of d_inputs; u(k−1) is a constant
+            dc = batched_matmul(d_inputs.reshape(-1, horizon * n, n_dir).transpose(1, 2), g[n:])
+            # robot-major jet: robot b's rows are its value and its d tangents, (B, 1 + d, ·), so
+            # each robot's products have a shape that B does not change (nnmpc/linalg.py)
+            jet_c = torch.cat([c.unsqueeze(2), dc.view(-1, n_dir, horizon, nh).transpose(1, 2).expand(
+                batch, horizon, n_dir, nh)], 2)  # (B, H, 1 + d, n·h)
             w_h, bias = self._instance_weights(batch)  # (I', n, h), (I', n)
             d_off = self._offset_rows(offset, batch)
             if d_off is not None:
                 bias = bias + d_off
-            rows = (1 + n_dir) * batch
-            bias_jet = torch.cat([bias.expand(batch, n), bias.new_zeros(n_dir * batch, n)])
-            zeros = theta.new_zeros(n_dir * batch, n)
-            cur = torch.cat([theta, zeros])  # ((1 + d)·B, n)
-            prev = torch.cat([theta_prev, zeros])
+            bias_jet = torch.cat([bias.expand(batch, n).unsqueeze(1), bias.new_zeros(batch, n_dir, n)], 1)
+            zeros = theta.new_zeros(batch, n_dir, n)
+            cur = torch.cat([theta.unsqueeze(1), zeros], 1)  # (B, 1 + d, n)
+            prev = torch.cat([theta_prev.unsqueeze(1), zeros], 1)
+            m12 = torch.cat([m1, m2])  # (2n, n·h)
+            w_rows = w_h.unsqueeze(1)  # (I', 1, n, h): every row of a robot takes its output layer
             increment = self.target == "increment"
             outs = []
-            for c_j in steps:
-                pre = torch.addmm(torch.addmm(c_j, cur, m1), prev, m2)
-                act = torch.tanh(pre[:batch])
-                dact = torch.ops.aten.tanh_backward(pre[batch:].view(n_dir, batch, nh), act)  # ∂ · (1 − tanh²)
-                act = torch.cat([act, dact.view(n_dir * batch, nh)])
+            for j in range(horizon):
+                pre = batched_matmul(torch.cat([cur, prev], -1), m12, jet_c[:, j])  # (B, 1 + d, n·h)
+                act = torch.tanh(pre[:, :1])
+                dact = torch.ops.aten.tanh_backward(pre[:, 1:], act.expand(batch, n_dir, nh))  # ∂ · (1 − tanh²)
+                act = torch.cat([act, dact], 1)
                 base = cur + bias_jet if increment else bias_jet
-                # one form for one and for B output layers: a batch of robots rounds as each alone
-                nxt = base + torch.linalg.vecdot(act.view(1 + n_dir, batch, n, h), w_h).view(rows, n)
+                nxt = base + torch.linalg.vecdot(act.view(batch, 1 + n_dir, n, h), w_rows)  # (B, 1 + d, n)
                 outs.append(nxt)
                 prev, cur = cur, nxt
-            out = torch.stack(outs)  # (H, (1 + d)·B, n)
-            return out[:, :batch].transpose(0, 1), out[:, batch:].view(horizon, n_dir, batch, n).permute(2, 0, 3, 1)
+            out = torch.stack(outs, 1)  # (B, H, 1 + d, n)
+            return out[:, :, 0], out[:, :, 1:].transpose(2, 3)
 
     def extra_repr(self) -> str:
         return (

@@ -28,6 +28,8 @@ from abc import ABC, abstractmethod
 
 import torch
 
+from nnmpc.linalg import rowwise_matmul
+
 log = logging.getLogger(__name__)
 
 _LAGS = 3  # s(k), s(k−1), s(k−2): the paper's inputs [16]
@@ -241,7 +243,7 @@ class NNObjectPredictor(ObjectPredictor):
         h = history.to(torch.float64)
         rel = (h[..., 1:_LAGS, :] - h[..., :1, :]) / self.input_scale  # (..., 2, 3)
         z = rel.flatten(-2)
-        act = torch.tanh(z @ self.w_hidden.to(z.device) + self.b_hidden.to(z.device))
+        act = torch.tanh(rowwise_matmul(z, self.w_hidden.to(z.device), self.b_hidden.to(z.device)))
         return torch.cat([act, torch.ones_like(act[..., :1])], dim=-1)
 
     def _next(self, history: torch.Tensor, count: torch.Tensor) -> torch.Tensor:

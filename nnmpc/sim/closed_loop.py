@@ -43,7 +43,6 @@ from nnmpc.io import write_json_atomic
 from nnmpc.robot import check_actuators
 from nnmpc.robot.arm import ActuatedArm
 from nnmpc.scenarios import Scenario
-from nnmpc.sim.blas import request_batch_invariance, warn_if_not_batch_invariant
 from nnmpc.sim.build import build_controller
 from nnmpc.sim.campaign import Campaign, Draw, draw_scenarios
 from nnmpc.sim.history import History
@@ -224,15 +223,12 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
     robot's :class:`~nnmpc.sim.campaign.Draw`) may be given already built; by default they come
     from ``cfg.robot`` and the draws of ``cfg.scenario`` for the robots of ``cfg.campaign``.
     ``on_sample(k)`` is called after each completed sample (benchmarks, monitoring)."""
-    request_batch_invariance()
     T = float(cfg.sample_time)
     robot = instantiate(cfg.robot) if robot is None else robot
     draws = _draws(cfg, scenarios)
     scenarios = [d.scenario for d in draws]
     campaign = Campaign.of(cfg)
     device = torch.device(campaign.device)
-    if campaign.is_campaign or len(draws) > 1:
-        warn_if_not_batch_invariant()
     warnings = _actuator_warnings(robot, draws, campaign.is_campaign or len(draws) > 1)
     world = World(copy.deepcopy(robot), scenarios, T, int(cfg.plant.substeps), bool(cfg.plant.get("compile", False)),
                   str(cfg.plant.get("backend", "auto")), device=device)

@@ -34,9 +34,34 @@ from torch import nn
 from nnmpc.mpc.objective import Evaluation, MPCObjective, SolveResult, fallback_plan
 from nnmpc.mpc.rollout import MPCProblem
 
-__all__ = ["Optimum", "Solver", "SquashedSolver", "finite_rows", "per_joint_bound"]
+__all__ = ["DECISION_RTOL", "Optimum", "Solver", "SquashedSolver", "decision_tolerance", "finite_rows", "first_best",
+           "per_joint_bound"]
 
 log = logging.getLogger(__name__)
+
+
+#: relative cost difference below which a solver's decisions treat two costs as equal. Costs
+#: carry round-off of about 1e-15 relative, and a last-bit difference in a matrix product (another
+#: BLAS, another row count) moves them by about as much; decisions taken on such differences (accept
+#: a step that lowers J by round-off, take one of two equal candidates or starts) would turn
+#: last-bit noise into a different iterate. With this margin they differ by round-off only.
+DECISION_RTOL = 1e-11
+
+
+def decision_tolerance(f: torch.Tensor) -> torch.Tensor:
+    """The cost margin DECISION_RTOL·(1 + |f|) (same shape as f; 0 where f is not finite, so
+    that ``f − margin`` stays +inf for rows not evaluated yet)."""
+    return torch.where(torch.isfinite(f), DECISION_RTOL * (1.0 + f.abs()), 0.0)
+
+
+def first_best(values: torch.Tensor, margin: torch.Tensor) -> torch.Tensor:
+    """Index (R,) of the first entry of each row of ``values`` (R, K) within ``margin`` (R,) of the
+    row's minimum: ties and near-ties (round-off) go to the lowest index, deterministically.
+    Non-finite values count as +inf; a row without a finite value gives 0."""
+    v = torch.where(torch.isnan(values), math.inf, values)
+    low = v.amin(-1, keepdim=True)
+    within = v <= low + margin.unsqueeze(-1)
+    return within.to(torch.uint8).argmax(-1)
 
 
 def finite_rows(x: torch.Tensor) -> torch.Tensor:
@@ -163,7 +188,8 @@ class Solver(nn.Module):
         z, iterations, converged, evaluation = opt.z, opt.iterations, opt.converged, opt.evaluation
         if s > 1:
             fs = torch.where(torch.isfinite(opt.f), opt.f, torch.full_like(opt.f, math.inf)).view(batch, s)
-            best = fs.argmin(1) + torch.arange(batch, device=fs.device) * s
+            margin = decision_tolerance(fs.amin(1))
+            best = first_best(fs, margin) + torch.arange(batch, device=fs.device) * s
             z, iterations, converged = z[best], iterations.view(batch, s).sum(1), converged[best]
             if evaluation is not None:
                 evaluation = Evaluation(evaluation.total[best], {k: v[best] for k, v in evaluation.terms.items()},

@@ -48,7 +48,7 @@ import torch
 
 from nnmpc.mpc.objective import Evaluation, MPCObjective
 from nnmpc.mpc.rollout import MPCProblem, Prediction
-from nnmpc.mpc.solvers.base import Optimum, Solver
+from nnmpc.mpc.solvers.base import Optimum, Solver, decision_tolerance, first_best
 
 __all__ = ["ProjectedGaussNewton"]
 
@@ -205,8 +205,9 @@ class ProjectedGaussNewton(Solver):
         st = step @ vec
         pred = -((step @ gf.unsqueeze(-1)).squeeze(-1) + 0.5 * ((st * st) @ curv.unsqueeze(-1)).squeeze(-1))
         ratio = (f.unsqueeze(-1) - fc) / pred.clamp_min(1e-300)
-        good = finite & (ratio > 1e-4) & (fc < f.unsqueeze(-1))
-        best = fc.masked_fill(~good, math.inf).argmin(-1)
+        margin = decision_tolerance(f)  # decreases within round-off are no decrease
+        good = finite & (ratio > 1e-4) & (fc < (f - margin).unsqueeze(-1))
+        best = first_best(fc.masked_fill(~good, math.inf), margin)
         pick = torch.arange(r, device=x.device) * k + best  # candidate row
         acc = active & good.view(-1)[pick]
         r_best = ratio.view(-1)[pick]
@@ -258,7 +259,8 @@ class ProjectedGaussNewton(Solver):
         decrement = self.model(x, g, hess)[4]
         far = decrement > self.extra_tol * (1.0 + f.abs())
         per_problem = f.view(-1, self.multi_start)
-        best = (per_problem <= per_problem.amin(-1, keepdim=True)).reshape(-1)
+        low = per_problem.amin(-1, keepdim=True)
+        best = (per_problem <= low + decision_tolerance(low)).reshape(-1)
         return (*state[:5], state[5] & far & best, *state[6:])
 
     # ------------------------------------------------------------------ the loop

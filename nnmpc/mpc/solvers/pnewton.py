@@ -26,7 +26,7 @@ import torch
 
 from nnmpc.mpc.objective import MPCObjective
 from nnmpc.mpc.rollout import MPCProblem
-from nnmpc.mpc.solvers.base import Optimum, Solver, finite_rows
+from nnmpc.mpc.solvers.base import Optimum, Solver, decision_tolerance, finite_rows, first_best
 from nnmpc.mpc.solvers.derivatives import default_fd_step, value_grad_hessian
 
 __all__ = ["ProjectedNewton"]
@@ -146,8 +146,9 @@ class ProjectedNewton(Solver):
         st = s_n @ vec
         pred = -((gf[:, None] * s_n).sum(-1) + 0.5 * (curv[:, None, :] * st * st).sum(-1))
         ratio = (f[:, None] - fc) / pred.clamp_min(1e-300)
-        good = finite & (ratio > 1e-4) & (fc < f[:, None])
-        best = torch.where(good, fc, math.inf).argmin(1, keepdim=True)
+        margin = decision_tolerance(f)  # decreases within round-off are no decrease
+        good = finite & (ratio > 1e-4) & (fc < (f - margin)[:, None])
+        best = first_best(torch.where(good, fc, math.inf), margin).unsqueeze(1)
         acc = active & good.gather(1, best)[:, 0]
         r_best = ratio.gather(1, best)[:, 0]
         rad_best = radii.gather(1, best)[:, 0]

@@ -214,6 +214,23 @@ def test_a_campaign_whose_products_round_differently_stays_within_round_off(tmp_
     assert batch["robots"][0]["tracking_rmse_m"] == pytest.approx(single["tracking_rmse_m"], rel=1e-8)
 
 
+def test_a_large_campaigns_schedule_takes_the_same_iterates(tmp_path, monkeypatch):
+    """A campaign past pgn's JET_ROWS (values at the candidates, derivatives at the accepted
+    points only) in blocks that split robots' rows (BLOCK_ROWS = 4 of 2 starts x 5 candidates
+    per robot): each robot's output layer and offsets follow its rows, and the robots equal the
+    campaign solved with every candidate's derivatives, to round-off (:data:`TOLERANCE`)."""
+    from nnmpc.mpc.solvers.gauss_newton import ProjectedGaussNewton
+
+    cfg, robot, draws = _s2_draws(3)
+    run_closed_loop(cfg, tmp_path / "jets", progress=False, robot=robot, scenarios=draws)
+    monkeypatch.setattr(ProjectedGaussNewton, "JET_ROWS", 8)
+    monkeypatch.setattr(ProjectedGaussNewton, "BLOCK_ROWS", 4)
+    run_closed_loop(cfg, tmp_path / "blocks", progress=False, robot=robot, scenarios=draws)
+    jets, blocks = (dict(np.load(tmp_path / d / "timeseries.npz")) for d in ("jets", "blocks"))
+    for b in range(3):
+        _assert_robot_is_single(blocks, b, _robot_series(jets, b))
+
+
 def _strip(robot: dict) -> dict:
     return {k: v for k, v in robot.items() if k not in TIMING}
 

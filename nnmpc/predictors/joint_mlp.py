@@ -51,7 +51,9 @@ torque-driven arms).
 
 from __future__ import annotations
 
+import contextlib
 import copy
+from collections.abc import Iterator
 from typing import Literal
 
 import torch
@@ -137,6 +139,7 @@ class JointMLPPredictor(OffsetModel):
         self.W1 = nn.Parameter((w1 * bound1).to(dtype))
         self.b1 = nn.Parameter((b1 * bound1).to(dtype))
         self.w_out = nn.Parameter((wo * bound2).to(dtype).repeat(n_instances, 1, 1))
+        self._rows: torch.Tensor | None = None  # see instance_rows
         self._cache: tuple | None = None
         # output offset d (rows, n) in target units, added to every one-step output of step() and
         # rollout() when set (see the module docstring); plain state, not saved with the weights
@@ -289,7 +292,24 @@ class JointMLPPredictor(OffsetModel):
             maps[horizon] = out
         return out
 
+    @contextlib.contextmanager
+    def instance_rows(self, index: torch.Tensor) -> Iterator[None]:
+        """Within the block, a batch of R rows takes instance ``index[r]`` (R,) long for row r:
+        its output layer and its rows of the offsets. Lets a solver evaluate any subset or block
+        of a campaign's rows (each robot's rows keep their robot's weights), instead of batches
+        of r·n_instances problem-major rows only."""
+        before = self._rows
+        self._rows = index
+        try:
+            yield
+        finally:
+            self._rows = before
+
     def _check_instances(self, batch: int) -> None:
+        if self._rows is not None:
+            if self._rows.shape[0] != batch:
+                raise ValueError(f"batch size {batch} does not match the {self._rows.shape[0]} instance rows")
+            return
         inst = self.n_instances
         if inst != 1 and batch % inst != 0:
             raise ValueError(
@@ -305,7 +325,9 @@ class JointMLPPredictor(OffsetModel):
         """
         w: torch.Tensor = self.w_out
         inst = self.n_instances
-        if inst not in (1, batch):
+        if self._rows is not None and inst != 1:
+            w = w[self._rows]
+        elif inst not in (1, batch):
             w = w.repeat_interleave(batch // inst, 0)
         return w[..., : self.hidden], w[..., self.hidden]
 
@@ -322,6 +344,8 @@ class JointMLPPredictor(OffsetModel):
         if offset.dim() != 2 or offset.shape[-1] != self.n_joints:
             raise ValueError(f"offset must be (B, {self.n_joints}), got {tuple(offset.shape)}")
         rows = offset.shape[0]
+        if self._rows is not None and rows == self.n_instances and rows != 1:
+            return offset[self._rows]
         if rows in (1, batch):
             return offset
         if batch % rows != 0:
@@ -575,7 +599,7 @@ class JointMLPPredictor(OffsetModel):
         """
         if inputs.dim() != 3:
             raise ValueError(f"inputs must be (B, H, n), got {tuple(inputs.shape)}")
-        n, h, horizon = self.n_joints, self.hidden, inputs.shape[1]
+        n, horizon = self.n_joints, inputs.shape[1]
         batch = theta.shape[0]
         self._check(theta, theta_prev, inputs[:, 0] if horizon else theta, u_prev)
         if horizon == 0:
@@ -584,32 +608,44 @@ class JointMLPPredictor(OffsetModel):
         if v_off is not None:
             inputs = inputs + v_off.unsqueeze(1)
             u_prev = None if u_prev is None else u_prev + v_off
-        m1, m2, wv, wp, b = self._rollout_weights()
-        assert m1 is not None and m2 is not None and wv is not None and b is not None
-        if wp is None and self.couples_inputs:
-            c = rowwise_matmul(inputs, wv, b.reshape(-1))  # (B, H, n*h)
-        elif wp is None:
-            c = (inputs.unsqueeze(-1) * wv + b).reshape(batch, horizon, n * h)  # (B, H, n*h)
-        else:
-            assert u_prev is not None  # _check enforces it
-            g, c0 = self._input_map(horizon)
-            seq = torch.cat([u_prev, inputs.reshape(batch, horizon * n)], 1)
-            c = rowwise_matmul(seq, g, c0).view(batch, horizon, n * h)  # (B, H, n*h)
+        m12, c = self._input_part(inputs, u_prev)
         w_h, bias = self._instance_weights(batch)  # (I', n, h), (I', n)
         d = self._offset_rows(offset, batch)
         if d is not None:
             bias = bias + d  # (B or 1, n): the constant part of every step's output
-        increment = self.target == "increment"
-        m12 = torch.cat([m1, m2])  # (2n, n·h): the fed-back angles' part of a pre-activation
         cur, prev = theta, theta_prev
         outs = []
         for j in range(horizon):
-            act = torch.tanh(rowwise_matmul(torch.cat([cur, prev], -1), m12, c[:, j]))
-            x = torch.linalg.vecdot(act.view(batch, n, h), w_h)  # (B, n)
-            nxt = x + (cur + bias if increment else bias)
+            _, nxt = self._value_step(cur, prev, c[:, j], m12, w_h, bias)
             outs.append(nxt)
             prev, cur = cur, nxt
         return torch.stack(outs, dim=1)
+
+    def _input_part(self, inputs: torch.Tensor, u_prev: torch.Tensor | None
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The fed-back angles' weights M (2n, n·h) and the input and bias part of every step's
+        pre-activation, c (B, H, n·h), for inputs (B, H, n) (offsets applied) and u(k−1) (B, n)."""
+        batch, horizon, n = inputs.shape
+        m1, m2, wv, wp, b = self._rollout_weights()
+        assert m1 is not None and m2 is not None and wv is not None and b is not None
+        m12 = torch.cat([m1, m2])
+        if wp is None and self.couples_inputs:
+            return m12, rowwise_matmul(inputs, wv, b.reshape(-1))
+        if wp is None:
+            return m12, (inputs.unsqueeze(-1) * wv + b).reshape(batch, horizon, n * self.hidden)
+        assert u_prev is not None  # _check enforces it
+        g, c0 = self._input_map(horizon)
+        seq = torch.cat([u_prev, inputs.reshape(batch, horizon * n)], 1)
+        return m12, rowwise_matmul(seq, g, c0).view(batch, horizon, n * self.hidden)
+
+    def _value_step(self, cur: torch.Tensor, prev: torch.Tensor, c_j: torch.Tensor, m12: torch.Tensor,
+                    w_h: torch.Tensor, bias: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One step of the fed-back chain: from θ̂(k+j), θ̂(k+j−1) (B, n) and the step's input
+        part c_j (B, n·h), the activations (B, n·h) and θ̂(k+j+1) (B, n). :meth:`rollout` and
+        :meth:`rollout_jet` share it, so their values agree bit for bit."""
+        act = torch.tanh(rowwise_matmul(torch.cat([cur, prev], -1), m12, c_j))
+        x = torch.linalg.vecdot(act.view(cur.shape[0], self.n_joints, self.hidden), w_h)  # (B, n)
+        return act, x + (cur + bias if self.target == "increment" else bias)
 
     def rollout_jet(
         self,
@@ -626,16 +662,16 @@ class JointMLPPredictor(OffsetModel):
         ``d_inputs`` (B or 1, H, n, d): the tangents of the inputs along d directions (e.g. the
         derivative of the held plan in the solver's decision variables); θ(k), θ(k−1),
         u(k−1) and the offsets are constants. Returns θ̂ (B, H, n) (the values of
-        :meth:`rollout`, up to rounding) and ∂θ̂ (B, H, n, d).
+        :meth:`rollout`) and ∂θ̂ (B, H, n, d).
 
-        Value and tangents travel as one jet (B, 1 + d, ·) through the chain (robot b's value
-        row, then its d tangent rows): the pre-activations are linear (one product per robot
-        and step, of a shape B does not change: :func:`nnmpc.linalg.batched_matmul`),
-        tanh' = 1 − tanh² scales the tangent rows, and the output layer is a per-row dot product
-        with each robot's output weights, so a step costs a few ops more than the value alone
-        and a robot's rows round the same in a campaign as alone. The input part of every
-        step's pre-activation tangents is d_inputs @ G (:meth:`_input_map`), formed once per
-        call.
+        The values are :meth:`rollout`'s, computed by the same code (:meth:`_value_step`), so
+        they agree bit for bit: a solver may evaluate values alone at some points and values
+        with derivatives at others and take the same iterates. The tangents travel robot-major,
+        (B, d, ·): the pre-activations are linear (one product per robot and step, of a shape B
+        does not change: :func:`nnmpc.linalg.batched_matmul`), tanh' = 1 − tanh² scales them,
+        and the output layer is a per-row dot product with each robot's output weights, so a
+        robot's rows round the same in a campaign as alone. The input part of every step's
+        pre-activation tangents is d_inputs @ G (:meth:`_input_map`), formed once per call.
         """
         if inputs.dim() != 3 or d_inputs.dim() != 4 or d_inputs.shape[1:3] != inputs.shape[1:]:
             raise ValueError(f"inputs (B, H, n) and d_inputs (B|1, H, n, d) expected, got "
@@ -650,45 +686,34 @@ class JointMLPPredictor(OffsetModel):
             if v_off is not None:
                 inputs = inputs + v_off.unsqueeze(1)
                 u_prev = None if u_prev is None else u_prev + v_off
-            m1, m2, wv, wp, b = self._rollout_weights()
-            assert m1 is not None and m2 is not None and wv is not None and b is not None
             nh = n * h
-            g, c0 = self._input_map(horizon)
-            if wp is None:
-                c = (inputs.unsqueeze(-1) * wv + b).reshape(batch, horizon, nh)
-            else:
-                assert u_prev is not None  # _check enforces it
-                seq = torch.cat([u_prev, inputs.reshape(batch, horizon * n)], 1)
-                c = rowwise_matmul(seq, g, c0).view(batch, horizon, nh)
-            # tangents of the input part (B', d, H·n·h), one product per row of d_inputs; u(k−1) is a constant
-            dc = batched_matmul(d_inputs.reshape(-1, horizon * n, n_dir).transpose(1, 2), g[n:])
-            # robot-major jet: robot b's rows are its value and its d tangents, (B, 1 + d, ·), so
-            # each robot's products have a shape that B does not change (nnmpc/linalg.py)
-            jet_c = torch.cat([c.unsqueeze(2), dc.view(-1, n_dir, horizon, nh).transpose(1, 2).expand(
-                batch, horizon, n_dir, nh)], 2)  # (B, H, 1 + d, n·h)
+            m12, c = self._input_part(inputs, u_prev)
+            g, _ = self._input_map(horizon)
+            # tangents of the input part (B', d, H, n·h), one product per row of d_inputs; u(k−1) is a constant
+            dc = batched_matmul(d_inputs.reshape(-1, horizon * n, n_dir).transpose(1, 2),
+                                g[n:]).view(-1, n_dir, horizon, nh)
             w_h, bias = self._instance_weights(batch)  # (I', n, h), (I', n)
             d_off = self._offset_rows(offset, batch)
             if d_off is not None:
                 bias = bias + d_off
-            bias_jet = torch.cat([bias.expand(batch, n).unsqueeze(1), bias.new_zeros(batch, n_dir, n)], 1)
-            zeros = theta.new_zeros(batch, n_dir, n)
-            cur = torch.cat([theta.unsqueeze(1), zeros], 1)  # (B, 1 + d, n)
-            prev = torch.cat([theta_prev.unsqueeze(1), zeros], 1)
-            m12 = torch.cat([m1, m2])  # (2n, n·h)
-            w_rows = w_h.unsqueeze(1)  # (I', 1, n, h): every row of a robot takes its output layer
+            w_rows = w_h.unsqueeze(1)  # (I', 1, n, h): every tangent row of a robot takes its output layer
             increment = self.target == "increment"
-            outs = []
+            cur, prev = theta, theta_prev
+            d_cur = d_prev = theta.new_zeros(batch, n_dir, n)
+            outs, d_outs = [], []
             for j in range(horizon):
-                pre = batched_matmul(torch.cat([cur, prev], -1), m12, jet_c[:, j])  # (B, 1 + d, n·h)
-                act = torch.tanh(pre[:, :1])
-                dact = torch.ops.aten.tanh_backward(pre[:, 1:], act.expand(batch, n_dir, nh))  # ∂ · (1 − tanh²)
-                act = torch.cat([act, dact], 1)
-                base = cur + bias_jet if increment else bias_jet
-                nxt = base + torch.linalg.vecdot(act.view(batch, 1 + n_dir, n, h), w_rows)  # (B, 1 + d, n)
+                act, nxt = self._value_step(cur, prev, c[:, j], m12, w_h, bias)
+                # the tangents, robot-major (B, d, ·): each robot's product has a shape B does not change
+                d_pre = (dc[:, :, j].expand(batch, n_dir, nh) if j == 0
+                         else batched_matmul(torch.cat([d_cur, d_prev], -1), m12, dc[:, :, j]))
+                d_act = torch.ops.aten.tanh_backward(d_pre, act.unsqueeze(1).expand(batch, n_dir, nh))
+                d_nxt = torch.linalg.vecdot(d_act.view(batch, n_dir, n, h), w_rows)  # (B, d, n)
+                if increment:
+                    d_nxt = d_nxt + d_cur
                 outs.append(nxt)
-                prev, cur = cur, nxt
-            out = torch.stack(outs, 1)  # (B, H, 1 + d, n)
-            return out[:, :, 0], out[:, :, 1:].transpose(2, 3)
+                d_outs.append(d_nxt)
+                prev, cur, d_prev, d_cur = cur, nxt, d_cur, d_nxt
+            return torch.stack(outs, 1), torch.stack(d_outs, 1).transpose(2, 3)
 
     def extra_repr(self) -> str:
         return (

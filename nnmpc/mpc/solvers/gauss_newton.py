@@ -33,14 +33,17 @@ final evaluation). Solves run under ``torch.inference_mode``.
 Large batches (more than :attr:`ProjectedGaussNewton.JET_ROWS` candidate rows) evaluate the
 candidates' values only and the derivatives at the accepted points, and every evaluation in
 blocks of :attr:`ProjectedGaussNewton.BLOCK_ROWS` rows (less work per row, tensors that stay in
-cache); both schedules take the same iterates. Models with per-robot instances (a campaign) take
-neither: their rows map to robots over the whole batch.
+cache); both schedules take the same iterates (the model's values do not depend on whether
+derivatives are formed with them, nor on the other rows of a block). Models with per-robot
+instances (a campaign) are told which robot each row of a block or subset belongs to
+(``instance_rows``); one without that hook is evaluated whole, with every candidate's derivatives.
 
 Shapes: R rows (problems × starts), d decision variables, K candidates per row.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Sequence
 
@@ -137,31 +140,59 @@ class ProjectedGaussNewton(Solver):
         return (eye * self.u_max.repeat(n_c)[:, None]).view(1, n_c, n, n_c * n)
 
     # ------------------------------------------------------------------ evaluations
+    def _per_robot(self) -> int:
+        """The model's per-robot instances (1: one model for all rows)."""
+        return int(getattr(self.objective.model, "n_instances", 1))
+
+    def _slices_rows(self) -> bool:
+        """Whether any block or subset of rows can be evaluated: one model for all rows, or
+        per-robot instances that a block can select (``instance_rows``)."""
+        return self._per_robot() == 1 or hasattr(self.objective.model, "instance_rows")
+
     def _blocks(self, rows: int) -> list[slice]:
         """Row blocks of at most :attr:`BLOCK_ROWS` (eager; one block when traced, and for models
-        with per-robot instances: their output layers and offsets map rows to robots over the
-        whole batch)."""
-        instances = getattr(self.objective.model, "n_instances", 1)
-        if torch.compiler.is_compiling() or rows <= self.BLOCK_ROWS or instances != 1:
+        whose per-robot instances cannot be selected per block)."""
+        if torch.compiler.is_compiling() or rows <= self.BLOCK_ROWS or not self._slices_rows():
             return [slice(0, rows)]
         return [slice(i, min(i + self.BLOCK_ROWS, rows)) for i in range(0, rows, self.BLOCK_ROWS)]
 
+    def _robots(self, rows: torch.Tensor | slice, total: int) -> contextlib.AbstractContextManager:
+        """Within: the model maps ``rows`` (of ``total`` problem-major rows) to their robots'
+        instances; a no-op for one model, or for all rows at once."""
+        inst = self._per_robot()
+        if inst == 1 or (isinstance(rows, slice) and rows == slice(0, total)):
+            return contextlib.nullcontext()
+        index = torch.arange(total, device=self.u_max.device)[rows] if isinstance(rows, slice) else rows
+        return self.objective.model.instance_rows(index // (total // inst))  # type: ignore[operator]
+
     def values(self, problem: MPCProblem, x: torch.Tensor) -> Evaluation:
         """The objective at x (R, d), no derivatives, in row blocks."""
-        blocks = self._blocks(x.shape[0])
+        blocks, total = self._blocks(x.shape[0]), x.shape[0]
         with torch.no_grad():  # the model's adaptable weights require grad
             if len(blocks) == 1:
                 return self.objective(problem, self.to_plan(x))
-            return concat_evaluations([self.objective(problem.select(b), self.to_plan(x[b])) for b in blocks])
+            parts = []
+            for b in blocks:
+                with self._robots(b, total):
+                    parts.append(self.objective(problem.select(b), self.to_plan(x[b])))
+            return concat_evaluations(parts)
 
-    def derivatives(self, problem: MPCProblem, x: torch.Tensor, seed: torch.Tensor
-                     ) -> tuple[Evaluation, torch.Tensor, torch.Tensor]:
+    def derivatives(self, problem: MPCProblem, x: torch.Tensor, seed: torch.Tensor,
+                    rows: torch.Tensor | None = None, total: int = 0) -> tuple[Evaluation, torch.Tensor, torch.Tensor]:
         """Evaluation, gradient (R, d) and Gauss–Newton Hessian (R, d, d) at x (R, d), in row
-        blocks (large batches stay in cache)."""
-        blocks = self._blocks(x.shape[0])
-        if len(blocks) == 1:
-            return self.objective.second_order(problem, self.to_plan(x), seed)
-        parts = [self.objective.second_order(problem.select(b), self.to_plan(x[b]), seed) for b in blocks]
+        blocks (large batches stay in cache). ``rows`` (R,): which of ``total`` problem-major
+        rows these are (a subset, for the per-robot instances); None: all of them."""
+        blocks, n = self._blocks(x.shape[0]), x.shape[0]
+        index = torch.arange(n, device=x.device) if rows is None else rows
+        total = total or n
+        parts = []
+        for b in blocks:
+            sel = index[b]
+            with self._robots(b if rows is None else sel, total):
+                parts.append(self.objective.second_order(problem if len(blocks) == 1 else problem.select(b),
+                                                         self.to_plan(x[b]), seed))
+        if len(parts) == 1:
+            return parts[0]
         return (concat_evaluations([p[0] for p in parts]), torch.cat([p[1] for p in parts]),
                 torch.cat([p[2] for p in parts]))
 
@@ -223,7 +254,7 @@ class ProjectedGaussNewton(Solver):
             hess = torch.where(a1.unsqueeze(-1), hc[pick], hess)
         elif bool(acc.any()):
             taken = acc.nonzero().squeeze(-1)
-            _, g_new, h_new = self.derivatives(rows.select(taken), x[taken], seed)
+            _, g_new, h_new = self.derivatives(rows.select(taken), x[taken], seed, taken, r)
             ok = torch.isfinite(g_new.sum(-1) + h_new.sum((-1, -2)))
             acc = acc.index_put((taken,), ok)  # a point without finite derivatives is not taken
             taken, g_new, h_new = taken[ok], g_new[ok], h_new[ok]
@@ -299,8 +330,8 @@ class ProjectedGaussNewton(Solver):
         jets = self.candidate_derivatives
         if jets is None:
             jets = problem.batch_size * k <= self.JET_ROWS
-        if getattr(self.objective.model, "n_instances", 1) != 1:
-            jets = True  # per-robot instances map rows to robots over the whole batch, not over a subset
+        if not self._slices_rows():
+            jets = True  # per-robot instances that map rows to robots over the whole batch only
         offset = sum(e.total.shape[0] for e in evaluations)
         for i in range(self.max_iter + self.extra_iter):
             if i == self.max_iter:

@@ -48,7 +48,6 @@ from _common import RESULTS, print_table, setup, write_json
 
 from nnmpc.mpc.costs import CostContext, paper_cost
 from nnmpc.mpc.objective import MPCObjective
-from nnmpc.mpc.oracle import OraclePredictor
 from nnmpc.mpc.rollout import MPCProblem, Obstacles, hold_plan
 from nnmpc.mpc.solvers import (
     SLSQP,
@@ -58,6 +57,7 @@ from nnmpc.mpc.solvers import (
     ProjectedNewton,
     Solver,
 )
+from nnmpc.predictors.oracle import OraclePredictor
 from nnmpc.robot import Plant, build_robot
 from nnmpc.scenarios.trajectories import CUBE_A, PAPER_SPHERE_RADIUS, paper_sphere_center, rectangle_path
 

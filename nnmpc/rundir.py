@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 
+from omegaconf import OmegaConf
+
 from nnmpc.errors import RunDirectoryError
 
 RUN_FILES = ("config.yaml", "metrics.json", "timeseries.npz", "run.rrd")
@@ -55,8 +57,6 @@ def register_resolvers() -> None:
     ``${nnmpc.now:FMT}`` the process's start time formatted with ``FMT`` (``strftime``);
     ``${nnmpc.pid:}`` the process id; ``${nnmpc.run_dir:GIVEN,DEFAULT}`` GIVEN unless it is null.
     """
-    from omegaconf import OmegaConf
-
     OmegaConf.register_new_resolver("nnmpc.now", lambda fmt: process_stamp().strftime(fmt), replace=True)
     OmegaConf.register_new_resolver("nnmpc.pid", lambda: os.getpid(), replace=True)
     OmegaConf.register_new_resolver("nnmpc.run_dir", lambda given, default: default if given in (None, "") else given,

@@ -19,11 +19,11 @@ from nnmpc.mpc.costs import (
     TrackingCost,
     paper_cost,
 )
-from nnmpc.mpc.models import FirstOrderJointModel
 from nnmpc.mpc.objective import MPCObjective, shift_plan
 from nnmpc.mpc.rollout import MPCProblem, Obstacles
 from nnmpc.mpc.solvers import ProjectedNewton
 from nnmpc.predictors.checkpoint import load_default_predictor
+from nnmpc.predictors.first_order import FirstOrderJointModel
 from nnmpc.predictors.joint_mlp import JointMLPPredictor
 from nnmpc.robot import Plant, build_robot
 from nnmpc.scenarios.trajectories import CUBE_A, PAPER_SPHERE_RADIUS, paper_sphere_center, rectangle_path

@@ -17,9 +17,9 @@ from nnmpc.mpc.costs import (
     build_cost,
     paper_cost,
 )
-from nnmpc.mpc.models import FirstOrderJointModel
 from nnmpc.mpc.objective import MPCObjective, fallback_plan, shift_plan
 from nnmpc.mpc.rollout import HorizonRollout, MPCProblem, Obstacles, Prediction, hold_plan
+from nnmpc.predictors.first_order import FirstOrderJointModel
 from nnmpc.robot import build_robot
 
 F64 = torch.float64

@@ -7,9 +7,9 @@ import pytest
 import torch
 
 from nnmpc.mpc.costs import CostContext, paper_cost
-from nnmpc.mpc.models import FirstOrderJointModel
 from nnmpc.mpc.objective import MPCObjective
 from nnmpc.mpc.rollout import HorizonRollout, MPCProblem, Obstacles
+from nnmpc.predictors.first_order import FirstOrderJointModel
 from nnmpc.predictors.joint_mlp import JointMLPPredictor
 from nnmpc.robot import build_robot
 from nnmpc.robot.collision import CapsuleSet, chain_capsules

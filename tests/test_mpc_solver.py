@@ -9,9 +9,7 @@ from omegaconf import OmegaConf
 
 from nnmpc.geometry import link_obstacle_distances
 from nnmpc.mpc.costs import CostContext, MPCCost, build_cost, paper_cost
-from nnmpc.mpc.models import FirstOrderJointModel
 from nnmpc.mpc.objective import MPCObjective
-from nnmpc.mpc.oracle import OraclePredictor
 from nnmpc.mpc.rollout import MPCProblem, Obstacles
 from nnmpc.mpc.solvers import (
     BFGS,
@@ -24,6 +22,8 @@ from nnmpc.mpc.solvers import (
     SquashedNewton,
 )
 from nnmpc.predictors.base import JointPredictionModel
+from nnmpc.predictors.first_order import FirstOrderJointModel
+from nnmpc.predictors.oracle import OraclePredictor
 from nnmpc.robot import Plant, build_robot
 
 F64 = torch.float64

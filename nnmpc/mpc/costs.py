@@ -43,6 +43,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import torch
+from hydra.utils import instantiate
 from torch import nn
 
 from nnmpc.errors import ConfigError
@@ -522,8 +523,6 @@ def build_cost(cfg: Mapping[str, Any], context: CostContext) -> MPCCost:
     """The cost of a ``cost`` config: ``terms`` is a dict name → ``{_target_: <CostTerm>, …}``
     (or null, to leave the term out), instantiated in a loop and bound to ``context``. Errors
     name the term's key (``cost.terms.<name>``)."""
-    from hydra.utils import instantiate
-
     terms_cfg = cfg.get("terms") if hasattr(cfg, "get") else None
     if not terms_cfg:
         raise ConfigError("cost.terms: needs a dict of terms, each {_target_: ..., weight: ...}")

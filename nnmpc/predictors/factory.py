@@ -6,9 +6,9 @@ from pathlib import Path
 
 import torch
 
-from nnmpc.mpc.oracle import OraclePredictor
 from nnmpc.predictors.checkpoint import load_checkpoint, robot_checkpoint_path
 from nnmpc.predictors.joint_mlp import JointMLPPredictor
+from nnmpc.predictors.oracle import OraclePredictor
 from nnmpc.robot import Plant
 from nnmpc.robot.arm import ActuatedArm
 

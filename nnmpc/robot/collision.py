@@ -32,9 +32,11 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import torch
 
 from nnmpc.robot.description import CollisionShape, SerialChainDescription
 from nnmpc.robot.errors import RobotConfigError
+from nnmpc.robot.meshes import sample_surface
 
 
 @dataclass(frozen=True)
@@ -263,10 +265,6 @@ def mesh_coverage(kinematics, q, margin: float = 0.0, points: int = 20000) -> di
     The union counts, not the link's own capsules: a URDF's collision primitives may split the
     arm differently from its meshes (Panda's link-2 capsule covers the joint-2 housing of the
     link-1 mesh)."""
-    import torch
-
-    from nnmpc.robot.meshes import sample_surface
-
     d = kinematics.description
     q = torch.as_tensor(q, dtype=torch.float64).reshape(1, -1)
     with torch.no_grad():

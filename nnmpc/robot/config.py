@@ -13,6 +13,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from omegaconf import DictConfig, ListConfig, OmegaConf
+
 from nnmpc.robot.errors import RobotConfigError
 
 ROBOT_CONF_DIR = Path(__file__).resolve().parents[2] / "conf" / "robot"
@@ -79,8 +81,6 @@ def check_keys(options: Mapping[str, Any], known: Sequence[str], key: str) -> No
 
 def to_plain(value: Any) -> Any:
     """OmegaConf containers (as Hydra passes them) → plain dicts and lists; others unchanged."""
-    from omegaconf import DictConfig, ListConfig, OmegaConf
-
     if isinstance(value, (DictConfig, ListConfig)):
         return OmegaConf.to_container(value, resolve=True)
     return value
@@ -92,8 +92,6 @@ def packaged_robot_config(name: str | Path) -> dict[str, Any] | None:
     path = ROBOT_CONF_DIR / f"{name}.yaml"
     if "/" in str(name) or not path.is_file():
         return None
-    from omegaconf import OmegaConf
-
     cfg = to_plain(OmegaConf.load(path))
     if not isinstance(cfg, dict) or str(cfg.get("urdf")) != str(name):
         return None

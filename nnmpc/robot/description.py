@@ -26,17 +26,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from nnmpc.robot.assets import PACKAGED_URDFS, packaged_urdf, urdf_path
 from nnmpc.robot.errors import RobotConfigError
+from nnmpc.robot.meshes import LinkMesh, link_meshes
 from nnmpc.robot.urdf_reader import UrdfJoint, UrdfModel, read_urdf
-
-if TYPE_CHECKING:
-    from nnmpc.robot.meshes import LinkMesh
 
 __all__ = [
     "CollisionShape",
@@ -173,9 +170,9 @@ class SerialChainDescription:
     def meshes(self) -> tuple[LinkMesh, ...]:
         """Per link, the mesh files to draw it with: tuple of :class:`~nnmpc.robot.meshes.LinkMesh`
         (see :func:`nnmpc.robot.meshes.link_meshes` for the choice of files)."""
-        from nnmpc.robot.meshes import link_meshes
-
-        return link_meshes(self)
+        if self.urdf is None:
+            return ()
+        return link_meshes(self.urdf, Path(self.urdf_path).parent, self.placements, self.name)
 
     def with_limits(self, lower: Sequence[float] | None = None, upper: Sequence[float] | None = None,
                     velocity: Sequence[float] | None = None,

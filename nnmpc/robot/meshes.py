@@ -11,20 +11,30 @@ from __future__ import annotations
 
 import logging
 import struct
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
 from nnmpc.robot.assets import resolve_uri
-
-if TYPE_CHECKING:
-    from nnmpc.robot.description import SerialChainDescription
+from nnmpc.robot.urdf_reader import UrdfModel
 
 log = logging.getLogger(__name__)
 
 READABLE = (".stl", ".obj", ".glb", ".gltf")
+
+
+class Placement(Protocol):
+    """Where a URDF link sits: ``link``, the 0-based moving link it moves with (−1: the world), and
+    ``transform`` (4, 4), that link's frame from the URDF link's (a description's ``LinkPlacement``)."""
+
+    @property
+    def link(self) -> int: ...
+
+    @property
+    def transform(self) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)
@@ -53,15 +63,14 @@ def _substitute(path: Path) -> Path | None:
     return None
 
 
-def link_meshes(description: SerialChainDescription) -> tuple[LinkMesh, ...]:
+def link_meshes(model: UrdfModel, directory: Path, placements: Mapping[str, Placement],
+                robot: str) -> tuple[LinkMesh, ...]:
     """Every URDF link's mesh files (see the module docstring for the choice), placed in the
-    moving link each belongs to. Unresolvable URIs are skipped with a warning."""
-    model = description.urdf
-    if model is None:
-        return ()
-    directory = Path(description.urdf_path).parent
+    moving link each belongs to: ``model`` the parsed URDF, ``directory`` the folder relative URIs
+    start from, ``placements`` each URDF link's place, ``robot`` the name warnings give.
+    Unresolvable URIs are skipped with a warning."""
     out: list[LinkMesh] = []
-    for name, place in description.placements.items():
+    for name, place in placements.items():
         link = model.links[name]
 
         def resolved(geoms, name=name):
@@ -70,7 +79,7 @@ def link_meshes(description: SerialChainDescription) -> tuple[LinkMesh, ...]:
                     continue
                 p = resolve_uri(g.filename, directory)
                 if p is None:
-                    log.warning("robot %s: link %s: mesh %s not found", description.name, name, g.filename)
+                    log.warning("robot %s: link %s: mesh %s not found", robot, name, g.filename)
                     continue
                 yield g, p
 

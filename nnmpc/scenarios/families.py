@@ -33,6 +33,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
+from omegaconf import DictConfig, ListConfig, OmegaConf
 
 __all__ = ["DISTRIBUTIONS", "NOT_DRAWN", "check", "draw", "generator", "has_distributions", "is_distribution",
            "plain"]
@@ -48,8 +49,6 @@ _MASK64 = (1 << 64) - 1
 def plain(node: Any) -> Any:
     """A config node (``DictConfig``/``ListConfig``, resolved) or nested mappings and sequences as
     plain dicts and lists."""
-    from omegaconf import DictConfig, ListConfig, OmegaConf
-
     if isinstance(node, (DictConfig, ListConfig)):
         return OmegaConf.to_container(node, resolve=True)
     if isinstance(node, Mapping):

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from scipy.interpolate import CubicSpline
 
 from nnmpc.errors import ConfigError
 from nnmpc.scenarios.trajectories import paper_sphere_center, paper_target
@@ -143,8 +144,6 @@ class Waypoints(Motion):
             raise ConfigError(f"{key}.interpolation={interpolation!r} is invalid: allowed linear or cubic")
         self.times, self.points, self.interpolation = ts, pts, interpolation
         if interpolation == "cubic":
-            from scipy.interpolate import CubicSpline
-
             self._spline = CubicSpline(ts, pts, axis=0, bc_type="natural")
 
     def position(self, t: float | np.ndarray) -> np.ndarray:

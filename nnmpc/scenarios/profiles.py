@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from hydra.utils import instantiate
 
 from nnmpc.errors import ConfigError
 
@@ -77,8 +78,6 @@ class RandomInputProfile:
 def build_profile(profile_cfg: Any, robot: Any) -> Any:
     """The open loop's input profile from ``cfg.profile``: a partial one (``_partial_: true``,
     e.g. :class:`RandomInputProfile`) gets the robot's ``u_max``."""
-    from hydra.utils import instantiate
-
     profile = instantiate(profile_cfg)
     if isinstance(profile, functools.partial):
         profile = profile(u_max=robot.u_max.tolist())

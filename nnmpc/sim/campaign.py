@@ -19,12 +19,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from hydra.utils import instantiate
+from hydra.utils import get_object, instantiate
 from omegaconf import DictConfig
 
-from nnmpc.errors import ConfigError, describe, find_user_error
+from nnmpc.errors import ConfigError, _is_signature_error, describe, find_user_error
 from nnmpc.scenarios import Scenario, families
 from nnmpc.sim.metrics import AGGREGATED, HIGHER_IS_BETTER
+from nnmpc.validation import check_scenario_draw, robot_errors, snap_scenario_times
 
 __all__ = ["Campaign", "Draw", "draw_scenarios", "shard_range", "summary_table"]
 
@@ -94,10 +95,6 @@ def _seed(cfg: DictConfig) -> int:
 def _build(node: dict[str, Any]) -> Scenario:
     """The scenario of a plain drawn config: its ``_target_`` called with the values (Hydra's
     instantiate when some value holds a ``_target_`` of its own)."""
-    from hydra.utils import get_object
-
-    from nnmpc.errors import _is_signature_error
-
     rest = {k: v for k, v in node.items() if k != "_target_"}
     if "_target_" not in node or "_target_" in repr(rest):
         return instantiate(node)
@@ -115,8 +112,6 @@ def draw_scenarios(cfg: DictConfig, robots: Sequence[int] | None = None, n_joint
     drawn from (seed, robot) (:func:`nnmpc.scenarios.families.draw`), its event times moved onto
     the sample grid, checked like a plain scenario (``check``: :func:`nnmpc.validation.check_scenario_draw`)
     and built. Raises one :class:`ConfigError` naming the robots whose draws are invalid."""
-    from nnmpc.validation import check_scenario_draw, robot_errors, snap_scenario_times
-
     robots = list(Campaign.of(cfg).indices if robots is None else robots)
     seed = _seed(cfg)
     T = float(cfg.sample_time)

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from nnmpc.adaptation.hooks import ReportsAPosterioriError
 from nnmpc.viz.blueprint import build_blueprint, camera_for, panels
 from nnmpc.viz.labels import JointLabels
 from nnmpc.viz.rerun_logger import ROBOT_MESHES
@@ -118,8 +119,6 @@ def log_static_scene(logger, scenario, robot, adaptation=None) -> SceneLayout:
         adaptation: the controller's adaptation optimizer (the a-posteriori panel is shown for
             optimizers that report it: :class:`~nnmpc.adaptation.hooks.ReportsAPosterioriError`).
     """
-    from nnmpc.adaptation.hooks import ReportsAPosterioriError
-
     labels = JointLabels.of_robot(robot)
     n = labels.n_joints
     layout = SceneLayout(labels, [s.name for s in scenario.sphere_list]

@@ -9,7 +9,7 @@ Both packaged joint predictors are measured: ``paper4dof.pt`` (the default) and
 1. Joint-predictor accuracy: one-step and 5-step RMSE per joint on 50 held-out trajectories of
    each excitation kind of ``train.pretrain.collect_trajectories`` (unseen seed; fixed settings,
    the same for every checkpoint: amplitude 3–100 % V_max log-uniform, piecewise holds 1–6 s,
-   θ(0) in 80 % of the limits): ``piecewise`` (SPEC §5's random excitation), ``per_sample`` (a
+   θ(0) in 80 % of the limits): ``piecewise`` (the random excitation of docs/model.md#pretraining), ``per_sample`` (a
    new random voltage every sample, as an NMPC that re-plans every sample), ``random_walk``,
    ``bang_bang``, ``dither``; plus, when ``benchmarks/results/solver_s2_states.pt`` exists
    (``python benchmarks/solver.py`` writes it), the 219-sample closed-loop trajectory of the

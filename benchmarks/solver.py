@@ -5,7 +5,7 @@
     .venv/bin/python benchmarks/solver.py --quick          # 20 problems, B = 256, no sweep
     .venv/bin/python benchmarks/solver.py --no-compile     # skip the compiled solver
 
-Problems: states along scenario S2 (rectangle path, static cube A, the moving sphere of SPEC §9
+Problems: states along scenario S2 (rectangle path, static cube A, the moving sphere of docs/model.md#scenarios
 [50]-[51] with τ = t − 10), recorded from a closed loop in which the oracle model drives the
 plant with the shooting solver; each problem carries that run's previous plan as warm start and
 the true future sphere centres as its forecast. The recording is cached in

@@ -1,7 +1,7 @@
 """Issue 10's user paths, each as a user meets it: the console scripts run as subprocesses from a
 scratch working directory, and the table gives, per case, the exit status, whether a traceback
 was shown, whether a run directory was left behind, and the first line of the message (or what
-the check found). Cases whose remedy is the loop's (issue 10 item 4, the lead's) say so.
+the check found). Cases whose remedy is the closed loop's (issue 10 item 4) say so.
 
     .venv/bin/python benchmarks/user_paths.py            # ~5 min on a shared 2-core machine
     .venv/bin/python benchmarks/user_paths.py -k lock    # only cases whose name contains "lock"
@@ -239,11 +239,11 @@ CASES: list[tuple[str, Cmd | Callable[[Path], Outcome], str]] = [
     ("a second live process on the same run_dir", second_process_same_dir, ""),
     ("logger.connect=rerun+http://127.0.0.1:9/proxy",
      [RUN, "scenario=reach", "scenario.duration=1", "logger.connect=rerun+http://127.0.0.1:9/proxy", *QUIET],
-     "a viewer lost mid-run: loop (lead)"),
+     "a viewer lost mid-run: the loop's"),
     ("one Ctrl-C mid-run", lambda w: interrupts(w, [signal.SIGINT], "ctrl_c"), ""),
     ("three Ctrl-C in 0.1 s mid-run", lambda w: interrupts(w, [signal.SIGINT] * 3, "ctrl_c3"), ""),
     ("SIGTERM mid-run", lambda w: interrupts(w, [signal.SIGTERM], "sigterm"), ""),
-    ("SIGKILL mid-run", sigkill, "loop (lead): periodic snapshots"),
+    ("SIGKILL mid-run", sigkill, "the loop's: periodic snapshots"),
     ("config error (cost.Q=-1)", [RUN, "cost.Q=-1", *QUIET], ""),
     ("config error with debug=true", [RUN, "cost.Q=-1", "debug=true", *QUIET], ""),
     ("config error with HYDRA_FULL_ERROR=1", [RUN, "cost.Q=-1", *QUIET], "env"),

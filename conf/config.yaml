@@ -17,7 +17,7 @@ defaults:
 job: closed_loop        # closed_loop: the NMPC against the scenario; open_loop: drive the plant with `profile`
 seed: 0
 torch_threads: 1        # small-tensor code is much slower with 2 threads under any other load
-sample_time: ${robot.sample_time}   # T, s: the robot's (paper4dof: 0.5 s, SPEC §4)
+sample_time: ${robot.sample_time}   # T, s: the robot's (paper4dof: 0.5 s, docs/model.md#sampling)
 duration: 20.0          # s, open_loop only (a scenario sets its own duration)
 mpc:
   horizon: ${robot.horizon}                  # N_P: the robot's (paper4dof: 5)

@@ -1,4 +1,4 @@
-# Offline pretraining of the joint predictor (SPEC §5): `python -m train.pretrain` (nnmpc-pretrain).
+# Offline pretraining of the joint predictor (docs/model.md#pretraining): `python -m train.pretrain` (nnmpc-pretrain).
 # Any robot config works (`robot=panda`, or your own conf/robot/<name>.yaml); the sample time and
 # the horizon come from it. Regenerate the packaged checkpoints with
 #   python -m train.pretrain output.checkpoint=nnmpc/predictors/checkpoints/paper4dof.pt
@@ -29,7 +29,7 @@ data:                     # excitation of the nominal plant (train.pretrain.coll
   n_train: 480            # trajectories used for fitting
   n_val: 120              # held-out trajectories (validation metrics), same mix of kinds
   steps: 100              # samples per trajectory
-  # auto: open_loop for DC-motor arms (the patterns are the voltages, SPEC §5), feedback for
+  # auto: open_loop for DC-motor arms (the patterns are the voltages, docs/model.md#pretraining), feedback for
   # torque-driven arms (the patterns add to a computed-torque PD's torque; see `feedback`)
   excitation: auto
   # Share of the trajectories per input pattern. Measured (see benchmarks/predictors.py and
@@ -37,7 +37,7 @@ data:                     # excitation of the nominal plant (train.pretrain.coll
   # lower the 5-step error on held-out per-sample data and raised it (joint 3: ~0.045 → ~0.065
   # rad) on closed-loop NMPC states under random plans, so the default is piecewise only.
   kinds:
-    piecewise: 1.0        # random piecewise-constant levels (SPEC §5)
+    piecewise: 1.0        # random piecewise-constant levels (docs/model.md#pretraining)
     per_sample: 0.0       # a new random voltage every sample (as an NMPC re-plans)
     random_walk: 0.0      # smooth random walks
     bang_bang: 0.0        # ±amplitude with random sign switches

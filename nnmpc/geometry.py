@@ -1,9 +1,9 @@
 """Batched, differentiable surface distances between link capsules and obstacles.
 
 Every link is a capsule: the segment between its joint origins, swept by a ball of radius
-``capsule_radius`` (SPEC §2, r_link = 0.03 m by default). Obstacles are spheres (centre, radius)
-and axis-aligned boxes (centre, half extents); cubes are boxes (SPEC §9). The NMPC cost [4]
-and the clearance constraint of SPEC §8 use the smallest of these distances, D_O.
+``capsule_radius`` (docs/model.md#frames, r_link = 0.03 m by default). Obstacles are spheres (centre, radius)
+and axis-aligned boxes (centre, half extents); cubes are boxes (docs/model.md#scenarios). The NMPC cost [4]
+and the clearance constraint of docs/model.md#nmpc use the smallest of these distances, D_O.
 
 All distances are *signed surface distances* in metres: positive when the capsule and the
 obstacle are apart (then it is their exact Euclidean gap), negative when they overlap.
@@ -144,7 +144,7 @@ def capsule_sphere_distance(
     centers: torch.Tensor,
     radii: float | torch.Tensor,
 ) -> torch.Tensor:
-    """Signed surface distance between capsules and spheres (SPEC §2, §8: D_O).
+    """Signed surface distance between capsules and spheres (docs/model.md#frames, #nmpc: D_O).
 
     d = min_{t∈[0,1]} ‖a + t (b − a) − c‖ − r_capsule − r_sphere, negative when overlapping.
     The closest segment parameter is the clamped projection t = clip((c − a)·(b − a)/‖b − a‖²);
@@ -321,7 +321,7 @@ def capsule_box_distance(
     centers: torch.Tensor,
     half_extents: torch.Tensor,
 ) -> torch.Tensor:
-    """Signed surface distance between capsules and axis-aligned boxes (SPEC §2, §8: D_O).
+    """Signed surface distance between capsules and axis-aligned boxes (docs/model.md#frames, #nmpc: D_O).
 
     d = min_{t∈[0,1]} sdf_box(a + t (b − a)) − r_capsule: the exact gap when apart, negative
     when overlapping. Solved exactly (see module docstring); differentiable in all inputs.
@@ -613,7 +613,7 @@ def link_obstacle_contacts(
 
 
 def min_clearance(distances: torch.Tensor) -> torch.Tensor:
-    """Smallest distance per batch element, D_O of SPEC §8.
+    """Smallest distance per batch element, D_O of docs/model.md#nmpc.
 
     Args:
         distances: (B, L, M) m, from :func:`link_obstacle_distances`.

@@ -148,7 +148,7 @@ def test_recording_opens_in_headless_chromium(tmp_path):
                     if (loaded and scene_ok and cells >= N_PANELS) or viewer_crashed(text) \
                             or time.monotonic() > deadline:
                         break
-                time.sleep(1.0)  # one more frame for the screenshot the lead looks at
+                time.sleep(1.0)  # one more frame for the screenshot kept for inspection
                 page.screenshot(path=str(shot))
             finally:
                 browser.close()

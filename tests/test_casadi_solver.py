@@ -57,7 +57,7 @@ def learned(robot):
 
 
 def _obstacles(b: int, n_p: int, g: torch.Generator, spheres: int = 2, boxes: int = 2) -> Obstacles:
-    """Spheres drifting around the arm's workspace and two boxes (cube A and cube C of SPEC §9),
+    """Spheres drifting around the arm's workspace and two boxes (cube A and cube C of docs/model.md#scenarios),
     so that some random plans penetrate them."""
     if not spheres and not boxes:
         return Obstacles()
@@ -226,7 +226,7 @@ def test_adapted_weights_and_offsets_need_no_rebuild(robot, learned, cost):
 
 # ----------------------------------------------------------------------------- solving
 def s2_problem(theta, theta_prev, t: float, u_prev, n_p: int = 5) -> MPCProblem:
-    """Scenario S2 at time t (SPEC §9): the rectangle path, cube A and the moving sphere."""
+    """Scenario S2 at time t (docs/model.md#scenarios): the rectangle path, cube A and the moving sphere."""
     tj = t + T * torch.arange(1, n_p + 1, dtype=F64)
     obs = Obstacles(paper_sphere_center(tj)[None, :, None], torch.tensor([PAPER_SPHERE_RADIUS], dtype=F64),
                     torch.tensor([CUBE_A.center], dtype=F64)[None], torch.tensor([CUBE_A.half_extents], dtype=F64))

@@ -1,4 +1,4 @@
-"""Tests of nnmpc.geometry: capsule–sphere / capsule–box signed surface distances (SPEC §2, §8)."""
+"""Tests of nnmpc.geometry: capsule–sphere / capsule–box signed surface distances (docs/model.md#frames, #nmpc)."""
 
 from __future__ import annotations
 

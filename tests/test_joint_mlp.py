@@ -1,4 +1,4 @@
-"""The per-joint MLP prediction model (SPEC §5, eqs. [13]–[15])."""
+"""The per-joint MLP prediction model (docs/model.md#joint-predictors, eqs. [13]–[15])."""
 
 from __future__ import annotations
 
@@ -388,7 +388,7 @@ def test_prev_voltage_cache_follows_in_place_changes():
 
 
 def test_lyapunov_on_prev_voltage_model_meets_the_bound():
-    """The law of SPEC §6 acts on φ computed with V(k−1): |ε| < λ|e| after one step."""
+    """The law of docs/model.md#eq-25 acts on φ computed with V(k−1): |ε| < λ|e| after one step."""
     m, g = _prev_model(seed=2, batch=2)
     th, tp, v = _inputs(g, batch=2)
     vp = 24 * (2 * torch.rand(2, 4, generator=g, dtype=F64) - 1)

@@ -7,7 +7,7 @@ from nnmpc.robot import build_robot, load_description, packaged_urdf
 
 
 def eq1(q, l2=0.5, l3=0.4, l4=0.3):
-    """SPEC eq. [1], written out independently of the description."""
+    """Eq. [1] (docs/model.md#eq-1), written out independently of the description."""
     a2, a3 = q[:, 1], q[:, 1] + q[:, 2]
     a4 = a3 + q[:, 3]
     r = l2 * torch.cos(a2) + l3 * torch.cos(a3) + l4 * torch.cos(a4)

@@ -1,4 +1,4 @@
-"""The Lyapunov adaptation law (SPEC §6, eqs. [24], [25], [49]) and its optimizer."""
+"""The Lyapunov adaptation law (docs/model.md#adaptation, eqs. [24], [25], [49]) and its optimizer."""
 
 from __future__ import annotations
 
@@ -34,7 +34,7 @@ def test_a_posteriori_bound_random(with_prediction):
     gamma = x - (w * phi).sum(-1)
     e = gamma if pred is None else x - pred
     eps = x - (w_new * phi).sum(-1)
-    # closed form of SPEC §6 and the strict bound |ε| < λ|e|
+    # closed form of docs/model.md#eq-25 and the strict bound |ε| < λ|e|
     torch.testing.assert_close(
         eps, lam * e.abs() * gamma / (eta + gamma.abs()), rtol=1e-9, atol=1e-12
     )

@@ -1,4 +1,4 @@
-"""Obstacle and target motions declared in config (SPEC §13, :mod:`nnmpc.scenarios.motions`)."""
+"""Obstacle and target motions declared in config (docs/model.md#campaigns, :mod:`nnmpc.scenarios.motions`)."""
 
 from __future__ import annotations
 

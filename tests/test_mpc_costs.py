@@ -1,4 +1,4 @@
-"""NMPC cost terms, horizon rollout and objective (SPEC §8, eqs. [2]–[6])."""
+"""NMPC cost terms, horizon rollout and objective (docs/model.md#nmpc, eqs. [2]–[6])."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""Shooting solver, SLSQP baseline and oracle model (SPEC §8, issue 4)."""
+"""Shooting solver, SLSQP baseline and oracle model (docs/model.md#nmpc, issue 4)."""
 
 import math
 
@@ -311,7 +311,7 @@ def test_closed_loop_with_oracle_reaches_nearby_target(robot):
 
 @pytest.mark.slow
 def test_closed_loop_with_oracle_reaches_s0_target(robot):
-    """S0 (SPEC §9): the static target (0.5, 0.3, 0.4) from θ(0), within 2 cm in 20 s."""
+    """S0 (docs/model.md#s0): the static target (0.5, 0.3, 0.4) from θ(0), within 2 cm in 20 s."""
     plant = Plant(robot, 0.5, 10)
     oracle = OraclePredictor(robot, 0.5, substeps=1, plant=plant)
     kin = robot.kinematics

@@ -1,4 +1,4 @@
-"""Moving-object forecasters (SPEC §7, paper eq. [16])."""
+"""Moving-object forecasters (docs/model.md#object-predictors, paper eq. [16])."""
 
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ def _poly_motion(n_samples, order, seed=0, b=2, n_obj=3):
 
 
 def _sphere(t):
-    """The paper's moving obstacle [50]–[51] with τ = t − 10 (SPEC §9)."""
+    """The paper's moving obstacle [50]–[51] with τ = t − 10 (docs/model.md#eq-50)."""
     return paper_sphere_center(t)
 
 

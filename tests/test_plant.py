@@ -11,7 +11,7 @@ F64 = torch.float64
 
 
 def test_steady_speed_and_stall_torque_match_spec():
-    """SPEC §3: ~0.305 rad/s (joints 1-2) and 2.56 rad/s (3-4) at 24 V; stall 184 / 18.4 N m."""
+    """docs/model.md#orders-of-magnitude: ~0.305 rad/s (joints 1-2), 2.56 rad/s (3-4) at 24 V; stall 184 / 18.4 N m."""
     robot = build_robot()
     assert torch.allclose(robot.no_load_speed(), torch.tensor([0.305, 0.305, 2.556, 2.556], dtype=F64), atol=2e-3)
     assert torch.allclose(robot.max_joint_torque(), torch.tensor([184.33, 184.33, 18.433, 18.433], dtype=F64),
@@ -167,7 +167,7 @@ def test_actuator_check_flags_20kg_but_not_2kg(caplog):
         report = check_actuators(robot, heavy)
     assert "joint3" in report.insufficient
     msg = next(m for m in report.messages() if "joint3" in m)
-    assert "110." in msg and "18.4" in msg  # SPEC §9: about 110 N m against 18.4 N m
+    assert "110." in msg and "18.4" in msg  # docs/model.md#s4: about 110 N m against 18.4 N m
     assert any("joint3" in r.message for r in caplog.records)
     light = robot.link_masses.clone()
     light[3] += 2.0

@@ -1,4 +1,4 @@
-"""Offline pretraining app and joint-predictor checkpoints (SPEC §5)."""
+"""Offline pretraining app and joint-predictor checkpoints (docs/model.md#pretraining)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Tests of nnmpc.scenarios.trajectories (SPEC §9): paths, moving objects, obstacle constants."""
+"""Tests of nnmpc.scenarios.trajectories (docs/model.md#scenarios): paths, moving objects, obstacle constants."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Offline pretraining of the joint predictor on excitation data of the nominal plant (SPEC §5).
+"""Offline pretraining of the joint predictor on excitation data of the nominal plant (docs/model.md#pretraining).
 
     python -m train.pretrain                      # checkpoint in the Hydra run dir
     python -m train.pretrain output.checkpoint=nnmpc/predictors/checkpoints/paper4dof.pt
@@ -10,7 +10,7 @@ checkpoints, about 2–3 min each on one thread). Steps:
 
 1. Data: B parallel trajectories of the nominal plant (seeded), random initial angles within
    the joint limits and random initial speeds, sampled at T (the robot's ``sample_time``), under a
-   mix of input patterns (``data.kinds``, see :func:`collect_trajectories`): SPEC §5's random
+   mix of input patterns (``data.kinds``, see :func:`collect_trajectories`): docs/model.md#pretraining's random
    piecewise-constant inputs, and patterns that change every sample as the NMPC's plans do
    (per-sample random inputs, random walks, bang-bang, dithered levels), all within ±u_max per
    joint. ``data.excitation``: ``open_loop`` (the DC-motor arm: the patterns are the voltages, a
@@ -67,7 +67,7 @@ MODEL_INPUTS = ("auto", "paper", "paper+prev_voltage", "all", "all+prev")
 
 
 def auto_excitation(robot: Any) -> str:
-    """``open_loop`` for DC-motor arms (their back-EMF damping bounds the speed, SPEC §3), ``feedback``
+    """``open_loop`` for DC-motor arms (their back-EMF damping bounds the speed, docs/model.md#plant), ``feedback``
     for every other actuator (a torque source: no such damping, and gravity to hold)."""
     return "open_loop" if robot.actuator.constants().get("type") == "dc_motor" else "feedback"
 
@@ -207,7 +207,7 @@ def collect_trajectories(
     (``feedback.amplitude`` × u_max with ``excitation="feedback"``; so slow, NMPC-like motions are as
     common as fast ones) and one excitation kind, the pattern p(k):
 
-    - ``piecewise``: random levels in ±a held for ``hold`` samples (SPEC §5's random excitation);
+    - ``piecewise``: random levels in ±a held for ``hold`` samples (the random excitation of docs/model.md#pretraining);
       open loop, a new level is flipped in sign when, held at no-load speed for its whole hold,
       it would leave the guard band;
     - ``per_sample``: a new uniform random input in ±a every sample (the NMPC re-plans every
@@ -219,7 +219,7 @@ def collect_trajectories(
     - ``dither``: a piecewise level plus a uniform per-sample dither of a second amplitude (held
       postures with re-planning on top), clipped to ±u_max.
 
-    ``excitation="open_loop"`` (the DC-motor arm, SPEC §5): u(k) = p(k). A guard keeps the angles
+    ``excitation="open_loop"`` (the DC-motor arm, docs/model.md#pretraining): u(k) = p(k). A guard keeps the angles
     inside the limits: when θ_i(k) + lookahead·Δθ_i(k) leaves the band [lower + margin,
     upper − margin], joint i gets a random input of 0.5–1 u_max pushing it back (strong enough
     to beat gravity whatever the amplitude).

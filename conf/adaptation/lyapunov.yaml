@@ -1,5 +1,5 @@
 # Online adaptation of the joint predictors' output layers: the paper's Lyapunov law
-# [24], [25], [49] (SPEC §6). Partial: the controller supplies params (the output layers).
+# [24], [25], [49] (docs/model.md#adaptation). Partial: the controller supplies params (the output layers).
 _target_: nnmpc.adaptation.LyapunovOptimizer
 _partial_: true
 lam: 0.9          # λ_i, 0 < λ < 1 (scalar, or one per joint)

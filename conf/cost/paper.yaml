@@ -1,4 +1,4 @@
-# NMPC cost (SPEC §8): eq. [4] plus penalty forms of [6], the joint limits and (beyond the paper,
+# NMPC cost (docs/model.md#nmpc): eq. [4] plus penalty forms of [6], the joint limits and (beyond the paper,
 # on by default) the clearance D_O >= d_safe. Each term is a class with its weight and constants;
 # the robot's joint and velocity limits and the sample time are bound at run time.
 # `cost.terms.clearance=null` is the paper-pure cost; `cost.terms.<name>=null` drops any term.

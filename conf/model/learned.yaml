@@ -1,4 +1,4 @@
-# The learned joint predictor (SPEC §5): the packaged pretrained checkpoint unless one is named.
+# The learned joint predictor (docs/model.md#joint-predictors): the packaged pretrained checkpoint unless one is named.
 _target_: nnmpc.predictors.factory.learned_model
 _partial_: true        # robot and sample time come at run time
 kind: learned

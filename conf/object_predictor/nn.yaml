@@ -1,4 +1,4 @@
-# Moving-object forecaster of the paper [16] (SPEC §7): MLP 9 → 10 tanh → 3 per object, random
+# Moving-object forecaster of the paper [16] (docs/model.md#object-predictors): MLP 9 → 10 tanh → 3 per object, random
 # fixed hidden layer, output layer refitted by ridge least squares over the last N pairs.
 _target_: nnmpc.predictors.moving_object.NNObjectPredictor
 window: 100        # N, pairs in the sliding window

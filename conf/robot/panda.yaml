@@ -1,4 +1,4 @@
-# Franka Emika Panda, 7 joints (SPEC §12), from example-robot-data's panda_collision.urdf: the
+# Franka Emika Panda, 7 joints (docs/model.md#arms), from example-robot-data's panda_collision.urdf: the
 # inertials of panda.urdf with primitive collision shapes (cylinders and spheres), which become
 # the capsules. The fingers (prismatic, beyond the end effector) are held closed and lumped into
 # link 7 with the hand.
@@ -20,7 +20,7 @@ gravity: 9.81
 link_masses: null
 limits: null             # the URDF's: joint 4 in [-3.0718, -0.0698] rad, joint 6 in [-0.0175, 3.7525] rad
 # Run defaults. A torque-driven 7-joint arm reacts in tens of ms, not seconds: a shorter period
-# and a longer horizon than the paper's arm (SPEC §12 suggests T = 0.1 s, N_P = 10, N_C = 3; to be
+# and a longer horizon than the paper's arm (docs/model.md#run-defaults: T = 0.1 s, N_P = 10, N_C = 3; to be
 # tuned by measurement).
 sample_time: 0.1
 horizon: 10

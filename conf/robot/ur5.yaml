@@ -1,4 +1,4 @@
-# Universal Robots UR5, 6 joints (SPEC §12), from example-robot-data's ur5_robot.urdf. Its collision
+# Universal Robots UR5, 6 joints (docs/model.md#arms), from example-robot-data's ur5_robot.urdf. Its collision
 # shapes are meshes, so the capsules are declared here, per URDF link, in that link's frame (m).
 # They were fitted to the collision STLs (nnmpc.robot.collision.fit_capsule on points sampled on the
 # mesh surfaces; a tube plus the two joint housings for the upper arm and forearm), rounded to mm
@@ -36,7 +36,7 @@ link_radius: 0.03
 gravity: 9.81
 link_masses: null
 limits: null             # the URDF's: +-2 pi for every joint but the elbow (+-pi)
-# Run defaults (SPEC §12: T = 0.1 s, N_P = 10, N_C = 3 to start with; to be tuned by measurement).
+# Run defaults (docs/model.md#run-defaults: T = 0.1 s, N_P = 10, N_C = 3 to start with; to be tuned by measurement).
 sample_time: 0.1
 horizon: 10
 control_horizon: 3

@@ -1,4 +1,4 @@
-# Franka Panda, path with the static box and a moving sphere (SPEC §12): panda_path plus a sphere
+# Franka Panda, path with the static box and a moving sphere (docs/model.md#arms): panda_path plus a sphere
 # (r = 0.07 m) that crosses the workspace from left to right at 0.06 m/s, 0.80 m high, above the
 # path's upper edge: it passes through the forearm of the obstacle-free motion at t = 5-10 s while
 # the end effector runs along that edge; lowering the forearm and tilting the hand lets it by.

@@ -1,4 +1,4 @@
-# Franka Panda, path with a static box (SPEC §12): a 0.30 x 0.25 m rectangle in the plane x = 0.45 m
+# Franka Panda, path with a static box (docs/model.md#arms): a 0.30 x 0.25 m rectangle in the plane x = 0.45 m
 # in front of the robot, one lap at 0.05 m/s after a 3 s hold at its first corner (25 s, 250 samples
 # at T = 0.1 s). The box stands beside the path, below the forearm: the obstacle-free motion (the
 # hand pointing down, forearm level) runs the forearm into it near the lower right corner; tilting

@@ -1,4 +1,4 @@
-# Franka Panda, reach (SPEC §12): one static point in front of the robot, no obstacles, 10 s.
+# Franka Panda, reach (docs/model.md#arms): one static point in front of the robot, no obstacles, 10 s.
 # Coordinates in the robot's base frame (panda_link0), z up, m; the start is the ready posture.
 _target_: nnmpc.scenarios.Scenario
 name: panda_reach

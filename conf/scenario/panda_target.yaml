@@ -1,4 +1,4 @@
-# Franka Panda, moving target (SPEC §12): the end effector must catch a target circling at
+# Franka Panda, moving target (docs/model.md#arms): the end effector must catch a target circling at
 # 0.05 m/s (radius 0.10 m, 0.5 rad/s) in the plane x = 0.45 m in front of the robot; caught when
 # within 3 cm for 2 s in a row. 30 s; the bar is a capture within half of it.
 _target_: nnmpc.scenarios.Scenario

@@ -1,4 +1,4 @@
-# UR5, reach (SPEC §12): one static point in front of the robot, no obstacles, 10 s. Base frame
+# UR5, reach (docs/model.md#arms): one static point in front of the robot, no obstacles, 10 s. Base frame
 # (base_link), z up, m; the start is the home posture (end effector at (0.49, 0.11, 0.43)).
 _target_: nnmpc.scenarios.Scenario
 name: ur5_reach

@@ -1,4 +1,4 @@
-# UR5, moving target (SPEC §12): the tool must catch a target circling at 0.05 m/s (radius 0.10 m,
+# UR5, moving target (docs/model.md#arms): the tool must catch a target circling at 0.05 m/s (radius 0.10 m,
 # 0.5 rad/s) in the plane x = 0.45 m in front of the robot; caught when within 3 cm for 2 s in a
 # row. 30 s; the bar is a capture within half of it.
 _target_: nnmpc.scenarios.Scenario

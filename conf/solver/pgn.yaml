@@ -1,4 +1,4 @@
-# Projected Gauss–Newton on u / u_max in [-1, 1] (the default NMPC solver, SPEC §8): exact
+# Projected Gauss–Newton on u / u_max in [-1, 1] (the default NMPC solver, docs/model.md#nmpc): exact
 # forward-mode gradients and a Gauss–Newton curvature from one evaluation, K Levenberg–Marquardt
 # candidates per batched call, the accepted point's evaluation reused for the result.
 # Partial: the caller passes the objective and the robot's u_max.

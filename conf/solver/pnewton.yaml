@@ -1,4 +1,4 @@
-# Projected trust-region Newton on u / u_max in [-1, 1] (the default until pgn, SPEC §8):
+# Projected trust-region Newton on u / u_max in [-1, 1] (the default until pgn, docs/model.md#nmpc):
 # exact autograd gradients, forward-difference Hessian, K trust radii per batched evaluation.
 # Partial: the caller passes the objective and the robot's u_max.
 _target_: nnmpc.mpc.solvers.ProjectedNewton

@@ -1,4 +1,4 @@
-"""The paper's Lyapunov adaptation law for linear-in-the-weights output layers (SPEC §6).
+"""The paper's Lyapunov adaptation law for linear-in-the-weights output layers (docs/model.md#adaptation).
 
 Eqs. [24], [25] with the η_i of [49]. For one output (joint i) with weights w_i(k−1) ∈ R^s in
 force, features φ_i ∈ R^s of the inputs of sample k−1 (a 1 appended for the bias), the target
@@ -10,7 +10,7 @@ x_i(k) measured at sample k and the prediction x̂_i(k) made at sample k−1:
     w_i(k) = w_i(k−1) + Ψ_i Γ_i
 
 so that the a-posteriori error ε_i = x_i − w_i(k) φ_i = λ_i |e_i| Γ_i / (η_i + |Γ_i|), hence
-|ε_i| < λ_i |e_i| for 0 < λ_i < 1, η_i > 0 (SPEC §6).
+|ε_i| < λ_i |e_i| for 0 < λ_i < 1, η_i > 0 (docs/model.md#theorem-1).
 
 :func:`lyapunov_update` is the law as a pure function. :class:`LyapunovOptimizer` is the same law
 as a ``torch.optim.Optimizer`` for the plain loop
@@ -48,7 +48,7 @@ import torch
 
 log = logging.getLogger(__name__)
 
-LAMBDA_DEFAULT = 0.9  # SPEC §6 (the paper's "η_i = 0.01λ_i = 0.9" read as two constants)
+LAMBDA_DEFAULT = 0.9  # docs/model.md#gap-eta (the paper's "η_i = 0.01λ_i = 0.9" read as two constants)
 ETA_DEFAULT = 0.01
 MAX_ERROR_DEFAULT = 1.0e3
 
@@ -227,7 +227,7 @@ class LyapunovOptimizer(torch.optim.Optimizer):
 
     def a_posteriori(self, param: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor] | None:
         """(|ε|, λ|e|) (...) of ``param``'s rows at the last step: the a-posteriori error and its
-        bound from Theorem 1, |ε_i| < λ_i |e_i| (SPEC §6); None before the first step."""
+        bound from Theorem 1, |ε_i| < λ_i |e_i| (docs/model.md#theorem-1); None before the first step."""
         state = self.state.get(param)
         if not state or "last_eps" not in state:
             return None

@@ -9,7 +9,7 @@ per disturbance model (``conf/disturbance/<name>.yaml``):
 - :class:`NoDisturbance` (``none``): the paper, no estimate.
 - :class:`InputDisturbance` (``input``): an input offset (V for the paper's motors) added to u(k)
   and u(k−1), the one that makes the model reproduce θ(k) (a load torque enters the motor
-  equation exactly as a voltage does, SPEC §3).
+  equation exactly as a voltage does, docs/model.md#eq-12).
 - :class:`OutputResidual` (``residual``): an output offset in target units (angle or increment),
   x(k) − w φ(k−1).
 

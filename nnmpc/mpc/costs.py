@@ -1,4 +1,4 @@
-"""The NMPC cost: eq. [4] of the paper plus penalty forms of its constraints (SPEC §8).
+"""The NMPC cost: eq. [4] of the paper plus penalty forms of its constraints (docs/model.md#nmpc).
 
 Each term is one class whose ``forward(prediction)`` returns an **unreduced** (B, N_P) tensor,
 already multiplied by its weight; :class:`MPCCost` sums the terms over the horizon and returns a
@@ -19,7 +19,7 @@ Terms (j = 1 … N_P, all distances in m):
 - :class:`JointVelocityPenalty`, constraint [6]: |θ̇_i| ≤ θ̇_max,i (400°/s for the paper's arm;
   the URDF's velocity limits by default) with θ̇(k+j) ≈ (θ̂(k+j) − θ̂(k+j−1))/T and θ̂(k) = θ(k).
 - :class:`JointLimitPenalty`: lower_i ≤ θ̂_i ≤ upper_i, per joint from the robot (±170° for the
-  paper's arm, SPEC §2; asymmetric where the URDF says so).
+  paper's arm, docs/model.md#frames; asymmetric where the URDF says so).
 - :class:`ClearancePenalty` (beyond the paper, on by default): D_O ≥ d_safe = 0.05 m, applied to
   every capsule–obstacle pair (the feasible set is the same as for D_O itself).
 
@@ -186,7 +186,7 @@ class TrackingCost(CostTerm):
     """Q (e^{D_P} − e^{D_Pmin}) / (e^{D_Pmax} − e^{D_Pmin}) per step, eq. [4] (B, N_P).
 
     Args:
-        weight: Q (SPEC §8: 10).
+        weight: Q (docs/model.md#eq-4: 10).
         d_min, d_max: D_Pmin, D_Pmax in m (0, 2.4); D_P is clamped to this range.
         epsilon: smoothing ε in m of D_P = √(‖p − p_d‖² + ε²) − ε (1 mm; 0 = the paper's cost).
     """
@@ -248,7 +248,7 @@ class ObstacleCost(CostTerm):
     """R (e^{−D_O} − e^{−D_Omax}) / (e^{−D_Omin} − e^{−D_Omax}) per step, eq. [4] (B, N_P).
 
     Args:
-        weight: R (SPEC §8: 0.9).
+        weight: R (docs/model.md#eq-4: 0.9).
         d_min, d_max: D_Omin, D_Omax in m (0, 1.2); D_O is clamped to this range, so the term is
             0 beyond D_Omax (and without obstacles) and R at contact or penetration.
         smoothing: τ in m (1 mm). 0: D_O is the exact minimum over all capsule–obstacle pairs.
@@ -432,7 +432,7 @@ class JointLimitPenalty(CostTerm):
 
 
 class ClearancePenalty(CostTerm):
-    """weight · Σ_{links, obstacles} relu(d_safe − d)² per step (B, N_P); SPEC §8 D_O ≥ d_safe.
+    """weight · Σ_{links, obstacles} relu(d_safe − d)² per step (B, N_P); docs/model.md#clearance: D_O ≥ d_safe.
 
     Args:
         d_safe: required clearance in m (0.05).
@@ -469,7 +469,7 @@ class ClearancePenalty(CostTerm):
 
 
 class MPCCost(nn.Module):
-    """The NMPC objective J: the sum of its terms over the horizon (SPEC §8).
+    """The NMPC objective J: the sum of its terms over the horizon (docs/model.md#nmpc).
 
     Args:
         terms: name → :class:`CostTerm` (each already weighted); None entries are left out.
@@ -543,7 +543,7 @@ def build_cost(cfg: Mapping[str, Any], context: CostContext) -> MPCCost:
 
 
 def paper_cost(context: CostContext, clearance: bool = True) -> MPCCost:
-    """SPEC §8's cost with its default constants (as ``conf/cost/paper.yaml``), bound to
+    """The cost of docs/model.md#eq-4 with its default constants (as ``conf/cost/paper.yaml``), bound to
     ``context``; ``clearance=False`` is the paper-pure cost (for scripts and tests)."""
     terms: dict[str, CostTerm | None] = {
         "tracking": TrackingCost(),

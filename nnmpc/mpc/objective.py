@@ -2,7 +2,7 @@
 
 :class:`MPCObjective` = :class:`~nnmpc.mpc.rollout.HorizonRollout` +
 :class:`~nnmpc.mpc.costs.MPCCost`: a plan of inputs u (B, N_C, n) → cost J (B,) of eq. [4] plus
-penalties (SPEC §8). Solvers only call it; they never look at the model, the kinematics or the
+penalties (docs/model.md#nmpc). Solvers only call it; they never look at the model, the kinematics or the
 cost terms.
 """
 
@@ -37,8 +37,8 @@ class MPCObjective(nn.Module):
         model: joint prediction model (:class:`JointPredictionModel`).
         kinematics: the arm's kinematics.
         cost: the cost (:class:`nnmpc.mpc.costs.MPCCost`, bound to the robot).
-        horizon: N_P (SPEC §8: 5).
-        control_horizon: N_C (SPEC §8: 2), 1 ≤ N_C ≤ N_P.
+        horizon: N_P (docs/model.md#nmpc: 5).
+        control_horizon: N_C (docs/model.md#nmpc: 2), 1 ≤ N_C ≤ N_P.
     """
 
     def __init__(

@@ -1,4 +1,4 @@
-"""Differentiable prediction over the NMPC horizon (SPEC §8, paper eqs. [2]–[3]).
+"""Differentiable prediction over the NMPC horizon (docs/model.md#nmpc, paper eqs. [2]–[3]).
 
 From the measured θ(k), θ(k−1) and the decision inputs u_0 … u_{N_C−1} (voltages for DC motors,
 torques for torque-driven arms; the last one held for j ≥ N_C, eq. [3]), a joint prediction model
@@ -52,7 +52,7 @@ def _repeat(x: torch.Tensor | None, times: int) -> torch.Tensor | None:
 
 @dataclass
 class Obstacles:
-    """Obstacle positions over the horizon, as the controller knows them (SPEC §7, §9).
+    """Obstacle positions over the horizon, as the controller knows them (docs/model.md#object-predictors, #scenarios).
 
     Attributes:
         sphere_centers: (B or 1, N_P, S, 3) m, forecast centre of each (moving) sphere at
@@ -288,7 +288,7 @@ def _per_step_sizes(obs: Obstacles, batch: int, horizon: int) -> tuple[torch.Ten
 def hold_plan(plan: torch.Tensor, horizon: int) -> torch.Tensor:
     """Input sequence over the horizon: u_0 … u_{N_C−1}, then u_{N_C−1} held (eq. [3]).
 
-    plan (B, N_C, n) → (B, N_P, n); requires 1 ≤ N_C ≤ N_P (SPEC §11)."""
+    plan (B, N_C, n) → (B, N_P, n); requires 1 ≤ N_C ≤ N_P (docs/model.md#gap-horizons)."""
     n_c = plan.shape[1]
     if n_c == horizon:
         return plan
@@ -302,7 +302,7 @@ class HorizonRollout(nn.Module):
 
     Args:
         model: joint prediction model (protocol :class:`JointPredictionModel`).
-        kinematics: the arm's kinematics (EE and link capsules, SPEC §2).
+        kinematics: the arm's kinematics (EE and link capsules, docs/model.md#frames).
         horizon: N_P ≥ 1.
         control_horizon: N_C, 1 ≤ N_C ≤ N_P.
     """

@@ -1,4 +1,4 @@
-"""The control task: what the NMPC problem of each sample asks for (SPEC §8, §9).
+"""The control task: what the NMPC problem of each sample asks for (docs/model.md#nmpc, #scenarios).
 
 A :class:`ControlTask` turns the controller's state at sample k (θ(k), θ(k−1), u(k−1)) and the
 object forecasts into the :class:`~nnmpc.mpc.rollout.MPCProblem` of B robots: the desired EE

@@ -1,6 +1,6 @@
 """The contract of the joint prediction models the NMPC rolls out.
 
-Any joint-space prediction model the controller uses (the learned joint MLPs of SPEC §5, the
+Any joint-space prediction model the controller uses (the learned joint MLPs of docs/model.md#joint-predictors, the
 oracle that steps a copy of the true plant, a test double) subclasses
 :class:`JointPredictionModel`. Shapes are batch-first: B independent robots, n joints, H
 prediction steps; u is the actuator input (V for DC motors, N m for torque-driven arms).

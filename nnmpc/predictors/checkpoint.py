@@ -1,4 +1,4 @@
-"""Checkpoints of the pretrained joint predictor (SPEC §5): save, load, the packaged default.
+"""Checkpoints of the pretrained joint predictor (docs/model.md#joint-predictors): save, load, the packaged default.
 
 A checkpoint is a plain ``dict`` of tensors and Python values, loadable with
 ``torch.load(weights_only=True)``:

@@ -1,7 +1,7 @@
 """A first-order joint model: the simplest :class:`JointPredictionModel` (test double, baseline).
 
 Per joint i, the increment relaxes towards a u-proportional value, as a geared DC motor
-without load does (SPEC §3 with the rigid body ignored):
+without load does (docs/model.md#eq-12 with the rigid body ignored):
 
     Δθ̂_i(k+1) = a_i Δθ_i(k) + b_i V_i(k),     θ̂(k+1) = θ(k) + Δθ̂(k+1)
 
@@ -54,7 +54,7 @@ class FirstOrderJointModel(JointPredictionModel):
         time_constant: float = 3.3,
         dtype: torch.dtype = torch.float64,
     ):
-        """The orders of magnitude of SPEC §3: ω_ss ≈ 0.305 rad/s (joints 1–2) and 2.56 rad/s
+        """The orders of magnitude of docs/model.md#orders-of-magnitude: ω_ss ≈ 0.305 rad/s (joints 1–2) and 2.56 rad/s
         (joints 3–4) at 24 V, time constant ≈ 3.3 s."""
         a = math.exp(-sample_time / time_constant)
         return cls(

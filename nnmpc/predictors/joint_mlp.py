@@ -1,4 +1,4 @@
-"""Learned joint-space prediction model: one small MLP per joint (SPEC §5, paper eqs. [13]–[15]).
+"""Learned joint-space prediction model: one small MLP per joint (docs/model.md#joint-predictors, paper eqs. [13]–[15]).
 
 Joint ``i``'s net maps z_i(k) = (θ(k), Δθ(k), u_i(k)) ∈ R^{2n+1} (9 inputs for n = 4, the paper's
 ``inputs="paper"``, where u is the motor voltage V), with Δθ(k) = θ(k) − θ(k−1), or, with
@@ -11,8 +11,8 @@ units to one linear output
 
 where s_i is the fixed input scaling z ↦ (z − offset_i) / scale_i (buffers). The output target
 x_i is either the next angle θ_i(k+1) (``target="angle"``, the paper's eq. [15]) or the
-increment θ_i(k+1) − θ_i(k) (``target="increment"``, allowed by SPEC §5); the Lyapunov law of
-SPEC §6 applies to w_i unchanged in both cases because the output is linear in w_i.
+increment θ_i(k+1) − θ_i(k) (``target="increment"``, allowed by docs/model.md#joint-predictors); the Lyapunov law of
+docs/model.md#adaptation applies to w_i unchanged in both cases because the output is linear in w_i.
 
 Why u_i(k−1): the paper's motors have a mechanical time constant (≈ 3.3 s) long against
 T = 0.5 s, so the joint velocity at sample k is not determined by (θ(k), Δθ(k)) alone: Δθ(k) is
@@ -432,7 +432,7 @@ class JointMLPPredictor(OffsetModel):
         transition: w_i φ_i(θ, Δθ, u + v[, u(k−1) + v]) = x_i(θ_next) for every joint (v enters
         both inputs, as :meth:`rollout` applies it), solved by Newton's method from ``start``
         (default 0), each iterate clipped to ±``bound`` (one value or (n,)). A load torque enters
-        the motor equation exactly as a voltage does (SPEC §3), so this is offset-free MPC's
+        the motor equation exactly as a voltage does (docs/model.md#eq-12), so this is offset-free MPC's
         input-disturbance estimate. No gradient flows.
 
         With the paper's per-joint inputs joint i's net sees only v_i: n scalar equations (a
@@ -513,7 +513,7 @@ class JointMLPPredictor(OffsetModel):
         """½ Σ_{b,i} (x_{b,i} − w_{b,i} φ_{b,i})², summed over instances and joints (scalar).
 
         Its gradient w.r.t. w_out[b, i] is −Γ_{b,i} φ_{b,i}, which is what
-        :class:`nnmpc.adaptation.lyapunov.LyapunovOptimizer` reads (SPEC §6).
+        :class:`nnmpc.adaptation.lyapunov.LyapunovOptimizer` reads (docs/model.md#adaptation).
         theta_next = θ(k+1) measured, theta = θ(k), theta_prev = θ(k−1), u = u(k),
         u_prev = u(k−1) (prev-input models only).
         """

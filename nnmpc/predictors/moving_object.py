@@ -1,4 +1,4 @@
-"""Forecasters for moving objects (obstacles, target): SPEC §7, paper eq. [16].
+"""Forecasters for moving objects (obstacles, target): docs/model.md#object-predictors, paper eq. [16].
 
 Every forecaster is fed one measurement per sample, ``update(positions)`` with positions
 (B, n_obj, 3) metres (B independent worlds, n_obj objects), and forecasts the next ``horizon``
@@ -11,7 +11,7 @@ coasted position). Objects are independent throughout.
   9 inputs → ``hidden`` tanh units → 3, whose hidden layer is random and fixed (seeded) and
   whose output layer is refitted by ridge least squares over the last ``window`` (N = 100)
   input/output pairs at every sample. Inputs are taken relative to s(k) and the output is the
-  displacement s(k+1) − s(k) (allowed by SPEC §7): the predictor is then translation invariant
+  displacement s(k+1) − s(k) (allowed by docs/model.md#object-predictors): the predictor is then translation invariant
   and its inputs are small, well-scaled numbers. Because s(k) − s(k) = 0, three of the nine
   inputs are identically zero and their hidden weights are dropped: the hidden layer acts on the
   six numbers ((s(k−1) − s(k)) / σ, (s(k−2) − s(k)) / σ), σ = ``input_scale`` metres. The pairs
@@ -158,7 +158,7 @@ class ConstantAccelerationPredictor(ObjectPredictor):
 
 class NNObjectPredictor(ObjectPredictor):
     """Paper eq. [16]: per-object MLP (9 → hidden tanh → 3), output layer refitted by sliding-window
-    least squares at every sample (SPEC §7). See the module docstring for the input encoding.
+    least squares at every sample (docs/model.md#object-predictors). See the module docstring for the input encoding.
 
     Args:
         window: N, the number of most recent input/output pairs fitted (100 in the paper).

@@ -37,7 +37,7 @@ from nnmpc.viz.labels import JointLabels
 
 log = logging.getLogger(__name__)
 
-#: The paper's scenarios (SPEC §9) by scenario name.
+#: The paper's scenarios (docs/model.md#scenarios) by scenario name.
 PAPER_SCENARIOS = {"reach": "S0", "rectangle_static": "S1", "rectangle_dynamic": "S2", "moving_target": "S3",
                    "mass_change": "S4"}
 #: Config keys that never describe an experiment (paths, display, threads).

@@ -1,4 +1,4 @@
-"""Actuator check: can the actuators hold the arm against gravity? (SPEC §9, S4)"""
+"""Actuator check: can the actuators hold the arm against gravity? (docs/model.md#s4)"""
 
 from __future__ import annotations
 

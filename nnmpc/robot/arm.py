@@ -1,4 +1,4 @@
-"""The actuated arm: rigid body + joint friction + an actuator (SPEC §3, §12; paper [7]–[12]).
+"""The actuated arm: rigid body + joint friction + an actuator (docs/model.md#plant, #arms; paper [7]–[12]).
 
 Every joint obeys
 
@@ -35,7 +35,7 @@ from nnmpc.robot.kinematics import SerialChainKinematics
 ROBOT_KEYS = ("ee_link", "actuator", "friction", "capsules", "link_radius", "gravity", "link_masses", "limits",
               "continuous_range", "sample_time", "horizon", "control_horizon", "theta0")
 RUN_KEYS = ("sample_time", "horizon", "control_horizon", "theta0")
-# What a URDF without a packaged robot config gets (SPEC §12's torque-controlled arm).
+# What a URDF without a packaged robot config gets (the torque-controlled arm of docs/model.md#run-defaults).
 GENERIC_DEFAULTS: dict[str, Any] = {
     "ee_link": None, "actuator": {"type": "torque"}, "friction": {"D_v": 0.0, "D_d": 0.0, "smoothing": 0.01},
     "capsules": "auto", "link_radius": 0.03, "gravity": 9.81, "link_masses": None, "limits": None,

@@ -1,4 +1,4 @@
-"""Collision capsules: several per link, each a segment in its link's frame and a radius (SPEC §12).
+"""Collision capsules: several per link, each a segment in its link's frame and a radius (docs/model.md#capsules).
 
 Where they come from, per moving link, first match wins:
 
@@ -10,7 +10,7 @@ Where they come from, per moving link, first match wins:
    cylinder), a sphere a zero-length capsule, a box a capsule on its longest axis with the half
    diagonal of the other two edges as radius (it contains the box); meshes are skipped;
 3. one capsule from the link's joint origin to the next joint origin (the last link to the end
-   effector) with radius ``link_radius``: the paper's arm (SPEC §2).
+   effector) with radius ``link_radius``: the paper's arm (docs/model.md#frames).
 
 Capsules contained in another capsule of the same link (to 0.1 mm) are dropped: the union,
 hence every distance, is unchanged (Panda's cylinders carry a sphere at each end that their
@@ -64,7 +64,7 @@ class CapsuleSet:
 
 def chain_capsules(description: SerialChainDescription, radius: float) -> CapsuleSet:
     """One capsule per link from its joint origin to the next joint origin (the last link's to
-    the end effector), in link frames, radius ``radius`` m (the paper's arm, SPEC §2)."""
+    the end effector), in link frames, radius ``radius`` m (the paper's arm, docs/model.md#frames)."""
     if not (math.isfinite(float(radius)) and radius >= 0):
         raise RobotConfigError(f"robot.link_radius: must be >= 0, got {radius}")
     ends = [description.joint_origins[j + 1, :3, 3].numpy() for j in range(description.n_joints - 1)]

@@ -1,6 +1,6 @@
 """Robot description: the serial revolute chain from a URDF's root to its end-effector link.
 
-The URDF is the single source of the arm's geometry and inertia (SPEC §2, §12). It is read in
+The URDF is the single source of the arm's geometry and inertia (docs/model.md#frames, #arms). It is read in
 float64 (:mod:`nnmpc.robot.urdf_reader`) and reduced to the chain nnmpc works with:
 
 - the joints on the path root → end effector are the chain: ``revolute`` and ``continuous``

@@ -1,6 +1,6 @@
 """Rigid-body dynamics of a serial revolute chain: M(θ), C(θ, θ̇), G(θ).
 
-The joint-space equation is M(θ) θ̈ + C(θ, θ̇) + G(θ) = τ (the rigid-body part of SPEC §3 /
+The joint-space equation is M(θ) θ̈ + C(θ, θ̇) + G(θ) = τ (the rigid-body part of docs/model.md#plant /
 paper eq. [7]); C is the Coriolis/centrifugal torque vector (not the matrix). Everything is read
 from the :class:`~nnmpc.robot.description.SerialChainDescription`, vectorised over links with the
 geometric Jacobians of every link's centre of mass:

@@ -10,7 +10,7 @@ from torch import nn
 
 class JointFriction(nn.Module):
     """Viscous ``D_v`` (n,) N m s/rad and Coulomb ``D_d`` (n,) N m friction per joint; ``smoothing``
-    s rad/s makes the Coulomb term integrable (SPEC §3: 0.01)."""
+    s rad/s makes the Coulomb term integrable (docs/model.md#friction: 0.01)."""
 
     viscous: torch.Tensor
     coulomb: torch.Tensor

@@ -47,7 +47,7 @@ class SerialChainKinematics(nn.Module):
     Args:
         description: the parsed chain (single source of the geometry).
         capsules: the collision capsules (:class:`~nnmpc.robot.collision.CapsuleSet`), or a radius
-            in m for one capsule per link from joint origin to joint origin (SPEC §2: 0.03).
+            in m for one capsule per link from joint origin to joint origin (docs/model.md#frames: 0.03).
 
     Buffers follow ``.to(device, dtype)``; inputs are cast to the buffers' dtype. Capsule
     buffers: ``capsule_points`` (C, 2, 3) m in link frames, ``capsule_radii`` (C,) m,

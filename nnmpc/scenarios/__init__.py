@@ -1,4 +1,4 @@
-"""Scenarios: reference paths, targets, obstacles, robot changes and faults (SPEC §9)."""
+"""Scenarios: reference paths, targets, obstacles, robot changes and faults (docs/model.md#scenarios)."""
 
 from nnmpc.scenarios.scenario import MassChange, MovingSphere, Scenario, ScenarioConfigError
 

@@ -1,4 +1,4 @@
-"""Scenario families: scenario values drawn per robot from the run's seed (SPEC §13).
+"""Scenario families: scenario values drawn per robot from the run's seed (docs/model.md#campaigns).
 
 Any numeric value of a scenario config, at any depth (inside lists, motions, obstacles, faults,
 ``mass_change``), may be a distribution instead of a number:

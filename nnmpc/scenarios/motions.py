@@ -1,4 +1,4 @@
-"""How obstacles and targets move, declared in config (SPEC §13).
+"""How obstacles and targets move, declared in config (docs/model.md#campaigns).
 
 A motion is one class with ``position(t) -> (..., 3)`` m for times t s (a float or an array of any
 shape, vectorised), built from a config mapping by :func:`make_motion`:

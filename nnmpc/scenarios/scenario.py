@@ -1,4 +1,4 @@
-"""Scenarios: what the world does during a run (SPEC §9).
+"""Scenarios: what the world does during a run (docs/model.md#scenarios).
 
 A :class:`Scenario` answers, for any time t: where the EE should be (a desired path known in
 advance, or a moving target the controller must forecast), where every obstacle is, and what

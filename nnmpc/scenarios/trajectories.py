@@ -1,8 +1,8 @@
-"""Desired paths, moving-object motions and obstacle constants of the paper's scenarios (SPEC §9).
+"""Desired paths, moving-object motions and obstacle constants of the paper's scenarios (docs/model.md#scenarios).
 
 All motion functions are pure and vectorised in time: ``t`` is a float or a tensor of any shape,
 in seconds from the start of the run; they return positions of shape ``t.shape + (3,)`` in metres
-in the world frame of SPEC §2 (origin at the shoulder, z up). The dtype is float64 unless ``t`` is
+in the world frame of docs/model.md#frames (origin at the shoulder, z up). The dtype is float64 unless ``t`` is
 a floating-point tensor, whose dtype (and device) is kept; ``dtype`` overrides both.
 """
 
@@ -31,7 +31,7 @@ __all__ = [
 
 Vec3 = tuple[float, float, float]
 
-#: S1 rectangle in the plane x = 0.6 m, traversed in this order (SPEC §9), m.
+#: S1 rectangle in the plane x = 0.6 m, traversed in this order (docs/model.md#s1), m.
 S1_RECTANGLE_CORNERS: tuple[Vec3, ...] = (
     (0.6, -0.3, 0.5),
     (0.6, 0.3, 0.5),
@@ -39,10 +39,10 @@ S1_RECTANGLE_CORNERS: tuple[Vec3, ...] = (
     (0.6, -0.3, 0.1),
 )
 
-#: S0 static target point (SPEC §9), m.
+#: S0 static target point (docs/model.md#s0), m.
 REACH_TARGET: Vec3 = (0.5, 0.3, 0.4)
 
-#: Radius of the paper's moving sphere obstacle (SPEC §9), m.
+#: Radius of the paper's moving sphere obstacle (docs/model.md#eq-50), m.
 PAPER_SPHERE_RADIUS: float = 0.1
 
 
@@ -55,7 +55,7 @@ def _vec3(name: str, value: Sequence[float]) -> Vec3:
 
 @dataclass(frozen=True)
 class Box:
-    """Axis-aligned box obstacle (a cube when ``side`` is one number), SPEC §9.
+    """Axis-aligned box obstacle (a cube when ``side`` is one number), docs/model.md#scenarios.
 
     Attributes:
         center: (x, y, z) m.
@@ -104,7 +104,7 @@ class Box:
 
 @dataclass(frozen=True)
 class Sphere:
-    """Sphere obstacle, SPEC §9.
+    """Sphere obstacle, docs/model.md#scenarios.
 
     Attributes:
         center: (x, y, z) m.
@@ -127,9 +127,9 @@ class Sphere:
         return torch.tensor(self.center, dtype=dtype, device=device)
 
 
-#: Cube A, static, in S1–S4 (SPEC §9).
+#: Cube A, static, in S1–S4 (docs/model.md#cubes).
 CUBE_A = Box(center=(0.30, -0.20, 0.20), side=0.14)
-#: Cube C, static, in S3 (SPEC §9).
+#: Cube C, static, in S3 (docs/model.md#cubes).
 CUBE_C = Box(center=(0.00, 0.00, 0.40), side=0.20)
 
 
@@ -168,7 +168,7 @@ def rectangle_path(
     laps: float = 2,
     dtype: torch.dtype | None = None,
 ) -> torch.Tensor:
-    """Desired EE point on the closed polygon path of scenarios S1, S2, S4 (SPEC §9).
+    """Desired EE point on the closed polygon path of scenarios S1, S2, S4 (docs/model.md#s1).
 
     Holds at corners[0] for ``hold`` s, then moves along corners[0] → corners[1] → … →
     corners[0] at constant ``speed`` for ``laps`` laps, then stays at corners[0]. With the S1
@@ -217,7 +217,7 @@ def rectangle_path(
 def paper_sphere_center(
     t: float | torch.Tensor, t0: float = 10.0, dtype: torch.dtype | None = None
 ) -> torch.Tensor:
-    """Centre of the paper's moving sphere obstacle, eqs. [50]–[51] with τ = t − t0 (SPEC §9).
+    """Centre of the paper's moving sphere obstacle, eqs. [50]–[51] with τ = t − t0 (docs/model.md#eq-50).
 
     x = R1 cos(0.01 π τ), y = R1 sin(0.01 π τ), z = −0.1 + R2 sin(0.05 π τ),
     R1 = 0.1 cos(0.06 π τ) + 0.5, R2 = 0.2 cos(0.01 π τ). The formula is applied for every t
@@ -241,7 +241,7 @@ def paper_sphere_center(
 
 
 def paper_target(t: float | torch.Tensor, dtype: torch.dtype | None = None) -> torch.Tensor:
-    """Moving target of scenario S3, eqs. [52]–[53] as printed (SPEC §9, §11).
+    """Moving target of scenario S3, eqs. [52]–[53] as printed (docs/model.md#eq-52, #gap-eq-52).
 
     x = R3 cos(0.01 π t), y = R3 sin(0.01 π t), z = 0.5 + 0.2 cos(0.01 t) (no π, as printed),
     R3 = 0.2 cos(0.06 π t) + 0.5.

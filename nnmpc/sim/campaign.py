@@ -1,4 +1,4 @@
-"""Campaigns: B robots run together, each with its own draw of the scenario (SPEC §13).
+"""Campaigns: B robots run together, each with its own draw of the scenario (docs/model.md#campaigns).
 
 The ``campaign`` config group (``conf/campaign/``) says how many robots run (``robots``, B), how
 many the recording shows (``record``), which part of the campaign this process runs (``shard``

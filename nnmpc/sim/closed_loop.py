@@ -2,7 +2,7 @@
 
 Per sample k (issue 5): apply the scenarios' events → measure → the controller adapts, forecasts
 and solves → apply the first input to the plants → record. The world side computes the true
-metrics of SPEC §10 (true clearance at every RK4 node, tracking error, capture time, ...) from
+metrics of docs/model.md#metrics (true clearance at every RK4 node, tracking error, capture time, ...) from
 the plants' state, which the controller never sees.
 
 B robots run in one batched loop (a campaign, :mod:`nnmpc.sim.campaign`): one batched solve
@@ -217,7 +217,7 @@ def _draws(cfg: DictConfig, scenarios: Sequence[Scenario | Draw] | None) -> list
 def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
                     on_sample: Callable[[int], None] | None = None, robot: ActuatedArm | None = None,
                     scenarios: Sequence[Scenario] | None = None) -> dict[str, Any]:
-    """Run ``cfg`` (job=closed_loop) and return the metrics of SPEC §10 (also written to
+    """Run ``cfg`` (job=closed_loop) and return the metrics of docs/model.md#metrics (also written to
     ``run_dir/metrics.json``, with the time series in ``timeseries.npz``).
 
     ``robot`` and ``scenarios`` (one per robot: a :class:`~nnmpc.scenarios.Scenario` or a

@@ -1,5 +1,5 @@
-"""What a closed-loop run reports (SPEC §10), computed per robot from its time series, and a
-campaign's aggregate over its robots (SPEC §13)."""
+"""What a closed-loop run reports (docs/model.md#metrics), computed per robot from its time series, and a
+campaign's aggregate over its robots (docs/model.md#campaigns)."""
 
 from __future__ import annotations
 
@@ -66,7 +66,7 @@ def _rmse(x: np.ndarray) -> float:
 def robot_metrics(a: dict[str, np.ndarray], scenario: Scenario, final_theta: np.ndarray, u_max: np.ndarray,
                   lower: np.ndarray, upper: np.ndarray, velocity_limits: np.ndarray, clip_count: int,
                   sample_time: float) -> dict[str, Any]:
-    """The metrics of SPEC §10 of one robot from its time series ``a`` (T, ...) (the keys the
+    """The metrics of docs/model.md#metrics of one robot from its time series ``a`` (T, ...) (the keys the
     closed loop records), its scenario and its final measured state."""
     t = a["t"]
     after = t >= scenario.hold_time

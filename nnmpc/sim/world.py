@@ -2,7 +2,7 @@
 
 It produces what the sensors report (:class:`~nnmpc.controller.Measurement`), applies the
 scenarios' events to the plant (mass changes, motor gain loss, obstacles appearing, dropouts) and
-computes the true clearance of SPEC §10 at every RK4 node from the plant's state, which the
+computes the true clearance of docs/model.md#metrics at every RK4 node from the plant's state, which the
 controller never sees. B robots, each with its own scenario (a campaign's draws; the same
 structure: boxes, spheres and the kind of reference).
 """

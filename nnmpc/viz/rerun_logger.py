@@ -1,6 +1,6 @@
 """One class that owns the Rerun recording of a run.
 
-Entity layout (mirrors the scene; the README's "Recording layout" lists it with the panels):
+Entity layout (mirrors the scene; docs/recording.md#entities lists it with the panels):
 
     world                      ViewCoordinates, static: right-handed, z up
     world/robot/links          Capsules3D, the arm's collision capsules (C of them) at each sample

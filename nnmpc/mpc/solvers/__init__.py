@@ -1,4 +1,4 @@
-"""NMPC solvers (SPEC §8): one class per optimizer over :class:`~nnmpc.mpc.solvers.base.Solver`,
+"""NMPC solvers (docs/model.md#nmpc): one class per optimizer over :class:`~nnmpc.mpc.solvers.base.Solver`,
 each with its own ``conf/solver/<name>.yaml``."""
 
 from nnmpc.mpc.solvers.base import Optimum, Solver, SquashedSolver

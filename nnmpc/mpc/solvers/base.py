@@ -1,4 +1,4 @@
-"""What every NMPC solver shares (SPEC §8): warm start, multi-start, fallback, timing, result.
+"""What every NMPC solver shares (docs/model.md#nmpc): warm start, multi-start, fallback, timing, result.
 
 A solver is one class: :class:`Solver` turns ``solve(problem, previous_plan)`` into a call of its
 :meth:`Solver.optimize` on R = B·S rows (B problems × S starts) of decision vectors z (R, d),

@@ -1,5 +1,5 @@
 """CasADi baseline (``solver=casadi``): the same NMPC problem posed symbolically and solved by
-IPOPT or SQP (SPEC §8).
+IPOPT or SQP (docs/model.md#nmpc).
 
 What a control engineer would reach for instead of nnmpc's shooting solver: the learned joint
 MLPs, the arm's kinematics, the link–obstacle distances and the cost [4] with its penalties,

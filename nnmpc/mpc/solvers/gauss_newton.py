@@ -27,7 +27,7 @@ sample continues from there). Quality check: after those, rows whose decrement i
 ``extra_tol``·(1 + |J|) (the problem changed a lot, e.g. a payload just came on) go on for up to
 ``extra_iter`` more iterations; the others stop there. The first damping is μ = ``initial_damping``·|λ|_max: a
 conservative first step, which also keeps the closed loop's posture (the arm is redundant,
-SPEC §11) close to the warm start's. The result reuses the evaluation of the accepted point (no
+docs/model.md#gap-redundancy) close to the warm start's. The result reuses the evaluation of the accepted point (no
 final evaluation). Solves run under ``torch.inference_mode``.
 
 Large batches (more than :attr:`ProjectedGaussNewton.JET_ROWS` candidate rows) evaluate the

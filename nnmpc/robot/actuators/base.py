@@ -1,4 +1,4 @@
-"""The actuator contract: what turns the input u into joint torque (SPEC §12).
+"""The actuator contract: what turns the input u into joint torque (docs/model.md#actuators).
 
 Every actuator nnmpc models is linear in its input and in the joint speed, with a reflected
 rotor inertia: at joint i

@@ -1,4 +1,4 @@
-"""Geared DC motors with the armature inductance neglected: the paper's eq. [12] (SPEC §3).
+"""Geared DC motors with the armature inductance neglected: the paper's eq. [12] (docs/model.md#eq-12).
 
 Per joint i, with gear ratio R = θ/θ_m:
 

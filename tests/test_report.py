@@ -17,7 +17,8 @@ from hydra import compose, initialize_config_dir
 
 from nnmpc.report import CAMPAIGN_FIGURES, FIGURES, ReportInputError, main, write_report
 from nnmpc.report import figures as F
-from nnmpc.report.data import differences, label_runs, load_run
+from nnmpc.report.data import differences, load_run
+from nnmpc.report.titles import label_runs, reconstructed_overrides, shorten, title_line
 from nnmpc.runner import CONF_DIR, run
 
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -69,13 +70,62 @@ def test_each_scenario_gets_its_full_set_and_skips_only_empty_figures(runs, name
         assert any("no moving objects" in n for n in notes) and any("no obstacles" in n for n in notes)
 
 
-def test_titles_name_the_scenario_and_the_settings_that_differ(runs):
+def test_titles_name_the_experiment_and_the_command_line(runs):
+    """A run started from Python recorded no command line: it is reconstructed as the nearest
+    experiment and what differs from it; the title is one line."""
     r = load_run(runs["s4"])
     title, settings = label_runs([r])
     assert title == "S4 mass_change"
-    assert set(settings) == {"scenario.duration=2", "scenario.mass_change.time=1"}  # logger.enabled=false: no setting
+    # logger.enabled=false and progress=false are no settings
+    assert settings == ["experiment=paper_fig28", "scenario.duration=2", "scenario.mass_change.time=1"]
     fig = F.tracking_error([r], F.Context(title, settings))
-    assert "S4 mass_change" in fig._suptitle.get_text() and "scenario.mass_change.time=1" in fig._suptitle.get_text()
+    text = fig._suptitle.get_text()
+    assert "\n" not in text and "S4 mass_change" in text and "experiment=paper_fig28" in text
+    assert "scenario.mass_change.time=1" in text
+
+
+def test_a_recorded_command_line_is_the_title_and_the_caption_has_it_whole(runs, tmp_path):
+    d = tmp_path / "cli_run"
+    shutil.copytree(runs["s0"], d)
+    theta0 = "[0.01, 0.61, -1.21, 0.61]"
+    (d / ".hydra").mkdir()
+    (d / ".hydra" / "overrides.yaml").write_text(
+        f"- scenario=reach\n- scenario.duration=1.5\n- run_dir={d}\n- progress=false\n- robot.theta0={theta0}\n")
+    r = load_run(d)
+    title, settings = label_runs([r])
+    assert settings == ["scenario=reach", "scenario.duration=1.5", f"robot.theta0={theta0}"]
+    line = title_line("tracking error", title, settings)
+    assert line == ("tracking error — S0 reach · scenario=reach, scenario.duration=1.5, "
+                    "robot.theta0=[0.01, 0.61, -1.21,…")
+    paths = write_report(d)
+    caption = (d / "figures" / "caption.txt").read_text()
+    assert f"  robot.theta0={theta0}\n" in caption  # whole
+    assert f"command line: scenario=reach scenario.duration=1.5 robot.theta0={theta0}\n" in caption
+    assert "settings that differ from the project's defaults (scenario=reach):" in caption
+    assert "scenario.duration=1.5" in caption.split("defaults (scenario=reach):")[1]
+    assert all(p.name in caption for p in paths)
+
+
+def test_title_line_shortens_values_and_counts_what_does_not_fit():
+    assert shorten("robot.theta0=[0.0, 0.6, -1.2, 0.6, 0.1, 0.2, 0.3]", 10) == "robot.theta0=[0.0, 0.6…"
+    assert shorten("seed=3", 10) == "seed=3" and shorten("no value here", 3) == "no value here"
+    items = [f"key{i}=value{i}" for i in range(20)]
+    line = title_line("xyz", "S1", items, chars=60)
+    assert len(line) <= 60 and "\n" not in line
+    shown = line.count("=value")
+    assert 0 < shown < 20 and line.endswith(f" … +{20 - shown} in caption.txt")
+    assert title_line("xyz", "S1", []) == "xyz — S1"
+
+
+def test_a_reconstructed_command_line_names_an_interpolated_key_once():
+    """plant.theta0 is ${robot.theta0}: a changed start posture is one override, not two."""
+    from nnmpc.report.titles import _composed
+
+    base, links = _composed(("scenario=reach",))
+    assert links["plant.theta0"] == "robot.theta0"
+    posture = [0.1, 0.5, -1.0, 0.5]
+    flat = {**base, "robot.theta0": posture, "plant.theta0": posture, "seed": 7}
+    assert reconstructed_overrides(flat, "reach") == [f"robot.theta0={posture}", "seed=7"]
 
 
 def test_desired_path_is_drawn_above_the_end_effector_path(runs):

@@ -8,8 +8,9 @@ robots in its own ``figures/``.
 
 Figures (:data:`nnmpc.report.figures.FIGURES`): path3d, xyz, tracking_error, link_distances,
 inputs, joints, joint_prediction, forecast_error, adaptation, link_mass, solve_time; campaigns:
-campaign_metrics, campaign_tracking. Each is titled with the scenario and the settings that
-differ from the defaults; one with nothing to show is skipped with a logged note.
+campaign_metrics, campaign_tracking. Each is titled, in one line, with the scenario and what the
+command line changed (:mod:`nnmpc.report.titles`); ``caption.txt`` beside them holds the full
+settings. A figure with nothing to show is skipped with a logged note.
 
 Exit status 2, with the file and the reason, when an input is missing or unreadable.
 """
@@ -23,8 +24,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from nnmpc.report.campaign import CAMPAIGN_FIGURES
-from nnmpc.report.data import ReportInputError, RunData, label_runs, load_run
+from nnmpc.report.data import ReportInputError, RunData, load_run
 from nnmpc.report.figures import FIGURES, Context, Skip
+from nnmpc.report.titles import label_runs, write_caption
 
 log = logging.getLogger(__name__)
 
@@ -69,12 +71,16 @@ def write_report(run_dirs: str | Path | Sequence[str | Path], out: str | Path | 
     if runs:
         title, settings = label_runs(runs)
         target = Path(out) if out is not None else default_out([r.path for r in runs])
-        paths += _save(FIGURES, runs, Context(title, settings), target)
+        figures = _save(FIGURES, runs, Context(title, settings), target)
+        write_caption(runs, title, settings, figures, target)
+        paths += figures
     for camp in (r for r in loaded if r.is_campaign):
         title, settings = label_runs([camp])
         target = Path(out) / camp.path.name if out is not None and len(loaded) > 1 else (
             Path(out) if out is not None else camp.path / "figures")
-        paths += _save(CAMPAIGN_FIGURES, [camp], Context(title, settings), target)
+        figures = _save(CAMPAIGN_FIGURES, [camp], Context(title, settings), target)
+        write_caption([camp], title, settings, figures, target)
+        paths += figures
     return paths
 
 

@@ -22,6 +22,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from nnmpc.report.data import RunData
+from nnmpc.report.titles import CHARS_PER_INCH, title_line
 
 DPI = 110
 DESIRED_STYLE = {"color": "black", "ls": "--", "lw": 1.6, "zorder": 5}
@@ -36,7 +37,8 @@ class Skip:
 
 @dataclass(frozen=True)
 class Context:
-    """title: the scenario(s); settings: the shared settings that differ from the defaults."""
+    """title: the scenario(s); settings: the command line's ``key=value`` items the runs share
+    (:func:`~nnmpc.report.titles.command_line`)."""
 
     title: str
     settings: Sequence[str] = ()
@@ -56,12 +58,11 @@ def _figure(nrows: int = 1, ncols: int = 1, height: float = 2.6, width: float = 
 
 
 def _finish(fig: Figure, ctx: Context, what: str, runs: list[RunData]) -> Figure:
-    """Title: the quantity and the scenario, then the settings (wrapped); a figure-level legend
-    naming the runs when there are several."""
-    lines = [f"{what} — {ctx.title}"]
-    if ctx.settings:
-        lines += textwrap.wrap(", ".join(ctx.settings), 110)
-    fig.suptitle("\n".join(lines), fontsize=9)
+    """Title: one line naming the quantity, the scenario and the command line's settings, long
+    values shortened (:func:`~nnmpc.report.titles.title_line`; the caption file has them whole); a
+    figure-level legend naming the runs when there are several."""
+    chars = int(CHARS_PER_INCH * fig.get_figwidth())
+    fig.suptitle(title_line(what, ctx.title, ctx.settings, chars), fontsize=9)
     if len(runs) > 1:
         handles = [fig.axes[0].plot([], [], color=_color(i), lw=2)[0] for i in range(len(runs))]
         labels = ["\n".join(textwrap.wrap(r.label, 60)) for r in runs]

@@ -36,14 +36,6 @@ POINTS = ((5, 2), (10, 10))
 FUNCTIONS = ("nlp_f", "nlp_grad_f", "nlp_hess_l")
 
 
-def casadi_available() -> bool:
-    try:
-        import casadi  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 def _p95(x: list[float]) -> float:
     return float(np.percentile(np.asarray(x), 95))
 

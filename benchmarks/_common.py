@@ -4,9 +4,6 @@ from __future__ import annotations
 
 import json
 import platform
-import statistics
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import torch
@@ -16,19 +13,6 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 def setup(threads: int = 1) -> None:
     torch.set_num_threads(threads)
-
-
-def median_time(fn: Callable[[], object], repeats: int = 20, warmup: int = 3, inner: int = 1) -> float:
-    """Median wall time of ``fn`` in seconds over ``repeats`` runs (each ``inner`` calls)."""
-    for _ in range(warmup):
-        fn()
-    samples = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(inner):
-            fn()
-        samples.append((time.perf_counter() - t0) / inner)
-    return statistics.median(samples)
 
 
 def machine() -> dict[str, object]:

@@ -23,7 +23,7 @@ __all__ = ["RunResult", "__version__", "compose", "run"]
 
 def __getattr__(name: str) -> Any:
     if name in ("run", "compose", "RunResult"):
-        from nnmpc import api
+        from nnmpc import api  # on first use: ``import nnmpc`` loads neither torch nor Hydra
 
         return getattr(api, name)
     raise AttributeError(f"module 'nnmpc' has no attribute {name!r}")

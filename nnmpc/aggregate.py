@@ -189,7 +189,7 @@ def merge_shards(dirs: Sequence[str | Path], out: str | Path | None = None, part
 def main(argv: list[str] | None = None) -> None:
     """Console script ``nnmpc-aggregate SHARD_DIR... [--out DIR] [--partial] [--overwrite]``."""
     from nnmpc.cli import exit_user_error
-    from nnmpc.sim.campaign import summary_table
+    from nnmpc.sim.campaign import campaign_summary_table
 
     doc = __doc__ or ""
     ap = argparse.ArgumentParser(prog=PROG, description=doc.splitlines()[0],
@@ -207,5 +207,5 @@ def main(argv: list[str] | None = None) -> None:
     except AggregateError as exc:
         exit_user_error(exc, PROG, "nothing was written")
     metrics = json.loads((out / "metrics.json").read_text())
-    print(summary_table(metrics))  # noqa: T201 - the console script's report
+    print(campaign_summary_table(metrics))  # noqa: T201 - the console script's report
     print(f"merged {len(metrics['shards'])} shard(s) into {out}")  # noqa: T201

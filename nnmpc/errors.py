@@ -56,6 +56,7 @@ def _hydra_user_error(exc: BaseException) -> bool:
     """Hydra's composition errors (bad override, unknown group option, missing config) are user
     errors; its instantiation errors only when the target cannot be found or does not take the
     arguments given. Other instantiation errors wrap what the target raised, judged on its own."""
+    # here, not at the top: every layer imports this module, and the robot alone needs no Hydra
     from hydra.errors import CompactHydraException, InstantiationException
 
     if not isinstance(exc, CompactHydraException):

@@ -84,7 +84,7 @@ def _holder(path: Path) -> str:
 def _lock(path: Path) -> int:
     """An fd holding an exclusive flock on ``path`` (created if missing); RunDirectoryError if a
     live process holds it."""
-    import fcntl
+    import fcntl  # POSIX only: imported where the lock is taken, so the module imports anywhere
 
     while True:
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)

@@ -325,11 +325,11 @@ def run(cfg: DictConfig, prepared: Prepared | None = None) -> dict[str, Any]:
 
 def summary_table(metrics: dict[str, Any]) -> str:
     """The metrics as an aligned two-column table (nested values flattened with dots); a
-    campaign's as its aggregate table (:func:`nnmpc.sim.campaign.summary_table`)."""
+    campaign's as its aggregate table (:func:`nnmpc.sim.campaign.campaign_summary_table`)."""
     if isinstance(metrics.get("robots"), list):
-        from nnmpc.sim.campaign import summary_table as campaign_table
+        from nnmpc.sim.campaign import campaign_summary_table
 
-        return campaign_table(metrics)
+        return campaign_summary_table(metrics)
     flat: list[tuple[str, str]] = []
 
     def walk(prefix: str, v: Any) -> None:

@@ -127,13 +127,6 @@ def _gram(x: torch.Tensor) -> torch.Tensor:
     return flat.transpose(1, 2) @ flat
 
 
-def _weighted_gram(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-    """Σ_j w_j x_jᵀ x_j for x (B, N, k, d), w (B, N) (any sign): (B, d, d)."""
-    flat = x.reshape(x.shape[0], -1, x.shape[-1])
-    wx = (x * w[..., None, None]).reshape(flat.shape)
-    return wx.transpose(1, 2) @ flat
-
-
 def autograd_second_order(term: nn.Module, prediction: Prediction, jet: PredictionJet) -> SecondOrder:
     """:meth:`CostTerm.second_order` of any term by autograd: the gradient and the exact
     Hessian of the term in the prediction's fields, contracted with the field derivatives of

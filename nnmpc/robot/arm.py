@@ -34,7 +34,6 @@ from nnmpc.robot.kinematics import SerialChainKinematics
 
 ROBOT_KEYS = ("ee_link", "actuator", "friction", "capsules", "link_radius", "gravity", "link_masses", "limits",
               "continuous_range", "sample_time", "horizon", "control_horizon", "theta0")
-RUN_KEYS = ("sample_time", "horizon", "control_horizon", "theta0")
 # What a URDF without a packaged robot config gets (the torque-controlled arm of docs/model.md#run-defaults).
 GENERIC_DEFAULTS: dict[str, Any] = {
     "ee_link": None, "actuator": {"type": "torque"}, "friction": {"D_v": 0.0, "D_d": 0.0, "smoothing": 0.01},
@@ -186,7 +185,9 @@ def _merge(base: Mapping[str, Any], given: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _number(value: Any, key: str, check, allowed: str) -> float:
+def _checked_float(value: Any, key: str, check, allowed: str) -> float:
+    """``value`` as a float if it is a finite number (not a bool) that passes ``check``; else a
+    RobotConfigError naming ``robot.<key>`` and what is ``allowed``."""
     if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value) or not check(value):
         raise RobotConfigError(f"robot.{key}: must be {allowed}, got {value!r}")
     return float(value)
@@ -224,7 +225,7 @@ def _friction(desc: SerialChainDescription, spec: Any) -> JointFriction:
     names = desc.joint_names
     D_v = per_joint(spec.get("D_v", 0.0), names, "robot.friction.D_v", nonnegative=True)
     D_d = per_joint(spec.get("D_d", 0.0), names, "robot.friction.D_d", nonnegative=True)
-    smoothing = _number(spec.get("smoothing", 0.01), "friction.smoothing", lambda x: x > 0, "> 0 rad/s")
+    smoothing = _checked_float(spec.get("smoothing", 0.01), "friction.smoothing", lambda x: x > 0, "> 0 rad/s")
     return JointFriction(D_v, D_d, smoothing)
 
 
@@ -278,15 +279,15 @@ def build_robot(urdf: str | Path = "paper4dof", **keys: Any) -> ActuatedArm:
     desc = _with_limits(desc, cfg["limits"])
     actuator = build_actuator(desc, cfg["actuator"])
     friction = _friction(desc, cfg["friction"])
-    link_radius = _number(cfg["link_radius"], "link_radius", lambda x: x >= 0, ">= 0 m")
-    gravity = _number(cfg["gravity"], "gravity", lambda x: True, "a finite number, m/s^2")
+    link_radius = _checked_float(cfg["link_radius"], "link_radius", lambda x: x >= 0, ">= 0 m")
+    gravity = _checked_float(cfg["gravity"], "gravity", lambda x: True, "a finite number, m/s^2")
     capsules = build_capsules(desc, cfg["capsules"], link_radius)
     masses = None
     if cfg["link_masses"] is not None:
         masses = per_joint(cfg["link_masses"], desc.link_names, "robot.link_masses", nonnegative=True)
     horizon = _integer(cfg["horizon"], "horizon", 1)
     run = {
-        "sample_time": _number(cfg["sample_time"], "sample_time", lambda x: x > 0, "> 0 s"),
+        "sample_time": _checked_float(cfg["sample_time"], "sample_time", lambda x: x > 0, "> 0 s"),
         "horizon": horizon,
         "control_horizon": _integer(cfg["control_horizon"], "control_horizon", 1, horizon),
         "theta0": _theta0(desc, cfg["theta0"]),

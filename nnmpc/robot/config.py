@@ -19,8 +19,6 @@ from nnmpc.robot.errors import RobotConfigError
 
 ROBOT_CONF_DIR = Path(__file__).resolve().parents[2] / "conf" / "robot"
 
-PerJoint = float | Sequence[float] | Mapping[str, float]
-
 
 def per_joint(value: Any, names: Sequence[str], key: str, *, positive: bool = False, nonnegative: bool = False,
               nonzero: bool = False, partial: bool = False, allow_inf: bool = False) -> list[Any]:

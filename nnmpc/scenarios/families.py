@@ -81,14 +81,15 @@ def generator(seed: int, robot: int, key: str) -> np.random.Generator:
                                                          zlib.crc32(key.encode())]))
 
 
-def _number(x: Any) -> bool:
+def _is_finite_number(x: Any) -> bool:
+    """``x`` is an int or float (not a bool) and finite."""
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(float(x))
 
 
 def _distribution_error(key: str, value: Mapping[str, Any]) -> str | None:
     name, params = next(iter(value.items()))
     ok = (isinstance(params, Sequence) and not isinstance(params, (str, bytes)) and len(params) == 2
-          and all(_number(p) for p in params))
+          and all(_is_finite_number(p) for p in params))
     if ok and name == "uniform":
         ok = params[0] <= params[1]
     if ok and name == "normal":

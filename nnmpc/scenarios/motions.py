@@ -46,7 +46,8 @@ def _vec(key: str, value: Any, n: int = 3) -> np.ndarray:
     return v
 
 
-def _num(key: str, value: Any, positive: bool = False) -> float:
+def _motion_float(key: str, value: Any, positive: bool = False) -> float:
+    """``value`` as a finite float (> 0 with ``positive``); else a ConfigError naming ``key``."""
     try:
         v = float(value)
     except (TypeError, ValueError) as exc:
@@ -83,7 +84,7 @@ class Linear(Motion):
 
     def __init__(self, start: Sequence[float], velocity: Sequence[float], t0: float = 0.0, key: str = "motion"):
         self.start, self.velocity = _vec(f"{key}.start", start), _vec(f"{key}.velocity", velocity)
-        self.t0 = _num(f"{key}.t0", t0)
+        self.t0 = _motion_float(f"{key}.t0", t0)
 
     def position(self, t: float | np.ndarray) -> np.ndarray:
         return self.start + (_times(t) - self.t0)[..., None] * self.velocity
@@ -95,8 +96,8 @@ class Circle(Motion):
     def __init__(self, center: Sequence[float], radius: float, angular_speed: float,
                  axis: Sequence[float] = (0.0, 0.0, 1.0), phase: float = 0.0, t0: float = 0.0, key: str = "motion"):
         self.center = _vec(f"{key}.center", center)
-        self.radius = _num(f"{key}.radius", radius, positive=True)
-        self.omega = _num(f"{key}.angular_speed", angular_speed)
+        self.radius = _motion_float(f"{key}.radius", radius, positive=True)
+        self.omega = _motion_float(f"{key}.angular_speed", angular_speed)
         a = _vec(f"{key}.axis", axis)
         if not np.linalg.norm(a) > 0:
             raise ConfigError(f"{key}.axis={list(axis)!r} is invalid: allowed a non-zero vector")
@@ -105,7 +106,7 @@ class Circle(Motion):
         self.u = np.cross(a, ref)
         self.u /= np.linalg.norm(self.u)
         self.v = np.cross(a, self.u)
-        self.phase, self.t0 = _num(f"{key}.phase", phase), _num(f"{key}.t0", t0)
+        self.phase, self.t0 = _motion_float(f"{key}.phase", phase), _motion_float(f"{key}.t0", t0)
 
     def position(self, t: float | np.ndarray) -> np.ndarray:
         ang = (self.phase + self.omega * (_times(t) - self.t0))[..., None]
@@ -120,7 +121,7 @@ class Lissajous(Motion):
         self.center = _vec(f"{key}.center", center)
         self.amplitudes = _vec(f"{key}.amplitudes", amplitudes)
         self.frequencies = _vec(f"{key}.frequencies", frequencies)
-        self.phases, self.t0 = _vec(f"{key}.phases", phases), _num(f"{key}.t0", t0)
+        self.phases, self.t0 = _vec(f"{key}.phases", phases), _motion_float(f"{key}.t0", t0)
 
     def position(self, t: float | np.ndarray) -> np.ndarray:
         tau = (_times(t) - self.t0)[..., None]
@@ -159,7 +160,7 @@ class PaperSphere(Motion):
     """The paper's moving sphere, eqs. [50]–[51], with its clock started at ``t0`` s."""
 
     def __init__(self, t0: float = 10.0, key: str = "motion"):
-        self.t0 = _num(f"{key}.t0", t0)
+        self.t0 = _motion_float(f"{key}.t0", t0)
 
     def position(self, t: float | np.ndarray) -> np.ndarray:
         return paper_sphere_center(torch.as_tensor(_times(t)), t0=self.t0).numpy()

@@ -32,7 +32,8 @@ class ScenarioConfigError(ConfigError):
     """A scenario value is out of range; the message names the key."""
 
 
-def _number(key: str, value: object, allowed: str = "a finite number") -> float:
+def _scenario_float(key: str, value: object, allowed: str = "a finite number") -> float:
+    """``value`` as a finite float; else a ScenarioConfigError naming ``key`` and what is ``allowed``."""
     try:
         x = float(value)  # type: ignore[arg-type]
     except (TypeError, ValueError):
@@ -66,7 +67,7 @@ def _windows(key: str, value: object) -> tuple[tuple[float, float], ...]:
         pair = _seq(f"{key}[{i}]", w, allowed)
         if len(pair) != 2:
             raise ScenarioConfigError(f"{key}[{i}]={_plain(w)!r} is invalid: allowed {allowed}")
-        a, b = (_number(f"{key}[{i}]", x, allowed) for x in pair)
+        a, b = (_scenario_float(f"{key}[{i}]", x, allowed) for x in pair)
         if not 0 <= a < b:
             raise ScenarioConfigError(f"{key}[{i}]={[a, b]!r} is invalid: allowed {allowed}")
         out.append((a, b))
@@ -84,13 +85,14 @@ def _joint_event(key: str, value: object, n_joints: int, extra: str, extra_defau
     unknown = [k for k in value if k not in ("time", "joint", extra)]
     if unknown:
         raise ScenarioConfigError(f"{key}: unknown key(s) {unknown}: allowed {['time', 'joint', extra]}")
-    t = _number(f"{key}.time", value.get("time"), "a time >= 0 s")
+    t = _scenario_float(f"{key}.time", value.get("time"), "a time >= 0 s")
     if t < 0:
         raise ScenarioConfigError(f"{key}.time={t!r} is invalid: allowed a time >= 0 s")
     joint = value.get("joint", 1)
     if isinstance(joint, bool) or not isinstance(joint, int) or not 1 <= joint <= n_joints:
         raise ScenarioConfigError(f"{key}.joint={joint!r} is invalid: allowed an integer in 1..{n_joints}")
-    return {"time": t, "joint": joint, extra: _number(f"{key}.{extra}", value.get(extra, extra_default), extra_allowed)}
+    amount = _scenario_float(f"{key}.{extra}", value.get(extra, extra_default), extra_allowed)
+    return {"time": t, "joint": joint, extra: amount}
 
 
 @dataclass(frozen=True)
@@ -115,7 +117,7 @@ def sphere_motion(key: str, s: Mapping[str, object]) -> Motion:
     if isinstance(spec, Mapping):
         return make_motion(spec, f"{key}.motion")
     if spec == "paper_sphere":
-        return PaperSphere(_number(f"{key}.t0", s.get("t0", 10.0)), key=key)
+        return PaperSphere(_scenario_float(f"{key}.t0", s.get("t0", 10.0)), key=key)
     if spec == "static":
         return Static(s.get("center", (0.0, 0.0, 0.0)), key=key)  # type: ignore[arg-type]
     return make_motion(str(spec), f"{key}.motion")
@@ -158,7 +160,7 @@ def _offset(ref: Mapping[str, object]) -> np.ndarray:
     value = ref.get("offset")
     if value is None:
         return np.zeros(3)
-    out = np.asarray([_number("scenario.reference.offset", x, allowed)
+    out = np.asarray([_scenario_float("scenario.reference.offset", x, allowed)
                       for x in _seq("scenario.reference.offset", value, allowed)], dtype=np.float64)
     if out.shape != (3,):
         raise ScenarioConfigError(f"scenario.reference.offset={_plain(value)!r} is invalid: allowed {allowed}")
@@ -232,7 +234,7 @@ class Scenario:
         if not (isinstance(self.duration, (int, float)) and math.isfinite(self.duration) and self.duration > 0):
             raise ScenarioConfigError(f"scenario.duration={self.duration!r} is invalid: allowed > 0 s")
         theta0 = _seq("scenario.theta0", self.theta0, "a list of finite angles, rad (one per joint)")
-        self.theta0 = tuple(_number("scenario.theta0", x, "a list of finite angles, rad (one per joint)")
+        self.theta0 = tuple(_scenario_float("scenario.theta0", x, "a list of finite angles, rad (one per joint)")
                             for x in theta0)
         ref = dict(self.reference)
         kind = ref.get("kind")
@@ -241,7 +243,7 @@ class Scenario:
         self.reference_kind = str(kind)
         if kind == "point":
             point = _seq("scenario.reference.point", ref.get("point"), "3 numbers [x, y, z], m")
-            self.point = np.asarray([_number("scenario.reference.point", x, "3 numbers [x, y, z], m")
+            self.point = np.asarray([_scenario_float("scenario.reference.point", x, "3 numbers [x, y, z], m")
                                      for x in point], dtype=np.float64)
             if self.point.shape != (3,):
                 raise ScenarioConfigError(f"scenario.reference.point={ref.get('point')!r}: expected 3 numbers, m")
@@ -275,11 +277,11 @@ class Scenario:
                 raise ScenarioConfigError(f"scenario.boxes.{name}: {exc}") from exc
         self.sphere_list: list[MovingSphere] = []
         for name, s in dict(self.spheres).items():
-            radius = _number(f"scenario.spheres.{name}.radius", s.get("radius", 0.1), "> 0 m")
+            radius = _scenario_float(f"scenario.spheres.{name}.radius", s.get("radius", 0.1), "> 0 m")
             if not radius > 0:
                 raise ScenarioConfigError(f"scenario.spheres.{name}.radius={radius!r} is invalid: allowed > 0 m")
             motion = sphere_motion(f"scenario.spheres.{name}", s)
-            appear = _number(f"scenario.spheres.{name}.appear_at", s.get("appear_at", 0.0), "a time >= 0 s")
+            appear = _scenario_float(f"scenario.spheres.{name}.appear_at", s.get("appear_at", 0.0), "a time >= 0 s")
             if not 0.0 <= appear < self.duration:
                 raise ScenarioConfigError(f"scenario.spheres.{name}.appear_at={appear!r} is invalid: allowed "
                                           f"[0, duration={self.duration}) s")
@@ -287,10 +289,10 @@ class Scenario:
         self.mass_event: MassChange | None = None
         if self.mass_change is not None:
             mc = dict(self.mass_change)
-            delta = (_number("scenario.mass_change.delta", mc.get("delta", 2.0), "a finite number of kg")
-                     if self.mass_delta is None else _number("scenario.mass_delta", self.mass_delta,
+            delta = (_scenario_float("scenario.mass_change.delta", mc.get("delta", 2.0), "a finite number of kg")
+                     if self.mass_delta is None else _scenario_float("scenario.mass_delta", self.mass_delta,
                                                               "a finite number of kg"))
-            t_change = _number("scenario.mass_change.time", mc.get("time", 20.0), "a time >= 0 s")
+            t_change = _scenario_float("scenario.mass_change.time", mc.get("time", 20.0), "a time >= 0 s")
             link = mc.get("link", 4)
             if isinstance(link, bool) or not isinstance(link, int) or not 1 <= link <= len(self.theta0):
                 raise ScenarioConfigError(f"scenario.mass_change.link={link!r} is invalid: allowed an integer in "
@@ -306,7 +308,7 @@ class Scenario:
                                       f"{sorted(Faults.__dataclass_fields__)}")
         f_any: dict[str, Any] = f
         n = len(self.theta0)
-        noise = _number("scenario.faults.joint_noise_std", f_any.get("joint_noise_std", 0.0) or 0.0, ">= 0 rad")
+        noise = _scenario_float("scenario.faults.joint_noise_std", f_any.get("joint_noise_std", 0.0) or 0.0, ">= 0 rad")
         times = _seq("scenario.faults.solver_fault_at", f_any.get("solver_fault_at"), "a list of times, s")
         self.fault = Faults(
             joint_noise_std=noise,
@@ -316,7 +318,7 @@ class Scenario:
                                          "factor", 0.5, ">= 0 (a gain factor)"),
             joint_spike=_joint_event("scenario.faults.joint_spike", f_any.get("joint_spike"), n, "value", 1.0e3,
                                      "a finite number of rad"),
-            solver_fault_at=tuple(_number(f"scenario.faults.solver_fault_at[{i}]", x, "a time >= 0 s")
+            solver_fault_at=tuple(_scenario_float(f"scenario.faults.solver_fault_at[{i}]", x, "a time >= 0 s")
                                   for i, x in enumerate(times)),
         )
         if self.fault.joint_noise_std < 0:

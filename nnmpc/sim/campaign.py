@@ -8,7 +8,7 @@ so the shards of a campaign together run exactly the robots of the unsharded cam
 :mod:`nnmpc.aggregate` merges their directories into one.
 
 :func:`draw_scenarios` draws, checks and builds the scenarios of a shard's robots;
-:func:`summary_table` prints a campaign's aggregate (``metrics.json``'s ``aggregate`` and
+:func:`campaign_summary_table` prints a campaign's aggregate (``metrics.json``'s ``aggregate`` and
 ``counts``).
 """
 
@@ -27,7 +27,7 @@ from nnmpc.scenarios import Scenario, families
 from nnmpc.sim.metrics import AGGREGATED, HIGHER_IS_BETTER
 from nnmpc.validation import check_scenario_draw, robot_errors, snap_scenario_times
 
-__all__ = ["Campaign", "Draw", "draw_scenarios", "shard_range", "summary_table"]
+__all__ = ["Campaign", "Draw", "draw_scenarios", "campaign_summary_table", "shard_range"]
 
 #: robots shown in the recording when ``campaign.record`` is not set
 DEFAULT_RECORD = 4
@@ -153,7 +153,7 @@ _ROWS = {"tracking_rmse_m": ("tracking RMSE (cm)", 100.0), "tracking_max_m": ("t
          "min_clearance_m": ("min clearance (cm)", 100.0), "capture_time_s": ("capture time (s)", 1.0)}
 
 
-def summary_table(metrics: dict[str, Any]) -> str:
+def campaign_summary_table(metrics: dict[str, Any]) -> str:
     """A campaign's ``metrics.json`` as a table: one row per aggregated metric (mean ± half the
     95 % interval, median, the bad tail, worst, robots with a value), then the counts."""
     agg = metrics.get("aggregate") or {}

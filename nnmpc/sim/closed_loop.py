@@ -10,7 +10,7 @@ per sample, every robot with its own plant, scenario draw, adapted weights and d
 estimate. A campaign's results hold every robot's metrics and their aggregate (``metrics.json``:
 ``robots``, ``aggregate``, ``counts``, ``campaign``) and its time series have a robot axis
 (``timeseries.npz``: ``t`` (N,), every other series (B, N, ...)); its recording shows the first
-``campaign.record`` robots and the aggregate series (:mod:`nnmpc.viz.campaign`).
+``campaign.record`` robots and the aggregate series (:mod:`nnmpc.viz.campaign_recording`).
 
 Nothing is lost: while the run goes on, ``timeseries.npz`` and a partial ``metrics.json``
 (``"complete": false``) are refreshed atomically every ``snapshot_every`` samples or
@@ -50,7 +50,7 @@ from nnmpc.sim.history import History
 from nnmpc.sim.metrics import aggregate, campaign_counts, horizon_error, robot_metrics
 from nnmpc.sim.progress import Progress
 from nnmpc.sim.world import World
-from nnmpc.viz.campaign import log_campaign_sample, log_campaign_scene
+from nnmpc.viz.campaign_recording import log_campaign_sample, log_campaign_scene
 from nnmpc.viz.scene import log_sample, log_static_scene
 
 __all__ = ["deferred_signals", "resolve_path", "run_closed_loop"]

@@ -92,7 +92,7 @@ def camera_for(points: np.ndarray, direction: Sequence[float] = EYE_DIRECTION, m
 def build_blueprint(series: Iterable[Panel], camera: Camera | None = None, events: bool = True):
     """The ``rerun.blueprint.Blueprint``: the 3D scene (with ``camera`` if given) and the events
     log on the left, the panels in a grid on the right."""
-    import rerun.blueprint as rrb
+    import rerun.blueprint as rrb  # rerun loads on first use, after RerunLogger set its allocator's env
 
     eye = None
     if camera is not None:

@@ -90,7 +90,7 @@ def read_recording(path: str | Path) -> Recording:
 
     Raises FileNotFoundError for a missing file and ValueError (naming the file) for one that
     Rerun cannot read or that holds no recording."""
-    from rerun.chunk import RrdReader
+    from rerun.chunk import RrdReader  # rerun loads on first use (see nnmpc.viz.rerun_logger)
 
     path = Path(path)
     if not path.is_file():

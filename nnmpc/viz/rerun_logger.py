@@ -132,7 +132,7 @@ class RerunLogger:
     @staticmethod
     def default_blueprint():
         """The layout used when nobody sends one: the 3D scene, the viewer's own views for the rest."""
-        import rerun.blueprint as rrb
+        import rerun.blueprint as rrb  # lazy, as ``rr`` in __init__
 
         return rrb.Blueprint(rrb.Spatial3DView(origin="world", name="scene (z up)"), auto_layout=True,
                              auto_views=True, collapse_panels=True)
@@ -301,8 +301,3 @@ class RerunLogger:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def finite_or_none(x: float) -> float | None:
-    """JSON-safe float."""
-    return float(x) if math.isfinite(x) else None

@@ -33,6 +33,8 @@ import time
 from pathlib import Path
 from urllib.parse import quote
 
+import psutil
+
 log = logging.getLogger(__name__)
 
 LOCALHOST = "127.0.0.1"
@@ -117,8 +119,6 @@ class WebViewer:
 
     def start(self) -> str:
         """Serve the file, start the viewer, wait until its page answers; returns the URL."""
-        import psutil
-
         handler = functools.partial(_OneFileHandler, file=self.rrd)
         self._server = http.server.ThreadingHTTPServer((LOCALHOST, 0), handler)
         self._server.daemon_threads = True
@@ -157,8 +157,6 @@ class WebViewer:
 
     def stop(self, timeout: float = 10.0) -> None:
         """Stop the viewer binary, then the ``rerun`` script (each by its pid), then the file server."""
-        import psutil
-
         for child in self._children:
             try:
                 child.terminate()

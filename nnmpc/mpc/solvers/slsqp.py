@@ -44,7 +44,7 @@ class SLSQP(Solver):
 
     def _solve_one(self, problem: MPCProblem, x0: np.ndarray, counter: list[int]
                    ) -> tuple[np.ndarray, float, int, bool]:
-        from scipy.optimize import minimize
+        from scipy.optimize import minimize  # loaded by the solver=slsqp runs only
 
         def fun(x: np.ndarray) -> tuple[float, np.ndarray]:
             counter[0] += 1

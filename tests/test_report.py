@@ -14,10 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
 from nnmpc.report import CAMPAIGN_FIGURES, FIGURES, ReportInputError, main, write_report
 from nnmpc.report import figures as F
-from nnmpc.report.data import differences, load_run
+from nnmpc.report.data import RunData, differences, load_run
 from nnmpc.report.titles import label_runs, reconstructed_overrides, shorten, title_line
 from nnmpc.runner import CONF_DIR, run
 
@@ -117,7 +118,7 @@ def test_title_line_shortens_values_and_counts_what_does_not_fit():
     assert title_line("xyz", "S1", []) == "xyz — S1"
 
 
-def test_a_reconstructed_command_line_names_an_interpolated_key_once():
+def test_a_reconstructed_command_line_names_an_interpolated_key_once(tmp_path):
     """plant.theta0 is ${robot.theta0}: a changed start posture is one override, not two."""
     from nnmpc.report.titles import _composed
 
@@ -126,6 +127,12 @@ def test_a_reconstructed_command_line_names_an_interpolated_key_once():
     posture = [0.1, 0.5, -1.0, 0.5]
     flat = {**base, "robot.theta0": posture, "plant.theta0": posture, "seed": 7}
     assert reconstructed_overrides(flat, "reach") == [f"robot.theta0={posture}", "seed=7"]
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfgs = [OmegaConf.to_container(compose("config", overrides=["scenario=reach", *o]), resolve=True)
+                for o in ([], [f"robot.theta0={posture}"])]
+    runs = [RunData(tmp_path / name, {"t": np.zeros(1)}, cfg) for name, cfg in zip("ab", cfgs, strict=True)]
+    assert label_runs(runs) == ("S0 reach", [])  # the defaults: nothing shared to name
+    assert [r.label for r in runs] == ["robot.theta0=[0.0, 0.6, -1.2, 0.6]", f"robot.theta0={posture}"]
 
 
 def test_desired_path_is_drawn_above_the_end_effector_path(runs):

@@ -143,11 +143,15 @@ def command_line(runs: Sequence[RunData]) -> list[str]:
 
 
 def label_runs(runs: list[RunData]) -> tuple[str, list[str]]:
-    """Set each run's legend label to what differs among the runs (or its directory name when
-    nothing does), and return the title (the scenario or scenarios) and the shared command line
-    (:func:`command_line`)."""
+    """Set each run's legend label to what differs among the runs (a key that follows another by
+    interpolation left out; its directory name when nothing differs), and return the title (the
+    scenario or scenarios) and the shared command line (:func:`command_line`)."""
     flats = [{k: v for k, v in flatten(r.cfg).items() if not _ignored(k)} for r in runs]
     per_run = differences(flats) if len(runs) > 1 else [[] for _ in runs]
+    choice = _scenario_choice(runs[0].scenario_name) if len(runs) > 1 else None
+    composed = None if choice is None else _composed((f"scenario={choice}",))
+    if composed is not None:
+        per_run = [_without_interpolated(items, composed[1]) for items in per_run]
     for r, items in zip(runs, per_run, strict=True):
         r.label = ", ".join(items) if items else r.path.name
     if len({r.label for r in runs}) < len(runs):

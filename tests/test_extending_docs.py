@@ -16,6 +16,7 @@ import nnmpc
 DOC = Path(__file__).resolve().parents[1] / "docs" / "extending.md"
 BLOCK = re.compile(r"```(python|yaml)\n(.*?)```", re.S)
 CONF_PATH = re.compile(r"`(conf/[a-z_]+/[a-z_]+\.yaml)`")
+ADD_TERM = re.compile(r"`(\+cost\.terms\.effort=\{[^`]*\})`")
 
 
 def _blocks() -> tuple[str, dict[str, str]]:
@@ -52,7 +53,7 @@ def mypackage(tmp_path, monkeypatch):
 
 def test_a_run_with_the_documented_solver_cost_term_and_disturbance(mypackage, tmp_path):
     result = nnmpc.run([f"hydra.searchpath=[file://{mypackage / 'conf'}]", "solver=projected_gradient",
-                        "+cost.terms.effort={_target_: mypackage.InputEffort, weight: 1.0e-3}",
+                        ADD_TERM.search(DOC.read_text()).group(1),
                         "disturbance=half_residual", "scenario=reach", "scenario.duration=2.0",
                         f"run_dir={tmp_path / 'run'}", "progress=false", "logger.enabled=false"])
     import mypackage as mine

@@ -1,7 +1,8 @@
 """The adaptive neuro-predictive controller: everything on the controller side of the loop.
 
 At each sample k it receives a :class:`Measurement` (joint angles and object positions, nothing
-else) for B robots, in order (docs/model.md#overview, #disturbance, #adaptation, #object-predictors, #nmpc):
+else) for B robots, and in order (docs/model.md#overview, #disturbance, #adaptation,
+#object-predictors, #nmpc):
 
 1. estimates the disturbance from the last measured transition (offset-free MPC,
    :mod:`nnmpc.estimation.disturbance`) and adapts the joint predictor's output layers on the new

@@ -25,7 +25,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("estimation",),                            # disturbance estimates (on a predictor)
     ("mpc",),                                   # the NMPC problem and its solvers
     ("controller",),                            # the adaptive NMPC controller
-    ("viz", "validation"),                      # the recording; checks before a run
+    ("viz", "validation"),                      # the recording (below sim while the loop logs to it); checks
     ("sim",),                                   # the world of B robots, the loops, campaigns
     ("cli", "rundir"),                          # command-line plumbing, run directories
     ("runner",),                                # nnmpc-run

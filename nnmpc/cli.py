@@ -11,17 +11,10 @@ status 2 (:func:`exit_user_error`); ``debug=true`` or ``HYDRA_FULL_ERROR=1`` rai
 
 from __future__ import annotations
 
-import copy
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
-
-from hydra import compose, initialize_config_dir
-from hydra._internal.utils import get_args_parser
-from hydra.types import RunMode
-from omegaconf import open_dict
-from omegaconf.errors import InterpolationResolutionError, MissingMandatoryValue
 
 from nnmpc.errors import EXIT_USER_ERROR, debug_requested, find_user_error, format_user_error
 
@@ -55,6 +48,8 @@ def _debug_override(overrides: Sequence[str]) -> bool:
 
 def _single_run_overrides(argv: Sequence[str]) -> list[str] | None:
     """The overrides of a plain single run of a Hydra app (None for anything else)."""
+    from hydra._internal.utils import get_args_parser
+
     try:
         args = get_args_parser().parse_args(list(argv))
     except SystemExit:  # Hydra parses again and reports the usage error itself
@@ -74,6 +69,10 @@ def precheck(prog: str, config_name: str, check: Callable[[Any], None], argv: Se
     and where the config cannot be resolved outside a running Hydra app (``${hydra:...}``
     interpolations in user keys).
     """
+    from hydra import compose, initialize_config_dir
+    from hydra.types import RunMode
+    from omegaconf.errors import InterpolationResolutionError, MissingMandatoryValue
+
     overrides = _single_run_overrides(sys.argv[1:] if argv is None else argv)
     if overrides is None:
         return
@@ -96,6 +95,10 @@ def precheck(prog: str, config_name: str, check: Callable[[Any], None], argv: Se
 
 def without_hydra(cfg: Any) -> Any:
     """A copy of a composed config without its ``hydra`` node (what Hydra's task function gets)."""
+    import copy
+
+    from omegaconf import open_dict
+
     out = copy.deepcopy(cfg)
     with open_dict(out):
         out.pop("hydra", None)

@@ -1,4 +1,4 @@
-"""Collision capsules: several per link, each a segment in its link's frame and a radius (SPEC §12).
+"""Collision capsules: several per link, each a segment in its link's frame and a radius (docs/model.md#capsules).
 
 Where they come from, per moving link, first match wins:
 
@@ -10,7 +10,7 @@ Where they come from, per moving link, first match wins:
    cylinder), a sphere a zero-length capsule, a box a capsule on its longest axis with the half
    diagonal of the other two edges as radius (it contains the box); meshes are skipped;
 3. one capsule from the link's joint origin to the next joint origin (the last link to the end
-   effector) with radius ``link_radius``: the paper's arm (SPEC §2).
+   effector) with radius ``link_radius``: the paper's arm (docs/model.md#frames).
 
 Capsules contained in another capsule of the same link (to 0.1 mm) are dropped: the union,
 hence every distance, is unchanged (Panda's cylinders carry a sphere at each end that their
@@ -32,9 +32,11 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import torch
 
 from nnmpc.robot.description import CollisionShape, SerialChainDescription
 from nnmpc.robot.errors import RobotConfigError
+from nnmpc.robot.meshes import sample_surface
 
 
 @dataclass(frozen=True)
@@ -62,7 +64,7 @@ class CapsuleSet:
 
 def chain_capsules(description: SerialChainDescription, radius: float) -> CapsuleSet:
     """One capsule per link from its joint origin to the next joint origin (the last link's to
-    the end effector), in link frames, radius ``radius`` m (the paper's arm, SPEC §2)."""
+    the end effector), in link frames, radius ``radius`` m (the paper's arm, docs/model.md#frames)."""
     if not (math.isfinite(float(radius)) and radius >= 0):
         raise RobotConfigError(f"robot.link_radius: must be >= 0, got {radius}")
     ends = [description.joint_origins[j + 1, :3, 3].numpy() for j in range(description.n_joints - 1)]
@@ -263,10 +265,6 @@ def mesh_coverage(kinematics, q, margin: float = 0.0, points: int = 20000) -> di
     The union counts, not the link's own capsules: a URDF's collision primitives may split the
     arm differently from its meshes (Panda's link-2 capsule covers the joint-2 housing of the
     link-1 mesh)."""
-    import torch
-
-    from nnmpc.robot.meshes import sample_surface
-
     d = kinematics.description
     q = torch.as_tensor(q, dtype=torch.float64).reshape(1, -1)
     with torch.no_grad():

@@ -2,7 +2,7 @@
 
 Per sample k (issue 5): apply the scenarios' events → measure → the controller adapts, forecasts
 and solves → apply the first input to the plants → record. The world side computes the true
-metrics of SPEC §10 (true clearance at every RK4 node, tracking error, capture time, ...) from
+metrics of docs/model.md#metrics (true clearance at every RK4 node, tracking error, capture time, ...) from
 the plants' state, which the controller never sees.
 
 B robots run in one batched loop (a campaign, :mod:`nnmpc.sim.campaign`): one batched solve
@@ -10,7 +10,7 @@ per sample, every robot with its own plant, scenario draw, adapted weights and d
 estimate. A campaign's results hold every robot's metrics and their aggregate (``metrics.json``:
 ``robots``, ``aggregate``, ``counts``, ``campaign``) and its time series have a robot axis
 (``timeseries.npz``: ``t`` (N,), every other series (B, N, ...)); its recording shows the first
-``campaign.record`` robots and the aggregate series (:mod:`nnmpc.viz.campaign`).
+``campaign.record`` robots and the aggregate series (:mod:`nnmpc.viz.campaign_recording`).
 
 Nothing is lost: while the run goes on, ``timeseries.npz`` and a partial ``metrics.json``
 (``"complete": false``) are refreshed atomically every ``snapshot_every`` samples or
@@ -49,7 +49,7 @@ from nnmpc.sim.history import History
 from nnmpc.sim.metrics import aggregate, campaign_counts, horizon_error, robot_metrics
 from nnmpc.sim.progress import Progress
 from nnmpc.sim.world import World
-from nnmpc.viz.campaign import log_campaign_sample, log_campaign_scene
+from nnmpc.viz.campaign_recording import log_campaign_sample, log_campaign_scene
 from nnmpc.viz.scene import log_sample, log_static_scene
 
 __all__ = ["deferred_signals", "resolve_path", "run_closed_loop"]
@@ -216,7 +216,7 @@ def _draws(cfg: DictConfig, scenarios: Sequence[Scenario | Draw] | None) -> list
 def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
                     on_sample: Callable[[int], None] | None = None, robot: ActuatedArm | None = None,
                     scenarios: Sequence[Scenario] | None = None) -> dict[str, Any]:
-    """Run ``cfg`` (job=closed_loop) and return the metrics of SPEC §10 (also written to
+    """Run ``cfg`` (job=closed_loop) and return the metrics of docs/model.md#metrics (also written to
     ``run_dir/metrics.json``, with the time series in ``timeseries.npz``).
 
     ``robot`` and ``scenarios`` (one per robot: a :class:`~nnmpc.scenarios.Scenario` or a

@@ -19,7 +19,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "nnmpc"
 #: The layers, lowest first: a top-level module or subpackage of ``nnmpc`` may import only from
 #: strictly lower layers (never from its own layer's other members, nor from above).
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("errors", "io"),                           # user errors, atomic files
+    ("errors", "io", "linalg"),                 # user errors, atomic files, row-invariant products
     ("robot", "geometry", "scenarios"),         # the arm, distances, what the world does
     ("predictors", "adaptation"),               # prediction models, online laws
     ("estimation",),                            # disturbance estimates (on a predictor)

@@ -30,6 +30,7 @@ plant:
   substeps: 10          # RK4 steps per sample period
   compile: false        # torch.compile the plant's RK4 step (torch backend; pays off for long runs)
   backend: auto         # auto | torch | pinocchio: rigid-body backend of the simulated robot
+  joint_stops: true     # hard, inelastic stops at the joint limits (revolute joints): a real arm does not spin through them
   theta0: ${robot.theta0}   # rad, at rest; job=open_loop only (closed loops use scenario.theta0)
 run_dir: null           # null: outputs/DATE/HH-MM-SS-ffffff_PID (unique per run); a path: this run's directory (Hydra's files too)
 overwrite: false        # true: replace another run's files in run_dir (refused otherwise)

@@ -99,6 +99,11 @@ class NeuroPredictiveController:
         measurement_gate: a measured angle that jumped more than this (rad) since the last
             estimate (more than the motors can move in one sample) is treated as missing for the
             NMPC (the estimate is held); at most ``max_rejections`` samples in a row per robot.
+
+    Adaptation (and the disturbance estimate) learn only from transitions whose three
+    measurements θ(k−2), θ(k−1), θ(k) were all valid (not missing, not rejected by the gate,
+    not held) and whose inputs were applied as commanded (finite and within ±u_max, so the
+    plant did not clip them).
     """
 
     def __init__(self, solver: Solver, task: ControlTask, adaptation: torch.optim.Optimizer | None = None,
@@ -135,6 +140,8 @@ class NeuroPredictiveController:
         self.ok_2: torch.Tensor | None = None
         self.u_1: torch.Tensor | None = None  # u(k−1), u(k−2) applied (B, n)
         self.u_2: torch.Tensor | None = None
+        self.u_ok_1: torch.Tensor | None = None  # (B,) u(k−1), u(k−2) were applied unclipped
+        self.u_ok_2: torch.Tensor | None = None
         self.estimate: torch.Tensor | None = None  # θ used by the NMPC at k−1
         self.prediction: torch.Tensor | None = None  # x̂(k) predicted at k−1
         self.plan: torch.Tensor | None = None
@@ -237,9 +244,29 @@ class NeuroPredictiveController:
         assert self.rejections is not None
         if self.prediction is not None:
             theta = torch.where(valid[:, None], theta, self.prediction)  # finite everywhere from here
+        # the gate first: a rejected measurement is neither learned from nor used by the NMPC
+        if self.estimate is not None:
+            jump = (theta - self.estimate).abs().amax(-1)
+            reject = valid & (jump > self.measurement_gate) & (self.rejections < self.max_rejections)
+            for b in _rows(reject):
+                events.append((b, f"joint measurement rejected: jumped {float(jump[b]):.3g} rad in one sample "
+                                  f"(gate {self.measurement_gate} rad)"))
+            self.rejections = torch.where(reject, self.rejections + 1, torch.where(valid, 0, self.rejections))
+            valid = valid & ~reject
+        else:
+            reject = torch.zeros_like(valid)
         t0 = time.perf_counter()
         have = self.theta_1 is not None and self.theta_2 is not None and self.u_1 is not None
         rows = valid & (self.ok_1 & self.ok_2 if have else torch.zeros_like(valid))  # type: ignore[operator]
+        # transitions that would have been learned from but for a rejected measurement or a
+        # clipped input: their update is skipped (and counted)
+        refused = {"measurement rejected": reject & (self.ok_1 & self.ok_2 if have else torch.zeros_like(valid))}
+        if have:  # the inputs of the transition were applied as commanded
+            assert self.u_ok_1 is not None
+            u_ok = self.u_ok_1 & (self.u_ok_2 if self.model.uses_previous_input and self.u_ok_2 is not None
+                                  else torch.ones_like(self.u_ok_1))
+            refused["input clipped by the plant"] = rows & ~u_ok
+            rows = rows & u_ok
         transition = None
         y = y_ok = None
         est = self.disturbance
@@ -258,17 +285,14 @@ class NeuroPredictiveController:
         for b in _rows(skipped > 0):
             self.adapt_skipped_total += int(skipped[b])
             events.append((b, f"adaptation skipped {int(skipped[b])} rows (non-finite or huge error)"))
+        if self.adaptation is not None and self._params:
+            n = theta.shape[1]
+            for why, mask in refused.items():
+                for b in _rows(mask):
+                    skipped[b] = n
+                    self.adapt_skipped_total += n
+                    events.append((b, f"adaptation skipped {n} rows ({why})"))
         adapt_time = time.perf_counter() - t0
-        if self.estimate is not None:
-            jump = (theta - self.estimate).abs().amax(-1)
-            reject = valid & (jump > self.measurement_gate) & (self.rejections < self.max_rejections)
-            for b in _rows(reject):
-                events.append((b, f"joint measurement rejected: jumped {float(jump[b]):.3g} rad in one sample "
-                                  f"(gate {self.measurement_gate} rad)"))
-            self.rejections = torch.where(reject, self.rejections + 1, torch.where(valid, 0, self.rejections))
-            valid = valid & ~reject
-        else:
-            reject = torch.zeros_like(valid)
         held = ~valid
         if bool(held.any()):
             assert self.prediction is not None
@@ -306,6 +330,8 @@ class NeuroPredictiveController:
         with torch.no_grad():
             self.prediction = self.model.step(theta, theta_prev, u, u_prev)
         self.u_2, self.u_1 = self.u_1, u
+        self.u_ok_2 = self.u_ok_1
+        self.u_ok_1 = torch.isfinite(u).all(-1) & (u.abs() <= self.solver.u_max.to(u)).all(-1)
         self.k += 1
         return ControlStep(u, result, desired, forecast, theta, held, self.prediction, ete, skipped, eps, bound,
                            adapt_time, forecast_time, events)

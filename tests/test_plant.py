@@ -17,7 +17,7 @@ def test_steady_speed_and_stall_torque_match_spec():
     assert torch.allclose(robot.max_joint_torque(), torch.tensor([184.33, 184.33, 18.433, 18.433], dtype=F64),
                           atol=0.01)
     # joint 1 under gravity-free motion: the simulated speed approaches the steady value
-    plant = Plant(robot, theta0=torch.tensor([0.0, 0.0, 0.0, 0.0]))
+    plant = Plant(robot, theta0=torch.tensor([0.0, 0.0, 0.0, 0.0]), joint_stops=False)  # 6 rad: past its stop
     for _ in range(40):  # 20 s = 6 time constants
         plant.step(torch.tensor([24.0, 0.0, 0.0, 0.0]))
     assert abs(plant.theta_dot[0, 0].item() - 0.305) < 2e-3
@@ -55,8 +55,9 @@ def test_substeps_10_vs_200(friction, tol):
     torch.manual_seed(1)
     robot = build_robot(friction=friction)
     volts = (torch.rand(40, 2, 4, dtype=F64) * 2 - 1) * 24  # 20 s at T = 0.5 s, two robots
-    coarse = Plant(robot, substeps=10, batch_size=2)
-    fine = Plant(robot, substeps=200, batch_size=2)
+    # the free dynamics (a stop struck within a substep is resolved to one substep only)
+    coarse = Plant(robot, substeps=10, batch_size=2, joint_stops=False)
+    fine = Plant(robot, substeps=200, batch_size=2, joint_stops=False)
     for v in volts:
         a, b = coarse.step(v), fine.step(v)
     assert (a - b).abs().max() < tol

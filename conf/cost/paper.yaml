@@ -27,3 +27,11 @@ terms:
     _target_: nnmpc.mpc.costs.ClearancePenalty
     d_safe: 0.05            # m
     weight: 1.0e4           # m^-2
+  posture:                  # null-space pull toward a nominal posture (redundancy)
+    _target_: nnmpc.mpc.costs.PostureCost
+    weight: 1.0e-3          # rad^-2 (1 rad off on one joint costs what 1 mm of tracking error does)
+    nominal: null           # rad per joint; null: the robot's theta0
+    joint_weights: null     # per joint >= 0; null: 1 each
+    active: auto            # auto: on for arms with more joints than the 6 of a pose (the Panda), off otherwise; true | false
+# Optional: the tool's z axis within a cone around a direction (off by default), e.g.
+#   +cost.terms.orientation='{_target_: nnmpc.mpc.costs.ToolOrientationPenalty, direction: [0, 0, -1], half_angle_deg: 20, weight: 10}'

@@ -22,6 +22,11 @@ Terms (j = 1 … N_P, all distances in m):
   paper's arm, SPEC §2; asymmetric where the URDF says so).
 - :class:`ClearancePenalty` (beyond the paper, on by default): D_O ≥ d_safe = 0.05 m, applied to
   every capsule–obstacle pair (the feasible set is the same as for D_O itself).
+- :class:`PostureCost` (redundancy): weight · Σ_i (θ̂_i − θ_nom,i)², a small pull toward a nominal
+  posture (the robot's θ0) that fixes the null-space motion of an arm with more joints than task
+  dimensions; on by default only for such arms (``active: auto``).
+- :class:`ToolOrientationPenalty` (optional): weight · relu(cos α − z_toolᵀ a)², the tool's z axis
+  held within a cone of half-angle α around a direction a (the Panda's hand pointing down).
 
 Every penalty has the form weight · Σ relu(violation)²: exactly zero strictly inside its
 constraint (and on its boundary), positive outside, C¹ everywhere.
@@ -56,6 +61,8 @@ __all__ = [
     "JointVelocityPenalty",
     "MPCCost",
     "ObstacleCost",
+    "PostureCost",
+    "ToolOrientationPenalty",
     "TrackingCost",
     "autograd_second_order",
     "build_cost",
@@ -68,19 +75,31 @@ class CostContext:
     """What cost terms may need from the robot and the sampling, given at build time.
 
     sample_time: T, s. lower, upper: (n,) joint position limits, rad. velocity_limits: (n,)
-    rad/s (inf where the URDF gives none).
+    rad/s (inf where the URDF gives none). theta0: (n,) the robot's start posture, rad (the
+    posture term's default nominal), or None. kinematics: the arm's
+    :class:`~nnmpc.robot.kinematics.SerialChainKinematics` (terms that need more than the
+    prediction's EE position, e.g. the tool's orientation), or None.
     """
 
     sample_time: float
     lower: torch.Tensor
     upper: torch.Tensor
     velocity_limits: torch.Tensor
+    theta0: torch.Tensor | None = None
+    kinematics: Any = None
 
     @classmethod
     def of(cls, robot: Any, sample_time: float) -> CostContext:
         """The context of a robot (anything with a ``description``: see :mod:`nnmpc.robot`)."""
         d = robot.description
-        return cls(float(sample_time), d.lower.clone(), d.upper.clone(), d.velocity_limits.clone())
+        theta0 = getattr(robot, "run_defaults", {}).get("theta0")
+        return cls(float(sample_time), d.lower.clone(), d.upper.clone(), d.velocity_limits.clone(),
+                   None if theta0 is None else torch.as_tensor(theta0, dtype=torch.float64).clone(),
+                   getattr(robot, "kinematics", None))
+
+    @property
+    def n_joints(self) -> int:
+        return int(self.lower.shape[0])
 
 
 #: values (B, N_P), gradient (B, d) and Hessian (B, d, d) of a cost term in d decision
@@ -465,6 +484,165 @@ class ClearancePenalty(CostTerm):
         grad = -2 * self.weight * (v.unsqueeze(-1) * dd).flatten(1, 3).sum(1)
         dm = dd * (v > 0).to(d.dtype).unsqueeze(-1)
         return value, grad, 2 * self.weight * _gram(dm)
+
+
+#: the task dimensions of an end-effector pose (position and orientation): an arm with more
+#: joints than this is redundant for any pose task
+POSE_DIMENSIONS = 6
+
+
+class PostureCost(CostTerm):
+    """weight · Σ_i w_i (θ̂_i − θ_nom,i)² per step (B, N_P); rad. The null-space (posture) term
+    of a redundant arm: the tracking task fixes the end effector, not the joints, and without a
+    preferred posture the joints drift along the self-motion manifold (an arm of 7 joints on a
+    6-dimensional pose task has one such direction; on a position task four). A small weight
+    pulls toward ``nominal`` without trading the task: its gradient projected on the task is
+    far below the tracking term's slope.
+
+    Args:
+        weight: in rad⁻² (1e-3: 1 rad off on one joint costs what 1 mm of tracking error does).
+        nominal: (n,) rad, or None: the robot's start posture θ0 (from :meth:`bind`).
+        joint_weights: (n,) w_i ≥ 0, or None: 1 for every joint.
+        active: ``auto`` (on for an arm with more than ``POSE_DIMENSIONS`` = 6 joints, e.g. the
+            Panda; off for the UR5 and the paper's arm), ``true`` or ``false``. An inactive term
+            is exactly zero and has no derivatives.
+    """
+
+    nominal: torch.Tensor
+    joint_weights: torch.Tensor
+
+    def __init__(self, weight: float = 1.0e-3, nominal: Any = None, joint_weights: Any = None,
+                 active: bool | str = "auto"):
+        super().__init__()
+        _check_weight(weight)
+        if active not in ("auto", True, False):
+            raise ValueError(f"active={active!r} is invalid: allowed auto, true or false")
+        self.weight, self.mode = float(weight), active
+        self.active = active is True
+        self._nominal = None if nominal is None else self._vector(nominal, "nominal", nonnegative=False)
+        self._joint_weights = None if joint_weights is None else self._vector(joint_weights, "joint_weights", True)
+        self.register_buffer("nominal", torch.zeros(0, dtype=torch.float64))
+        self.register_buffer("joint_weights", torch.zeros(0, dtype=torch.float64))
+
+    @staticmethod
+    def _vector(value: Any, name: str, nonnegative: bool) -> torch.Tensor:
+        try:
+            t = torch.as_tensor([float(x) for x in value], dtype=torch.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name}={value!r} is invalid: allowed a list of finite numbers, one per joint") from None
+        if not bool(torch.isfinite(t).all()) or (nonnegative and bool((t < 0).any())):
+            raise ValueError(f"{name}={value!r} is invalid: allowed finite numbers{' >= 0' if nonnegative else ''}, "
+                             "one per joint")
+        return t
+
+    def bind(self, context: CostContext) -> None:
+        n = context.n_joints
+        nominal = self._nominal if self._nominal is not None else context.theta0
+        if nominal is None:
+            raise ValueError("nominal: not given and the robot has no theta0")
+        weights = self._joint_weights if self._joint_weights is not None else torch.ones(n, dtype=torch.float64)
+        for name, t in (("nominal", nominal), ("joint_weights", weights)):
+            if t.shape != (n,):
+                raise ValueError(f"{name}: expected {n} values (one per joint), got {t.shape[0]}")
+        self.active = self.mode is True or (self.mode == "auto" and n > POSE_DIMENSIONS)
+        self.nominal = nominal.to(device=self.nominal.device, dtype=torch.float64)
+        self.joint_weights = weights.to(device=self.joint_weights.device, dtype=torch.float64)
+
+    def _check(self) -> None:
+        if self.nominal.numel() == 0:
+            raise RuntimeError("PostureCost: bind() it to a CostContext first")
+
+    def forward(self, prediction: Prediction) -> torch.Tensor:
+        self._check()
+        th = prediction.theta
+        if not self.active:
+            return th.new_zeros(th.shape[:2])
+        r = th - self.nominal.to(th)
+        return self.weight * (self.joint_weights.to(th) * r * r).sum(-1)
+
+    def second_order(self, prediction: Prediction, jet: PredictionJet) -> SecondOrder:
+        """weight·Σ w r², r = θ̂ − θ_nom: gradient 2·weight·Σ w r ∂θ̂, Hessian 2·weight·Σ w ∂θ̂ᵀ∂θ̂
+        (exact in θ̂)."""
+        self._check()
+        th = prediction.theta
+        if not self.active:
+            return th.new_zeros(th.shape[:2]), None, None
+        w = self.joint_weights.to(th)
+        r = th - self.nominal.to(th)
+        value = self.weight * (w * r * r).sum(-1)
+        grad = 2 * self.weight * ((w * r).unsqueeze(-1) * jet.theta).flatten(1, 2).sum(1)
+        return value, grad, 2 * self.weight * _gram(jet.theta * w.sqrt().unsqueeze(-1))
+
+
+class ToolOrientationPenalty(CostTerm):
+    """weight · relu(cos α − z(θ̂)ᵀ a)² per step (B, N_P): the tool frame's z axis z (unit, world
+    frame) within the cone of half-angle α around the unit direction a. Zero inside the cone
+    and on its surface, C¹ everywhere. z comes from the arm's kinematics at the predicted angles
+    (bound from the :class:`CostContext`); ∂z/∂θ_j = a_j × z (every joint turns the tool).
+
+    Args:
+        direction: a, 3 numbers (normalised here), e.g. [0, 0, -1]: the tool pointing down.
+        half_angle_deg: α in degrees, in [0, 180).
+        weight: per unit of (cos α − zᵀa)² (dimensionless).
+    """
+
+    direction: torch.Tensor
+    tool_z: torch.Tensor
+
+    def __init__(self, direction: Any = (0.0, 0.0, -1.0), half_angle_deg: float = 20.0, weight: float = 10.0):
+        super().__init__()
+        _check_weight(weight)
+        a = PostureCost._vector(direction, "direction", nonnegative=False)
+        if a.shape != (3,) or not float(a.norm()) > 0:
+            raise ValueError(f"direction={list(direction)!r} is invalid: allowed 3 numbers, not all zero")
+        if not (math.isfinite(half_angle_deg) and 0 <= half_angle_deg < 180):
+            raise ValueError(f"half_angle_deg={half_angle_deg!r} is invalid: allowed [0, 180) degrees")
+        self.weight, self.half_angle_deg = float(weight), float(half_angle_deg)
+        self.cos_half = math.cos(math.radians(half_angle_deg))
+        self.register_buffer("direction", a / a.norm())
+        self.register_buffer("tool_z", torch.zeros(3, dtype=torch.float64))
+        self.kinematics: nn.Module | None = None
+
+    def bind(self, context: CostContext) -> None:
+        import copy
+
+        kin = context.kinematics
+        if kin is None:
+            raise ValueError("the tool orientation needs the robot's kinematics (CostContext.kinematics)")
+        self.kinematics = copy.deepcopy(kin)  # a submodule: it follows .to(device) with the cost
+        tool_z = kin.description.tool[:3, 2].to(torch.float64)  # the tool's z axis in the last link's frame
+        self.tool_z = tool_z.to(device=self.tool_z.device)
+
+    def _axis(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The tool's z axis (B·N_P, 3) and the joint axes (B·N_P, n, 3), world frame."""
+        if self.kinematics is None:
+            raise RuntimeError("ToolOrientationPenalty: bind() it to a CostContext first")
+        f = self.kinematics.frames(theta.reshape(-1, theta.shape[-1]))  # type: ignore[operator]
+        z = (f.rotations[:, -1] @ self.tool_z.to(f.rotations)[:, None])[..., 0]
+        return z, f.axes
+
+    def forward(self, prediction: Prediction) -> torch.Tensor:
+        th = prediction.theta
+        z, _ = self._axis(th)
+        r = (self.cos_half - z @ self.direction.to(z)).clamp_min(0.0)
+        return self.weight * (r * r).view(th.shape[:2])
+
+    def second_order(self, prediction: Prediction, jet: PredictionJet) -> SecondOrder:
+        """Gauss–Newton of weight·r², r = relu(cos α − zᵀa): ∂r = −aᵀ Σ_j (a_j × z) ∂θ̂_j;
+        gradient 2·weight·r ∂r, Hessian 2·weight·∂rᵀ∂r (the curvature of z(θ) is left out)."""
+        th = prediction.theta
+        b, n_p, n = th.shape
+        z, axes = self._axis(th)
+        a = self.direction.to(z)
+        r = (self.cos_half - z @ a).clamp_min(0.0).view(b, n_p)
+        if _inactive(r):
+            return r.new_zeros(b, n_p), None, None
+        value = self.weight * r * r
+        # ∂(zᵀa)/∂θ_j = (a_j × z)ᵀ a
+        dz_a = (torch.linalg.cross(axes, z[:, None].expand_as(axes), dim=-1) @ a).view(b, n_p, n)
+        dr = -(dz_a.unsqueeze(-2) @ jet.theta).squeeze(-2) * (r > 0).to(r.dtype).unsqueeze(-1)  # (B, N_P, d)
+        grad = 2 * self.weight * (r.unsqueeze(-1) * dr).sum(1)
+        return value, grad, 2 * self.weight * _gram(dr)
 
 
 class MPCCost(nn.Module):

@@ -8,7 +8,8 @@ It may use fewer RK4 substeps than the plant (the dynamics are not stiff: the mo
 is about 3.3 s against T = 0.5 s), trading a small integration error for speed.
 
 The measured angles alone do not fix the state: θ̇(k) is needed. It is told the true θ̇, link
-masses and motor gains either once per sample (:meth:`OraclePredictor.observe`) or by reading an
+masses and motor gains (and, from an attached plant, its mismatch: payload, friction, armature,
+:class:`~nnmpc.robot.plant.PlantMismatch`) either once per sample (:meth:`OraclePredictor.observe`) or by reading an
 attached :class:`~nnmpc.robot.plant.Plant` at every call (:meth:`OraclePredictor.attach`).
 Without either it estimates θ̇(k) ≈ (θ(k) − θ(k−1)) / T (then it is no longer exact).
 A rollout batch that is a multiple m of the observed batch (e.g. multi-start) repeats each
@@ -91,24 +92,27 @@ class OraclePredictor(JointPredictionModel):
         batch = theta.shape[0]
         m: torch.Tensor | None
         gain: torch.Tensor | None
+        overrides: dict[str, torch.Tensor] = {}
         if self.plant is not None:
             qd, m, gain = self.plant.theta_dot, self.plant.link_masses, self.plant.motor_gain
+            overrides = self.plant.dynamics_overrides()
         elif self.theta_dot is not None:
             qd, m, gain = self.theta_dot, self.link_masses, self.motor_gain
         else:
             qd, m, gain = (theta - theta_prev) / self.sample_time, None, None
-        return (
-            self._rows(qd, batch, theta),
-            self._rows(m, batch, theta),
-            self._rows(gain, batch, theta),
-        )
+        per_row = {}  # the payload (B,) as a column for _rows, then back
+        for k, v in overrides.items():
+            r = self._rows(v if v.dim() == 2 else v[:, None], batch, theta)
+            assert r is not None
+            per_row[k] = r if v.dim() == 2 else r[:, 0]
+        return self._rows(qd, batch, theta), self._rows(m, batch, theta), self._rows(gain, batch, theta), per_row
 
-    def _advance(self, q, qd, v, masses, gain):
+    def _advance(self, q, qd, v, masses, gain, overrides):
         """One sample period of RK4 from (q, qd) with u v held."""
         h = self.sample_time / self.substeps
 
         def acc(q_: torch.Tensor, qd_: torch.Tensor) -> torch.Tensor:
-            return self.robot.joint_acceleration(q_, qd_, v, masses, gain)
+            return self.robot.joint_acceleration(q_, qd_, v, masses, gain, **overrides)
 
         for _ in range(self.substeps):
             q, qd = rk4_step(acc, q, qd, h)
@@ -127,8 +131,8 @@ class OraclePredictor(JointPredictionModel):
     ) -> torch.Tensor:
         """θ̂(k+1) (B, n) rad from θ(k), θ(k−1) (B, n) rad and u(k) (B, n) (``u_prev``,
         u(k−1), is accepted and not used: the state is (θ, θ̇))."""
-        qd, m, gain = self._state(theta, theta_prev)
-        return self._advance(theta, qd, self._clip(u), m, gain)[0]
+        qd, m, gain, overrides = self._state(theta, theta_prev)
+        return self._advance(theta, qd, self._clip(u), m, gain, overrides)[0]
 
     def rollout(
         self,
@@ -141,10 +145,10 @@ class OraclePredictor(JointPredictionModel):
         (``u_prev`` is accepted and not used)."""
         if inputs.dim() != 3:
             raise ValueError(f"inputs must be (B, H, n), got {tuple(inputs.shape)}")
-        qd, m, gain = self._state(theta, theta_prev)
+        qd, m, gain, overrides = self._state(theta, theta_prev)
         q = theta
         out = []
         for j in range(inputs.shape[1]):
-            q, qd = self._advance(q, qd, self._clip(inputs[:, j]), m, gain)
+            q, qd = self._advance(q, qd, self._clip(inputs[:, j]), m, gain, overrides)
             out.append(q)
         return torch.stack(out, 1)

@@ -141,9 +141,46 @@ class ActuatedArm(nn.Module):
         return torch.where(damping > 0, drive / damping.clamp_min(1e-300), torch.full_like(drive, math.inf))
 
     # --- dynamics -------------------------------------------------------------------------------------
+    def payload_terms(self, q: torch.Tensor, qd: torch.Tensor, payload: torch.Tensor
+                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """M_p (B, n, n) kg m², C_p (B, n) N m and G_p (B, n) N m of a point mass ``payload``
+        (B,) kg at the end-effector point p (the tool frame's origin, fixed in the last link):
+
+            M_p = m J_vᵀ J_v,   C_p = m J_vᵀ (J̇_v θ̇),   G_p = −m J_vᵀ g,
+
+        J_v the point's Jacobian, column j = z_j × (p − o_j) (every joint moves it), and
+        J̇_v θ̇ = Σ_j θ̇_j (ż_j × (p − o_j) + z_j × (ṗ − ȯ_j)) with ż_j = ω_j × z_j and ȯ_j the
+        velocity of joint j's origin (moved by the joints before it). A point mass has no
+        rotational inertia of its own; what it adds to the last link's COM and inertia
+        (parallel axis) is exactly these terms (pinocchio's sum of inertias, in the tests)."""
+        f = self.kinematics.frames(q)
+        qd = qd.to(f.ee.dtype)
+        z, o, p = f.axes, f.origins, f.ee  # (B, n, 3), (B, n, 3), (B, 3)
+        jac = torch.linalg.cross(z, p[:, None] - o, dim=-1)  # (B, n, 3): column j of J_v
+        zq = z * qd[..., None]
+        omega = torch.cumsum(zq, 1)
+        zdot = torch.linalg.cross(omega, z, dim=-1)
+        n = self.n_joints
+        strict = torch.tril(torch.ones(n, n, dtype=q.dtype, device=q.device), -1)  # joint i < j moves o_j
+        rel = o[:, :, None] - o[:, None]  # o_j − o_i (B, j, i, 3)
+        v_org = (torch.linalg.cross(z[:, None].expand(-1, n, -1, -1), rel, dim=-1)
+                 * (strict[..., None] * qd[:, None, :, None])).sum(2)  # (B, n, 3)
+        v_p = (jac * qd[..., None]).sum(1)  # (B, 3)
+        bias = ((torch.linalg.cross(zdot, p[:, None] - o, dim=-1)
+                 + torch.linalg.cross(z, v_p[:, None] - v_org, dim=-1)) * qd[..., None]).sum(1)  # (B, 3)
+        m = payload.to(jac.dtype)
+        mass_matrix = m[:, None, None] * (jac @ jac.transpose(1, 2))
+        coriolis = m[:, None] * (jac @ bias[..., None])[..., 0]
+        g = self.dynamics.gravity_vector.to(jac.dtype)
+        gravity = -m[:, None] * (jac @ g)
+        return mass_matrix, coriolis, gravity
+
     def joint_acceleration(self, q: torch.Tensor, qd: torch.Tensor, u: torch.Tensor,
                            masses: torch.Tensor | None = None,
-                           motor_gain: torch.Tensor | None = None) -> torch.Tensor:
+                           motor_gain: torch.Tensor | None = None, *,
+                           viscous_scale: torch.Tensor | None = None, coulomb: torch.Tensor | None = None,
+                           armature_scale: torch.Tensor | None = None,
+                           payload: torch.Tensor | None = None) -> torch.Tensor:
         """θ̈ (B, n) rad/s² (eq. [12] for the DC-motor arm).
 
         Args:
@@ -152,24 +189,49 @@ class ActuatedArm(nn.Module):
             masses: per-instance link masses (B, n) kg; default: the robot's.
             motor_gain: per-instance factor on the actuator's input gain (the DC motor's torque
                 constant, the torque source's torque) (B, n); default 1.
+            viscous_scale, coulomb, armature_scale, payload: a plant that differs from its
+                description (:class:`~nnmpc.robot.plant.PlantMismatch`): a factor on the viscous
+                friction D_v (B, n), its own Coulomb friction D_d (B, n) N m, a factor on the
+                reflected rotor inertia (B, n), a point mass at the end effector (B,) kg
+                (:meth:`payload_terms`). None: as described. A robot with gravity compensation
+                compensates its nominal links only: a payload is a load it does not know.
         """
         terms = self.dynamics.terms(q, qd, self.link_masses if masses is None else masses)
-        lhs = terms.mass_matrix + torch.diag(self.actuator.armature)
-        rhs = self.actuator.joint_torque(qd, u, motor_gain) - self.friction(qd) - terms.coriolis
+        if armature_scale is None:
+            lhs = terms.mass_matrix + torch.diag(self.actuator.armature)
+        else:
+            lhs = terms.mass_matrix + torch.diag_embed((self.actuator.armature * armature_scale).expand_as(qd))
+        rhs = (self.actuator.joint_torque(qd, u, motor_gain) - self.friction(qd, viscous_scale, coulomb)
+               - terms.coriolis)
         if not self.actuator.gravity_compensation:
             rhs = rhs - terms.gravity
         elif masses is not None and not torch.equal(masses, self.link_masses.to(masses).expand_as(masses)):
             # the robot compensates its nominal gravity; the change of masses is a load it does not know
             rhs = rhs - terms.gravity + self.dynamics.gravity(q, self.link_masses)
+        if payload is not None:
+            m_p, c_p, g_p = self.payload_terms(q, qd, payload)
+            lhs, rhs = lhs + m_p, rhs - c_p - g_p
         return spd_solve(lhs, rhs)
 
-    def total_energy(self, q: torch.Tensor, qd: torch.Tensor, masses: torch.Tensor | None = None) -> torch.Tensor:
+    def total_energy(self, q: torch.Tensor, qd: torch.Tensor, masses: torch.Tensor | None = None, *,
+                     armature_scale: torch.Tensor | None = None,
+                     payload: torch.Tensor | None = None) -> torch.Tensor:
         """Kinetic energy of links and rotors plus potential energy (B,), J.
 
-        Rotor kinetic energy is ½ J θ̇² with J the reflected armature (½ J_m θ̇_m² for a DC motor)."""
+        Rotor kinetic energy is ½ J θ̇² with J the reflected armature (½ J_m θ̇_m² for a DC motor),
+        times ``armature_scale`` (B, n) where given; a ``payload`` (B,) kg at the end effector
+        adds ½ m |ṗ|² − m gᵀp."""
         m = self.link_masses if masses is None else masses
-        return (self.dynamics.kinetic_energy(q, qd, m) + self.dynamics.potential_energy(q, m)
-                + self.actuator.rotor_energy(qd))
+        rotor = self.actuator.rotor_energy(qd) if armature_scale is None else (
+            0.5 * (self.actuator.armature * armature_scale * qd**2).sum(-1))
+        energy = self.dynamics.kinetic_energy(q, qd, m) + self.dynamics.potential_energy(q, m) + rotor
+        if payload is not None:
+            f = self.kinematics.frames(q)
+            jac = torch.linalg.cross(f.axes, f.ee[:, None] - f.origins, dim=-1)
+            v_p = (jac * qd[..., None].to(jac.dtype)).sum(1)
+            g = self.dynamics.gravity_vector.to(jac.dtype)
+            energy = energy + payload * (0.5 * (v_p * v_p).sum(-1) - (f.ee * g).sum(-1))
+        return energy
 
 
 def _merge(base: Mapping[str, Any], given: Mapping[str, Any]) -> dict[str, Any]:

@@ -21,6 +21,13 @@ class JointFriction(nn.Module):
         self.register_buffer("coulomb", torch.tensor(list(coulomb), dtype=torch.float64))
         self.smoothing = float(smoothing)
 
-    def forward(self, qd: torch.Tensor) -> torch.Tensor:
-        """D(θ̇) (B, n) N m for joint speeds (B, n) rad/s."""
-        return self.viscous * qd + self.coulomb * torch.tanh(qd / self.smoothing)
+    def forward(self, qd: torch.Tensor, viscous_scale: torch.Tensor | None = None,
+                coulomb: torch.Tensor | None = None) -> torch.Tensor:
+        """D(θ̇) (B, n) N m for joint speeds (B, n) rad/s.
+
+        A plant that differs from its description (:class:`~nnmpc.robot.plant.PlantMismatch`)
+        passes ``viscous_scale`` (B, n), a factor on D_v, and ``coulomb`` (B, n) N m, its own D_d;
+        None: the description's."""
+        viscous = self.viscous if viscous_scale is None else self.viscous * viscous_scale
+        d_d = self.coulomb if coulomb is None else coulomb
+        return viscous * qd + d_d * torch.tanh(qd / self.smoothing)

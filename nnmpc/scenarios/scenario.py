@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from nnmpc.errors import ConfigError
+from nnmpc.robot.plant import PlantMismatch
 from nnmpc.scenarios.families import generator, is_distribution
 from nnmpc.scenarios.motions import Motion, PaperSphere, PaperTarget, Static, make_motion
 from nnmpc.scenarios.trajectories import (
@@ -206,6 +207,10 @@ class Scenario:
         mass_delta: overrides ``mass_change.delta`` (``scenario.mass_delta=20``).
         capture_radius, capture_hold: S3's catch criterion (D_P < radius for hold s).
         faults: see :class:`Faults`.
+        mismatch: how this robot's plant differs from the description its models were pretrained
+            on, ``{payload, viscous_scale, coulomb, armature_scale, pickup: {time, mass}}``
+            (:class:`~nnmpc.robot.plant.PlantMismatch`; each value may be drawn per robot); None:
+            the plant is the description.
         seed, robot: the measurement noise of robot ``robot`` of a campaign is drawn from its own
             stream, seeded by (seed, robot) (:func:`nnmpc.scenarios.families.generator`).
 
@@ -224,6 +229,7 @@ class Scenario:
     capture_radius: float = 0.03
     capture_hold: float = 5.0
     faults: Mapping[str, object] | None = None
+    mismatch: Mapping[str, object] | None = None
     seed: int = 0
     robot: int = 0
 
@@ -299,6 +305,12 @@ class Scenario:
                 raise ScenarioConfigError(f"scenario.mass_change.time={t_change!r} is invalid: allowed "
                                           f"[0, duration={self.duration}) s")
             self.mass_event = MassChange(t_change, link, delta)
+        self.plant_mismatch = PlantMismatch.from_config(
+            None if self.mismatch is None else dict(self.mismatch), "scenario.mismatch", len(self.theta0))
+        pickup = self.plant_mismatch.pickup
+        if pickup is not None and not pickup.time < self.duration:
+            raise ScenarioConfigError(f"scenario.mismatch.pickup.time={pickup.time!r} is invalid: allowed "
+                                      f"[0, duration={self.duration}) s")
         f = dict(self.faults or {})
         unknown = [k for k in f if k not in Faults.__dataclass_fields__]
         if unknown:

@@ -135,7 +135,8 @@ class _RunState:
             for b, (sc, draw) in enumerate(zip(world.scenarios, self.draws, strict=True)):
                 rm = robot_metrics(
                     _robot_arrays(a, b), sc, final[b], robot.u_max.numpy(), desc.lower.numpy(), desc.upper.numpy(),
-                    desc.velocity_limits.numpy(), int(world.plant.clip_count[b].sum()), float(cfg.sample_time))
+                    desc.velocity_limits.numpy(), int(world.plant.clip_count[b].sum()), float(cfg.sample_time),
+                    joint_limit_hits=int(world.plant.stop_count[b].sum()))
                 if self.is_campaign:
                     rm = {"robot": draw.robot, **rm, "draw": draw.values}
                 elif draw.values:
@@ -235,7 +236,8 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
         warn_if_not_batch_invariant()
     warnings = _actuator_warnings(robot, draws, campaign.is_campaign or len(draws) > 1)
     world = World(copy.deepcopy(robot), scenarios, T, int(cfg.plant.substeps), bool(cfg.plant.get("compile", False)),
-                  str(cfg.plant.get("backend", "auto")), device=device)
+                  str(cfg.plant.get("backend", "auto")), device=device,
+                  joint_stops=cfg.plant.get("joint_stops", True))
     controller = build_controller(cfg, robot, scenarios, world.plant, device=device)
     n_samples = int(math.floor(min(s.duration for s in scenarios) / T + 1e-9))
     logger = instantiate(cfg.logger, path=resolve_path(cfg.logger.get("path"), run_dir))

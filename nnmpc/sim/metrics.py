@@ -21,7 +21,7 @@ __all__ = ["AGGREGATED", "HIGHER_IS_BETTER", "aggregate", "campaign_counts", "ca
 AGGREGATED = ("tracking_rmse_m", "tracking_max_m", "tracking_rmse_after_change_m", "min_clearance_m", "collisions",
               "capture_time_s", "solver_fallbacks", "measurement_holds", "adaptation_skipped_rows",
               "input_saturation_share", "joint_velocity_violations", "joint_limit_violations",
-              "solver_iterations_mean", "ete_final", "v_star_median")
+              "joint_limit_hits", "samples_at_joint_limit", "solver_iterations_mean", "ete_final", "v_star_median")
 #: metrics where larger is better (their worst robot has the smallest value)
 HIGHER_IS_BETTER = ("min_clearance_m",)
 
@@ -65,9 +65,10 @@ def _rmse(x: np.ndarray) -> float:
 
 def robot_metrics(a: dict[str, np.ndarray], scenario: Scenario, final_theta: np.ndarray, u_max: np.ndarray,
                   lower: np.ndarray, upper: np.ndarray, velocity_limits: np.ndarray, clip_count: int,
-                  sample_time: float) -> dict[str, Any]:
+                  sample_time: float, joint_limit_hits: int = 0) -> dict[str, Any]:
     """The metrics of SPEC §10 of one robot from its time series ``a`` (T, ...) (the keys the
-    closed loop records), its scenario and its final measured state."""
+    closed loop records), its scenario and its final measured state. ``joint_limit_hits``: the
+    plant's count of periods × joints on a joint stop (``Plant.stop_count``)."""
     t = a["t"]
     after = t >= scenario.hold_time
     dp = a["tracking_error"]
@@ -88,6 +89,8 @@ def robot_metrics(a: dict[str, np.ndarray], scenario: Scenario, final_theta: np.
         "plant_clip_count": int(clip_count),
         "joint_velocity_violations": int(np.sum(np.abs(a["theta_dot"]) > velocity_limits)),
         "joint_limit_violations": int(np.sum((theta > upper) | (theta < lower))),
+        "joint_limit_hits": int(joint_limit_hits),
+        "samples_at_joint_limit": int(np.sum(((theta >= upper) | (theta <= lower)).any(-1))) if theta.size else 0,
         "solve_time_ms": {"median": 1e3 * _nanstat(a["solve_time"], np.median),
                           "p95": 1e3 * _nanstat(a["solve_time"], lambda x: np.percentile(x, 95)),
                           "max": 1e3 * _nanstat(a["solve_time"], np.max)},

@@ -34,7 +34,7 @@ def run_open_loop(cfg: DictConfig, run_dir: Path, robot: Any | None = None) -> d
     profile = build_profile(cfg.profile, robot)
     plant = Plant(robot, sample_time=cfg.sample_time, substeps=cfg.plant.substeps,
                   theta0=torch.tensor(list(cfg.plant.theta0), dtype=torch.float64),
-                  backend=str(cfg.plant.get("backend", "auto")))
+                  backend=str(cfg.plant.get("backend", "auto")), joint_stops=cfg.plant.get("joint_stops", True))
     n_samples = int(math.floor(cfg.duration / cfg.sample_time + 1e-9))
     logger = instantiate(cfg.logger, path=resolve_path(cfg.logger.get("path"), run_dir))
     hist = History()
@@ -72,6 +72,7 @@ def run_open_loop(cfg: DictConfig, run_dir: Path, robot: Any | None = None) -> d
         "max_abs_joint_speed_rad_s": ((np.abs(np.diff(th, axis=0)).max(0) / plant.sample_time).tolist()
                                       if done else None),
         "input_clip_count": plant.clip_count[0].tolist(),
+        "joint_limit_hits": plant.stop_count[0].tolist(),
         "final_energy_J": float(plant.energy()[0]),
         "plant_period_ms_median": 1e3 * float(np.median(step_times)) if step_times else None,
         "plant_backend": plant.backend_name,

@@ -119,11 +119,14 @@ class World:
         sample_time: T, s. substeps: RK4 steps per period. compile_plant: ``torch.compile`` the
         plant's RK4 step. backend: the plant's rigid-body backend (``auto``, ``torch``,
         ``pinocchio``). device: where the measurements go (the controller's device); the plants
-        and the true clearance stay on the CPU.
+        and the true clearance stay on the CPU. joint_stops: the plants' hard joint stops
+        (``plant.joint_stops``). Each plant instance differs from ``robot`` as its scenario's
+        ``mismatch`` says (the controller's models are not told).
     """
 
     def __init__(self, robot: ActuatedArm, scenarios: Sequence[Scenario], sample_time: float, substeps: int,
-                 compile_plant: bool = False, backend: str = "auto", device: torch.device | str = "cpu"):
+                 compile_plant: bool = False, backend: str = "auto", device: torch.device | str = "cpu",
+                 joint_stops: bool = True):
         if not scenarios:
             raise ValueError("world: needs at least one scenario")
         kinds = {_structure(s) for s in scenarios}
@@ -136,7 +139,10 @@ class World:
         self.device = torch.device(device)
         theta0 = torch.tensor([list(s.theta0) for s in self.scenarios], dtype=torch.float64)
         self.plant = Plant(robot, sample_time=sample_time, substeps=substeps, batch_size=self.batch_size,
-                           theta0=theta0, compile=compile_plant, backend=backend)
+                           theta0=theta0, compile=compile_plant, backend=backend, joint_stops=joint_stops)
+        for b, s in enumerate(self.scenarios):
+            if not s.plant_mismatch.is_nominal:
+                self.plant.set_mismatch(s.plant_mismatch, instances=[b])
         self.kin = robot.kinematics
         self.references = References(self.scenarios)
         task = control_task(self.scenarios, sample_time)
@@ -144,6 +150,7 @@ class World:
         n = self.batch_size
         self.mass_applied = [False] * n
         self.gain_applied = [False] * n
+        self.pickup_applied = [False] * n
         self._appeared = [[sph.appear_at <= 0.0 for sph in s.sphere_list] for s in self.scenarios]
         self._dropout = [False] * n
 
@@ -162,6 +169,12 @@ class World:
                 self.plant.set_link_mass(j, new, instances=[b])
                 self.mass_applied[b] = True
                 events.append((b, f"link {j} mass changed to {new:.3f} kg"))
+            pickup = sc.plant_mismatch.pickup
+            if pickup is not None and not self.pickup_applied[b] and t >= pickup.time - 1e-9:
+                total = float(self.plant.payload[b]) + pickup.mass
+                self.plant.set_payload(total, instances=[b])
+                self.pickup_applied[b] = True
+                events.append((b, f"payload of {pickup.mass:.3f} kg picked up (end-effector load now {total:.3f} kg)"))
             gl = sc.fault.motor_gain_loss
             if gl is not None and not self.gain_applied[b] and t >= float(gl["time"]) - 1e-9:
                 factor = float(gl.get("factor", 0.5))

@@ -61,6 +61,7 @@ from nnmpc.mpc.costs import (
     JointLimitPenalty,
     JointVelocityPenalty,
     ObstacleCost,
+    PostureCost,
     TrackingCost,
 )
 from nnmpc.mpc.objective import MPCObjective, SolveResult
@@ -222,9 +223,13 @@ def _term_signature(name: str, term: CostTerm) -> tuple:
         return (name, "limits", term.weight, tuple(term.lower.tolist()), tuple(term.upper.tolist()))
     if isinstance(term, ClearancePenalty):
         return name, "clearance", term.d_safe, term.weight
+    if isinstance(term, PostureCost):
+        return (name, "posture", term.active, term.weight, tuple(term.nominal.tolist()),
+                tuple(term.joint_weights.tolist()))
     raise TypeError(
         f"CasadiSolver: cost term {name!r} ({type(term).__name__}) has no CasADi form; "
-        "supported: TrackingCost, ObstacleCost, JointVelocityPenalty, JointLimitPenalty, ClearancePenalty"
+        "supported: TrackingCost, ObstacleCost, JointVelocityPenalty, JointLimitPenalty, ClearancePenalty, "
+        "PostureCost"
     )
 
 
@@ -425,6 +430,11 @@ class CasadiNMPC:
                 v = ca.fmax(term.d_safe - di, 0.0)
                 out = out + v * v
             return term.weight * out
+        if isinstance(term, PostureCost):
+            if not term.active:
+                return ca.SX(0.0)
+            nom, w = term.nominal.tolist(), term.joint_weights.tolist()
+            return term.weight * sum(w[i] * (th[i] - nom[i]) * (th[i] - nom[i]) for i in range(len(th)))
         raise TypeError(f"CasadiSolver: no CasADi form for {type(term).__name__}")  # pragma: no cover
 
     # ------------------------------------------------------------------ parameters
@@ -562,6 +572,8 @@ class CasadiSolver(Solver):
         if int(max_line_search) != max_line_search or max_line_search < 0:
             raise ValueError(f"solver.max_line_search={max_line_search!r} is invalid: allowed an integer >= 0")
         import_casadi()  # fail at construction, before a run starts, when casadi is missing
+        for term_name, term in objective.cost.terms.items():  # and when a cost term has no CasADi form
+            _term_signature(term_name, term)  # type: ignore[arg-type]
         self.name = f"casadi-{method}"
         self.method, self.qpsol = method, qpsol
         self.max_iter, self.tol = int(max_iter), float(tol)

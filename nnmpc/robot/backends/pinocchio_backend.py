@@ -7,7 +7,10 @@ actuator's and the friction's, k ⊙ g ⊙ u − b ⊙ θ̇ − D(θ̇) (:mod:`n
 plus G(θ) of a model with the nominal masses for an actuator with ``gravity_compensation``,
 so ``pin.aba`` returns the same θ̈ as :meth:`ActuatedArm.joint_acceleration`, in float64.
 Per-instance link masses scale each body's mass and inertia (uniform density), as the torch
-dynamics do.
+dynamics do. A payload at the end effector is a point inertia added to the last body (pinocchio's
+sum of inertias: mass, COM and parallel-axis inertia combined), friction and armature take the
+per-instance factors, and the joint stops are applied after every RK4 step exactly as
+:class:`~nnmpc.robot.backends.JointStops` does.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import numpy as np
 import torch
 
 from nnmpc.robot.arm import ActuatedArm
+from nnmpc.robot.backends import PlantParameters
 
 
 def _joint_model(pin, axis: np.ndarray):
@@ -73,46 +77,73 @@ class PinocchioBackend:
             return t.detach().cpu().numpy().astype(np.float64)
 
         self.input_gain = np64(a.input_gain)
-        self.linear_damping = np64(a.damping) + np64(f.viscous)
+        self.damping = np64(a.damping)
+        self.viscous = np64(f.viscous)
         self.coulomb = np64(f.coulomb)
+        self.armature = np64(a.armature)
         self.smoothing = float(f.smoothing)
-        self._masses = np64(robot.link_masses).copy()
+        self.tool_point = np64(robot.description.tool[:3, 3]).copy()
+        self._body = (np64(robot.link_masses).copy(), 0.0)
         # the robot's own gravity compensation uses the nominal masses (a separate, unchanged model)
         self.compensation = bool(getattr(a, "gravity_compensation", False))
         self.nominal = build_pinocchio_model(robot) if self.compensation else None
         self.nominal_data = self.nominal.createData() if self.nominal is not None else None
 
-    def set_masses(self, masses: np.ndarray) -> None:
-        """Put per-link masses (n,) kg into the model (inertias scale with them)."""
-        pin = self._pin
-        for j in np.flatnonzero(masses != self._masses):
-            m = float(masses[j])
-            com = self.robot.description.coms[j].numpy().copy()
-            self.model.inertias[int(j) + 1] = pin.Inertia(m, com, _inertia(self.robot, int(j), m))
-        self._masses = masses.copy()
+    def _link_inertia(self, j: int, mass: float):
+        com = self.robot.description.coms[j].numpy().copy()
+        return self._pin.Inertia(mass, com, _inertia(self.robot, j, mass))
 
-    def advance(self, q: torch.Tensor, qd: torch.Tensor, u: torch.Tensor, masses: torch.Tensor,
-                gain: torch.Tensor, h: float, substeps: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def set_masses(self, masses: np.ndarray, payload: float = 0.0) -> None:
+        """Put per-link masses (n,) kg into the model (inertias scale with them) and a point mass
+        ``payload`` kg at the end effector (added to the last body's inertia)."""
+        old_masses, old_payload = self._body
+        n = masses.shape[0]
+        for j in np.flatnonzero(masses != old_masses):
+            if int(j) != n - 1:
+                self.model.inertias[int(j) + 1] = self._link_inertia(int(j), float(masses[j]))
+        if masses[n - 1] != old_masses[n - 1] or payload != old_payload:
+            last = self._link_inertia(n - 1, float(masses[n - 1]))
+            if payload != 0.0:
+                last = last + self._pin.Inertia(float(payload), self.tool_point.copy(), np.zeros((3, 3)))
+            self.model.inertias[n] = last
+        self._body = (masses.copy(), float(payload))
+
+    def advance(self, q: torch.Tensor, qd: torch.Tensor, u: torch.Tensor, params: PlantParameters,
+                h: float, substeps: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         aba, model, data = self._pin.aba, self.model, self.data
-        Q, V = q.detach().cpu().numpy().astype(np.float64), qd.detach().cpu().numpy().astype(np.float64)
-        drive = self.input_gain * gain.detach().cpu().numpy() * u.detach().cpu().numpy()
-        mass = masses.detach().cpu().numpy().astype(np.float64)
-        lin, coul, s = self.linear_damping, self.coulomb, self.smoothing
-        use_coulomb = bool(np.any(coul != 0))
+
+        def np64(t: torch.Tensor) -> np.ndarray:
+            return t.detach().cpu().numpy().astype(np.float64)
+
+        Q, V = np64(q), np64(qd)
+        B, n = Q.shape
+        drive = self.input_gain * np64(params.gain) * np64(u)
+        mass = np64(params.masses)
+        ones = np.ones((B, n))
+        lin = self.damping + self.viscous * (ones if params.viscous_scale is None else np64(params.viscous_scale))
+        coul = np.broadcast_to(self.coulomb, (B, n)) if params.coulomb is None else np64(params.coulomb)
+        arm = self.armature * (ones if params.armature_scale is None else np64(params.armature_scale))
+        payload = np.zeros(B) if params.payload is None else np64(params.payload)
+        stops = params.stops
+        lo = hi = None
+        if stops is not None:
+            lo, hi = np64(stops.lower), np64(stops.upper)
+        s = self.smoothing
         compensation, nominal, nominal_data = self.compensation, self.nominal, self.nominal_data
         gravity = self._pin.computeGeneralizedGravity
-        B = Q.shape[0]
-        nodes = np.empty((B, substeps + 1, Q.shape[1]))
+        nodes = np.empty((B, substeps + 1, n))
         h2, h6 = 0.5 * h, h / 6.0
         q_out, v_out = np.empty_like(Q), np.empty_like(V)
         for b in range(B):
-            self.set_masses(mass[b])
-            tau0 = drive[b]
+            self.set_masses(mass[b], float(payload[b]))
+            model.armature = arm[b].copy()
+            tau0, lin_b, coul_b = drive[b], lin[b], coul[b]
+            use_coulomb = bool(np.any(coul_b != 0))
 
-            def acc(x, v, tau0=tau0):
-                tau = tau0 - lin * v
+            def acc(x, v, tau0=tau0, lin_b=lin_b, coul_b=coul_b, use_coulomb=use_coulomb):
+                tau = tau0 - lin_b * v
                 if use_coulomb:
-                    tau = tau - coul * np.tanh(v / s)
+                    tau = tau - coul_b * np.tanh(v / s)
                 if compensation:
                     tau = tau + gravity(nominal, nominal_data, x)
                 return aba(model, data, x, v, tau).copy()
@@ -129,6 +160,10 @@ class PinocchioBackend:
                 a4 = acc(x + h * v3, v4)
                 x = x + h6 * (v + 2.0 * v2 + 2.0 * v3 + v4)
                 v = v + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+                if lo is not None and hi is not None:  # JointStops.apply
+                    over, under = x > hi, x < lo
+                    x = np.where(over, hi, np.where(under, lo, x))
+                    v = np.where((over & (v > 0)) | (under & (v < 0)), 0.0, v)
                 nodes[b, k + 1] = x
             q_out[b], v_out[b] = x, v
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import torch
 
 from nnmpc.robot.arm import ActuatedArm
+from nnmpc.robot.backends import PlantParameters
 
 COMPILE_CACHE = Path(__file__).resolve().parents[3] / ".torch_compile_cache"
 
@@ -48,13 +49,18 @@ class TorchBackend:
             self._substep = torch.compile(self._rk4_substep, dynamic=False, fullgraph=True)
 
     def _rk4_substep(self, q: torch.Tensor, qd: torch.Tensor, u: torch.Tensor, masses: torch.Tensor,
-                     gain: torch.Tensor, h: float) -> tuple[torch.Tensor, torch.Tensor]:
-        return rk4_step(lambda q_, qd_: self.robot.joint_acceleration(q_, qd_, u, masses, gain), q, qd, h)
+                     gain: torch.Tensor, h: float, overrides: dict[str, torch.Tensor]
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+        return rk4_step(lambda q_, qd_: self.robot.joint_acceleration(q_, qd_, u, masses, gain, **overrides),
+                        q, qd, h)
 
-    def advance(self, q: torch.Tensor, qd: torch.Tensor, u: torch.Tensor, masses: torch.Tensor,
-                gain: torch.Tensor, h: float, substeps: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def advance(self, q: torch.Tensor, qd: torch.Tensor, u: torch.Tensor, params: PlantParameters,
+                h: float, substeps: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         nodes = [q]
+        overrides = params.dynamics_overrides()
         for _ in range(substeps):
-            q, qd = self._substep(q, qd, u, masses, gain, h)
+            q, qd = self._substep(q, qd, u, params.masses, params.gain, h, overrides)
+            if params.stops is not None:
+                q, qd = params.stops.apply(q, qd)
             nodes.append(q)
         return q, qd, torch.stack(nodes, 1)

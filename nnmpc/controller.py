@@ -257,10 +257,11 @@ class NeuroPredictiveController:
             reject = torch.zeros_like(valid)
         t0 = time.perf_counter()
         have = self.theta_1 is not None and self.theta_2 is not None and self.u_1 is not None
-        rows = valid & (self.ok_1 & self.ok_2 if have else torch.zeros_like(valid))  # type: ignore[operator]
+        history_ok = self.ok_1 & self.ok_2 if have else torch.zeros_like(valid)  # type: ignore[operator]
+        rows = valid & history_ok
         # transitions that would have been learned from but for a rejected measurement or a
         # clipped input: their update is skipped (and counted)
-        refused = {"measurement rejected": reject & (self.ok_1 & self.ok_2 if have else torch.zeros_like(valid))}
+        refused = {"measurement rejected": reject & history_ok}
         if have:  # the inputs of the transition were applied as commanded
             assert self.u_ok_1 is not None
             u_ok = self.u_ok_1 & (self.u_ok_2 if self.model.uses_previous_input and self.u_ok_2 is not None

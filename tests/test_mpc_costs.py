@@ -382,3 +382,144 @@ def test_exact_minimum_obstacle_term_second_order(robot):
     torch.testing.assert_close(value, term(pred))
     torch.testing.assert_close(grad, ref_grad, atol=1e-10, rtol=1e-10)
     torch.testing.assert_close(hess, ref_hess, atol=1e-9, rtol=1e-9)
+
+
+# ----------------------------------------------------------------------------- redundancy terms
+def _theta_jet(theta):
+    """A prediction whose decision variables are its own predicted angles θ̂ (B, N_P, n): the
+    jet's ∂θ̂ is the identity, so gradients and Hessians are those in θ̂."""
+    from nnmpc.mpc.rollout import PredictionJet
+
+    b, n_p, n = theta.shape
+    d = n_p * n
+    eye = torch.eye(d, dtype=F64).view(1, n_p, n, d).expand(b, -1, -1, -1)
+    pred = Prediction(theta, theta[:, 0], torch.zeros_like(theta), torch.zeros(b, n_p, 3, dtype=F64),
+                      torch.zeros(b, n_p, 3, dtype=F64), torch.zeros(b, n_p, 1, 0, dtype=F64),
+                      torch.full((b, n_p), math.inf, dtype=F64))
+    zeros = torch.zeros(b, n_p, 3, d, dtype=F64)
+    return pred, PredictionJet(eye, torch.zeros_like(eye), zeros, torch.zeros(b, n_p, 1, 0, d, dtype=F64))
+
+
+def _fd_gradient(term, theta, h=1e-6):
+    flat = theta.flatten(1)
+    grad = torch.zeros_like(flat)
+    for k in range(flat.shape[1]):
+        e = torch.zeros_like(flat)
+        e[:, k] = h
+        up, down = (_theta_jet((flat + s * e).view_as(theta))[0] for s in (1, -1))
+        grad[:, k] = (term(up).sum(-1) - term(down).sum(-1)) / (2 * h)
+    return grad
+
+
+def _panda_context():
+    from nnmpc.mpc.costs import CostContext
+
+    return CostContext.of(build_robot("panda"), 0.1)
+
+
+def test_posture_term_is_zero_at_the_nominal_posture_and_its_derivatives_are_exact():
+    from nnmpc.mpc.costs import PostureCost, autograd_second_order
+
+    ctx = _panda_context()
+    term = PostureCost(weight=1e-3, joint_weights=[1, 2, 1, 1, 0.5, 1, 1])
+    term.bind(ctx)
+    assert term.active  # 7 joints > 6: on by default
+    at_nominal = ctx.theta0.expand(2, 3, 7).clone()
+    value, grad, hess = term.second_order(*_theta_jet(at_nominal))
+    assert float(value.abs().max()) == 0 and float(grad.abs().max()) == 0
+    theta = at_nominal + 0.3 * torch.randn(2, 3, 7, generator=torch.Generator().manual_seed(0), dtype=F64)
+    pred, jet = _theta_jet(theta)
+    value, grad, hess = term.second_order(pred, jet)
+    r = theta - ctx.theta0
+    w = torch.tensor([1, 2, 1, 1, 0.5, 1, 1], dtype=F64)
+    torch.testing.assert_close(value, 1e-3 * (w * r * r).sum(-1), atol=1e-15, rtol=0)
+    torch.testing.assert_close(value, term(pred), atol=1e-15, rtol=0)
+    torch.testing.assert_close(grad, _fd_gradient(term, theta), atol=1e-9, rtol=0)
+    _, _, ref_hess = autograd_second_order(term, pred, jet)
+    torch.testing.assert_close(hess, ref_hess, atol=1e-12, rtol=0)  # quadratic: Gauss–Newton is exact
+    torch.testing.assert_close(hess[0], torch.diag(2e-3 * w.repeat(3)), atol=1e-15, rtol=0)
+
+
+def test_posture_term_is_off_for_arms_of_six_or_fewer_joints_unless_asked():
+    from nnmpc.mpc.costs import CostContext, PostureCost
+
+    for name, on in (("panda", True), ("ur5", False), ("paper4dof", False)):
+        robot = build_robot(name)
+        term = PostureCost()
+        term.bind(CostContext.of(robot, 0.1))
+        assert term.active is on, name
+        theta = torch.full((1, 2, robot.n_joints), 0.4, dtype=F64)
+        pred, jet = _theta_jet(theta)
+        value, grad, hess = term.second_order(pred, jet)
+        assert (float(value.abs().max()) > 0) is on and (grad is not None) is on
+    forced = PostureCost(active=True, nominal=[0.0] * 6)
+    forced.bind(CostContext.of(build_robot("ur5"), 0.1))
+    assert forced.active
+    with pytest.raises(ValueError, match="active='sometimes' is invalid"):
+        PostureCost(active="sometimes")
+    with pytest.raises(ValueError, match="nominal: expected 7 values"):
+        PostureCost(nominal=[0.0] * 4).bind(_panda_context())
+    with pytest.raises(ValueError, match="joint_weights=\\[-1.0\\] is invalid"):
+        PostureCost(joint_weights=[-1.0])
+
+
+def test_the_paper_cost_config_has_the_posture_term_and_it_leaves_the_paper_arm_alone():
+    from omegaconf import OmegaConf
+
+    from nnmpc.runner import CONF_DIR
+
+    cfg = OmegaConf.load(f"{CONF_DIR}/cost/paper.yaml")
+    cost = build_cost(cfg, CostContext.of(build_robot(), 0.5))
+    assert "posture" in cost.terms and not cost.terms["posture"].active
+
+
+def _tilted(theta0, angle):
+    """Panda configurations (1, 2, 7): θ0 (hand pointing down), and joint 6 bent by ``angle``."""
+    theta = theta0.expand(1, 2, 7).clone()
+    theta[0, 1, 5] += angle
+    return theta
+
+
+def test_orientation_term_is_zero_inside_the_cone_and_its_derivatives_match_finite_differences():
+    from nnmpc.mpc.costs import ToolOrientationPenalty
+
+    ctx = _panda_context()
+    term = ToolOrientationPenalty(direction=[0, 0, -2], half_angle_deg=20.0, weight=10.0)
+    term.bind(ctx)
+    inside = _tilted(ctx.theta0, math.radians(15.0))  # 15° off the vertical: inside
+    value, grad, hess = term.second_order(*_theta_jet(inside))
+    assert float(value.abs().max()) == 0 and grad is None and hess is None
+    outside = _tilted(ctx.theta0, math.radians(35.0))
+    pred, jet = _theta_jet(outside)
+    value, grad, hess = term.second_order(pred, jet)
+    expected = 10.0 * (math.cos(math.radians(20.0)) - math.cos(math.radians(35.0))) ** 2
+    assert value[0, 0].item() == 0 and abs(value[0, 1].item() - expected) < 1e-12
+    torch.testing.assert_close(value, term(pred), atol=1e-15, rtol=0)
+    torch.testing.assert_close(grad, _fd_gradient(term, outside), atol=1e-8, rtol=0)
+    # Gauss–Newton: 2 weight ∂rᵀ∂r with r = sqrt(value / weight) of the active step
+    r = lambda th: (term(_theta_jet(th)[0])[0, 1] / 10.0).sqrt()  # noqa: E731
+    dr = torch.autograd.functional.jacobian(r, outside).flatten()
+    torch.testing.assert_close(hess[0], 20.0 * torch.outer(dr, dr), atol=1e-9, rtol=0)
+
+
+def test_orientation_term_checks_its_values_and_casadi_refuses_it():
+    from nnmpc.mpc.costs import ToolOrientationPenalty
+
+    ctx = _panda_context()
+    bad = {"direction": [0, 0, 0]}, {"half_angle_deg": 200.0}, {"weight": float("nan")}
+    for kw, key in zip(bad, ("direction", "half_angle_deg", "weight"), strict=True):
+        spec = {"terms": {"orientation": {"_target_": "nnmpc.mpc.costs.ToolOrientationPenalty", **kw}}}
+        with pytest.raises(ValueError, match=f"cost.terms.orientation: {key}="):
+            build_cost(spec, ctx)
+    with pytest.raises(RuntimeError, match="bind"):
+        ToolOrientationPenalty()(_theta_jet(ctx.theta0.expand(1, 1, 7).clone())[0])
+    casadi = pytest.importorskip("casadi")
+    assert casadi is not None
+    from nnmpc.mpc.solvers.casadi_nlp import CasadiSolver
+    from nnmpc.predictors.joint_mlp import JointMLPPredictor
+
+    robot = build_robot("panda")
+    cost = MPCCost({"tracking": TrackingCost(), "orientation": ToolOrientationPenalty()}).bind(ctx)
+    obj = MPCObjective(JointMLPPredictor(n_joints=7, dtype=F64), robot.kinematics, cost, 10, 3)
+    with pytest.raises(TypeError, match="'orientation' \\(ToolOrientationPenalty\\) has no CasADi form"):
+        CasadiSolver(obj, robot.u_max)

@@ -523,3 +523,30 @@ def test_orientation_term_checks_its_values_and_casadi_refuses_it():
     obj = MPCObjective(JointMLPPredictor(n_joints=7, dtype=F64), robot.kinematics, cost, 10, 3)
     with pytest.raises(TypeError, match="'orientation' \\(ToolOrientationPenalty\\) has no CasADi form"):
         CasadiSolver(obj, robot.u_max)
+
+
+def test_casadi_posture_term_equals_the_torch_one():
+    pytest.importorskip("casadi")
+    from nnmpc.mpc.costs import PostureCost
+    from nnmpc.mpc.solvers.casadi_nlp import CasadiSolver
+    from nnmpc.predictors.joint_mlp import JointMLPPredictor
+
+    robot = build_robot("panda")
+    ctx = CostContext.of(robot, 0.1)
+    g = torch.Generator().manual_seed(2)
+    model = JointMLPPredictor(n_joints=7, hidden=6, generator=g, dtype=F64)
+    model.freeze_hidden()
+    posture = PostureCost(weight=0.1, joint_weights=[1, 2, 3, 1, 1, 1, 2])
+    cost = MPCCost({"tracking": TrackingCost(), "posture": posture})
+    obj = MPCObjective(model, robot.kinematics, cost.bind(ctx), 3, 2)
+    solver = CasadiSolver(obj, robot.u_max)
+    th = ctx.theta0 + 0.3 * torch.randn(2, 7, generator=g, dtype=F64)
+    problem = MPCProblem(th, th.clone(), robot.kinematics.ee_position(th)[:, None].expand(2, 3, 3).clone(),
+                         Obstacles(), torch.zeros(2, 7, dtype=F64))
+    plan = robot.u_max * (2 * torch.rand(2, 2, 7, generator=g, dtype=F64) - 1)
+    total, terms = solver.casadi_objective(problem, plan)
+    with torch.no_grad():
+        ref = obj(problem, plan)
+    assert float(ref.terms["posture"].abs().min()) > 0
+    torch.testing.assert_close(terms["posture"], ref.terms["posture"], rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(total, ref.total, rtol=1e-12, atol=1e-9)

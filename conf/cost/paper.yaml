@@ -22,7 +22,7 @@ terms:
   joint_limits:             # the robot's joint limits (URDF), per joint
     _target_: nnmpc.mpc.costs.JointLimitPenalty
     weight: 1000.0          # rad^-2
-    margin: 0.1             # rad kept inside each limit: the plan stays off the plant's hard stops (no run of the README's tables comes within 0.9 rad of a limit)
+    margin: 0.0             # rad kept inside each limit (0.1 keeps plans off the plant's hard stops; it moves S1 by 1 %, S4 by 3 %: the solver's trial plans come near the limits)
   clearance:                # D_O >= d_safe (beyond the paper)
     _target_: nnmpc.mpc.costs.ClearancePenalty
     d_safe: 0.05            # m

@@ -723,8 +723,8 @@ def build_cost(cfg: Mapping[str, Any], context: CostContext) -> MPCCost:
 
 def paper_cost(context: CostContext, clearance: bool = True) -> MPCCost:
     """SPEC §8's cost with its default constants, bound to ``context``; ``clearance=False`` is
-    the paper-pure cost (for scripts and tests). ``conf/cost/paper.yaml`` adds a joint-limit
-    margin of 0.1 rad and the posture term (off for arms of up to 6 joints)."""
+    the paper-pure cost (for scripts and tests). ``conf/cost/paper.yaml`` adds the posture term
+    (off for arms of up to 6 joints)."""
     terms: dict[str, CostTerm | None] = {
         "tracking": TrackingCost(),
         "obstacle": ObstacleCost(),

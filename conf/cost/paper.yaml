@@ -22,8 +22,16 @@ terms:
   joint_limits:             # the robot's joint limits (URDF), per joint
     _target_: nnmpc.mpc.costs.JointLimitPenalty
     weight: 1000.0          # rad^-2
-    margin: 0.0             # rad kept inside each limit
+    margin: 0.0             # rad kept inside each limit (0.1 keeps plans off the plant's hard stops; it moves S1 by 1 %, S4 by 3 %: the solver's trial plans come near the limits)
   clearance:                # D_O >= d_safe (beyond the paper)
     _target_: nnmpc.mpc.costs.ClearancePenalty
     d_safe: 0.05            # m
     weight: 1.0e4           # m^-2
+  posture:                  # null-space pull toward a nominal posture (redundancy)
+    _target_: nnmpc.mpc.costs.PostureCost
+    weight: 1.0e-3          # rad^-2 (1 rad off on one joint costs what 1 mm of tracking error does)
+    nominal: null           # rad per joint; null: the robot's theta0
+    joint_weights: null     # per joint >= 0; null: 1 each
+    active: auto            # auto: on for arms with more joints than the 6 of a pose (the Panda), off otherwise; true | false
+# Optional: the tool's z axis within a cone around a direction (off by default), e.g.
+#   +cost.terms.orientation='{_target_: nnmpc.mpc.costs.ToolOrientationPenalty, direction: [0, 0, -1], half_angle_deg: 20, weight: 10}'

@@ -180,7 +180,7 @@ def test_the_world_gives_each_robot_its_drawn_mismatch_and_the_model_none():
 
 
 def test_the_oracle_reads_the_true_mismatched_plant():
-    from nnmpc.mpc.oracle import OraclePredictor
+    from nnmpc.predictors.oracle import OraclePredictor
 
     robot = build_robot("panda")
     plant = Plant(robot, backend="torch")

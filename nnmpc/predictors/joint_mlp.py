@@ -233,12 +233,12 @@ class JointMLPPredictor(OffsetModel):
         return a, w_eff[..., 2 * n], wp, b_eff
 
     def _rollout_weights(self) -> tuple[torch.Tensor | None, ...]:
-        """(M1, M2, Wv, Wp, b): hidden pre-activation θ(k) M1 + θ(k−1) M2 + u_i(k) Wv_i
+        """(M, Wv, Wp, b): hidden pre-activation [θ(k), θ(k−1)] M + u_i(k) Wv_i
         [+ u_i(k−1) Wp_i] + b_i.
 
-        From pre_i = θ(k) A_θ + (θ(k) − θ(k−1)) A_Δ + …: M1 = A_θ + A_Δ, M2 = −A_Δ, both
-        (n, n·h). Cached while the hidden layer is frozen (no grad) and unchanged (tensor
-        version counters), since the NMPC calls ``rollout`` many times per sample.
+        From pre_i = θ(k) A_θ + (θ(k) − θ(k−1)) A_Δ + …: M = [A_θ + A_Δ; −A_Δ] (2n, n·h).
+        Cached while the hidden layer is frozen (no grad) and unchanged (tensor version
+        counters), since the NMPC calls ``rollout`` many times per sample.
         """
         return self._cached()[1]
 
@@ -248,7 +248,7 @@ class JointMLPPredictor(OffsetModel):
         if torch.compiler.is_compiling():  # traced once into the graph: no cache
             n = self.n_joints
             a, wv, wp, b = self._effective_hidden()
-            return None, (a[:n] + a[n:], -a[n:], wv, wp, b), {}
+            return None, (torch.cat([a[:n] + a[n:], -a[n:]]), wv, wp, b), {}
         tensors = (self.W1, self.b1, self.in_scale, self.in_offset)
         # tensors made under inference_mode cannot be saved for backward: not shared across modes
         key = (*((t._version, t.data_ptr(), t.dtype, t.device) for t in tensors), torch.is_inference_mode_enabled())
@@ -257,7 +257,7 @@ class JointMLPPredictor(OffsetModel):
         n = self.n_joints
         a, wv, wp, b = self._effective_hidden()
         maps: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
-        entry = (key if frozen else None, (a[:n] + a[n:], -a[n:], wv, wp, b), maps)
+        entry = (key if frozen else None, (torch.cat([a[:n] + a[n:], -a[n:]]), wv, wp, b), maps)
         self._cache = entry if frozen else None
         return entry
 
@@ -273,7 +273,7 @@ class JointMLPPredictor(OffsetModel):
         _, weights, maps = self._cached()
         if horizon in maps:
             return maps[horizon]
-        _, _, wv, wp, b = weights
+        _, wv, wp, b = weights
         assert wv is not None and b is not None
         n, h = self.n_joints, self.hidden
         eye = torch.eye(n, dtype=wv.dtype, device=wv.device)
@@ -614,9 +614,10 @@ class JointMLPPredictor(OffsetModel):
         if d is not None:
             bias = bias + d  # (B or 1, n): the constant part of every step's output
         cur, prev = theta, theta_prev
+        m_rows = m12.expand(batch, *m12.shape)  # one (1, 2n)·(2n, n·h) product per row
         outs = []
         for j in range(horizon):
-            _, nxt = self._value_step(cur, prev, c[:, j], m12, w_h, bias)
+            _, nxt = self._value_step(cur, prev, c[:, j], m_rows, w_h, bias)
             outs.append(nxt)
             prev, cur = cur, nxt
         return torch.stack(outs, dim=1)
@@ -626,9 +627,8 @@ class JointMLPPredictor(OffsetModel):
         """The fed-back angles' weights M (2n, n·h) and the input and bias part of every step's
         pre-activation, c (B, H, n·h), for inputs (B, H, n) (offsets applied) and u(k−1) (B, n)."""
         batch, horizon, n = inputs.shape
-        m1, m2, wv, wp, b = self._rollout_weights()
-        assert m1 is not None and m2 is not None and wv is not None and b is not None
-        m12 = torch.cat([m1, m2])
+        m12, wv, wp, b = self._rollout_weights()
+        assert m12 is not None and wv is not None and b is not None
         if wp is None and self.couples_inputs:
             return m12, rowwise_matmul(inputs, wv, b.reshape(-1))
         if wp is None:
@@ -638,12 +638,15 @@ class JointMLPPredictor(OffsetModel):
         seq = torch.cat([u_prev, inputs.reshape(batch, horizon * n)], 1)
         return m12, rowwise_matmul(seq, g, c0).view(batch, horizon, n * self.hidden)
 
-    def _value_step(self, cur: torch.Tensor, prev: torch.Tensor, c_j: torch.Tensor, m12: torch.Tensor,
+    def _value_step(self, cur: torch.Tensor, prev: torch.Tensor, c_j: torch.Tensor, m_rows: torch.Tensor,
                     w_h: torch.Tensor, bias: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """One step of the fed-back chain: from θ̂(k+j), θ̂(k+j−1) (B, n) and the step's input
-        part c_j (B, n·h), the activations (B, n·h) and θ̂(k+j+1) (B, n). :meth:`rollout` and
+        part c_j (B, n·h), the activations (B, n·h) and θ̂(k+j+1) (B, n); ``m_rows`` is M
+        (2n, n·h) expanded to (B, 2n, n·h), so that each row is its own product (as
+        :func:`nnmpc.linalg.rowwise_matmul` forms it, with one op). :meth:`rollout` and
         :meth:`rollout_jet` share it, so their values agree bit for bit."""
-        act = torch.tanh(rowwise_matmul(torch.cat([cur, prev], -1), m12, c_j))
+        pre = torch.baddbmm(c_j.unsqueeze(1), torch.cat([cur, prev], -1).unsqueeze(1), m_rows).squeeze(1)
+        act = torch.tanh(pre)
         x = torch.linalg.vecdot(act.view(cur.shape[0], self.n_joints, self.hidden), w_h)  # (B, n)
         return act, x + (cur + bias if self.target == "increment" else bias)
 
@@ -700,12 +703,14 @@ class JointMLPPredictor(OffsetModel):
             increment = self.target == "increment"
             cur, prev = theta, theta_prev
             d_cur = d_prev = theta.new_zeros(batch, n_dir, n)
+            m_rows = m12.expand(batch, *m12.shape)
             outs, d_outs = [], []
             for j in range(horizon):
-                act, nxt = self._value_step(cur, prev, c[:, j], m12, w_h, bias)
+                act, nxt = self._value_step(cur, prev, c[:, j], m_rows, w_h, bias)
                 # the tangents, robot-major (B, d, ·): each robot's product has a shape B does not change
                 d_pre = (dc[:, :, j].expand(batch, n_dir, nh) if j == 0
-                         else batched_matmul(torch.cat([d_cur, d_prev], -1), m12, dc[:, :, j]))
+                         else torch.baddbmm(dc[:, :, j].expand(batch, n_dir, nh), torch.cat([d_cur, d_prev], -1),
+                                            m_rows))
                 d_act = torch.ops.aten.tanh_backward(d_pre, act.unsqueeze(1).expand(batch, n_dir, nh))
                 d_nxt = torch.linalg.vecdot(d_act.view(batch, n_dir, n, h), w_rows)  # (B, d, n)
                 if increment:

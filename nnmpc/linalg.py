@@ -3,9 +3,9 @@
 A campaign stacks B robots' rows into one tensor, and robot b must compute what its single run
 computes. A plain ``(R, K) @ (K, N)`` product does not promise that: BLAS libraries choose their
 kernel, blocking and remainder paths by the number of rows R, so row r of an R-row product may
-differ in the last bits from the same row computed alone (measured with MKL 2024.2 on AMD EPYC
-and on Intel: rows 1–3 of an 8-row ``addmm`` differ from 1-, 2-, 3- and 5-row products; MKL's
-``MKL_CBWR`` modes do not remove it on AMD). Through the NMPC solver's iteration cap and its
+differ in the last bits from the same row computed alone (measured with torch 2.13's MKL 2024.2
+on AMD EPYC: the rows of 1-, 2-, 3- and 5-row ``addmm`` products differ from the same rows of an
+8-row one, under every ``MKL_CBWR`` mode). Through the NMPC solver's iteration cap and its
 accept/reject decisions such last-bit differences grow to visible ones within a few samples.
 
 The functions here form such products as a batch of fixed-shape matrix products, one per
@@ -13,7 +13,8 @@ robot (:func:`batched_matmul`: each robot's ``(r, K) @ (K, N)`` with r fixed by 
 shape, never by B) or one per row (:func:`rowwise_matmul`). Each batch entry is one product of
 a shape that B does not change, so the same kernel computes it in a campaign and alone, on any
 BLAS. ``tests/test_linalg.py`` checks this for 1…64 rows with the library torch ships, and the
-campaign tests check the consequence (robot b equals its single run bit for bit).
+campaign tests check the consequence (robot b equals its single run bit for bit); see
+docs/model.md#batch-equivalence.
 """
 
 from __future__ import annotations

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import io
 import math
+import os
+import subprocess
+import sys
 
 import pytest
 import torch
@@ -363,3 +366,16 @@ def test_non_finite_error_skipped_weights_finite(caplog):
     assert opt.last_info["n_skipped"] == 2 and opt.last_info["n_updated"] == 10
     assert math.isfinite(opt.last_info["ete"])
     assert "skipped 2" in caplog.text
+
+
+def test_the_law_does_not_import_torch_dynamo(tmp_path):
+    """torch.optim.Optimizer guards add_param_group and zero_grad with torch._disable_dynamo,
+    which imports torch._dynamo (seconds) at their first call; the law calls them unguarded, so
+    a whole default run (Lyapunov law every sample) never pays that import."""
+    code = ("import sys, nnmpc; nnmpc.run(['scenario=reach', 'scenario.duration=1.5', 'logger.enabled=false', "
+            f"'progress=false'], run_dir={str(tmp_path / 'run')!r}); "
+            "print('torch._dynamo' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                         env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().splitlines()[-1] == "False"

@@ -45,6 +45,7 @@ from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 import torch
+from torch.optim import Optimizer
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +54,13 @@ ETA_DEFAULT = 0.01
 MAX_ERROR_DEFAULT = 1.0e3
 
 ScalarOrSeq = float | Sequence[float] | torch.Tensor
+
+
+def _undecorated(method: Callable[..., Any]) -> Callable[..., Any]:
+    """An ``Optimizer`` method without its ``torch._disable_dynamo`` guard (``__wrapped__``):
+    the guard imports ``torch._dynamo`` at its first call, seconds of a run's start-up, and this
+    law is never compiled."""
+    return getattr(method, "__wrapped__", method)
 
 
 def _validate(name: str, value: ScalarOrSeq, low: float, high: float | None) -> None:
@@ -134,7 +142,7 @@ def lyapunov_update(
     return w_new, info
 
 
-class LyapunovOptimizer(torch.optim.Optimizer):
+class LyapunovOptimizer(Optimizer):
     """The Lyapunov law [24], [25], [49] as an optimizer over linear output layers.
 
     Each parameter has shape (..., s): every row along the last dim is one output's weight
@@ -183,8 +191,11 @@ class LyapunovOptimizer(torch.optim.Optimizer):
             raise ValueError(f"invalid grad_scale={group['grad_scale']!r}: need grad_scale > 0")
 
     def add_param_group(self, param_group: dict[str, Any]) -> None:
-        super().add_param_group(param_group)
+        _undecorated(Optimizer.add_param_group)(self, param_group)
         self._validate_group(self.param_groups[-1])
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        _undecorated(Optimizer.zero_grad)(self, set_to_none)
 
     def set_context(
         self,

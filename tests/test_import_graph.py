@@ -20,7 +20,8 @@ PACKAGE = Path(__file__).resolve().parents[1] / "nnmpc"
 #: strictly lower layers (never from its own layer's other members, nor from above).
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("errors", "io", "linalg"),                 # user errors, atomic files, row-invariant products
-    ("robot", "geometry", "scenarios"),         # the arm, distances, what the world does
+    ("robot", "geometry"),                      # the arm and its plant, distances
+    ("scenarios",),                             # what the world does (plant mismatch included)
     ("predictors", "adaptation"),               # prediction models, online laws
     ("estimation",),                            # disturbance estimates (on a predictor)
     ("mpc",),                                   # the NMPC problem and its solvers

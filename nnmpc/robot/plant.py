@@ -7,6 +7,7 @@ The plant owns the true state and parameters. The controller side only ever sees
 from __future__ import annotations
 
 import logging
+from typing import Any
 
 import torch
 
@@ -19,7 +20,7 @@ __all__ = ["AUTO_PINOCCHIO_MAX_BATCH", "COMPILE_CACHE", "Plant", "rk4_step"]
 
 log = logging.getLogger(__name__)
 
-BACKENDS = ("auto", "torch", "pinocchio")
+BACKENDS = ("auto", "torch", "pinocchio", "mujoco")
 # backend="auto" integrates with pinocchio up to this many instances (float64, CPU, not compiled),
 # with eager torch above. benchmarks/plant.py (one torch thread) measured pinocchio at 0.22-0.34 ms
 # per instance and period for every B, eager torch at 18-22 ms for B = 1 and 0.33-0.89 ms per
@@ -41,7 +42,9 @@ class Plant:
         backend: ``torch`` (batched torch dynamics), ``pinocchio`` (pinocchio's ABA, float64,
             one instance at a time) or ``auto``: pinocchio for float64 CPU plants of at most
             :data:`AUTO_PINOCCHIO_MAX_BATCH` instances, not compiled, when pinocchio is installed;
-            torch otherwise. ``backend_name`` says which one runs.
+            torch otherwise; ``mujoco``: MuJoCo (:mod:`nnmpc.robot.backends.mujoco_backend`,
+            float64 on the CPU). ``backend_name`` says which one runs.
+        backend_options: the ``mujoco`` backend's ``plant.mujoco`` values, one mapping or one per robot.
 
     State (read by the experiment side and tests, never by a controller): ``theta``, ``theta_dot``
     (B, n), ``time`` (s), ``link_masses`` and ``motor_gain`` (B, n), ``clip_count`` (B, n) —
@@ -52,7 +55,7 @@ class Plant:
     def __init__(self, robot: ActuatedArm, sample_time: float | None = None, substeps: int = 10,
                  batch_size: int = 1, dtype: torch.dtype = torch.float64,
                  device: torch.device | str | None = None, theta0: torch.Tensor | None = None,
-                 compile: bool = False, backend: str = "auto"):
+                 compile: bool = False, backend: str = "auto", backend_options: Any = None):
         if sample_time is None:
             if "sample_time" not in robot.run_defaults:
                 raise RobotConfigError("plant.sample_time: not given and the robot config has none")
@@ -76,6 +79,7 @@ class Plant:
             theta0 = torch.tensor(robot.run_defaults.get("theta0", [0.0] * n), dtype=dtype)
         self._theta0 = self._batched(theta0, "theta0")
         self.compiled = bool(compile)
+        self.backend_options = backend_options
         self.backend: PlantBackend = self._backend(backend)
         self.reset()
 
@@ -86,6 +90,13 @@ class Plant:
 
     def _backend(self, choice: str) -> PlantBackend:
         pin_ok = self.dtype == torch.float64 and self.device.type == "cpu" and not self.compiled
+        if choice == "mujoco":
+            if self.dtype != torch.float64 or self.device.type != "cpu" or self.compiled:
+                raise RobotConfigError("plant.backend: mujoco integrates float64 on the CPU without torch.compile; "
+                                       f"got dtype={self.dtype}, device={self.device}, compile={self.compiled}")
+            from nnmpc.robot.backends.mujoco_backend import MujocoBackend
+
+            return MujocoBackend(self.robot, self.batch_size, self.backend_options)
         if choice == "pinocchio":
             if not pin_ok:
                 raise RobotConfigError("plant.backend: pinocchio integrates float64 on the CPU without "

@@ -49,7 +49,7 @@ from nnmpc.sim.campaign import Campaign, Draw, draw_scenarios
 from nnmpc.sim.history import History
 from nnmpc.sim.metrics import aggregate, campaign_counts, horizon_error, robot_metrics
 from nnmpc.sim.progress import Progress
-from nnmpc.sim.world import World
+from nnmpc.sim.world import World, plant_options
 from nnmpc.viz.campaign import log_campaign_sample, log_campaign_scene
 from nnmpc.viz.scene import log_sample, log_static_scene
 
@@ -235,7 +235,8 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
         warn_if_not_batch_invariant()
     warnings = _actuator_warnings(robot, draws, campaign.is_campaign or len(draws) > 1)
     world = World(copy.deepcopy(robot), scenarios, T, int(cfg.plant.substeps), bool(cfg.plant.get("compile", False)),
-                  str(cfg.plant.get("backend", "auto")), device=device)
+                  str(cfg.plant.get("backend", "auto")), device=device,
+                  plant_options=plant_options(cfg.plant, int(cfg.get("seed", 0)), [d.robot for d in draws]))
     controller = build_controller(cfg, robot, scenarios, world.plant, device=device)
     n_samples = int(math.floor(min(s.duration for s in scenarios) / T + 1e-9))
     logger = instantiate(cfg.logger, path=resolve_path(cfg.logger.get("path"), run_dir))
@@ -292,6 +293,10 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
                      a_posteriori_error=nan if step.a_posteriori_error is None else step.a_posteriori_error,
                      error_bound=nan if step.error_bound is None else step.error_bound,
                      link_distances=world.link_distances(theta, t))
+            contacts = world.contacts
+            if contacts is not None:  # the plant simulates contacts (MuJoCo): the period's, per robot
+                hist.add(contact=contacts["obstacle"], contact_force=contacts["force"], self_contact=contacts["self"],
+                         contact_point=contacts["point"])
             forecast_error = None
             if step.object_forecast is not None:
                 fut = t + T * np.arange(1, n_p + 1)

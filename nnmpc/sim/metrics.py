@@ -21,7 +21,8 @@ __all__ = ["AGGREGATED", "HIGHER_IS_BETTER", "aggregate", "campaign_counts", "ca
 AGGREGATED = ("tracking_rmse_m", "tracking_max_m", "tracking_rmse_after_change_m", "min_clearance_m", "collisions",
               "capture_time_s", "solver_fallbacks", "measurement_holds", "adaptation_skipped_rows",
               "input_saturation_share", "joint_velocity_violations", "joint_limit_violations",
-              "solver_iterations_mean", "ete_final", "v_star_median")
+              "solver_iterations_mean", "ete_final", "v_star_median", "contact_samples", "peak_contact_force_n",
+              "self_contact_samples")
 #: metrics where larger is better (their worst robot has the smallest value)
 HIGHER_IS_BETTER = ("min_clearance_m",)
 
@@ -111,6 +112,10 @@ def robot_metrics(a: dict[str, np.ndarray], scenario: Scenario, final_theta: np.
     if scenario.mass_event is not None:
         w = (t >= scenario.mass_event.time) & (t < scenario.mass_event.time + 40.0)
         m["tracking_rmse_after_change_m"] = _nanstat(dp[w], _rmse)
+    if "contact" in a:  # a plant that simulates contacts (MuJoCo): what touched, besides the capsule clearance
+        m["contact_samples"] = int(np.sum(a["contact"] > 0))
+        m["peak_contact_force_n"] = float(np.max(a["contact_force"])) if len(t) else 0.0
+        m["self_contact_samples"] = int(np.sum(a["self_contact"] > 0))
     return m
 
 

@@ -10,19 +10,21 @@ structure: boxes, spheres and the kind of reference).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import torch
 
 from nnmpc.controller import Measurement
+from nnmpc.errors import ConfigError
 from nnmpc.geometry import link_obstacle_distances
 from nnmpc.mpc.task import FAR_AWAY, ControlTask
 from nnmpc.robot import Plant
 from nnmpc.robot.arm import ActuatedArm
-from nnmpc.scenarios import Scenario
+from nnmpc.scenarios import Scenario, families
 
-__all__ = ["References", "World", "control_task", "sphere_centers"]
+__all__ = ["References", "World", "control_task", "plant_options", "sphere_centers"]
 
 
 def _structure(s: Scenario) -> tuple:
@@ -66,6 +68,24 @@ def sphere_centers(scenarios: Sequence[Scenario], times: np.ndarray) -> np.ndarr
             if here.any():
                 out[b, here, i] = sph.position(times[here])
     return out
+
+
+def plant_options(plant: Mapping[str, Any], seed: int, robots: Sequence[int]) -> list[dict[str, Any]] | None:
+    """Each robot's ``plant.mujoco`` values (the MuJoCo backend's options and mismatch knobs), every
+    distribution in them drawn per robot from (seed, robot) as a scenario's are
+    (:mod:`nnmpc.scenarios.families`, keys ``plant.mujoco.<option>``); None without the block or
+    for another backend.
+
+    Raises:
+        ConfigError: a malformed distribution, naming its key.
+    """
+    node = plant.get("mujoco") if str(plant.get("backend", "auto")) == "mujoco" else None
+    if node is None:
+        return None
+    errors = families.check(node, "plant.mujoco")
+    if errors:
+        raise ConfigError("; ".join(errors))
+    return [families.draw(node, seed, int(r), "plant.mujoco")[0] for r in robots]
 
 
 def control_task(scenarios: Sequence[Scenario], sample_time: float, dtype: torch.dtype = torch.float64,
@@ -118,12 +138,15 @@ class World:
         scenarios: one per robot (B ≥ 1), of the same structure.
         sample_time: T, s. substeps: RK4 steps per period. compile_plant: ``torch.compile`` the
         plant's RK4 step. backend: the plant's rigid-body backend (``auto``, ``torch``,
-        ``pinocchio``). device: where the measurements go (the controller's device); the plants
-        and the true clearance stay on the CPU.
+        ``pinocchio``, ``mujoco``). device: where the measurements go (the controller's device); the
+        plants and the true clearance stay on the CPU. plant_options: the backend's options per robot
+        (:func:`plant_options`). A backend that simulates the obstacles itself (``set_obstacles``,
+        MuJoCo) is told them here; its per-period contacts are :attr:`contacts`.
     """
 
     def __init__(self, robot: ActuatedArm, scenarios: Sequence[Scenario], sample_time: float, substeps: int,
-                 compile_plant: bool = False, backend: str = "auto", device: torch.device | str = "cpu"):
+                 compile_plant: bool = False, backend: str = "auto", device: torch.device | str = "cpu",
+                 plant_options: Sequence[Mapping[str, Any]] | None = None):
         if not scenarios:
             raise ValueError("world: needs at least one scenario")
         kinds = {_structure(s) for s in scenarios}
@@ -136,16 +159,29 @@ class World:
         self.device = torch.device(device)
         theta0 = torch.tensor([list(s.theta0) for s in self.scenarios], dtype=torch.float64)
         self.plant = Plant(robot, sample_time=sample_time, substeps=substeps, batch_size=self.batch_size,
-                           theta0=theta0, compile=compile_plant, backend=backend)
+                           theta0=theta0, compile=compile_plant, backend=backend, backend_options=plant_options)
         self.kin = robot.kinematics
         self.references = References(self.scenarios)
         task = control_task(self.scenarios, sample_time)
         self.box_c, self.box_h, self.radii = task.box_centers, task.box_half_extents, task.sphere_radii
+        scene = getattr(self.plant.backend, "set_obstacles", None)
+        if scene is not None:
+            boxes = [s.box_arrays() for s in self.scenarios]
+            scene(np.stack([b[0] for b in boxes]), np.stack([b[1] for b in boxes]),
+                  np.stack([s.sphere_radii() for s in self.scenarios]),
+                  sphere_centers=lambda times: sphere_centers(self.scenarios, times), clock=lambda: self.plant.time)
         n = self.batch_size
         self.mass_applied = [False] * n
         self.gain_applied = [False] * n
         self._appeared = [[sph.appear_at <= 0.0 for sph in s.sphere_list] for s in self.scenarios]
         self._dropout = [False] * n
+
+    @property
+    def contacts(self) -> dict[str, np.ndarray] | None:
+        """The last period's contacts per robot when the plant simulates them (MuJoCo): ``obstacle``
+        (B,) bool, ``force`` (B,) N (peak arm–obstacle contact force), ``self`` (B,) bool, ``point``
+        (B, 3) m (NaN without a contact); None for a plant without contacts."""
+        return getattr(self.plant.backend, "contacts", None) or None
 
     @property
     def t(self) -> float:

@@ -55,7 +55,7 @@ from nnmpc.robot.errors import RobotConfigError
 
 __all__ = ["INSTALL_HINT", "MujocoBackend", "MujocoOptions", "build_arm_xml", "mujoco_available"]
 
-INSTALL_HINT = "pip install 'nnmpc[mujoco]' (or pip install 'mujoco>=3.1')"
+INSTALL_HINT = "pip install 'nnmpc[mujoco]' (or pip install 'mujoco>=4.1')"
 KEYS = ("mjcf", "joint_names", "timestep", "integrator", "contacts", "limits", "collision", "threads",
         "payload", "armature", "damping", "frictionloss", "link_mass_scale")
 INTEGRATORS = {"euler": "Euler", "rk4": "RK4", "implicit": "implicit", "implicitfast": "implicitfast"}

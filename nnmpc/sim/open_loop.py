@@ -35,7 +35,8 @@ def run_open_loop(cfg: DictConfig, run_dir: Path, robot: Any | None = None) -> d
     profile = build_profile(cfg.profile, robot)
     plant = Plant(robot, sample_time=cfg.sample_time, substeps=cfg.plant.substeps,
                   theta0=torch.tensor(list(cfg.plant.theta0), dtype=torch.float64),
-                  backend=str(cfg.plant.get("backend", "auto")), backend_options=plant_options(cfg.plant, int(cfg.seed), [0]))
+                  backend=str(cfg.plant.get("backend", "auto")),
+                  backend_options=plant_options(cfg.plant, int(cfg.seed), [0]))
     n_samples = int(math.floor(cfg.duration / cfg.sample_time + 1e-9))
     logger = instantiate(cfg.logger, path=resolve_path(cfg.logger.get("path"), run_dir))
     hist = History()

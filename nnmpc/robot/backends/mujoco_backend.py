@@ -367,7 +367,7 @@ class MujocoBackend:
             per_robot = list(options)
             if len(per_robot) != self.batch_size:
                 raise ValueError(f"plant.mujoco: {len(per_robot)} option sets for {self.batch_size} robots")
-        self.options = [MujocoOptions.of(o, robot) for o in per_robot]
+        self.options = [MujocoOptions.of(o, robot) for o in per_robot]  # type: ignore[arg-type]
         if len({(o.mjcf, o.joint_names, o.contacts, o.collision) for o in self.options}) > 1:
             raise RobotConfigError("plant.mujoco: mjcf, joint_names, contacts and collision must be the same for "
                                    "every robot of a campaign")
@@ -465,10 +465,11 @@ class MujocoBackend:
             b.add_geom(name=f"sphere{k}", type=mj.mjtGeom.mjGEOM_SPHERE, size=[float(radii[k]), 0.0, 0.0],
                        contype=OBSTACLE_BITS[0], conaffinity=OBSTACLE_BITS[1], rgba=[0.3, 0.3, 0.8, 1.0])
         first = bodies[0].name
-        found_force_pos = (1 << int(mj.mjtConDataField.mjCONDATA_FOUND)) | (1 << int(mj.mjtConDataField.mjCONDATA_FORCE)) \
-            | (1 << int(mj.mjtConDataField.mjCONDATA_POS))
-        for k, obstacle in enumerate([f"box{i}" for i in range(box_halves.shape[0])]
-                                     + [f"sphere{i}" for i in range(radii.shape[0])]):
+        field_ = mj.mjtConDataField
+        found_force_pos = sum(1 << int(f) for f in (field_.mjCONDATA_FOUND, field_.mjCONDATA_FORCE, field_.mjCONDATA_POS))
+        obstacles = [f"box{i}" for i in range(box_halves.shape[0])]
+        obstacles += [f"sphere{i}" for i in range(radii.shape[0])]
+        for k, obstacle in enumerate(obstacles):
             spec.add_sensor(name=f"contact{k}", type=mj.mjtSensor.mjSENS_CONTACT, objtype=mj.mjtObj.mjOBJ_XBODY,
                             objname=first, reftype=mj.mjtObj.mjOBJ_BODY, refname=obstacle,
                             intprm=[found_force_pos, 2, 1])
@@ -498,7 +499,8 @@ class MujocoBackend:
         jid = [mj.mj_name2id(model, mj.mjtObj.mjOBJ_JOINT, s) for s in names]
         bid = np.array([mj.mj_name2id(model, mj.mjtObj.mjOBJ_BODY, s) for s in bodies])
         full = mj.mjtState.mjSTATE_FULLPHYSICS
-        c = _Compiled(model, np.array([model.jnt_qposadr[j] for j in jid]), np.array([model.jnt_dofadr[j] for j in jid]),
+        c = _Compiled(model, np.array([model.jnt_qposadr[j] for j in jid]),
+                      np.array([model.jnt_dofadr[j] for j in jid]),
                       bid, mj.mj_name2id(model, mj.mjtObj.mjOBJ_BODY, "payload"), model.body_mass[bid].copy(),
                       model.body_inertia[bid].copy(), box_halves.shape[0] + radii.shape[0],
                       mj.mj_stateSize(model, full), mj.mj_stateSize(model, mj.mjtState.mjSTATE_TIME),
@@ -560,7 +562,9 @@ class MujocoBackend:
         (robots with equal values share one model)."""
         mj = self._mj
         s = self.scene
-        models, structures, used = [], [], {}
+        models: list[Any] = []
+        structures: list[_Compiled] = []
+        used: dict[tuple, Any] = {}
         for b, o in enumerate(self.options):
             c = self._compile(o, s.box_halves[b], s.sphere_radii[b])
             true = masses[b] * np.asarray(o.link_mass_scale)
@@ -605,9 +609,9 @@ class MujocoBackend:
         nstep = per_node * substeps
         B, n = Q.shape
         state0 = np.stack([s.template for s in structures])
-        for b, s in enumerate(structures):
-            state0[b, s.state_qpos + s.qpos] = Q[b]
-            state0[b, s.state_qvel + s.qvel] = V[b]
+        for b, st in enumerate(structures):
+            state0[b, st.state_qpos + st.qpos] = Q[b]
+            state0[b, st.state_qvel + st.qvel] = V[b]
         s = self.scene
         n_box, n_sph = s.box_centers.shape[1], s.sphere_radii.shape[1]
         nmocap = n_box + n_sph
@@ -658,8 +662,8 @@ class MujocoBackend:
             peak = flat[np.arange(B), i]
             pos = obstacle[..., 4:7].reshape(B, -1, 3)[np.arange(B), i]
             point = np.where((peak > 0)[:, None], pos, np.nan)
-        self.contacts = {"obstacle": (found > 0).any(axis=(1, 2)), "force": peak, "self": (self_found > 0).any(1),
-                         "point": point}
+        self.contacts = {"obstacle": np.asarray((found > 0).any(axis=(1, 2))), "force": peak,
+                         "self": np.asarray((self_found > 0).any(1)), "point": point}
 
     # --- for tests and benchmarks ---------------------------------------------------------------------
     def model(self, robot: int = 0, h: float | None = None):

@@ -466,7 +466,8 @@ class MujocoBackend:
                        contype=OBSTACLE_BITS[0], conaffinity=OBSTACLE_BITS[1], rgba=[0.3, 0.3, 0.8, 1.0])
         first = bodies[0].name
         field_ = mj.mjtConDataField
-        found_force_pos = sum(1 << int(f) for f in (field_.mjCONDATA_FOUND, field_.mjCONDATA_FORCE, field_.mjCONDATA_POS))
+        found_force_pos = sum(1 << int(f) for f in (field_.mjCONDATA_FOUND, field_.mjCONDATA_FORCE,
+                                                    field_.mjCONDATA_POS))
         obstacles = [f"box{i}" for i in range(box_halves.shape[0])]
         obstacles += [f"sphere{i}" for i in range(radii.shape[0])]
         for k, obstacle in enumerate(obstacles):

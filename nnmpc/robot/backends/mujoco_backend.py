@@ -140,7 +140,8 @@ class MujocoOptions:
 
         def joints(name: str, default: float, names: Sequence[str], **checks: bool) -> tuple[float, ...]:
             x = v.get(name)
-            return tuple(float(a) for a in per_joint(default if x is None else x, names, f"{key}.{name}", **checks))
+            values = per_joint(default if x is None else x, names, f"{key}.{name}", partial=True, **checks)
+            return tuple(default if a is None else float(a) for a in values)  # a mapping may name some
 
         integrator = str(v.get("integrator") or "implicitfast").lower()
         if integrator not in INTEGRATORS:
@@ -383,6 +384,7 @@ class MujocoBackend:
         self._gain = a.input_gain.detach().cpu().numpy().astype(np.float64)
         self._nominal_masses = robot.link_masses.detach().cpu().numpy().astype(np.float64)
         self._compensation = bool(getattr(a, "gravity_compensation", False))
+        self.model()  # a model that does not map or compile fails here, not at the first step
 
     # --- building ---------------------------------------------------------------------------------
     def _load_arm(self, o: MujocoOptions) -> str:

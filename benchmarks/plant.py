@@ -1,8 +1,10 @@
-"""Plant speed, both backends, three robots (issue 11: one period at B = 1 eager ≤ 1 ms).
+"""Plant speed, all backends, three robots (issue 11: one period at B = 1 eager ≤ 1 ms; issue 22:
+the MuJoCo plant's period for the Panda at B = 1 ≤ 1 ms).
 
     .venv/bin/python benchmarks/plant.py                 # paper4dof, panda, ur5; table + JSON
     .venv/bin/python benchmarks/plant.py --compile       # adds the torch.compile-d torch plant
     .venv/bin/python benchmarks/plant.py --robots panda --repeats 50
+    .venv/bin/python benchmarks/plant.py --mujoco-batches 1 256 --mujoco-threads 2   # rollout threads
 
 One period = 10 RK4 substeps under a held random input (each robot at its own sample time).
 Times are CPU time of this thread (``time.thread_time``), medians over many repeats, one torch
@@ -11,6 +13,12 @@ instances (its per-instance cost is flat in B); ``torch`` integrates the batch a
 ``auto_max_batch`` line gives the largest measured B at which pinocchio's period is not slower
 than torch's: the basis of ``nnmpc.robot.plant.AUTO_PINOCCHIO_MAX_BATCH``. The second table is the
 kinematics + link–obstacle distance call of one solver evaluation (capsules per robot).
+
+``mujoco`` (needs the ``mujoco`` extra) is MuJoCo's own integrator and 2 ms step (50 steps per
+0.1 s period, 250 per 0.5 s), contacts and joint limits on, stepped by ``mujoco.rollout``; with
+``--mujoco-threads`` > 1 its worker threads run outside this thread, so those rows are wall time
+(``timer`` column). ``vs_pinocchio`` is a row's period over pinocchio's at the same B in the same run:
+quote that ratio, not the absolute times, on a shared machine.
 """
 
 from __future__ import annotations
@@ -25,18 +33,20 @@ from _common import print_table, setup, write_json
 
 from nnmpc.geometry import link_obstacle_distances, min_clearance
 from nnmpc.robot import Plant, build_robot
+from nnmpc.robot.backends.mujoco_backend import mujoco_available
 from nnmpc.robot.plant import AUTO_PINOCCHIO_MAX_BATCH
 
 
-def thread_median(fn: Callable[[], object], repeats: int, warmup: int = 2) -> float:
-    """Median CPU time of this thread for one call of ``fn``, s."""
+def thread_median(fn: Callable[[], object], repeats: int, warmup: int = 2,
+                  clock: Callable[[], float] = time.thread_time) -> float:
+    """Median time of one call of ``fn`` by ``clock`` (default: CPU time of this thread), s."""
     for _ in range(warmup):
         fn()
     samples = []
     for _ in range(repeats):
-        t0 = time.thread_time()
+        t0 = clock()
         fn()
-        samples.append(time.thread_time() - t0)
+        samples.append(clock() - t0)
     return statistics.median(samples)
 
 
@@ -48,7 +58,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--robots", nargs="+", default=["paper4dof", "panda", "ur5"])
     ap.add_argument("--torch-batches", type=int, nargs="+", default=[1, 64, 1024])
-    ap.add_argument("--pinocchio-batches", type=int, nargs="+", default=[1, 64, 1024])
+    ap.add_argument("--pinocchio-batches", type=int, nargs="+", default=[1, 64, 256, 1024])
+    ap.add_argument("--mujoco-batches", type=int, nargs="+", default=[1, 256],
+                    help="B of the MuJoCo plant (none: --mujoco-batches with no value; skipped without mujoco)")
+    ap.add_argument("--mujoco-threads", type=int, default=1, help="rollout threads of the MuJoCo plant")
     ap.add_argument("--compile", action="store_true", help="also time the torch.compile-d torch plant")
     ap.add_argument("--budget", type=float, default=2.0, help="seconds of CPU time per row (sets the repeats)")
     ap.add_argument("--repeats", type=int, default=None, help="fixed repeats per row instead of --budget")
@@ -63,26 +76,36 @@ def main() -> None:
         modes = [("pinocchio", False, args.pinocchio_batches), ("torch", False, args.torch_batches)]
         if args.compile:
             modes.append(("torch", True, args.torch_batches))
+        if mujoco_available() and args.mujoco_batches:
+            modes.append(("mujoco", False, args.mujoco_batches))
         period: dict[tuple[str, bool, int], float] = {}
         for backend, compiled, batches in modes:
             for B in batches:
-                plant = Plant(robot, sample_time=T, batch_size=B, backend=backend, compile=compiled)
+                wall = backend == "mujoco" and args.mujoco_threads > 1
+                clock = time.perf_counter if wall else time.thread_time
+                options = {"threads": args.mujoco_threads} if backend == "mujoco" else None
+                plant = Plant(robot, sample_time=T, batch_size=B, backend=backend, compile=compiled,
+                              backend_options=options)
                 gen = torch.Generator().manual_seed(0)
                 u = 0.5 * robot.u_max * (2 * torch.rand(B, n, generator=gen, dtype=torch.float64) - 1)
-                t0 = time.thread_time()
+                t0 = clock()
                 plant.step(u)
-                first = time.thread_time() - t0
+                first = clock() - t0
                 reps = args.repeats or repeats_for(first, args.budget)
-                t = thread_median(lambda p=plant, v=u: p.step(v), repeats=reps)
+                t = thread_median(lambda p=plant, v=u: p.step(v), repeats=reps, clock=clock)
                 period[(backend, compiled, B)] = t
                 rows.append({"robot": name, "n": n, "T_s": T, "backend": backend, "compiled": compiled, "B": B,
                              "period_ms": 1e3 * t, "per_robot_ms": 1e3 * t / B, "robot_periods_per_s": B / t,
-                             "first_call_s": first, "repeats": reps})
+                             "first_call_s": first, "repeats": reps, "timer": "wall" if wall else "thread"})
+        for r in rows:
+            pin = period.get(("pinocchio", False, int(r["B"])))  # type: ignore[call-overload]
+            if r["robot"] == name and pin:
+                r["vs_pinocchio"] = float(r["period_ms"]) / (1e3 * pin)  # type: ignore[arg-type]
         wins = [B for B in args.pinocchio_batches if ("torch", False, B) in period
                 and period[("pinocchio", False, B)] <= period[("torch", False, B)]]
         crossover[name] = max(wins) if wins else None
     print_table(rows, ["robot", "n", "T_s", "backend", "compiled", "B", "period_ms", "per_robot_ms",
-                       "robot_periods_per_s", "first_call_s", "repeats"])
+                       "robot_periods_per_s", "vs_pinocchio", "first_call_s", "repeats", "timer"])
     print(f"\nauto_max_batch (largest measured B where pinocchio <= torch): {crossover}; "
           f"AUTO_PINOCCHIO_MAX_BATCH = {AUTO_PINOCCHIO_MAX_BATCH}")
 
@@ -110,7 +133,8 @@ def main() -> None:
                      and r["B"] == 1) for name in args.robots if 1 in args.pinocchio_batches}
     path = write_json("plant", {"rows": rows, "kinematics_distance": geo_rows, "auto_max_batch": crossover,
                                 "AUTO_PINOCCHIO_MAX_BATCH": AUTO_PINOCCHIO_MAX_BATCH,
-                                "bars": {"B1_period_ms": 1.0}, "B1_pinocchio_period_ms": b1,
+                                "bars": {"B1_period_ms": 1.0, "mujoco_panda_B1_period_ms": 1.0},
+                                "B1_pinocchio_period_ms": b1,
                                 "timer": "time.thread_time, median"})
     print(f"\nJSON: {path}")
 

@@ -29,8 +29,22 @@ controller:
 plant:
   substeps: 10          # RK4 steps per sample period
   compile: false        # torch.compile the plant's RK4 step (torch backend; pays off for long runs)
-  backend: auto         # auto | torch | pinocchio: rigid-body backend of the simulated robot
+  backend: auto         # auto | torch | pinocchio | mujoco: rigid-body backend of the simulated robot
   theta0: ${robot.theta0}   # rad, at rest; job=open_loop only (closed loops use scenario.theta0)
+  mujoco:               # plant.backend=mujoco only (README "MuJoCo plant"); any number may be drawn per robot
+    mjcf: null          # the user's MJCF instead of the arm built from the robot's URDF
+    joint_names: null   # its hinge joints in the robot's joint order (null: the robot's joint names)
+    timestep: 0.002     # s, the largest MuJoCo step (the step used divides T / plant.substeps)
+    integrator: implicitfast  # implicitfast | implicit | rk4 | euler
+    contacts: true      # MuJoCo's contacts (arm-obstacle and arm self-contacts)
+    limits: true        # the URDF joint limits as MuJoCo joint limits
+    collision: urdf     # urdf: the URDF's collision shapes (the robot's capsules where a link has none) | capsules
+    threads: null       # mujoco.rollout threads (null: min(B, CPUs))
+    payload: {mass: 0.0, offset: [0.0, 0.0, 0.0]}  # kg at offset m in the end-effector frame (mismatch)
+    armature: 0.0       # kg m^2 per joint, added to the robot's (mismatch; a scalar, a list or {joint: value})
+    damping: 0.0        # N m s/rad per joint, added (mismatch)
+    frictionloss: 0.0   # N m per joint, added to MuJoCo's dry friction (mismatch)
+    link_mass_scale: 1.0  # per link (or {link: factor}), inertias scale with it (mismatch)
 run_dir: null           # null: outputs/DATE/HH-MM-SS-ffffff_PID (unique per run); a path: this run's directory (Hydra's files too)
 overwrite: false        # true: replace another run's files in run_dir (refused otherwise)
 debug: false            # true: user errors (bad config, checkpoint, path) show their traceback

@@ -196,9 +196,27 @@ def test_user_mjcf_maps_joints_by_name(tmp_path: Path):
         Plant(robot, backend="mujoco", backend_options={"mjcf": str(path), "joint_names": names[:2]})
 
 
-@pytest.mark.parametrize(("options", "key"), [({"timestep": -1.0}, "timestep"), ({"integrator": "verlet"}, "integrator"),
-                                              ({"payload": {"mass": -1}}, "payload.mass"), ({"damping": [1.0]}, "damping"),
-                                              ({"bogus": 1}, "bogus")])
+@pytest.mark.parametrize(("options", "key"), [
+    ({"timestep": -1.0}, "timestep"), ({"integrator": "verlet"}, "integrator"),
+    ({"payload": {"mass": -1}}, "payload.mass"), ({"damping": [1.0]}, "damping"), ({"bogus": 1}, "bogus")])
 def test_bad_options_name_their_key(options, key):
     with pytest.raises(RobotConfigError, match=f"plant.mujoco.*{key}"):
         Plant(_robot("ur5"), backend="mujoco", backend_options=options)
+
+
+@pytest.mark.parametrize(("argv", "needle"), [
+    (["plant.mujoco.mjcf=/no/such/arm.xml"], "/no/such/arm.xml"),
+    (["plant.mujoco.payload.mass={uniform:[1,0]}"], "plant.mujoco.payload.mass"),
+])
+def test_runner_user_errors_exit_2_naming_the_key_or_file(argv, needle, tmp_path, monkeypatch, capsys):
+    from nnmpc import runner
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("HYDRA_FULL_ERROR", raising=False)
+    monkeypatch.setattr(sys, "argv", ["nnmpc-run", "plant.backend=mujoco", "scenario.duration=1.0", "progress=false",
+                                      "logger.enabled=false", f"run_dir={tmp_path / 'run'}", *argv])
+    with pytest.raises(SystemExit) as info:
+        runner.main()
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err, err

@@ -315,6 +315,8 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
                            theta_dot=theta_dot[0], ee=ee[0], desired=ref[0].numpy(), tracking_error=float(dp[0]),
                            clearance=float(clearance[0]), step=step, link_masses=world.plant.link_masses[0],
                            forecast_error=None if forecast_error is None else forecast_error[0])
+            if contacts is not None and not state.is_campaign and hasattr(logger, "log_contacts"):
+                logger.log_contacts(contacts["point"][0], float(contacts["force"][0]), bool(contacts["self"][0]))
             for b, e in events:
                 state.events.append((t, b, e))
                 text = f"robot {numbers[b]}: {e}" if state.is_campaign else e

@@ -266,6 +266,22 @@ class RerunLogger:
             v = np.where(np.isfinite(v), v, np.nan)
             self._rec.log(f"plots/{group}/{name}", self._rr.Scalars(v))
 
+    def log_contacts(self, points: ArrayLike, force: float, self_contact: bool = False) -> None:
+        """A simulated plant's contacts of this sample (MuJoCo): the arm–obstacle contact points
+        (C, 3) m as red points at ``world/contacts`` (C = 0, or NaN rows: none, the points are
+        cleared), the peak contact force N as the series ``plots/contact/force_N`` and the
+        self-contact flag as ``plots/contact/self``."""
+        if self._rec is None:
+            return
+        p = _np(points).reshape(-1, 3)
+        p = p[np.isfinite(p).all(-1)]
+        if len(p):
+            self._rec.log("world/contacts", self._rr.Points3D(p, radii=[0.012], colors=[[230, 30, 30]]))
+        else:
+            self._rec.log("world/contacts", self._rr.Clear(recursive=False))
+        self._rec.log("plots/contact/force_N", self._rr.Scalars([float(force)]))
+        self._rec.log("plots/contact/self", self._rr.Scalars([float(self_contact)]))
+
     def log_event(self, text: str, level: str = "WARN") -> None:
         """A text event on the timeline (``events``)."""
         if self._rec is None:

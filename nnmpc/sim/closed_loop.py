@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import dataclasses
 import logging
 import math
 import signal
@@ -234,9 +235,12 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
     if campaign.is_campaign or len(draws) > 1:
         warn_if_not_batch_invariant()
     warnings = _actuator_warnings(robot, draws, campaign.is_campaign or len(draws) > 1)
+    plant_drawn: list[dict[str, float]] = []  # the MuJoCo plant's mismatch drawn per robot, reported with its draw
+    options = plant_options(cfg.plant, int(cfg.get("seed", 0)), [d.robot for d in draws], plant_drawn)
+    if plant_drawn:
+        draws = [dataclasses.replace(d, values={**d.values, **v}) for d, v in zip(draws, plant_drawn, strict=True)]
     world = World(copy.deepcopy(robot), scenarios, T, int(cfg.plant.substeps), bool(cfg.plant.get("compile", False)),
-                  str(cfg.plant.get("backend", "auto")), device=device,
-                  plant_options=plant_options(cfg.plant, int(cfg.get("seed", 0)), [d.robot for d in draws]))
+                  str(cfg.plant.get("backend", "auto")), device=device, plant_options=options)
     controller = build_controller(cfg, robot, scenarios, world.plant, device=device)
     n_samples = int(math.floor(min(s.duration for s in scenarios) / T + 1e-9))
     logger = instantiate(cfg.logger, path=resolve_path(cfg.logger.get("path"), run_dir))

@@ -70,11 +70,12 @@ def sphere_centers(scenarios: Sequence[Scenario], times: np.ndarray) -> np.ndarr
     return out
 
 
-def plant_options(plant: Mapping[str, Any], seed: int, robots: Sequence[int]) -> list[dict[str, Any]] | None:
+def plant_options(plant: Mapping[str, Any], seed: int, robots: Sequence[int],
+                  drawn: list[dict[str, float]] | None = None) -> list[dict[str, Any]] | None:
     """Each robot's ``plant.mujoco`` values (the MuJoCo backend's options and mismatch knobs), every
     distribution in them drawn per robot from (seed, robot) as a scenario's are
     (:mod:`nnmpc.scenarios.families`, keys ``plant.mujoco.<option>``); None without the block or
-    for another backend.
+    for another backend. ``drawn``, if given, gets each robot's drawn values by key.
 
     Raises:
         ConfigError: a malformed distribution, naming its key.
@@ -85,7 +86,10 @@ def plant_options(plant: Mapping[str, Any], seed: int, robots: Sequence[int]) ->
     errors = families.check(node, "plant.mujoco")
     if errors:
         raise ConfigError("; ".join(errors))
-    return [families.draw(node, seed, int(r), "plant.mujoco")[0] for r in robots]
+    out = [families.draw(node, seed, int(r), "plant.mujoco") for r in robots]
+    if drawn is not None:
+        drawn.extend(d for _, d in out)
+    return [o for o, _ in out]
 
 
 def control_task(scenarios: Sequence[Scenario], sample_time: float, dtype: torch.dtype = torch.float64,

@@ -220,3 +220,18 @@ def test_runner_user_errors_exit_2_naming_the_key_or_file(argv, needle, tmp_path
     assert info.value.code == 2
     err = capsys.readouterr().err
     assert needle in err and "Traceback" not in err, err
+
+
+def test_campaign_draws_the_mismatch_per_robot():
+    from nnmpc.sim.world import plant_options
+
+    plant = {"backend": "mujoco", "mujoco": {"payload": {"mass": {"uniform": [0.0, 2.0]}}, "damping": [0.5, 0, 0, 0]}}
+    drawn: list[dict[str, float]] = []
+    many = plant_options(plant, seed=7, robots=[0, 1, 2], drawn=drawn)
+    one = plant_options(plant, seed=7, robots=[2])
+    assert many is not None and one is not None
+    masses = [o["payload"]["mass"] for o in many]
+    assert len(set(masses)) == 3 and all(0.0 <= m < 2.0 for m in masses)
+    assert one[0] == many[2]  # robot 2's draw does not depend on the others
+    assert [d["plant.mujoco.payload.mass"] for d in drawn] == masses
+    assert plant_options({**plant, "backend": "pinocchio"}, 7, [0]) is None

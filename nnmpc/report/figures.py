@@ -92,6 +92,16 @@ def _mark_times(ax, run: RunData) -> None:
         ax.axvline(sc.mass_event.time, color="crimson", ls="--", lw=1)
 
 
+def _mark_contacts(ax, runs: list[RunData]) -> None:
+    """Shade the samples where a plant that simulates contacts (MuJoCo) reported an arm–obstacle
+    contact (the history's ``contact`` series)."""
+    for r in runs:
+        c = r.ts.get("contact")
+        if c is not None and c.shape == r.t.shape and bool(np.any(c > 0)):
+            ax.fill_between(r.t, 0, 1, where=c > 0, step="post", color="crimson", alpha=0.15, lw=0,
+                            transform=ax.get_xaxis_transform())
+
+
 def _obstacle_names(run: RunData, m: int) -> list[str]:
     """Names of the M obstacles of ``link_distances`` (spheres first, then boxes)."""
     if run.scenario is None:
@@ -342,7 +352,8 @@ def tracking_error(runs: list[RunData], ctx: Context) -> FigureResult:
 
 def link_distances(runs: list[RunData], ctx: Context) -> FigureResult:
     """Surface distance between each link and each obstacle (cm), from the plant's true state;
-    0 is contact, the dotted line the clearance penalty's d_safe."""
+    0 is contact, the dotted line the clearance penalty's d_safe; shaded: samples with a simulated
+    contact (MuJoCo plant)."""
     have = [r for r in runs if "link_distances" in r.ts]
     if not have:
         return Skip("the run's history has no link_distances (recorded by newer runs)")
@@ -368,6 +379,7 @@ def link_distances(runs: list[RunData], ctx: Context) -> FigureResult:
             ax.axhline(100 * d_safe, color="0.4", ls=":", lw=1)
         ax.set_ylabel(f"{labels.links[j] if j < len(labels.links) else f'link {j + 1}'} (cm)", fontsize=8)
         _mark_times(ax, have[0])
+        _mark_contacts(ax, have)
     axes[0, 0].legend(fontsize=7, ncol=len(names), loc="upper right",
                       title=None if len(have) == 1 else "line style: obstacle", title_fontsize=7)
     axes[-1, 0].set_xlabel("t (s)")

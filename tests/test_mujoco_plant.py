@@ -235,3 +235,27 @@ def test_campaign_draws_the_mismatch_per_robot():
     assert one[0] == many[2]  # robot 2's draw does not depend on the others
     assert [d["plant.mujoco.payload.mass"] for d in drawn] == masses
     assert plant_options({**plant, "backend": "pinocchio"}, 7, [0]) is None
+
+
+def test_payload_weighs_at_the_end_effector():
+    """The payload's gravity torque is J_p(θ)ᵀ m g at the end effector (J_p by central differences
+    of nnmpc's forward kinematics, error O(1e-10))."""
+    robot = _robot("panda")
+    mass = 1.5
+    plain = Plant(robot, backend="mujoco").backend
+    loaded = Plant(robot, backend="mujoco", backend_options={"payload": {"mass": mass}}).backend
+    theta = np.asarray(robot.run_defaults["theta0"]) + 0.1
+    torques = []
+    for backend in (plain, loaded):
+        zero = torch.zeros(1, robot.n_joints, dtype=torch.float64)
+        backend.advance(torch.tensor(theta)[None], zero, zero, robot.link_masses[None], torch.ones_like(zero), 0.01, 1)
+        model = next(iter(backend._models.values()))
+        data = mujoco.MjData(model)
+        data.qpos[:] = theta
+        mujoco.mj_forward(model, data)
+        torques.append(data.qfrc_bias.copy())
+    eps = 1e-6
+    J = np.stack([(robot.kinematics.ee_position(torch.tensor(theta + eps * e)[None])
+                   - robot.kinematics.ee_position(torch.tensor(theta - eps * e)[None]))[0].numpy() / (2 * eps)
+                  for e in np.eye(robot.n_joints)], axis=1)  # (3, n)
+    np.testing.assert_allclose(torques[1] - torques[0], J.T @ np.array([0.0, 0.0, mass * robot.gravity]), atol=1e-6)

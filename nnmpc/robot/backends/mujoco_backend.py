@@ -456,6 +456,7 @@ class MujocoBackend:
         payload = bodies[-1].add_body(name="payload", pos=(tool[:3, :3] @ np.asarray(o.payload_offset)
                                                            + tool[:3, 3]).tolist())
         payload.mass = 0.0
+        payload.ipos = [0.0, 0.0, 0.0]  # its centre of mass at its origin (the offset point)
         payload.inertia = [0.0, 0.0, 0.0]
         payload.explicitinertial = True
         for k in range(box_halves.shape[0]):

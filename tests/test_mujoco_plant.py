@@ -259,3 +259,22 @@ def test_payload_weighs_at_the_end_effector():
                    - robot.kinematics.ee_position(torch.tensor(theta - eps * e)[None]))[0].numpy() / (2 * eps)
                   for e in np.eye(robot.n_joints)], axis=1)  # (3, n)
     np.testing.assert_allclose(torques[1] - torques[0], J.T @ np.array([0.0, 0.0, mass * robot.gravity]), atol=1e-6)
+
+
+def test_payload_motion_matches_pinocchio_with_the_same_point_mass():
+    """MuJoCo's payload against pinocchio's model of the arm with the same mass added to the last
+    link at the end effector (RK4 at the same step, no contacts): the same motion to 1e-9 rad."""
+    pin = pytest.importorskip("pinocchio")
+    robot = _robot("panda")
+    mass, r = 1.0, 0.02
+    ref = Plant(robot, backend="pinocchio")
+    tool = robot.description.tool.numpy()
+    ref.backend.model.inertias[robot.n_joints] += pin.Inertia(mass, tool[:3, 3].copy(), 0.4 * mass * r * r * np.eye(3))
+    mj = Plant(robot, backend="mujoco", backend_options={**NO_CONSTRAINTS, "integrator": "rk4", "timestep": 1.0,
+                                                          "payload": {"mass": mass}})
+    free = Plant(robot, backend="pinocchio")
+    U = _inputs(robot, 1.0, seed=5)
+    for u in U:
+        a, b, c = ref.step(u), mj.step(u), free.step(u)
+    assert float((a - b).abs().max()) <= 1e-9
+    assert float((a - c).abs().max()) > 1e-2  # the payload matters

@@ -78,6 +78,17 @@ PLANS: dict[str, Plan] = {
         skip="a placeholder robot: tests/test_new_arm.py runs this path for a generated arm"),
     ".venv/bin/nnmpc-run robot=myarm scenario=myscenario model.checkpoint=myarm.pt": Plan(
         skip="a placeholder robot: tests/test_new_arm.py runs this path for a generated arm"),
+    ".venv/bin/nnmpc-run experiment=paper_fig15 plant.backend=mujoco": Plan(SHORT),
+    ".venv/bin/nnmpc-run experiment=panda_dynamic plant.backend=mujoco plant.mujoco.payload.mass=1.0": Plan(
+        SHORT, slow=True),
+    ".venv/bin/nnmpc-run experiment=panda_path plant.backend=mujoco cost.terms.obstacle=null cost.terms.clearance=null":
+        Plan(SHORT, slow=True),
+    ".venv/bin/nnmpc-run experiment=ur5_dynamic plant.backend=mujoco campaign.robots=64 "
+    "'plant.mujoco.damping={uniform:[0,2]}'": Plan(
+        SHORT, replace={"robots=64": "robots=2", "{uniform:[0,2]}": "{{uniform:[0,2]}}"}, slow=True),
+    ".venv/bin/nnmpc-run robot=panda plant.backend=mujoco plant.mujoco.mjcf=my_panda.xml "
+    "'plant.mujoco.joint_names=[j1,j2,j3,j4,j5,j6,j7]'": Plan(
+        skip="needs the user's MJCF file; tests/test_mujoco_plant.py runs a user MJCF"),
     "make view RUN=outputs/DATE/TIME": Plan(skip="serves the viewer until Ctrl-C: tests/test_browser.py drives it"),
     ".venv/bin/python benchmarks/campaign.py": Plan(skip="a benchmark (minutes)"),
     ".venv/bin/python benchmarks/arm_models.py": Plan(skip="a benchmark (20 min)"),

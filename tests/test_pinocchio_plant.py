@@ -65,7 +65,7 @@ def test_auto_picks_pinocchio_for_small_float64_plants_and_torch_otherwise():
     assert Plant(build_robot(), dtype=torch.float32).backend_name == "torch"
 
 
-@pytest.mark.parametrize("kwargs", [{"backend": "mujoco"}, {"backend": "pinocchio", "dtype": torch.float32},
+@pytest.mark.parametrize("kwargs", [{"backend": "bullet"}, {"backend": "pinocchio", "dtype": torch.float32},
                                     {"backend": "pinocchio", "compile": True}])
 def test_bad_backend_choice_names_the_key(kwargs):
     with pytest.raises(RobotConfigError, match=r"plant\.backend"):

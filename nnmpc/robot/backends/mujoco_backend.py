@@ -29,8 +29,8 @@ end-effector frame}, ``armature`` kg m², ``damping`` N m s/rad and ``frictionlo
 added to the robot's, ``link_mass_scale`` per link (inertias scale with it). Each may differ per
 robot (the campaign draws them per robot, see :func:`nnmpc.sim.world.plant_options`).
 
-B robots are B MuJoCo states stepped by :func:`mujoco.rollout.rollout` (its thread pool, one
-``MjData`` per thread), sharing one ``MjModel`` where their parameters are the same and on copies
+B robots are B MuJoCo states stepped by :class:`mujoco.rollout.Rollout` (its thread pool, kept
+across periods, one ``MjData`` per thread), sharing one ``MjModel`` where their parameters are the same and on copies
 where they differ. Per period and robot the backend reports the contacts (:attr:`MujocoBackend.contacts`).
 """
 
@@ -377,6 +377,8 @@ class MujocoBackend:
         self._compiled: dict[tuple, _Compiled] = {}
         self._models: dict[tuple, Any] = {}
         self._datas: list[Any] = []
+        self._pool: Any = None  # mujoco.rollout.Rollout: its thread pool, kept across periods
+        self._cpus = os.cpu_count() or 1
         self.contacts: dict[str, np.ndarray] = {}
         self.last_step_count = 0
         self._h = float(robot.run_defaults.get("sample_time", 0.1)) / 10
@@ -633,13 +635,16 @@ class MujocoBackend:
                 else:
                     mocap[:, :, n_box:] = PARKED
         spec = int(mj.mjtState.mjSTATE_CTRL | (mj.mjtState.mjSTATE_MOCAP_POS if nmocap else 0))
-        threads = self.options[0].threads or min(B, os.cpu_count() or 1)
+        threads = self.options[0].threads or min(B, self._cpus)
+        if self._pool is None or self._pool.nthread != (threads if threads > 1 else 0):
+            self._pool = rollout.Rollout(nthread=threads if threads > 1 else 0)
         while len(self._datas) < threads:
             self._datas.append(mj.MjData(c.model))
-        datas = self._datas[:threads] if threads > 1 else self._datas[0]
-        model_arg = models[0] if all(m is models[0] for m in models) else models
-        state, sensor = rollout.rollout(model_arg, datas, state0, control, control_spec=spec,
-                                        persistent_pool=threads > 1)
+        state = np.empty((B, nstep, c.state_size))
+        sensor = np.empty((B, nstep, c.model.nsensordata))
+        self._pool.rollout(models, self._datas[:threads], state0, control, control_spec=spec, skip_checks=True,
+                           nstep=nstep, state=state, sensordata=sensor,
+                           chunk_size=max(1, B // (10 * threads)))
         self.last_step_count = nstep
         qpos = state[:, :, c.state_qpos + c.qpos]  # (B, nstep, n)
         qvel = state[:, :, c.state_qvel + c.qvel]

@@ -85,7 +85,7 @@ class Plant:
 
     @property
     def backend_name(self) -> str:
-        """``torch`` or ``pinocchio``: the engine that integrates."""
+        """``torch``, ``pinocchio`` or ``mujoco``: the engine that integrates."""
         return self.backend.name
 
     def _backend(self, choice: str) -> PlantBackend:

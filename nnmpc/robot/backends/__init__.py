@@ -9,6 +9,10 @@
 
 Both take (B, n) tensors and return the state after ``substeps`` RK4 steps and the angles at
 every RK4 node.
+
+- :class:`~nnmpc.robot.backends.mujoco_backend.MujocoBackend` (``plant.backend=mujoco``, the
+  ``mujoco`` extra): not RK4 but MuJoCo's own integrator, with contacts, joint limits and model
+  mismatch, behind the same interface (its nodes are MuJoCo states at the RK4 node times).
 """
 
 from __future__ import annotations

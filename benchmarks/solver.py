@@ -5,7 +5,7 @@
     .venv/bin/python benchmarks/solver.py --quick          # 20 problems, B = 256, no sweep
     .venv/bin/python benchmarks/solver.py --no-compile     # skip the compiled solver
 
-Problems: states along scenario S2 (rectangle path, static cube A, the moving sphere of SPEC §9
+Problems: states along scenario S2 (rectangle path, static cube A, the moving sphere of docs/model.md#scenarios
 [50]-[51] with τ = t − 10), recorded from a closed loop in which the oracle model drives the
 plant with the shooting solver; each problem carries that run's previous plan as warm start and
 the true future sphere centres as its forecast. The recording is cached in
@@ -48,7 +48,6 @@ from _common import RESULTS, print_table, setup, write_json
 
 from nnmpc.mpc.costs import CostContext, paper_cost
 from nnmpc.mpc.objective import MPCObjective
-from nnmpc.mpc.oracle import OraclePredictor
 from nnmpc.mpc.rollout import MPCProblem, Obstacles, hold_plan
 from nnmpc.mpc.solvers import (
     SLSQP,
@@ -58,6 +57,7 @@ from nnmpc.mpc.solvers import (
     ProjectedNewton,
     Solver,
 )
+from nnmpc.predictors.oracle import OraclePredictor
 from nnmpc.robot import Plant, build_robot
 from nnmpc.scenarios.trajectories import CUBE_A, PAPER_SPHERE_RADIUS, paper_sphere_center, rectangle_path
 

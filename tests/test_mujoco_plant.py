@@ -22,7 +22,9 @@ import torch
 mujoco = pytest.importorskip("mujoco")
 
 from nnmpc.robot import Plant, build_robot  # noqa: E402
+from nnmpc.robot.backends import PlantParameters  # noqa: E402
 from nnmpc.robot.errors import RobotConfigError  # noqa: E402
+from nnmpc.robot.plant import PlantMismatch  # noqa: E402
 
 NO_CONSTRAINTS = {"contacts": False, "limits": False}
 ARMS = {"panda": {}, "ur5": {}, "paper4dof": {"friction": {"D_d": 0.0}}}
@@ -42,7 +44,7 @@ def _inputs(robot, seconds: float, seed: int = 0) -> torch.Tensor:
 @pytest.mark.parametrize("name", list(ARMS))
 def test_rk4_at_the_same_step_matches_the_built_in_plant(name):
     robot = _robot(name)
-    ref = Plant(robot, backend="torch")
+    ref = Plant(robot, backend="torch", joint_stops=False)
     mj = Plant(robot, backend="mujoco", backend_options={**NO_CONSTRAINTS, "integrator": "rk4", "timestep": 1.0})
     worst, moved = 0.0, 0.0
     for u in _inputs(robot, 1.0):
@@ -63,7 +65,7 @@ def test_default_integrator_converges_to_the_built_in_plant(name):
     U = _inputs(robot, 1.0)
     gaps = []
     for step in (0.002, 0.0005):
-        ref = Plant(robot, backend="torch")
+        ref = Plant(robot, backend="torch", joint_stops=False)
         mj = Plant(robot, backend="mujoco", backend_options={**NO_CONSTRAINTS, "timestep": step})
         gaps.append(max(float((ref.step(u) - mj.step(u)).abs().max()) for u in U))
     assert gaps[0] < 0.1
@@ -248,7 +250,8 @@ def test_payload_weighs_at_the_end_effector():
     torques = []
     for backend in (plain, loaded):
         zero = torch.zeros(1, robot.n_joints, dtype=torch.float64)
-        backend.advance(torch.tensor(theta)[None], zero, zero, robot.link_masses[None], torch.ones_like(zero), 0.01, 1)
+        params = PlantParameters(robot.link_masses[None], 1 + zero)
+        backend.advance(torch.tensor(theta)[None], zero, zero, params, 0.01, 1)
         model = next(iter(backend._models.values()))
         data = mujoco.MjData(model)
         data.qpos[:] = theta
@@ -261,20 +264,22 @@ def test_payload_weighs_at_the_end_effector():
     np.testing.assert_allclose(torques[1] - torques[0], J.T @ np.array([0.0, 0.0, mass * robot.gravity]), atol=1e-6)
 
 
-def test_payload_motion_matches_pinocchio_with_the_same_point_mass():
-    """MuJoCo's payload against pinocchio's model of the arm with the same mass added to the last
-    link at the end effector (RK4 at the same step, no contacts): the same motion to 1e-9 rad."""
-    pin = pytest.importorskip("pinocchio")
+def test_plant_mismatch_and_payload_match_the_built_in_plant():
+    """The plant's own mismatch (scenario.mismatch: payload at the end effector, viscous friction
+    and armature factors) and the plant.mujoco payload knob (at offset 0) give MuJoCo the motion of
+    the built-in plant with the same mismatch (RK4 at the same step, no contacts): 1e-9 rad."""
     robot = _robot("panda")
-    mass, r = 1.0, 0.02
-    ref = Plant(robot, backend="pinocchio")
-    tool = robot.description.tool.numpy()
-    ref.backend.model.inertias[robot.n_joints] += pin.Inertia(mass, tool[:3, 3].copy(), 0.4 * mass * r * r * np.eye(3))
-    mj = Plant(robot, backend="mujoco", backend_options={**NO_CONSTRAINTS, "integrator": "rk4", "timestep": 1.0,
-                                                          "payload": {"mass": mass}})
-    free = Plant(robot, backend="pinocchio")
-    U = _inputs(robot, 1.0, seed=5)
-    for u in U:
-        a, b, c = ref.step(u), mj.step(u), free.step(u)
+    mismatch = PlantMismatch(payload=1.0, viscous_scale=2.0, armature_scale=0.5)
+    rk4 = {**NO_CONSTRAINTS, "integrator": "rk4", "timestep": 1.0}
+    ref = Plant(robot, backend="pinocchio", joint_stops=False)
+    mj = Plant(robot, backend="mujoco", backend_options=rk4)
+    for p in (ref, mj):
+        p.set_mismatch(mismatch)
+    knob = Plant(robot, backend="mujoco", backend_options={**rk4, "payload": {"mass": 1.0}})
+    knob.set_mismatch(PlantMismatch(viscous_scale=2.0, armature_scale=0.5))
+    free = Plant(robot, backend="pinocchio", joint_stops=False)
+    for u in _inputs(robot, 1.0, seed=5):
+        a, b, c, d = ref.step(u), mj.step(u), knob.step(u), free.step(u)
     assert float((a - b).abs().max()) <= 1e-9
-    assert float((a - c).abs().max()) > 1e-2  # the payload matters
+    assert float((a - c).abs().max()) <= 1e-9
+    assert float((a - d).abs().max()) > 1e-2  # the mismatch matters

@@ -24,10 +24,14 @@ by name onto the robot config's joints. MuJoCo then does everything the built-in
   mocap bodies moved along their motions at every MuJoCo step. Contacts between parent and child
   links and between links that touch at the zero and ``theta0`` postures are excluded.
 
-Mismatch knobs (the plant's truth, unknown to the controller): ``payload`` {mass kg, offset m in the
-end-effector frame}, ``armature`` kg m², ``damping`` N m s/rad and ``frictionloss`` N m per joint
-added to the robot's, ``link_mass_scale`` per link (inertias scale with it). Each may differ per
-robot (the campaign draws them per robot, see :func:`nnmpc.sim.world.plant_options`).
+The plant's true parameters (:class:`~nnmpc.robot.backends.PlantParameters`: link masses, gain
+factors, and the scenario's ``mismatch``: end-effector payload, viscous friction and armature
+factors, Coulomb friction) go into each robot's model as they go into the built-in plant's
+dynamics; the plant's joint stops are MuJoCo's joint limits here. On top of them, MuJoCo-only
+mismatch knobs (``plant.mujoco``): ``payload`` {mass kg, offset m in the end-effector frame},
+``armature`` kg m², ``damping`` N m s/rad and ``frictionloss`` N m per joint added to the robot's,
+``link_mass_scale`` per link (inertias scale with it). Each may differ per robot (the campaign
+draws them per robot, see :func:`nnmpc.sim.world.plant_options`). Payloads are point masses.
 
 B robots are B MuJoCo states stepped by :class:`mujoco.rollout.Rollout` (its thread pool, kept
 across periods, one ``MjData`` per thread), sharing one ``MjModel`` where their parameters are the same and on copies
@@ -50,6 +54,7 @@ import torch
 
 from nnmpc.robot.arm import ActuatedArm
 from nnmpc.robot.assets import resolve_uri
+from nnmpc.robot.backends import PlantParameters
 from nnmpc.robot.config import check_keys, per_joint, to_plain
 from nnmpc.robot.errors import RobotConfigError
 
@@ -327,7 +332,8 @@ class _Compiled:
     qpos: np.ndarray  # (n,) qpos address of each robot joint
     qvel: np.ndarray  # (n,) dof address
     bodies: np.ndarray  # (n,) body id of each moving link (its mass is the link's)
-    payload: int  # body id of the payload
+    payload: int  # body id of the plant.mujoco payload
+    ee_payload: int  # body id of the plant's payload (at the end effector)
     nominal_mass: np.ndarray  # (n,) the bodies' compiled masses
     nominal_inertia: np.ndarray  # (n, 3)
     n_obstacles: int
@@ -386,6 +392,10 @@ class MujocoBackend:
         self._gain = a.input_gain.detach().cpu().numpy().astype(np.float64)
         self._nominal_masses = robot.link_masses.detach().cpu().numpy().astype(np.float64)
         self._compensation = bool(getattr(a, "gravity_compensation", False))
+        f = robot.friction
+        self._viscous = f.viscous.detach().cpu().numpy().astype(np.float64)
+        self._coulomb = f.coulomb.detach().cpu().numpy().astype(np.float64)
+        self._armature = a.armature.detach().cpu().numpy().astype(np.float64)
         self.model()  # a model that does not map or compile fails here, not at the first step
 
     # --- building ---------------------------------------------------------------------------------
@@ -457,10 +467,12 @@ class MujocoBackend:
         tool = self.robot.description.tool.numpy()
         payload = bodies[-1].add_body(name="payload", pos=(tool[:3, :3] @ np.asarray(o.payload_offset)
                                                            + tool[:3, 3]).tolist())
-        payload.mass = 0.0
-        payload.ipos = [0.0, 0.0, 0.0]  # its centre of mass at its origin (the offset point)
-        payload.inertia = [0.0, 0.0, 0.0]
-        payload.explicitinertial = True
+        ee_payload = bodies[-1].add_body(name="ee_payload", pos=tool[:3, 3].tolist())
+        for body in (payload, ee_payload):
+            body.mass = 0.0
+            body.ipos = [0.0, 0.0, 0.0]  # its centre of mass at its origin (the offset point, the end effector)
+            body.inertia = [0.0, 0.0, 0.0]
+            body.explicitinertial = True
         for k in range(box_halves.shape[0]):
             b = spec.worldbody.add_body(name=f"box{k}", mocap=True, pos=[PARKED, 0.0, 0.0])
             b.add_geom(name=f"box{k}", type=mj.mjtGeom.mjGEOM_BOX, size=box_halves[k].tolist(),
@@ -507,7 +519,8 @@ class MujocoBackend:
         full = mj.mjtState.mjSTATE_FULLPHYSICS
         c = _Compiled(model, np.array([model.jnt_qposadr[j] for j in jid]),
                       np.array([model.jnt_dofadr[j] for j in jid]),
-                      bid, mj.mj_name2id(model, mj.mjtObj.mjOBJ_BODY, "payload"), model.body_mass[bid].copy(),
+                      bid, mj.mj_name2id(model, mj.mjtObj.mjOBJ_BODY, "payload"),
+                      mj.mj_name2id(model, mj.mjtObj.mjOBJ_BODY, "ee_payload"), model.body_mass[bid].copy(),
                       model.body_inertia[bid].copy(), box_halves.shape[0] + radii.shape[0],
                       mj.mj_stateSize(model, full), mj.mj_stateSize(model, mj.mjtState.mjSTATE_TIME),
                       mj.mj_stateSize(model, mj.mjtState.mjSTATE_TIME) + model.nq)
@@ -563,18 +576,36 @@ class MujocoBackend:
                             sphere_centers, clock)
 
     # --- stepping -----------------------------------------------------------------------------------
-    def _robot_models(self, masses: np.ndarray, gain: np.ndarray) -> tuple[list[Any], list[_Compiled]]:
-        """Each robot's compiled structure and its model with the robot's masses, gains and payload
-        (robots with equal values share one model)."""
+    def _robot_models(self, params: PlantParameters) -> tuple[list[Any], list[_Compiled]]:
+        """Each robot's compiled structure and its model with the robot's true parameters: the
+        plant's (masses, gains, friction and armature factors, Coulomb friction, end-effector
+        payload) and its ``plant.mujoco`` knobs (robots with equal values share one model)."""
         mj = self._mj
         s = self.scene
+
+        def rows(x: torch.Tensor | None, default: np.ndarray) -> np.ndarray:
+            B = self.batch_size
+            if x is None:
+                return np.broadcast_to(default, (B, *default.shape))
+            return x.detach().cpu().numpy().astype(np.float64).reshape(B, *default.shape)
+
+        n = self.robot.n_joints
+        ones = np.ones(n)
+        masses = rows(params.masses, ones)
+        gain = rows(params.gain, ones)
+        viscous = rows(params.viscous_scale, ones) * self._viscous
+        coulomb = rows(params.coulomb, self._coulomb)
+        armature = rows(params.armature_scale, ones) * self._armature
+        payload = rows(params.payload, np.zeros(()))
         models: list[Any] = []
         structures: list[_Compiled] = []
         used: dict[tuple, Any] = {}
         for b, o in enumerate(self.options):
             c = self._compile(o, s.box_halves[b], s.sphere_radii[b])
             true = masses[b] * np.asarray(o.link_mass_scale)
-            key = (id(c), true.tobytes(), gain[b].tobytes(), o.payload_mass)
+            dof = np.stack([armature[b] + np.asarray(o.armature), viscous[b] + np.asarray(o.damping),
+                            coulomb[b] + np.asarray(o.frictionloss)])
+            key = (id(c), true.tobytes(), gain[b].tobytes(), dof.tobytes(), float(payload[b]), o.payload_mass)
             model = used.get(key)
             if model is None:
                 model = self._models.get(key)
@@ -587,9 +618,9 @@ class MujocoBackend:
                     model.body_gravcomp[c.bodies] = np.divide(self._nominal_masses, true, out=np.zeros_like(true),
                                                               where=true > 0)
                 model.actuator_gainprm[:, 0] = self._gain * gain[b]
-                model.body_mass[c.payload] = o.payload_mass
-                r = 0.02  # a payload of 2 cm radius: a point mass to the arm
-                model.body_inertia[c.payload] = 0.4 * o.payload_mass * r * r
+                model.dof_armature[c.qvel], model.dof_damping[c.qvel], model.dof_frictionloss[c.qvel] = dof
+                model.body_mass[c.payload] = o.payload_mass  # point masses (no rotational inertia)
+                model.body_mass[c.ee_payload] = float(payload[b])
                 mj.mj_setConst(model, mj.MjData(model))
             used[key] = model
             models.append(model)
@@ -597,9 +628,10 @@ class MujocoBackend:
         self._models = used
         return models, structures
 
-    def advance(self, q: torch.Tensor, qd: torch.Tensor, u: torch.Tensor, masses: torch.Tensor,
-                gain: torch.Tensor, h: float, substeps: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """One period (``substeps`` × h s) of MuJoCo steps with u (B, n) held; returns q, q̇ (B, n)
+    def advance(self, q: torch.Tensor, qd: torch.Tensor, u: torch.Tensor, params: PlantParameters,
+                h: float, substeps: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One period (``substeps`` × h s) of MuJoCo steps with u (B, n) held and the true
+        parameters ``params`` (its joint stops are MuJoCo's joint limits here); returns q, q̇ (B, n)
         after it and the angles at the RK4 node times (B, substeps + 1, n)."""
         mj = self._mj
         from mujoco import rollout
@@ -608,8 +640,7 @@ class MujocoBackend:
         Q = q.detach().cpu().numpy().astype(np.float64)
         V = qd.detach().cpu().numpy().astype(np.float64)
         U = u.detach().cpu().numpy().astype(np.float64)
-        models, structures = self._robot_models(masses.detach().cpu().numpy().astype(np.float64),
-                                                gain.detach().cpu().numpy().astype(np.float64))
+        models, structures = self._robot_models(params)
         c = structures[0]
         per_node = int(round(h / models[0].opt.timestep))
         nstep = per_node * substeps

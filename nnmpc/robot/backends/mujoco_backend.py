@@ -602,7 +602,10 @@ class MujocoBackend:
         used: dict[tuple, Any] = {}
         for b, o in enumerate(self.options):
             c = self._compile(o, s.box_halves[b], s.sphere_radii[b])
-            true = masses[b] * np.asarray(o.link_mass_scale)
+            # the model's own link masses (the description's, or the user's MJCF's) times the plant's
+            # change of each link's mass and the knob's factor
+            change = np.divide(masses[b], self._nominal_masses, out=np.ones(n), where=self._nominal_masses > 0)
+            true = c.nominal_mass * change * np.asarray(o.link_mass_scale)
             dof = np.stack([armature[b] + np.asarray(o.armature), viscous[b] + np.asarray(o.damping),
                             coulomb[b] + np.asarray(o.frictionloss)])
             key = (id(c), true.tobytes(), gain[b].tobytes(), dof.tobytes(), float(payload[b]), o.payload_mass)
@@ -615,7 +618,7 @@ class MujocoBackend:
                 model.body_mass[c.bodies] = true
                 model.body_inertia[c.bodies] = c.nominal_inertia * ratio[:, None]
                 if self._compensation:
-                    model.body_gravcomp[c.bodies] = np.divide(self._nominal_masses, true, out=np.zeros_like(true),
+                    model.body_gravcomp[c.bodies] = np.divide(c.nominal_mass, true, out=np.zeros_like(true),
                                                               where=true > 0)
                 model.actuator_gainprm[:, 0] = self._gain * gain[b]
                 model.dof_armature[c.qvel], model.dof_damping[c.qvel], model.dof_frictionloss[c.qvel] = dof

@@ -283,3 +283,20 @@ def test_plant_mismatch_and_payload_match_the_built_in_plant():
     assert float((a - b).abs().max()) <= 1e-9
     assert float((a - c).abs().max()) <= 1e-9
     assert float((a - d).abs().max()) > 1e-2  # the mismatch matters
+
+
+def test_recording_has_the_contact_points_and_force(tmp_path: Path):
+    from rerun.chunk import RrdReader
+
+    from nnmpc.viz import RerunLogger
+
+    lg = RerunLogger(tmp_path / "run.rrd")
+    for k, (point, force) in enumerate([([0.1, 0.2, 0.3], 12.0), ([np.nan] * 3, 0.0), ([0.2, 0.2, 0.3], 3.0)]):
+        lg.set_step(k, 0.1 * k)
+        lg.log_contacts(np.array(point), force, self_contact=k == 2)
+    lg.close()
+    rows: dict[str, int] = {}
+    for chunk in RrdReader(tmp_path / "run.rrd").stream():
+        rows[str(chunk.entity_path)] = rows.get(str(chunk.entity_path), 0) + chunk.num_rows
+    assert rows.get("/plots/contact/force_N") == 3 and rows.get("/plots/contact/self") == 3
+    assert rows.get("/world/contacts") == 3  # two sets of points and one clear

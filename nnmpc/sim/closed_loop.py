@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import dataclasses
 import logging
 import math
 import signal
@@ -48,7 +49,7 @@ from nnmpc.sim.campaign import Campaign, Draw, draw_scenarios
 from nnmpc.sim.history import History
 from nnmpc.sim.metrics import aggregate, campaign_counts, horizon_error, robot_metrics
 from nnmpc.sim.progress import Progress
-from nnmpc.sim.world import World
+from nnmpc.sim.world import World, plant_options
 from nnmpc.viz.campaign_recording import log_campaign_sample, log_campaign_scene
 from nnmpc.viz.scene import log_sample, log_static_scene
 
@@ -231,9 +232,13 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
     campaign = Campaign.of(cfg)
     device = torch.device(campaign.device)
     warnings = _actuator_warnings(robot, draws, campaign.is_campaign or len(draws) > 1)
+    plant_drawn: list[dict[str, float]] = []  # the MuJoCo plant's mismatch drawn per robot, reported with its draw
+    options = plant_options(cfg.plant, int(cfg.get("seed", 0)), [d.robot for d in draws], plant_drawn)
+    if plant_drawn:
+        draws = [dataclasses.replace(d, values={**d.values, **v}) for d, v in zip(draws, plant_drawn, strict=True)]
     world = World(copy.deepcopy(robot), scenarios, T, int(cfg.plant.substeps), bool(cfg.plant.get("compile", False)),
                   str(cfg.plant.get("backend", "auto")), device=device,
-                  joint_stops=cfg.plant.get("joint_stops", True))
+                  joint_stops=cfg.plant.get("joint_stops", True), plant_options=options)
     controller = build_controller(cfg, robot, scenarios, world.plant, device=device)
     n_samples = int(math.floor(min(s.duration for s in scenarios) / T + 1e-9))
     logger = instantiate(cfg.logger, path=resolve_path(cfg.logger.get("path"), run_dir))
@@ -290,6 +295,10 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
                      a_posteriori_error=nan if step.a_posteriori_error is None else step.a_posteriori_error,
                      error_bound=nan if step.error_bound is None else step.error_bound,
                      link_distances=world.link_distances(theta, t))
+            contacts = world.contacts
+            if contacts is not None:  # the plant simulates contacts (MuJoCo): the period's, per robot
+                hist.add(contact=contacts["obstacle"], contact_force=contacts["force"], self_contact=contacts["self"],
+                         contact_point=contacts["point"])
             forecast_error = None
             if step.object_forecast is not None:
                 fut = t + T * np.arange(1, n_p + 1)
@@ -308,6 +317,8 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
                            theta_dot=theta_dot[0], ee=ee[0], desired=ref[0].numpy(), tracking_error=float(dp[0]),
                            clearance=float(clearance[0]), step=step, link_masses=world.plant.link_masses[0],
                            forecast_error=None if forecast_error is None else forecast_error[0])
+            if contacts is not None and not state.is_campaign and hasattr(logger, "log_contacts"):
+                logger.log_contacts(contacts["point"][0], float(contacts["force"][0]), bool(contacts["self"][0]))
             for b, e in events:
                 state.events.append((t, b, e))
                 text = f"robot {numbers[b]}: {e}" if state.is_campaign else e

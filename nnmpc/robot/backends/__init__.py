@@ -10,6 +10,11 @@
 Both take (B, n) tensors and the plant's true parameters (:class:`PlantParameters`) and return
 the state after ``substeps`` RK4 steps and the angles at every RK4 node. Where the plant has
 joint stops (:class:`JointStops`), both apply them after every RK4 step, the same way.
+
+- :class:`~nnmpc.robot.backends.mujoco_backend.MujocoBackend` (``plant.backend=mujoco``, the
+  ``mujoco`` extra): not RK4 but MuJoCo's own integrator, with contacts, MuJoCo joint limits
+  (instead of the stops) and the same true parameters, behind the same interface (its nodes are
+  MuJoCo states at the RK4 node times).
 """
 
 from __future__ import annotations

@@ -21,6 +21,17 @@ from collections.abc import Iterable
 EXIT_USER_ERROR = 2
 """Exit status of a console script for a user error (argparse's convention for bad usage)."""
 
+EXIT_NOT_CONTROLLED = 3
+"""Exit status of ``nnmpc-run`` when the run finished but the controller did not control (the
+health verdict of its metrics, :func:`nnmpc.sim.metrics.health`, says why)."""
+
+EXIT_OUTPUT_ERROR = 4
+"""Exit status of a console script when its outputs could not be written (a full disk, a
+read-only directory); the message says what was kept."""
+
+EXIT_INTERRUPTED = 130
+"""Exit status after Ctrl-C or SIGTERM (the shell's 128 + SIGINT)."""
+
 
 class UserError(Exception):
     """An error in the user's input; the message says which key or file, the value and what is
@@ -38,6 +49,20 @@ class RunDirectoryError(UserError):
 
 class RecordingError(UserError):
     """The recording (``run.rrd``, a live viewer) failed after the run's results were written."""
+
+
+class OutputError(Exception):
+    """An output file or directory could not be written (no space left, read-only, no
+    permission): a failure of the machine, not of the input. The message names the path, the
+    reason and what was kept; console scripts print it as one block and exit with
+    :data:`EXIT_OUTPUT_ERROR`."""
+
+
+def output_error(path: object, exc: OSError, kept: str) -> OutputError:
+    """An :class:`OutputError` for the ``OSError`` ``exc`` raised while writing ``path``;
+    ``kept`` says what is there (complete, or marked partial)."""
+    reason = exc.strerror or str(exc)
+    return OutputError(f"cannot write {path}: {reason}; {kept}")
 
 
 def _is_signature_error(exc: BaseException) -> bool:

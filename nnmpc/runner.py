@@ -19,6 +19,7 @@ finished run is never interrupted.
 
 from __future__ import annotations
 
+import errno
 import logging
 import signal
 import socket
@@ -37,10 +38,22 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from nnmpc.cli import conf_dir, exit_user_error, precheck, without_hydra
-from nnmpc.errors import ConfigError, RecordingError, UserError, debug_requested, describe, find_user_error
+from nnmpc.errors import (
+    EXIT_INTERRUPTED,
+    EXIT_NOT_CONTROLLED,
+    EXIT_OUTPUT_ERROR,
+    ConfigError,
+    OutputError,
+    RecordingError,
+    UserError,
+    debug_requested,
+    describe,
+    find_user_error,
+    output_error,
+)
 from nnmpc.io import atomic_write_bytes, write_json_atomic
 from nnmpc.rundir import RunLock, claim_run_dir, default_run_dir, register_resolvers
-from nnmpc.validation import snap_event_times, validate_config, validate_world, validate_worlds
+from nnmpc.validation import check_targets, snap_event_times, validate_config, validate_world, validate_worlds
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +61,8 @@ CONF_DIR = str(conf_dir())
 JOBS = ("closed_loop", "open_loop")
 PROG = "nnmpc-run"
 DEFAULT_VIEWER_PORT = 9876
+WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EFBIG, errno.EIO}
+"""The errors of a write that the machine refused (full disk, read-only, no permission)."""
 
 
 def validate(cfg: DictConfig) -> None:
@@ -55,6 +70,7 @@ def validate(cfg: DictConfig) -> None:
     if cfg.get("job") not in JOBS:
         raise ConfigError(f"job={cfg.get('job')!r} is invalid: allowed one of {list(JOBS)}")
     validate_config(cfg)
+    check_targets(cfg)
 
 
 @dataclass
@@ -120,6 +136,57 @@ def _check_model(cfg: DictConfig, robot: Any) -> None:
         raise type(exc)(f"model.checkpoint={name!r}: {msg}") from None
 
 
+#: the config node whose target builds what a module of the package is part of (for a
+#: constructor's error that does not name its key)
+_NODE_PACKAGES = {"model": "nnmpc.predictors", "adaptation": "nnmpc.adaptation", "solver": "nnmpc.mpc.solvers",
+                  "disturbance": "nnmpc.estimation", "object_predictor": "nnmpc.predictors",
+                  "controller": "nnmpc.controller", "cost": "nnmpc.mpc.costs", "mpc": "nnmpc.mpc.objective"}
+
+
+def _failed_node(exc: BaseException) -> str:
+    """The config node whose constructor raised ``exc`` (from the innermost frame of the package
+    that builds it), ``controller`` when none is found."""
+    frames = []
+    tb = exc.__traceback__
+    while tb is not None:
+        frames.append(str(tb.tb_frame.f_globals.get("__name__", "")))
+        tb = tb.tb_next
+    for module in reversed(frames):
+        for node, package in _NODE_PACKAGES.items():
+            if module == package or module.startswith(package + "."):
+                return node
+    return "controller"
+
+
+def _check_controller(cfg: DictConfig, robot: Any, draws: list[Any]) -> None:
+    """Build the controller once for the first robot (model, adaptation, forecaster, cost,
+    solver, disturbance estimator: every constructor's own checks of its keys), before anything
+    is written; what a constructor rejects becomes a :class:`ConfigError` naming the key (the
+    constructor's message names it, else the node it belongs to). Nothing built is kept."""
+    from nnmpc.sim.build import build_controller
+
+    previous = logging.root.manager.disable
+    logging.disable(logging.WARNING)  # the run's own build logs its notes once
+    try:
+        build_controller(cfg, robot, [draws[0].scenario], device="cpu")
+    except Exception as exc:
+        user = _as_user_error(exc)
+        if user is not None:
+            raise user from exc
+        cause = exc
+        while type(cause).__name__ == "InstantiationException" and cause.__cause__ is not None:
+            cause = cause.__cause__
+        if not isinstance(cause, (ValueError, TypeError)):
+            raise
+        msg = str(cause).strip()
+        head = msg.split("=", 1)[0].split(":", 1)[0]
+        if not any(head == node or head.startswith(node + ".") for node in _NODE_PACKAGES):
+            msg = f"{_failed_node(cause)}: {msg}"
+        raise ConfigError(f"invalid config: {msg}") from exc
+    finally:
+        logging.disable(previous)
+
+
 def _check_profile(cfg: DictConfig, robot: Any) -> None:
     """The open loop's input profile builds and drives every joint."""
     from nnmpc.scenarios.profiles import build_profile
@@ -172,6 +239,7 @@ def prepare(cfg: DictConfig) -> Prepared:
         notes += _snapped_notes(draws, float(cfg.sample_time))
         warnings = validate_worlds(cfg, robot, [d.scenario for d in draws], [d.robot for d in draws])
         _check_model(cfg, robot)
+        _check_controller(cfg, robot, draws)
     else:
         draws = []
         warnings = validate_world(cfg, robot, None)
@@ -283,7 +351,10 @@ def run(cfg: DictConfig, prepared: Prepared | None = None) -> dict[str, Any]:
             log.warning("overwrite=true: removed %s of an earlier run in %s", ", ".join(lock.removed), run_dir)
         torch.set_num_threads(int(cfg.torch_threads))
         torch.manual_seed(int(cfg.seed))
-        atomic_write_bytes(run_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True).encode())
+        try:
+            atomic_write_bytes(run_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True).encode())
+        except OSError as exc:
+            raise output_error(run_dir / "config.yaml", exc, "nothing was run") from exc
         t0 = time.perf_counter()
         with _interrupts():
             try:
@@ -297,6 +368,11 @@ def run(cfg: DictConfig, prepared: Prepared | None = None) -> dict[str, Any]:
                     assert prepared.draws  # prepare() draws them for closed loops
                     metrics = run_closed_loop(cfg, run_dir, progress=bool(cfg.get("progress", True)),
                                               robot=prepared.robot, scenarios=prepared.draws)
+            except OSError as exc:  # the loop could not write its results (a full disk, ...)
+                wrote_results = (run_dir / "metrics.json").exists()
+                if exc.errno not in WRITE_ERRNOS:
+                    raise
+                raise output_error(run_dir, exc, kept_results(run_dir)) from exc
             except BaseException:
                 wrote_results = (run_dir / "metrics.json").exists()
                 raise
@@ -304,8 +380,11 @@ def run(cfg: DictConfig, prepared: Prepared | None = None) -> dict[str, Any]:
             before = signals.received
             metrics["wall_time_s"] = time.perf_counter() - t0
             metrics["run_dir"] = str(run_dir)
-            write_json_atomic(run_dir / "metrics.json", metrics)
-            wrote_results = True
+            wrote_results = True  # the loop wrote them; this write only adds the wall time and the path
+            try:
+                write_json_atomic(run_dir / "metrics.json", metrics)
+            except OSError as exc:
+                raise output_error(run_dir / "metrics.json", exc, kept_results(run_dir)) from exc
             late = signals.received > before
         log.info("metrics written to %s", run_dir / "metrics.json")
         if late:
@@ -321,6 +400,39 @@ def run(cfg: DictConfig, prepared: Prepared | None = None) -> dict[str, Any]:
         raise
     finally:
         lock.release()
+
+
+def kept_results(run_dir: Path) -> str:
+    """What a run directory holds after a failed write: whether ``metrics.json`` is complete or
+    partial (its ``complete`` key), how many samples it covers, and whether ``timeseries.npz``
+    is there."""
+    import json
+
+    path = run_dir / "metrics.json"
+    try:
+        m = json.loads(path.read_text())
+    except (OSError, ValueError):
+        m = None
+    series = "timeseries.npz" if (run_dir / "timeseries.npz").exists() else "no timeseries.npz"
+    if not isinstance(m, dict):
+        return f"kept in {run_dir}: no readable metrics.json, {series}"
+    state = ("complete" if m.get("complete") else
+             f"partial, complete=false: {m.get('samples')} of {m.get('samples_planned')} samples")
+    return f"kept in {run_dir}: metrics.json ({state}, as the loop last wrote it) and {series}"
+
+
+def not_controlled(metrics: dict[str, Any]) -> str | None:
+    """Why the controller did not control in a run (its robots' health verdicts,
+    :func:`nnmpc.sim.metrics.health`), None when it did."""
+    robots = metrics["robots"] if isinstance(metrics.get("robots"), list) else [metrics]
+    bad = [(r.get("robot", 0), (r.get("health") or {}).get("reason")) for r in robots
+           if (r.get("health") or {}).get("controlled") is False]
+    if not bad:
+        return None
+    if len(robots) == 1:
+        return f"the controller did not control: {bad[0][1]}"
+    shown = "; ".join(f"robot {b}: {why}" for b, why in bad[:3]) + ("; ..." if len(bad) > 3 else "")
+    return f"the controller did not control {len(bad)} of {len(robots)} robots ({shown})"
 
 
 def summary_table(metrics: dict[str, Any]) -> str:
@@ -372,7 +484,12 @@ def _task(cfg: DictConfig) -> None:
         if multirun:
             raise
         sys.stderr.write(f"\n{PROG}: interrupted; the partial results are in {resolve_run_dir(cfg)}\n")
-        raise SystemExit(130) from None
+        raise SystemExit(EXIT_INTERRUPTED) from None
+    except OutputError as exc:
+        if multirun or debug_requested(cfg.get("debug", False)):
+            raise
+        sys.stderr.write(f"{PROG}: error: {exc}\n")
+        raise SystemExit(EXIT_OUTPUT_ERROR) from None
     except Exception as exc:
         user = find_user_error(exc)
         if user is None or multirun or debug_requested(cfg.get("debug", False)):
@@ -381,6 +498,10 @@ def _task(cfg: DictConfig) -> None:
                    else "nothing was run")
         exit_user_error(user, PROG, outcome)
     print(summary_table(metrics))  # noqa: T201 - the console script's report
+    why = not_controlled(metrics)
+    if why is not None and not multirun:
+        sys.stderr.write(f"{PROG}: {why}; the results are in {resolve_run_dir(cfg)} (health in metrics.json)\n")
+        raise SystemExit(EXIT_NOT_CONTROLLED)
 
 
 def main() -> None:
@@ -396,8 +517,8 @@ def main() -> None:
         precheck(PROG, "config", _precheck)
         hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")(_task)()
     except KeyboardInterrupt:
-        sys.stderr.write(f"\n{PROG}: interrupted before the run started\n")
-        raise SystemExit(130) from None
+        sys.stderr.write(f"\n{PROG}: interrupted before the run started; nothing was run\n")
+        raise SystemExit(EXIT_INTERRUPTED) from None
     finally:
         for lock in _CLAIMED:  # still held: Hydra stopped before the run began; nothing ran there
             if lock.held:

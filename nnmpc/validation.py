@@ -23,6 +23,7 @@ checked as a plain scenario (:func:`check_scenario_draw`, :func:`snap_scenario_t
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
 from typing import Any
 
@@ -31,10 +32,60 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from nnmpc.errors import ConfigError
 from nnmpc.scenarios import families
 
-__all__ = ["ConfigError", "check_scenario_draw", "robot_errors", "snap_event_times", "snap_scenario_times",
+__all__ = ["ConfigError", "check_scenario_draw", "check_targets", "robot_errors", "snap_event_times", "snap_scenario_times",
            "validate_config", "validate_pretrain_config", "validate_world", "validate_worlds"]
 
 Rule = tuple[str, Callable[[Any], bool], str]
+
+MAX_SEED = 2**63 - 1
+"""The largest seed: torch's and numpy's generators take seeds in [0, 2**63 - 1]."""
+MAX_MAGNITUDE = 1.0e100
+"""The largest magnitude of a number in a config: a larger one overflows float64 in the
+products the cost and the solver form (a weight times a squared residual times a curvature);
+a weight of 1e308 turns every cost into inf and every input into 0."""
+MAX_HORIZON = 1000
+"""The longest prediction horizon N_P (samples): the solver's work per sample grows with N_P and
+its curvature with N_P**2 (200 times the paper's N_P = 5)."""
+MAX_SUBSTEPS = 10_000
+"""The most RK4 steps per sample period (1000 times the default 10)."""
+MAX_MULTI_START = 1024
+"""The most solver starts per problem (each start is a full solve per sample)."""
+
+
+def max_threads() -> int:
+    """The most torch threads a run may use: the machine's CPUs (more only oversubscribe them;
+    100000 exhausts the process's threads)."""
+    return max(1, os.cpu_count() or 1)
+
+
+def available_memory() -> int | None:
+    """Bytes of memory this machine has available now (``MemAvailable``), None where unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _bytes(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if n < 1024 or unit == "PiB":
+            return f"{n:.3g} {unit}"
+        n /= 1024
+    return f"{n:.3g} PiB"  # pragma: no cover
+
+
+def _duration(seconds: float) -> str:
+    for unit, size in (("years", 3.156e7), ("days", 86400.0), ("hours", 3600.0), ("minutes", 60.0)):
+        if seconds >= size:
+            return f"{seconds / size:.3g} {unit}"
+    return f"{seconds:.3g} s"
 
 
 def _num(x: Any) -> bool:
@@ -75,8 +126,9 @@ def _per_joint(pred: Callable[[Any], bool]) -> Callable[[Any], bool]:
 RULES: list[Rule] = [
     ("sample_time", gt(0), "> 0 s"),
     ("duration", gt(0), "> 0 s"),
-    ("torch_threads", int_ge(1), "an integer >= 1"),
-    ("seed", _int, "an integer"),
+    ("torch_threads", lambda x: _int(x) and 1 <= x <= max_threads(), f"an integer in 1..{max_threads()} (this "
+     "machine's CPUs)"),
+    ("seed", lambda x: _int(x) and 0 <= x <= MAX_SEED, f"an integer in 0..{MAX_SEED} (2**63 - 1)"),
     ("mpc.horizon", int_ge(1), "an integer >= 1"),
     ("plant.substeps", int_ge(1), "an integer >= 1"),
     ("robot.actuator.v_max", _per_joint(gt(0)), "> 0 V"),
@@ -113,11 +165,8 @@ RULES: list[Rule] = [
     ("object_predictor.input_scale", gt(0), "> 0 m"),
     ("object_predictor.ridge", ge(0), ">= 0"),
     ("object_predictor.min_pairs", int_ge(1), "an integer >= 1"),
-    ("solver.max_iter", int_ge(0), "an integer >= 0"),
     ("solver.tol", ge(0), ">= 0"),
     ("solver.gtol", ge(0), ">= 0"),
-    ("solver.multi_start", int_ge(1), "an integer >= 1"),
-    ("solver.ftol", gt(0), "> 0"),
     ("scenario.duration", gt(0), "> 0 s"),
     ("scenario.capture_radius", gt(0), "> 0 m"),
     ("scenario.capture_hold", ge(0), ">= 0 s"),
@@ -126,13 +175,6 @@ RULES: list[Rule] = [
     ("scenario.reference.laps", gt(0), "> 0"),
     ("scenario.mass_delta", _num, "a finite number of kg (or null)"),
     ("scenario.faults.joint_noise_std", ge(0), ">= 0 rad"),
-    ("disturbance.weights", lambda x: x in ("prior", "posterior"), "one of prior, posterior"),
-    ("disturbance.filter", lambda x: _num(x) and 0 <= x < 1, "in [0, 1)"),
-    ("disturbance.noise_scale", lambda x: x is None or (_num(x) and x > 0), "> 0 (or null: off)"),
-    ("disturbance.window", int_ge(3), "an integer >= 3"),
-    ("controller.max_error", gt(0), "> 0 rad"),
-    ("controller.measurement_gate", gt(0), "> 0 rad"),
-    ("controller.max_rejections", int_ge(0), "an integer >= 0"),
     ("snapshot_every", int_ge(1), "an integer >= 1 (samples)"),
     ("snapshot_seconds", gt(0), "> 0 s"),
     ("logger.trace_length", int_ge(2), "an integer >= 2"),
@@ -350,6 +392,152 @@ def _check_open_loop(cfg: DictConfig, n: int | None, T: float | None, errors: li
     _check_angles("plant.theta0", _select(cfg, "plant.theta0")[1], n, errors)
 
 
+def _leaves(node: Any, prefix: str = "") -> Any:
+    """(key path, value) of every leaf of a plain container (lists as ``key[i]``)."""
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield from _leaves(v, f"{prefix}.{k}" if prefix else str(k))
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            yield from _leaves(v, f"{prefix}[{i}]")
+    else:
+        yield prefix, node
+
+
+def _check_numbers(cfg: DictConfig, errors: list[str]) -> None:
+    """Every number of the config (any key, any group, lists included) is finite and at most
+    :data:`MAX_MAGNITUDE` in magnitude: ``nan`` and ``inf`` pass a ``> 0`` check, and a weight of
+    1e308 overflows the cost. Keys already reported are not reported twice."""
+    try:
+        tree = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=False)
+    except Exception:  # an interpolation that resolves only inside Hydra: check what is literal
+        tree = OmegaConf.to_container(cfg, resolve=False, throw_on_missing=False)
+    reported = {e.split("=", 1)[0].split(":", 1)[0] for e in errors}
+    for key, value in _leaves({k: v for k, v in tree.items() if k != "hydra"}):  # type: ignore[union-attr]
+        if not isinstance(value, (int, float)) or isinstance(value, bool):
+            continue
+        base = key.split("[", 1)[0]
+        if key in reported or base in reported:
+            continue
+        if not math.isfinite(float(value)):
+            errors.append(_bad(key, value, "a finite number"))
+        elif abs(value) > MAX_MAGNITUDE:
+            errors.append(_bad(key, value, f"a number of magnitude <= {MAX_MAGNITUDE:g} (a larger one overflows "
+                                           "float64 in the cost's and the solver's products)"))
+
+
+HYDRA_KEYS = ("_target_", "_partial_", "_recursive_", "_convert_", "_args_")
+
+
+def _target_nodes(node: Any, prefix: str = "") -> Any:
+    """(key path, node) of every config node with a ``_target_`` (the ``hydra`` node excluded)."""
+    if _is_map(node):
+        if "_target_" in node:
+            yield prefix, node
+        for k in node:
+            if prefix == "" and k == "hydra":
+                continue
+            try:
+                child = node[k]
+            except Exception:  # an interpolation that resolves only inside Hydra
+                continue
+            yield from _target_nodes(child, f"{prefix}.{k}" if prefix else str(k))
+
+
+def check_targets(cfg: DictConfig) -> None:
+    """Every key of every ``_target_`` node (solver, model, cost terms, disturbance, robot,
+    scenario, ...) is a parameter of its target: raise :class:`ConfigError` naming the key, its
+    value and the parameters the target takes. Targets that take ``**kwargs``, and targets
+    that cannot be located (Hydra reports those), are left to their call."""
+    import inspect
+
+    from hydra.utils import get_object
+
+    errors = []
+    for path, node in _target_nodes(cfg):
+        try:
+            target = get_object(str(node["_target_"]))
+            params = inspect.signature(target).parameters
+        except Exception:  # not locatable, or no signature: the call itself reports it
+            continue
+        if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+            continue
+        names = [n for n, p in params.items() if p.kind is not inspect.Parameter.VAR_POSITIONAL]
+        for key in node:
+            if key in HYDRA_KEYS or key in names:
+                continue
+            value = OmegaConf.select(node, key, default=None, throw_on_missing=False)
+            shown = ", ".join(names[:24]) + (", ..." if len(names) > 24 else "")
+            errors.append(f"{path}.{key}={_shown(value)!r} is invalid: unexpected keyword argument {key!r} of "
+                          f"{node['_target_']}; allowed its parameters: {shown}")
+    if errors:
+        raise ConfigError("invalid config:\n  " + "\n  ".join(errors))
+
+
+def _positive_int(cfg: DictConfig, key: str, default: int) -> int | None:
+    present, value = _select(cfg, key)
+    if not present or value is None:
+        return default
+    return int(value) if _int(value) and value >= 1 else None
+
+
+def _check_resources(cfg: DictConfig, n: int | None, T: float | None, errors: list[str]) -> None:
+    """Upper bounds of the sizes that multiply into memory and time: ``mpc.horizon``,
+    ``plant.substeps``, ``solver.multi_start`` against fixed caps, and the run's memory (time
+    series, solver rows, plant nodes) against what this machine has available, which bounds
+    ``campaign.robots`` and the duration. Each message gives what the value would need."""
+    H = _positive_int(cfg, "mpc.horizon", 5)
+    N_C = _positive_int(cfg, "mpc.control_horizon", 1) or 1
+    sub = _positive_int(cfg, "plant.substeps", 10)
+    S = _positive_int(cfg, "solver.multi_start", 1)
+    robots = _positive_int(cfg, "campaign.robots", 1)
+    shards = _positive_int(cfg, "campaign.shards", 1) or 1
+    if None in (H, sub, S, robots):
+        return  # a bad value reported by the rules (or by its constructor)
+    assert H is not None and sub is not None and S is not None and robots is not None
+    nj = n or 6
+    B = -(-robots // shards)
+    factors = _select(cfg, "solver.damping_factors")[1]
+    D = len(factors) if _is_seq(factors) and len(factors) else 1
+    closed = cfg.get("job", "closed_loop") == "closed_loop"
+    duration = _select(cfg, "scenario.duration" if closed else "duration")[1]
+    K = n_samples(float(duration), T) if _num(duration) and T is not None and duration > 0 else 1
+    series = 16.0 * B * K * (nj * (9 + H) + 24)                  # history and its saved copy, float64
+    solver = 32.0 * B * S * D * H * nj * (N_C * nj + 16) + 8.0 * H * H  # rows' predictions, Jacobians, curvature
+    plant = 32.0 * B * (sub + 1) * nj                            # angles, velocities at every RK4 node
+    steps = float(B) * K * sub
+    if H > MAX_HORIZON:
+        errors.append(_bad("mpc.horizon", H, f"an integer in 1..{MAX_HORIZON} (N_P, samples); N_P = {H:g} would need "
+                                              f"about {_bytes(solver)} for the solver's predictions and curvature, "
+                                              "and time per sample in proportion"))
+    if sub > MAX_SUBSTEPS:
+        errors.append(_bad("plant.substeps", sub, f"an integer in 1..{MAX_SUBSTEPS} (RK4 steps per sample); {sub:g} "
+                                                  f"would need about {_bytes(plant)} for the plant's nodes and "
+                                                  f"{steps:.3g} RK4 steps in all (about {_duration(steps * 1e-5)} "
+                                                  "at 10 us each)"))
+    if S > MAX_MULTI_START:
+        errors.append(_bad("solver.multi_start", S, f"an integer in 1..{MAX_MULTI_START} (starts per problem); {S:g} "
+                                                    f"starts would need about {_bytes(solver)} for the solver's "
+                                                    f"{B * S * D:.3g} rows"))
+    if closed and (H > MAX_HORIZON or sub > MAX_SUBSTEPS or S > MAX_MULTI_START):
+        return
+    avail = available_memory()
+    total = series + plant + (solver if closed else 0.0)
+    if avail is None or total <= avail:
+        return
+    per_robot = total / B
+    most = max(0, int(avail // per_robot)) * shards
+    parts = f"time series {_bytes(series)}, solver {_bytes(solver if closed else 0)}, plant {_bytes(plant)}"
+    need = f"about {_bytes(total)} of memory ({parts}); this machine has {_bytes(avail)} available"
+    if robots > 1:
+        errors.append(_bad("campaign.robots", robots, f"at most {most} robots here ({B:g} robots per shard "
+                                                      f"would need {need}; campaign.shards splits a campaign over "
+                                                      "processes)"))
+    else:
+        key = "scenario.duration" if closed else "duration"
+        errors.append(_bad(key, duration, f"a run that fits in memory: {K:g} samples would need {need}"))
+
+
 def validate_config(cfg: DictConfig, n_joints: int | None = None) -> None:
     """Raise :class:`ConfigError` listing every bad key of ``cfg`` (one line each).
 
@@ -385,6 +573,8 @@ def validate_config(cfg: DictConfig, n_joints: int | None = None) -> None:
     T = get("sample_time")
     T = float(T) if _num(T) and T > 0 else None
     _check_campaign(cfg, errors)
+    _check_numbers(cfg, errors)
+    _check_resources(cfg, n, T, errors)
     if cfg.get("job", "closed_loop") == "closed_loop":
         scenario = get("scenario")
         if scenario is not None and families.has_distributions(scenario):
@@ -745,9 +935,10 @@ def _one_of(*options: Any) -> Callable[[Any], bool]:
 
 PRETRAIN_RULES: list[Rule] = [
     ("sample_time", gt(0), "> 0 s"),
-    ("seed", _int, "an integer"),
-    ("torch_threads", int_ge(1), "an integer >= 1"),
-    ("plant.substeps", int_ge(1), "an integer >= 1"),
+    ("seed", lambda x: _int(x) and 0 <= x <= MAX_SEED, f"an integer in 0..{MAX_SEED} (2**63 - 1)"),
+    ("torch_threads", lambda x: _int(x) and 1 <= x <= max_threads(), f"an integer in 1..{max_threads()} (this "
+     "machine's CPUs)"),
+    ("plant.substeps", lambda x: _int(x) and 1 <= x <= MAX_SUBSTEPS, f"an integer in 1..{MAX_SUBSTEPS}"),
     ("model.hidden", int_ge(1), "an integer >= 1 (tanh units per joint net)"),
     ("model.target", _one_of("increment", "angle"), "one of increment, angle"),
     ("model.inputs", _one_of("auto", "paper", "paper+prev_voltage", "all", "all+prev"),
@@ -816,6 +1007,7 @@ def validate_pretrain_config(cfg: DictConfig) -> None:
         h, key = max(horizons)
         errors.append(f"data.steps={steps!r} is invalid: allowed >= {key} + 2 = {h + 2} (windows of "
                       f"{h} steps need two earlier samples)")
+    _check_numbers(cfg, errors)
     out = _select(cfg, "output.checkpoint")[1]
     if out is not None and Path(str(out)).is_dir():
         errors.append(_bad("output.checkpoint", out, "a file path (it is a directory), or null"))

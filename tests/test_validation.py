@@ -29,7 +29,7 @@ BAD = [
     ("mpc.control_horizon=7", "mpc.control_horizon", "7", "N_C <= N_P"),
     ("mpc.control_horizon=0", "mpc.control_horizon", "0", "1 <= N_C"),
     ("plant.substeps=0", "plant.substeps", "0", ">= 1"),
-    ("torch_threads=0", "torch_threads", "0", ">= 1"),
+    ("torch_threads=0", "torch_threads", "0", "an integer in 1.."),
     ("robot.actuator.v_max=0", "robot.actuator.v_max", "0", "> 0 V"),
     ("robot.link_radius=-0.1", "robot.link_radius", "-0.1", ">= 0 m"),
     ("robot.actuator.gear_ratios=[0.01,0,0.1,0.1]", "robot.actuator.gear_ratios", "0", "non-zero"),

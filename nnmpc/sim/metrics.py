@@ -14,8 +14,8 @@ import torch
 from nnmpc.predictors.base import JointPredictionModel
 from nnmpc.scenarios import Scenario
 
-__all__ = ["AGGREGATED", "HIGHER_IS_BETTER", "aggregate", "campaign_counts", "capture_time", "horizon_error",
-           "robot_metrics", "summary_stats"]
+__all__ = ["AGGREGATED", "HIGHER_IS_BETTER", "MAX_FAILED_SHARE", "MAX_HELD_SHARE", "aggregate", "campaign_counts",
+           "capture_time", "health", "horizon_error", "robot_metrics", "summary_stats"]
 
 #: the per-robot metrics a campaign aggregates (those its robots have), in display order
 AGGREGATED = ("tracking_rmse_m", "tracking_max_m", "tracking_rmse_after_change_m", "min_clearance_m", "collisions",
@@ -24,6 +24,45 @@ AGGREGATED = ("tracking_rmse_m", "tracking_max_m", "tracking_rmse_after_change_m
               "solver_iterations_mean", "ete_final", "v_star_median")
 #: metrics where larger is better (their worst robot has the smallest value)
 HIGHER_IS_BETTER = ("min_clearance_m",)
+#: a robot whose solver failed (fell back to the shifted previous plan) at more than this share
+#: of its samples was not controlled
+MAX_FAILED_SHARE = 0.5
+#: ... likewise one whose measurement was held (missing or rejected) at more than this share
+MAX_HELD_SHARE = 0.5
+
+
+def health(a: dict[str, np.ndarray]) -> dict[str, Any]:
+    """The health verdict of one robot's run from its time series ``a`` (K, ...): the share of
+    samples at which the solver failed (``fallback``), the measurement was held (``held``) and
+    a state or input was not finite (``theta``, ``theta_dot``, ``u``); ``controlled`` is False,
+    with the ``reason``, when the solver failed at more than :data:`MAX_FAILED_SHARE` of the
+    samples, the measurement was held at more than :data:`MAX_HELD_SHARE`, or any state or
+    input was not finite. ``nnmpc-run`` exits with status 3 for a run that was not controlled;
+    ``complete`` says only whether every sample ran."""
+    k = len(a["t"])
+    if k == 0:
+        return {"solver_failure_share": None, "held_share": None, "nonfinite_share": None, "controlled": None,
+                "reason": "no samples"}
+
+    def per_sample(x: Any) -> np.ndarray:
+        return np.asarray(x, dtype=np.float64).reshape(k, -1)
+
+    failed = (per_sample(a["fallback"]) > 0).any(1)
+    held = (per_sample(a["held"]) > 0).any(1)
+    bad = np.zeros(k, dtype=bool)
+    for key in ("theta", "theta_dot", "u"):
+        if key in a:
+            bad |= ~np.isfinite(per_sample(a[key])).all(1)
+    shares = {name: float(np.mean(x)) for name, x in (("solver_failure_share", failed), ("held_share", held),
+                                                        ("nonfinite_share", bad))}
+    reasons = []
+    if shares["solver_failure_share"] > MAX_FAILED_SHARE:
+        reasons.append(f"the solver failed (fell back to the previous plan) at {int(failed.sum())} of {k} samples")
+    if shares["held_share"] > MAX_HELD_SHARE:
+        reasons.append(f"the measurement was missing or rejected (held) at {int(held.sum())} of {k} samples")
+    if bad.any():
+        reasons.append(f"states or inputs were not finite at {int(bad.sum())} of {k} samples")
+    return {**shares, "controlled": not reasons, "reason": "; ".join(reasons) or None}
 
 
 def capture_time(t: np.ndarray, dp: np.ndarray, radius: float, hold: float, sample_time: float) -> float:
@@ -101,6 +140,7 @@ def robot_metrics(a: dict[str, np.ndarray], scenario: Scenario, final_theta: np.
                                       if np.isfinite(np_err).any() else None},
         "ete_final": float(a["ete"][-1]) if len(t) else math.nan,
         "v_star_median": _nanstat(a["v_star"], np.median),
+        "health": health(a),
     }
     if "object_forecast_error" in a:
         err = a["object_forecast_error"]
@@ -151,7 +191,7 @@ def summary_stats(values: list[Any], higher_is_better: bool = False) -> dict[str
 def campaign_counts(robots: list[dict[str, Any]]) -> dict[str, int]:
     """How many robots ``collided`` (a true clearance < 0 at some RK4 node), ``fell_back`` (the
     solver applied a shifted previous plan at least once) and, when the scenario has a target,
-    were ``not_caught``."""
+    were ``not_caught``. (Each robot's :func:`health` verdict is in its metrics.)"""
     counts = {"robots": len(robots),
               "collided": sum(1 for m in robots if (m.get("collisions") or 0) > 0),
               "fell_back": sum(1 for m in robots if (m.get("solver_fallbacks") or 0) > 0)}

@@ -16,7 +16,11 @@ robots of all shards along the robot axis; ``config.yaml`` (the campaign as one 
 
 The shards must be of one campaign: the same config except ``campaign.shard`` (and paths), the
 same sample times, no robot twice, and every robot present (``--partial`` merges what is there).
-A problem exits with status 2 naming the directory and the reason.
+A problem exits with status 2 naming the directory and the reason. A sweep directory's earlier
+merge (a run directory whose ``metrics.json`` has ``shards``) is not taken for a shard, so
+``--overwrite`` can be repeated. The merged files are written into a staging directory inside
+``--out`` and moved into place together (``metrics.json`` last); when they cannot be written (a
+read-only ``--out``, a full disk) the script exits with status 4 and nothing is left half-written.
 """
 
 from __future__ import annotations
@@ -26,13 +30,14 @@ import io
 import json
 import logging
 import os
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from nnmpc.errors import UserError
+from nnmpc.errors import EXIT_OUTPUT_ERROR, OutputError, UserError, output_error
 
 __all__ = ["AggregateError", "main", "merge_shards", "shard_directories"]
 
@@ -57,12 +62,45 @@ def shard_directories(paths: Sequence[str | Path]) -> list[Path]:
         if (p / "metrics.json").is_file():
             out.append(p)
             continue
-        runs = sorted((d for d in p.iterdir() if (d / "metrics.json").is_file()), key=lambda d: d.name)
+        runs = sorted((d for d in p.iterdir() if (d / "metrics.json").is_file() and not _is_merge(d)),
+                      key=lambda d: d.name)
         if not runs:
             raise AggregateError(f"{p}: holds no metrics.json, nor run directories with one (is it a campaign "
                                  "shard's run directory or a multirun sweep's directory?)")
         out += runs
     return out
+
+
+def _is_merge(d: Path) -> bool:
+    """Whether the run directory ``d`` holds an earlier merge (its ``metrics.json`` lists ``shards``)."""
+    try:
+        return "shards" in json.loads((d / "metrics.json").read_text())
+    except (OSError, ValueError, TypeError):
+        return False
+
+
+def _write_merge(out: Path, files: dict[str, bytes]) -> None:
+    """Write ``files`` {name: bytes} into ``out``: into a staging directory inside it first, then
+    moved into place (the last name last); raises :class:`OutputError` with nothing half-written."""
+    import shutil
+    import tempfile
+
+    from nnmpc.io import atomic_write_bytes
+
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        stage = Path(tempfile.mkdtemp(prefix=".merge-", dir=out))
+    except OSError as exc:
+        raise output_error(f"--out {out}", exc, "nothing was written") from exc
+    try:
+        for name, data in files.items():
+            atomic_write_bytes(stage / name, data)
+        for name in files:
+            os.replace(stage / name, out / name)
+    except OSError as exc:
+        raise output_error(f"--out {out}", exc, "nothing was written (an earlier merge there is unchanged)") from exc
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
 
 
 def _load(d: Path) -> tuple[dict[str, Any], dict[str, np.ndarray], dict[str, Any]]:
@@ -106,7 +144,6 @@ def merge_shards(dirs: Sequence[str | Path], out: str | Path | None = None, part
                  overwrite: bool = False) -> Path:
     """Merge the campaign shards in ``dirs`` (see :func:`shard_directories`) into ``out``
     (default: ``merged`` in their common parent); returns ``out``. Raises :class:`AggregateError`."""
-    from nnmpc.io import atomic_write_bytes, write_json_atomic
     from nnmpc.sim.campaign import Campaign
     from nnmpc.sim.metrics import aggregate, campaign_counts
 
@@ -180,9 +217,11 @@ def merge_shards(dirs: Sequence[str | Path], out: str | Path | None = None, part
     cfg = dict(first_cfg)
     cfg["campaign"] = {**(cfg.get("campaign") or {}), "shard": 0, "shards": 1}
     cfg["run_dir"] = str(out)
-    atomic_write_bytes(out / "timeseries.npz", buf.getvalue())
-    atomic_write_bytes(out / "config.yaml", OmegaConf.to_yaml(OmegaConf.create(cfg)).encode())
-    write_json_atomic(out / "metrics.json", metrics)
+    from nnmpc.io import json_bytes
+
+    _write_merge(out, {"timeseries.npz": buf.getvalue(),
+                       "config.yaml": OmegaConf.to_yaml(OmegaConf.create(cfg)).encode(),
+                       "metrics.json": json_bytes(metrics)})
     return out
 
 
@@ -206,6 +245,9 @@ def main(argv: list[str] | None = None) -> None:
         out = merge_shards(args.shard_dirs, args.out, partial=args.partial, overwrite=args.overwrite)
     except AggregateError as exc:
         exit_user_error(exc, PROG, "nothing was written")
+    except OutputError as exc:
+        sys.stderr.write(f"{PROG}: error: {exc}\n")
+        raise SystemExit(EXIT_OUTPUT_ERROR) from None
     metrics = json.loads((out / "metrics.json").read_text())
     print(summary_table(metrics))  # noqa: T201 - the console script's report
     print(f"merged {len(metrics['shards'])} shard(s) into {out}")  # noqa: T201

@@ -12,23 +12,38 @@
     campaign.timeseries["tracking_error"]              # (robots, samples)
     print(campaign.summary())                          # the table nnmpc-run prints
 
-``overrides`` are the command line's (``nnmpc-run`` takes the same); a composed ``DictConfig``
-may be passed instead. Each call composes its config afresh (Hydra's compose API), writes to a
-new run directory unless ``run_dir`` is given, and can be repeated in one process. Invalid input
-raises :class:`nnmpc.errors.UserError` (``ConfigError``, ...) before anything is written.
+``overrides`` are the command line's (``nnmpc-run`` takes the same), a list of ``key=value``
+strings; a composed ``DictConfig`` may be passed instead. A dict is refused (its values would
+not be overrides): write ``[f"{k}={v}" for k, v in d.items()]``. Each call composes its config
+afresh (Hydra's compose API), writes to a new run directory unless ``run_dir`` is given, and can
+be repeated in one process. Calls from several threads are safe: they run one at a time (Hydra's
+global state, torch's seed and thread count are the process's). Invalid input raises
+:class:`nnmpc.errors.UserError` (``ConfigError``, ...) before anything is written; outputs
+that cannot be written raise :class:`nnmpc.errors.OutputError`.
 """
 
 from __future__ import annotations
 
 import copy
-from collections.abc import Sequence
+import threading
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, open_dict
 
-__all__ = ["RunResult", "compose", "run"]
+from nnmpc.errors import UserError
+
+__all__ = ["OverridesError", "RunResult", "compose", "run"]
+
+_LOCK = threading.RLock()
+"""Held by :func:`compose` and :func:`run`: Hydra's ``GlobalHydra``, torch's global seed and
+thread count allow one run at a time per process."""
+
+
+class OverridesError(UserError, TypeError):
+    """``overrides`` is not a list of ``key=value`` strings."""
 
 
 @dataclass
@@ -59,8 +74,13 @@ class RunResult:
 
 
 def _check_overrides(overrides: object) -> None:
-    if isinstance(overrides, (str, bytes)) or not all(isinstance(o, str) for o in overrides):  # type: ignore[attr-defined]
-        raise TypeError(f"overrides: a list of strings, e.g. ['scenario=reach'], got {overrides!r}")
+    allowed = "a list of 'key=value' strings, e.g. ['scenario=reach', 'scenario.duration=10']"
+    if isinstance(overrides, Mapping):
+        raise OverridesError(f"overrides={dict(overrides)!r} is invalid: a dict's values would be lost; allowed "
+                             f"{allowed} (from a dict: [f'{{k}}={{v}}' for k, v in d.items()])")
+    if isinstance(overrides, (str, bytes)) or not isinstance(overrides, Sequence) or not all(
+            isinstance(o, str) for o in overrides):
+        raise OverridesError(f"overrides={overrides!r} is invalid: allowed {allowed}")
 
 
 def compose(overrides: Sequence[str] = (), config_name: str = "config") -> DictConfig:
@@ -80,7 +100,7 @@ def compose(overrides: Sequence[str] = (), config_name: str = "config") -> DictC
     _check_overrides(overrides)
     register_resolvers()
     try:
-        with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3", job_name="nnmpc"):
+        with _LOCK, initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3", job_name="nnmpc"):
             return hydra_compose(config_name, overrides=list(overrides))
     except HydraException as exc:
         raise ConfigError(describe(exc)) from exc
@@ -98,9 +118,16 @@ def run(overrides: Sequence[str] | DictConfig | None = None, *, config_name: str
             ``outputs/DATE/HH-MM-SS-ffffff_PID`` under the working directory.
 
     Raises:
-        UserError: invalid config, checkpoint or run directory (nothing is written), or
-            ``RecordingError`` after the results were written.
+        UserError: invalid config, overrides, checkpoint or run directory (nothing is written),
+            or ``RecordingError`` after the results were written.
+        OutputError: the run directory's files could not be written (the message says what
+            was kept).
     """
+    with _LOCK:
+        return _run(overrides, config_name, run_dir)
+
+
+def _run(overrides: Sequence[str] | DictConfig | None, config_name: str, run_dir: str | Path | None) -> RunResult:
     import numpy as np
 
     from nnmpc.rundir import default_run_dir, register_resolvers

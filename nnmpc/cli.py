@@ -7,16 +7,56 @@ not ``-m``, ``--help``, ``--cfg``, ``--info``, ``-cp``/``-cn``/``-cd``) and hand
 check, so a bad override, config value, checkpoint or path is reported before anything is written.
 A user error (:func:`nnmpc.errors.find_user_error`) prints one block on stderr and exits with
 status 2 (:func:`exit_user_error`); ``debug=true`` or ``HYDRA_FULL_ERROR=1`` raises it instead.
+
+The console scripts' entry points are here (:func:`run_main`, ``report_main``, ...): this module
+imports nothing heavy, and each entry imports its script's module (torch, Hydra) inside a
+handler, so a Ctrl-C during start-up exits with status 130 and one line instead of a traceback
+from ``import torch``.
 """
 
 from __future__ import annotations
 
+import importlib
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
-from nnmpc.errors import EXIT_USER_ERROR, debug_requested, find_user_error, format_user_error
+from nnmpc.errors import EXIT_INTERRUPTED, EXIT_USER_ERROR, debug_requested, find_user_error, format_user_error
+
+
+def entry(prog: str, target: str) -> None:
+    """Import ``target`` (``module:function``) and call it, as the console script ``prog``; a
+    KeyboardInterrupt that reaches here (Ctrl-C while torch or Hydra is still being imported, or
+    before the script installs its own handler) exits with status 130 and one line."""
+    try:
+        module, _, name = target.partition(":")
+        main = getattr(importlib.import_module(module), name)
+        main()
+    except KeyboardInterrupt:
+        sys.stderr.write(f"\n{prog}: interrupted during start-up; nothing was run\n")
+        sys.stderr.flush()
+        raise SystemExit(EXIT_INTERRUPTED) from None
+
+
+def run_main() -> None:
+    """Console script ``nnmpc-run`` (:func:`nnmpc.runner.main`)."""
+    entry("nnmpc-run", "nnmpc.runner:main")
+
+
+def report_main() -> None:
+    """Console script ``nnmpc-report`` (:func:`nnmpc.report.main`)."""
+    entry("nnmpc-report", "nnmpc.report:main")
+
+
+def aggregate_main() -> None:
+    """Console script ``nnmpc-aggregate`` (:func:`nnmpc.aggregate.main`)."""
+    entry("nnmpc-aggregate", "nnmpc.aggregate:main")
+
+
+def pretrain_main() -> None:
+    """Console script ``nnmpc-pretrain`` (``train.pretrain.main``)."""
+    entry("nnmpc-pretrain", "train.pretrain:main")
 
 
 def conf_dir() -> Path:

@@ -67,6 +67,11 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     return path
 
 
+def json_bytes(obj: Any) -> bytes:
+    """``obj`` as indented JSON, non-finite floats as null."""
+    return (json.dumps(_jsonable(obj), indent=2, allow_nan=False) + "\n").encode()
+
+
 def write_json_atomic(path: str | Path, obj: Any) -> Path:
     """JSON with non-finite floats written as null, atomically."""
-    return atomic_write_bytes(path, (json.dumps(_jsonable(obj), indent=2, allow_nan=False) + "\n").encode())
+    return atomic_write_bytes(path, json_bytes(obj))

@@ -173,7 +173,7 @@ def _check_controller(cfg: DictConfig, robot: Any, draws: list[Any]) -> None:
         user = _as_user_error(exc)
         if user is not None:
             raise user from exc
-        cause = exc
+        cause: BaseException = exc
         while type(cause).__name__ == "InstantiationException" and cause.__cause__ is not None:
             cause = cause.__cause__
         if not isinstance(cause, (ValueError, TypeError)):

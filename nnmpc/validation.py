@@ -32,8 +32,8 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from nnmpc.errors import ConfigError
 from nnmpc.scenarios import families
 
-__all__ = ["ConfigError", "check_scenario_draw", "check_targets", "robot_errors", "snap_event_times", "snap_scenario_times",
-           "validate_config", "validate_pretrain_config", "validate_world", "validate_worlds"]
+__all__ = ["ConfigError", "check_scenario_draw", "check_targets", "robot_errors", "snap_event_times",
+           "snap_scenario_times", "validate_config", "validate_pretrain_config", "validate_world", "validate_worlds"]
 
 Rule = tuple[str, Callable[[Any], bool], str]
 

@@ -11,17 +11,28 @@ inputs, joints, joint_prediction, forecast_error, adaptation, link_mass, solve_t
 campaign_metrics, campaign_tracking. Each is titled with the scenario and the settings that
 differ from the defaults; one with nothing to show is skipped with a logged note.
 
-Exit status 2, with the file and the reason, when an input is missing or unreadable.
+A run that did not finish (``complete`` false, or a SIGKILLed run's snapshot) is drawn with
+``partial: K of N samples`` in every title. Each PNG is written atomically (a temporary file,
+then renamed), so an interrupted report leaves whole figures only.
+
+Exit status 2, with the file and the reason, when an input is missing or unreadable; 4 when
+``--out`` cannot be written (read-only, full); 130 on Ctrl-C or SIGTERM (the figures written so
+far are whole and listed).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import os
+import signal
+import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
+from nnmpc.errors import EXIT_INTERRUPTED, EXIT_OUTPUT_ERROR, OutputError, output_error
 from nnmpc.report.campaign import CAMPAIGN_FIGURES
 from nnmpc.report.data import ReportInputError, RunData, label_runs, load_run
 from nnmpc.report.figures import FIGURES, Context, Skip
@@ -31,19 +42,54 @@ log = logging.getLogger(__name__)
 __all__ = ["CAMPAIGN_FIGURES", "FIGURES", "ReportInputError", "main", "write_report"]
 
 
-def _save(figures: dict, runs: list[RunData], ctx: Context, out: Path) -> list[Path]:
-    out.mkdir(parents=True, exist_ok=True)
-    paths = []
+def _save_png(fig: Any, path: Path) -> None:
+    """``fig`` as ``path``, atomically: a temporary file beside it, then renamed over it."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        fig.savefig(tmp, format="png")
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+
+
+def _save(figures: dict, runs: list[RunData], ctx: Context, out: Path, paths: list[Path]) -> None:
+    """Draw ``figures`` and write each into ``out``, appending its path to ``paths`` once whole."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise output_error(out, exc, _kept(paths)) from exc
+    before = len(paths)
     for name, fn in figures.items():
         result = fn(runs, ctx)
         if isinstance(result, Skip):
             log.info("skipped %s: %s", name, result.reason)
             continue
         p = out / f"{name}.png"
-        result.savefig(p)
+        try:
+            _save_png(result, p)
+        except OSError as exc:
+            raise output_error(p, exc, _kept(paths)) from exc
         paths.append(p)
-    log.info("wrote %d figures to %s", len(paths), out)
-    return paths
+    log.info("wrote %d figures to %s", len(paths) - before, out)
+
+
+def _kept(paths: list[Path]) -> str:
+    if not paths:
+        return "no figure was written"
+    return f"{len(paths)} whole figure(s) were written before it: {', '.join(p.name for p in paths)}"
+
+
+def _partial_title(title: str, runs: list[RunData]) -> str:
+    """The title, with what is partial: ``… — partial: 50 of 220 samples`` (one run), or the
+    partial runs' directories (several)."""
+    notes = [(r.path.name, r.partial) for r in runs if r.partial]
+    if not notes:
+        return title
+    if len(runs) == 1:
+        return f"{title} — {notes[0][1]}"
+    return f"{title} — " + "; ".join(f"{name} {note}" for name, note in notes)
 
 
 def default_out(run_dirs: Sequence[Path]) -> Path:
@@ -54,9 +100,12 @@ def default_out(run_dirs: Sequence[Path]) -> Path:
     return parent / "figures"
 
 
-def write_report(run_dirs: str | Path | Sequence[str | Path], out: str | Path | None = None) -> list[Path]:
+def write_report(run_dirs: str | Path | Sequence[str | Path], out: str | Path | None = None,
+                 paths: list[Path] | None = None) -> list[Path]:
     """Write the figures of one run, an overlay of several, and each campaign's distributions;
-    returns the PNG paths. Raises :class:`ReportInputError` naming a bad input file."""
+    returns the PNG paths (also appended to ``paths`` as each is written, so a caller that is
+    interrupted knows what is whole). Raises :class:`ReportInputError` naming a bad input file,
+    :class:`~nnmpc.errors.OutputError` when a figure cannot be written."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -65,17 +114,21 @@ def write_report(run_dirs: str | Path | Sequence[str | Path], out: str | Path | 
         raise ReportInputError("no run directory given")
     loaded = [load_run(d) for d in dirs]
     runs = [r for r in loaded if not r.is_campaign]
-    paths: list[Path] = []
+    paths = [] if paths is None else paths
     if runs:
         title, settings = label_runs(runs)
         target = Path(out) if out is not None else default_out([r.path for r in runs])
-        paths += _save(FIGURES, runs, Context(title, settings), target)
+        _save(FIGURES, runs, Context(_partial_title(title, runs), settings), target, paths)
     for camp in (r for r in loaded if r.is_campaign):
         title, settings = label_runs([camp])
         target = Path(out) / camp.path.name if out is not None and len(loaded) > 1 else (
             Path(out) if out is not None else camp.path / "figures")
-        paths += _save(CAMPAIGN_FIGURES, [camp], Context(title, settings), target)
+        _save(CAMPAIGN_FIGURES, [camp], Context(_partial_title(title, [camp]), settings), target, paths)
     return paths
+
+
+def _terminate(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -86,9 +139,18 @@ def main(argv: list[str] | None = None) -> None:
                                                 "figures/ in their common parent)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
+    paths: list[Path] = []
+    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
-        paths = write_report(args.run_dirs, args.out)
+        write_report(args.run_dirs, args.out, paths)
     except ReportInputError as exc:
         ap.exit(2, f"nnmpc-report: {exc}\n")
+    except OutputError as exc:
+        ap.exit(EXIT_OUTPUT_ERROR, f"nnmpc-report: error: {exc}\n")
+    except KeyboardInterrupt:
+        sys.stderr.write(f"\nnnmpc-report: interrupted; {_kept(paths)}\n")
+        raise SystemExit(EXIT_INTERRUPTED) from None
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     for p in paths:
         log.info("%s", p)

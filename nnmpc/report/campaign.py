@@ -93,7 +93,9 @@ def campaign_tracking(runs: list[RunData], ctx: Context) -> FigureResult:
         ax.plot(t, med, color="tab:blue", lw=1.3, label="median")
         score = np.nanmax(x, axis=1) if key == "tracking_error" else -np.nanmin(x, axis=1)
         b = int(np.nanargmax(score))
-        ax.plot(t, x[b], color="crimson", lw=0.7, label=f"worst robot ({b})")
+        numbers = run.robot_numbers
+        number = numbers[b] if len(numbers) == x.shape[0] else b
+        ax.plot(t, x[b], color="crimson", lw=0.7, label=f"worst robot ({number})")
         if key == "tracking_error":
             _log_y(ax)
         else:

@@ -89,6 +89,25 @@ class RunData:
         name = self.scenario_name
         return f"{PAPER_SCENARIOS[name]} {name}" if name in PAPER_SCENARIOS else name
 
+    @property
+    def partial(self) -> str | None:
+        """``partial: 50 of 220 samples`` for a run that did not finish (``complete`` false in its
+        ``metrics.json``, or no ``metrics.json``: a SIGKILLed run's snapshot), None for a finished one."""
+        if self.metrics.get("complete") is True:
+            return None
+        done = self.metrics.get("samples", len(self.ts.get("t", ())))
+        planned = self.metrics.get("samples_planned")
+        return f"partial: {done} of {planned} samples" if planned else f"partial: {done} samples"
+
+    @property
+    def robot_numbers(self) -> list[int]:
+        """The campaign's robot numbers in the order of the time series' robot axis (a shard's
+        robots 2 and 3 are [2, 3]); [] for a single run."""
+        robots = self.metrics.get("robots")
+        if not isinstance(robots, list):
+            return []
+        return [int(r.get("robot", i)) for i, r in enumerate(robots)]
+
     def has(self, key: str) -> bool:
         """The series exists and holds at least one finite value."""
         return key in self.ts and self.ts[key].size > 0 and bool(np.isfinite(self.ts[key]).any())

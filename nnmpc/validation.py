@@ -416,8 +416,7 @@ def _check_numbers(cfg: DictConfig, errors: list[str]) -> None:
     for key, value in _leaves({k: v for k, v in tree.items() if k != "hydra"}):  # type: ignore[union-attr]
         if not isinstance(value, (int, float)) or isinstance(value, bool):
             continue
-        base = key.split("[", 1)[0]
-        if key in reported or base in reported:
+        if any(key == r or key.startswith((f"{r}.", f"{r}[")) for r in reported):
             continue
         if not math.isfinite(float(value)):
             errors.append(_bad(key, value, "a finite number"))
@@ -573,7 +572,6 @@ def validate_config(cfg: DictConfig, n_joints: int | None = None) -> None:
     T = get("sample_time")
     T = float(T) if _num(T) and T > 0 else None
     _check_campaign(cfg, errors)
-    _check_numbers(cfg, errors)
     _check_resources(cfg, n, T, errors)
     if cfg.get("job", "closed_loop") == "closed_loop":
         scenario = get("scenario")
@@ -583,6 +581,7 @@ def validate_config(cfg: DictConfig, n_joints: int | None = None) -> None:
             _check_scenario(cfg, n, T, errors)
     else:
         _check_open_loop(cfg, n, T, errors)
+    _check_numbers(cfg, errors)
     if errors:
         raise ConfigError("invalid config:\n  " + "\n  ".join(errors))
 

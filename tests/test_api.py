@@ -51,9 +51,56 @@ def test_errors_are_user_errors_raised_before_anything_is_written(tmp_path, monk
         nnmpc.run(["cost.terms.tracking.weight=-1"])
     with pytest.raises(UserError, match="moon_landing"):
         nnmpc.run(["scenario=moon_landing"])
-    with pytest.raises(TypeError, match="a list of strings"):
+    with pytest.raises(UserError, match="a list of 'key=value' strings"):
         nnmpc.run("scenario=reach")  # type: ignore[arg-type]
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(("overrides", "needle"), [
+    (["solver.damping_factors=[-1,nan]"], "solver.damping_factors[1]=nan is invalid: allowed a finite number"),
+    (["solver.extra_iter=-3"], "solver.extra_iter=-3 is invalid"),
+    (["seed=18446744073709551617"], "seed=18446744073709551617 is invalid: allowed an integer in 0.."),
+    (["+model.inputs=all+prev"], "model.inputs='all+prev' is invalid: unexpected keyword argument 'inputs'"),
+])
+def test_constructor_and_seed_errors_are_user_errors_and_leave_no_directory(overrides, needle, tmp_path,
+                                                                            monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(UserError) as info:
+        nnmpc.run(["scenario=reach", *overrides])
+    assert needle in str(info.value)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_dict_of_overrides_is_refused_not_silently_dropped(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(UserError, match="a dict's values would be lost"):
+        nnmpc.run({"scenario": "reach", "scenario.duration": 1})  # type: ignore[arg-type]
+    with pytest.raises(UserError, match="a dict's values would be lost"):
+        nnmpc.compose({"scenario": "reach"})  # type: ignore[arg-type]
+    with pytest.raises(UserError, match="a list of 'key=value' strings"):
+        nnmpc.run(["scenario=reach", 3])  # type: ignore[list-item]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_two_threads_can_run_at_once(tmp_path):
+    import threading
+
+    results: dict[int, object] = {}
+
+    def work(i: int) -> None:
+        try:
+            results[i] = nnmpc.run(["scenario=reach", "scenario.duration=1", "progress=false", "logger.enabled=false",
+                                    f"seed={i}"], run_dir=tmp_path / str(i))
+        except BaseException as exc:  # noqa: BLE001 - reported by the assertion below
+            results[i] = exc
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in (0, 1)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert all(isinstance(r, nnmpc.RunResult) for r in results.values()), results
+    assert [results[i].metrics["samples"] for i in (0, 1)] == [2, 2]  # type: ignore[attr-defined]
 
 
 def test_the_readme_example_runs(tmp_path, monkeypatch):

@@ -118,3 +118,60 @@ def test_a_sigkill_loses_at_most_the_last_snapshot(tmp_path):
         if str(chunk.entity_path) == "/plots/tracking/D_P" and "step" in batch.schema.names:
             steps.update(batch.column("step").to_pylist())
     assert len(steps) >= m["samples"]
+
+
+def _enospc(path, obj):
+    import errno
+
+    raise OSError(errno.ENOSPC, "No space left on device")
+
+
+def test_a_full_disk_at_the_final_metrics_write_keeps_the_loops_results(tmp_path, monkeypatch):
+    import nnmpc.runner as runner_module
+    from nnmpc.errors import OutputError
+
+    monkeypatch.setattr(runner_module, "write_json_atomic", _enospc)  # the runner's final write only
+    with pytest.raises(OutputError) as info:
+        run(_cfg(tmp_path, "logger.enabled=false"))
+    msg = str(info.value)
+    assert msg.startswith(f"cannot write {tmp_path / 'metrics.json'}: No space left on device; kept in {tmp_path}")
+    assert "metrics.json (complete, as the loop last wrote it) and timeseries.npz" in msg
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["complete"] is True and m["samples"] == 6 and "wall_time_s" in m
+    assert (tmp_path / "config.yaml").exists() and (tmp_path / "timeseries.npz").exists()
+
+
+def test_a_full_disk_in_the_loop_says_the_metrics_kept_are_partial(tmp_path, monkeypatch):
+    import nnmpc.sim.closed_loop as loop
+    from nnmpc.errors import OutputError
+
+    real = loop.write_json_atomic
+    calls = {"n": 0}
+
+    def full_after_first(path, obj):
+        calls["n"] += 1
+        if calls["n"] > 1:
+            _enospc(path, obj)
+        return real(path, obj)
+
+    monkeypatch.setattr(loop, "write_json_atomic", full_after_first)
+    with pytest.raises(OutputError) as info:
+        run(_cfg(tmp_path, "logger.enabled=false", "snapshot_every=2", "snapshot_seconds=1000"))
+    assert "metrics.json (partial, complete=false: 2 of 6 samples" in str(info.value), str(info.value)
+    assert json.loads((tmp_path / "metrics.json").read_text())["complete"] is False
+
+
+def test_the_console_script_exits_4_with_one_line_on_a_full_disk(tmp_path, monkeypatch, capsys):
+    import nnmpc.runner as runner_module
+    from nnmpc.errors import EXIT_OUTPUT_ERROR
+
+    monkeypatch.setattr(runner_module, "write_json_atomic", _enospc)
+    monkeypatch.setattr(sys, "argv", ["nnmpc-run", "scenario=reach", "scenario.duration=1", "progress=false",
+                                      "logger.enabled=false", f"run_dir={tmp_path}"])
+    monkeypatch.delenv("HYDRA_FULL_ERROR", raising=False)
+    with pytest.raises(SystemExit) as info:
+        runner_module.main()
+    assert info.value.code == EXIT_OUTPUT_ERROR
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert "nnmpc-run: error: cannot write" in err and "No space left on device" in err

@@ -40,6 +40,23 @@ CASES = [
     (["robot.urdf=no_such_robot"], "robot.urdf"),
     (["robot.gear_ratios=[0.01,0.01]"], "robot.gear_ratios"),
     (["model.checkpoint=/"], "is a directory"),
+    # constructor checks, run by prepare() before anything is written (issue 19)
+    (["solver.damping_factors=[-1,nan]"], "solver.damping_factors[1]=nan is invalid: allowed a finite number"),
+    (["solver.damping_factors=[-1,2]"], "solver.damping_factors=[-1, 2] is invalid"),
+    (["solver.extra_iter=-3"], "solver.extra_iter=-3 is invalid: allowed an integer >= 0"),
+    (["+model.inputs=all+prev"], "model.inputs='all+prev' is invalid: unexpected keyword argument 'inputs'"),
+    # unbounded numbers, each with its bound and what it would need
+    (["campaign.robots=1000000000"], "campaign.robots=1000000000 is invalid: allowed at most"),
+    (["mpc.horizon=100000"], "mpc.horizon=100000 is invalid: allowed an integer in 1..1000"),
+    (["plant.substeps=1000000000"], "RK4 steps in all (about"),
+    (["solver.multi_start=10000000"], "solver.multi_start=10000000 is invalid: allowed an integer in 1..1024"),
+    (["torch_threads=100000"], "torch_threads=100000 is invalid: allowed an integer in 1.."),
+    (["seed=18446744073709551617"], "seed=18446744073709551617 is invalid: allowed an integer in 0..9223372036"),
+    # non-finite and overflowing values
+    (["solver.curvature_floor=nan"], "solver.curvature_floor=nan is invalid: allowed a finite number"),
+    (["cost.terms.tracking.weight=1e308"], "cost.terms.tracking.weight=1e+308 is invalid: allowed a number of "
+                                           "magnitude <= 1e+100"),
+    (["scenario.reference.speed=inf"], "scenario.reference.speed=inf is invalid"),
 ]
 
 
@@ -132,3 +149,75 @@ def test_pretrain_user_error(tmp_path):
     assert any(ln.strip().startswith("train.iterations=-5 is invalid") for ln in lines)
     assert any(ln.strip().startswith("model.hidden=0 is invalid") for ln in lines)
     assert list(tmp_path.iterdir()) == []
+
+
+def _main_in_process(monkeypatch, argv: list[str]) -> None:
+    import signal
+
+    for s in (signal.SIGINT, signal.SIGTERM):  # main() installs its handlers for the process
+        monkeypatch.setattr(signal, "_nnmpc_prev_" + s.name, signal.getsignal(s), raising=False)
+    monkeypatch.setattr(sys, "argv", ["nnmpc-run", *argv])
+    monkeypatch.delenv("HYDRA_FULL_ERROR", raising=False)
+    try:
+        runner.main()
+    finally:
+        for s in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(s, getattr(signal, "_nnmpc_prev_" + s.name))
+
+
+def test_a_run_whose_controller_did_not_control_exits_3_and_says_why(tmp_path, monkeypatch, capsys):
+    from nnmpc.errors import EXIT_NOT_CONTROLLED
+
+    with pytest.raises(SystemExit) as info:
+        _main_in_process(monkeypatch, ["scenario=reach", "scenario.duration=2", "progress=false",
+                                       "logger.enabled=false", f"run_dir={tmp_path}",
+                                       "+scenario.faults.solver_fault_at=[0,0.5,1.0]"])
+    assert info.value.code == EXIT_NOT_CONTROLLED
+    err = capsys.readouterr().err
+    assert ("nnmpc-run: the controller did not control: the solver failed (fell back to the previous plan) at 3 "
+            "of 4 samples") in err and "Traceback" not in err
+    m = __import__("json").loads((tmp_path / "metrics.json").read_text())
+    assert m["complete"] is True  # complete is about completeness; health about control
+    assert m["health"]["controlled"] is False and m["health"]["solver_failure_share"] == 0.75
+
+
+def test_health_verdict_of_the_time_series():
+    import numpy as np
+
+    from nnmpc.sim.metrics import health
+
+    k = 10
+    base = {"t": np.arange(k) * 0.5, "theta": np.zeros((k, 4)), "theta_dot": np.zeros((k, 4)), "u": np.zeros((k, 4)),
+            "fallback": np.zeros(k), "held": np.zeros(k)}
+    ok = health(base)
+    assert ok["controlled"] is True and ok["reason"] is None and ok["solver_failure_share"] == 0.0
+    assert health({**base, "fallback": (np.arange(k) < 5).astype(float)})["controlled"] is True  # half: still ok
+    failed = health({**base, "fallback": (np.arange(k) < 6).astype(float)})
+    assert failed["controlled"] is False and failed["solver_failure_share"] == 0.6
+    assert failed["reason"] == "the solver failed (fell back to the previous plan) at 6 of 10 samples"
+    held = health({**base, "held": np.ones(k)})
+    assert held["controlled"] is False and "held) at 10 of 10 samples" in held["reason"]
+    theta = base["theta"].copy()
+    theta[7, 2] = np.nan
+    bad = health({**base, "theta": theta})
+    assert bad["controlled"] is False and bad["nonfinite_share"] == 0.1
+
+
+@pytest.mark.parametrize("delay", [0.5, 1.0])
+def test_ctrl_c_during_start_up_exits_130_with_one_line(delay, tmp_path):
+    import signal
+    import time
+
+    code = "from nnmpc.cli import run_main; run_main()"
+    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+    proc = subprocess.Popen([sys.executable, "-c", code, "scenario=reach", "scenario.duration=1", "progress=false"],
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    time.sleep(delay)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err[-2000:]
+    assert "Traceback" not in err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("nnmpc-run: interrupted"), lines
+    assert not (tmp_path / "outputs").exists()

@@ -46,8 +46,19 @@ BAD = [
     ("adaptation.eta=0", "adaptation.eta", "0", "> 0"),
     ("adaptation=sgd adaptation.lr=-0.1", "adaptation.lr", "-0.1", "> 0"),
     ("object_predictor.window=2", "object_predictor.window", "2", ">= 3"),
-    ("solver.max_iter=-1", "solver.max_iter", "-1", ">= 0"),
-    ("solver.multi_start=0", "solver.multi_start", "0", ">= 1"),
+    ("seed=18446744073709551617", "seed", "18446744073709551617", "0..9223372036854775807"),
+    ("seed=-1", "seed", "-1", "0..9223372036854775807"),
+    ("torch_threads=100000", "torch_threads", "100000", "this machine's CPUs"),
+    ("mpc.horizon=100000", "mpc.horizon", "100000", "1..1000 (N_P, samples); N_P = 100000 would need about"),
+    ("plant.substeps=1000000000", "plant.substeps", "1000000000", "1..10000 (RK4 steps per sample)"),
+    ("solver.multi_start=10000000", "solver.multi_start", "10000000", "1..1024 (starts per problem)"),
+    ("campaign.robots=1000000000", "campaign.robots", "1000000000", "robots per shard would need about"),
+    ("scenario.duration=1e9", "scenario.duration", "1000000000.0", "samples would need about"),
+    ("solver.curvature_floor=nan", "solver.curvature_floor", "nan", "a finite number"),
+    ("solver.initial_damping=inf", "solver.initial_damping", "inf", "a finite number"),
+    ("solver.damping_factors=[-1,nan]", "solver.damping_factors[1]", "nan", "a finite number"),
+    ("cost.terms.tracking.weight=1e308", "cost.terms.tracking.weight", "1e+308", "magnitude <= 1e+100"),
+    ("cost.terms.clearance.weight=-inf", "cost.terms.clearance.weight", "-inf", ">= 0"),
     ("scenario.duration=0", "scenario.duration", "0", "> 0 s"),
     ("scenario.boxes.cube_a.side=0", "scenario.boxes.cube_a.side", "0", "> 0 m"),
     ("scenario.spheres.sphere.radius=-0.1", "scenario.spheres.sphere.radius", "-0.1", "> 0 m"),
@@ -87,6 +98,43 @@ def test_bad_value_names_key_value_and_range(override, key, value, allowed):
     lines = [ln.strip() for ln in str(info.value).splitlines()[1:]]
     assert len(lines) == 1, lines  # one message per bad key, and only the bad key
     assert lines[0].startswith(f"{key}=") and value in lines[0] and allowed in lines[0], lines[0]
+
+
+#: keys checked by their class's constructor, which prepare() builds before anything is written
+CONSTRUCTED = [
+    ("solver.max_iter=-1", "solver.max_iter=-1 is invalid: allowed an integer >= 0"),
+    ("solver.multi_start=0", "solver.multi_start=0 is invalid: allowed an integer >= 1"),
+    ("solver.damping_factors=[-1,2]", "solver.damping_factors=[-1, 2] is invalid: allowed finite factors >= 0"),
+    ("solver.extra_iter=-3", "solver.extra_iter=-3 is invalid: allowed an integer >= 0"),
+    ("solver=slsqp solver.ftol=0", "solver.ftol=0 is invalid: allowed > 0"),
+    ("disturbance.filter=1", "disturbance.filter=1 is invalid: allowed [0, 1)"),
+    ("disturbance.window=2", "disturbance.window=2 is invalid: allowed an integer >= 3"),
+    ("controller.max_error=0", "controller.max_error=0 is invalid: allowed > 0 rad"),
+    ("controller.max_rejections=-1", "controller.max_rejections"),
+    ("+model.inputs=all+prev", "model.inputs='all+prev' is invalid: unexpected keyword argument 'inputs' of "
+                               "nnmpc.predictors.factory.learned_model; allowed its parameters: robot,"),
+    ("+solver.foo=3", "solver.foo=3 is invalid: unexpected keyword argument 'foo'"),
+]
+
+
+@pytest.mark.parametrize(("override", "needle"), CONSTRUCTED, ids=[c[0] for c in CONSTRUCTED])
+def test_constructor_checks_run_in_prepare(override, needle):
+    cfg = cfg_for(*override.split(" "), "scenario=reach")
+    with pytest.raises(ConfigError) as info:
+        prepare(cfg)
+    assert needle in str(info.value), str(info.value)
+
+
+def test_the_memory_bound_follows_the_machine(monkeypatch):
+    import nnmpc.validation as v
+
+    cfg = cfg_for("experiment=campaign_s2", "campaign.robots=64")
+    validate_config(cfg)
+    monkeypatch.setattr(v, "available_memory", lambda: 10 * 2**20)  # 10 MiB
+    with pytest.raises(ConfigError) as info:
+        validate_config(cfg)
+    assert "campaign.robots=64 is invalid: allowed at most" in str(info.value)
+    assert "this machine has 10 MiB available" in str(info.value)
 
 
 def test_at_least_twenty_distinct_keys_are_covered():

@@ -178,3 +178,119 @@ def test_cli_missing_directory_is_a_clean_error(tmp_path):
     proc = subprocess.run([str(exe), str(tmp_path / "nowhere")], capture_output=True, text=True)
     assert proc.returncode == 2
     assert "nowhere: not a directory" in proc.stderr and "Traceback" not in proc.stderr
+
+
+# --- partial runs, outputs that cannot be written, aggregates (issue 19) --------------------------
+
+
+def _erofs(*args, **kwargs):
+    import errno
+
+    raise OSError(errno.EROFS, "Read-only file system")
+
+
+def test_a_partial_run_is_marked_in_every_title(tmp_path, runs, monkeypatch):
+    import nnmpc.report as report
+
+    d = tmp_path / "killed"
+    shutil.copytree(runs["s0"], d)
+    m = json.loads((d / "metrics.json").read_text())
+    (d / "metrics.json").write_text(json.dumps({**m, "complete": False, "samples": 2, "samples_planned": 3}))
+    assert load_run(d).partial == "partial: 2 of 3 samples" and load_run(runs["s0"]).partial is None
+    titles = []
+    real = report._save
+
+    def spy(figures, rs, ctx, out, paths):
+        titles.append(ctx.title)
+        real({"tracking_error": figures["tracking_error"]}, rs, ctx, out, paths)
+
+    monkeypatch.setattr(report, "_save", spy)
+    write_report(d)
+    assert titles == ["S0 reach — partial: 2 of 3 samples"]
+    (d / "metrics.json").unlink()  # a snapshot's time series alone
+    assert load_run(d).partial == "partial: 3 samples"
+
+
+def test_a_read_only_out_is_one_message_and_exit_4(tmp_path, runs, monkeypatch, capsys):
+    import nnmpc.report as report
+
+    monkeypatch.setattr(report, "_save_png", _erofs)
+    with pytest.raises(SystemExit) as info:
+        main([str(runs["s0"]), "--out", str(tmp_path / "ro")])
+    assert info.value.code == 4
+    err = capsys.readouterr().err
+    assert err.startswith(f"nnmpc-report: error: cannot write {tmp_path / 'ro'}/") and "Read-only file system" in err
+    assert "no figure was written" in err and "Traceback" not in err
+
+
+def test_figures_are_written_whole_and_an_interrupt_lists_them(tmp_path, runs, monkeypatch, capsys):
+    import nnmpc.report as report
+
+    def interrupted(rs, ctx):
+        raise KeyboardInterrupt("signal 15")
+
+    names = list(FIGURES)
+    monkeypatch.setattr(report, "FIGURES", {names[0]: FIGURES[names[0]], names[1]: FIGURES[names[1]],
+                                            "boom": interrupted})
+    out = tmp_path / "figs"
+    with pytest.raises(SystemExit) as info:
+        main([str(runs["s2"]), "--out", str(out)])
+    assert info.value.code == 130
+    err = capsys.readouterr().err
+    assert f"interrupted; 2 whole figure(s) were written before it: {names[0]}.png, {names[1]}.png" in err
+    assert sorted(p.name for p in out.iterdir()) == sorted([f"{names[0]}.png", f"{names[1]}.png"])  # no temp files
+
+    def half_written(self, path, **kw):
+        Path(path).write_bytes(b"\x89PNG half")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(report, "FIGURES", {names[0]: FIGURES[names[0]]})
+    monkeypatch.setattr("matplotlib.figure.Figure.savefig", half_written)
+    with pytest.raises(SystemExit):
+        main([str(runs["s2"]), "--out", str(tmp_path / "half")])
+    assert list((tmp_path / "half").iterdir()) == []  # the temporary file is removed, no half PNG
+
+
+@pytest.fixture(scope="module")
+def shards(tmp_path_factory) -> Path:
+    sweep = tmp_path_factory.mktemp("sweep")
+    for i in (0, 1):
+        _run(sweep / str(i), "experiment=campaign_s2", "campaign.robots=4", "campaign.shards=2", f"campaign.shard={i}",
+             "scenario.duration=1")
+    return sweep
+
+
+def test_the_worst_robot_is_named_by_its_number_in_the_campaign(shards):
+    run1 = load_run(shards / "1")
+    assert run1.robot_numbers == [2, 3]
+    fig = CAMPAIGN_FIGURES["campaign_tracking"]([run1], F.Context("S2"))
+    labels = [t.get_text() for ax in fig.axes for t in (ax.get_legend().get_texts() if ax.get_legend() else [])]
+    worst = [lab for lab in labels if lab.startswith("worst robot")]
+    assert worst and all(lab in ("worst robot (2)", "worst robot (3)") for lab in worst), labels
+
+
+def test_aggregate_overwrite_twice_skips_its_own_merge(shards, capsys):
+    from nnmpc.aggregate import main as aggregate_main
+    from nnmpc.aggregate import shard_directories
+
+    aggregate_main([str(shards)])
+    aggregate_main([str(shards), "--overwrite"])  # merged/ is not taken for a third shard
+    assert shard_directories([shards]) == [shards / "0", shards / "1"]
+    merged = json.loads((shards / "merged" / "metrics.json").read_text())
+    assert [r["robot"] for r in merged["robots"]] == [0, 1, 2, 3] and len(merged["shards"]) == 2
+    assert not [p for p in (shards / "merged").iterdir() if p.name.startswith(".")]  # no staging left
+
+
+def test_aggregate_to_a_read_only_out_is_one_message_and_exit_4(shards, tmp_path, monkeypatch, capsys):
+    import nnmpc.io
+    from nnmpc.aggregate import main as aggregate_main
+
+    monkeypatch.setattr(nnmpc.io, "atomic_write_bytes", _erofs)
+    out = tmp_path / "ro"
+    with pytest.raises(SystemExit) as info:
+        aggregate_main([str(shards), "--out", str(out)])
+    assert info.value.code == 4
+    err = capsys.readouterr().err
+    assert err.startswith(f"nnmpc-aggregate: error: cannot write --out {out}: Read-only file system; nothing was "
+                          "written") and "Traceback" not in err
+    assert list(out.iterdir()) == []  # the staging directory is gone, nothing half-written

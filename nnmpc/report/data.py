@@ -92,8 +92,8 @@ class RunData:
     @property
     def partial(self) -> str | None:
         """``partial: 50 of 220 samples`` for a run that did not finish (``complete`` false in its
-        ``metrics.json``, or no ``metrics.json``: a SIGKILLed run's snapshot), None for a finished one."""
-        if self.metrics.get("complete") is True:
+        ``metrics.json``, or no ``metrics.json`` beside the time series), None for a finished one."""
+        if self.metrics and self.metrics.get("complete", True) is not False:
             return None
         done = self.metrics.get("samples", len(self.ts.get("t", ())))
         planned = self.metrics.get("samples_planned")

@@ -1,7 +1,12 @@
-"""Issue 10's user paths, each as a user meets it: the console scripts run as subprocesses from a
-scratch working directory, and the table gives, per case, the exit status, whether a traceback
-was shown, whether a run directory was left behind, and the first line of the message (or what
-the check found). Cases whose remedy is the loop's (issue 10 item 4, the lead's) say so.
+"""Issues 10 and 19's user paths, each as a user meets it: the console scripts run as subprocesses
+from a scratch working directory, and the table gives, per case, the exit status, whether a
+traceback was shown, whether a run directory was left behind, and the first line of the message
+(or what the check found). Cases whose remedy is the loop's (issue 10 item 4, the lead's) say so.
+
+Each case states what it expects (``expect``: ok, user error, not controlled, output error,
+interrupt); the summary counts what must be 0: tracebacks on user errors, silent accepts (a
+case expected to fail that exited 0), lost runs (complete results that a machine failure
+removed), and runs that said complete with exit 0 while the controller did not control.
 
     .venv/bin/python benchmarks/user_paths.py            # ~5 min on a shared 2-core machine
     .venv/bin/python benchmarks/user_paths.py -k lock    # only cases whose name contains "lock"
@@ -28,6 +33,7 @@ BIN = Path(sys.executable).parent
 RUN = str(BIN / "nnmpc-run")
 PRETRAIN = str(BIN / "nnmpc-pretrain")
 REPORT = str(BIN / "nnmpc-report")
+AGGREGATE = str(BIN / "nnmpc-aggregate")
 QUIET = ["progress=false"]
 TINY_PRETRAIN = ["data.n_train=6", "data.n_val=3", "data.steps=12", "train.iterations=20", "train.lbfgs_iterations=2",
                  "train.multistep_iterations=2", "train.log_every=10"]
@@ -39,6 +45,24 @@ class Outcome:
     message: str
     traceback: bool = False
     dirs_left: int | str = "-"
+    lost: bool = False
+    complete_but_failed: bool = False
+
+
+OK, USER, NOT_CONTROLLED, OUTPUT, INTERRUPT = 0, 2, 3, 4, 130
+CODE = [sys.executable, "-c"]
+"""Python snippets run as a user's script would (the tree's ``nnmpc`` on PYTHONPATH)."""
+
+
+def _read_only_dir(work: Path) -> Path:
+    """A directory this process cannot write into: a chmod 0555 one, or (as root, whom modes
+    do not stop) a path under /sys, where mkdir is refused."""
+    if os.geteuid() == 0:
+        return Path("/sys/nnmpc-user-paths-out")
+    d = work / "read_only"
+    d.mkdir()
+    d.chmod(0o555)
+    return d
 
 
 def _first_line(stderr: str) -> str:
@@ -225,6 +249,152 @@ def pytest_file(name: str) -> Callable[[Path], Outcome]:
     return case
 
 
+# --- issue 19: hostile inputs -------------------------------------------------------------------
+
+
+def _metrics(d: Path) -> dict:
+    try:
+        return json.loads((d / "metrics.json").read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def not_controlled(work: Path) -> Outcome:
+    d = work / "faulty"
+    out = sh([RUN, "scenario=reach", "scenario.duration=2", "+scenario.faults.solver_fault_at=[0,0.5,1.0]",
+              f"run_dir={d}", *QUIET], work)
+    m = _metrics(d)
+    health = m.get("health", {})
+    out.message = f"complete={m.get('complete')}, controlled={health.get('controlled')}: {out.message}"
+    out.complete_but_failed = out.rc == 0 and health.get("controlled") is not True
+    return out
+
+
+def full_disk_at_metrics(work: Path) -> Outcome:
+    d = work / "full"
+    code = ("import errno, sys\nimport nnmpc.runner as r\n"
+            "def full(path, obj):\n    raise OSError(errno.ENOSPC, 'No space left on device')\n"
+            "r.write_json_atomic = full\n"
+            f"sys.argv = ['nnmpc-run', 'scenario=reach', 'scenario.duration=2', 'progress=false', 'run_dir={d}']\n"
+            "r.main()\n")
+    done = subprocess.run([*CODE, code], cwd=work, capture_output=True, text=True, timeout=300)
+    m = _metrics(d)
+    kept = [f for f in ("metrics.json", "timeseries.npz", "run.rrd") if (d / f).exists()]
+    return Outcome(done.returncode, f"kept {', '.join(kept)} (complete={m.get('complete')}); "
+                   f"{_first_line(done.stderr)}", "Traceback" in done.stderr,
+                   lost=not m.get("complete") or "timeseries.npz" not in kept)
+
+
+def _shards(work: Path, duration: str = "1") -> Path:
+    sweep = work / "sweep"
+    for i in (0, 1):
+        sh([RUN, "experiment=campaign_s2", "campaign.robots=4", "campaign.shards=2", f"campaign.shard={i}",
+            f"scenario.duration={duration}", f"run_dir={sweep / str(i)}", "logger.enabled=false", *QUIET], work)
+    return sweep
+
+
+def aggregate_read_only(work: Path) -> Outcome:
+    sweep = _shards(work)
+    out = sh([AGGREGATE, str(sweep), "--out", str(_read_only_dir(work))], work)
+    out.lost = not all((sweep / i / "metrics.json").exists() for i in ("0", "1"))
+    return out
+
+
+def aggregate_twice(work: Path) -> Outcome:
+    sweep = _shards(work)
+    first = sh([AGGREGATE, str(sweep)], work)
+    second = sh([AGGREGATE, str(sweep), "--overwrite"], work)
+    m = _metrics(sweep / "merged")
+    return Outcome(f"{first.rc}, {second.rc}", f"merged robots {[r['robot'] for r in m.get('robots', [])]} from "
+                   f"{len(m.get('shards', []))} shards; {second.message[:80]}", first.traceback or second.traceback)
+
+
+def report_read_only(work: Path) -> Outcome:
+    d = work / "done"
+    sh([RUN, "scenario=reach", "scenario.duration=1", f"run_dir={d}", *QUIET], work)
+    return sh([REPORT, str(d), "--out", str(_read_only_dir(work))], work)
+
+
+def _pngs_whole(folder: Path) -> tuple[int, int]:
+    """(whole PNGs, other files) in ``folder``."""
+    files = list(folder.iterdir()) if folder.exists() else []
+    whole = 0
+    for f in files:
+        data = f.read_bytes()
+        whole += f.suffix == ".png" and data[:8] == b"\x89PNG\r\n\x1a\n" and data.endswith(b"IEND\xaeB`\x82")
+    return whole, len(files) - whole
+
+
+def sigterm_during_report(work: Path) -> Outcome:
+    d = work / "done"
+    sh([RUN, "experiment=paper_fig15", "scenario.duration=3", f"run_dir={d}", *QUIET], work)
+    proc = subprocess.Popen([REPORT, str(d)], cwd=work, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_for(d / "figures" / "path3d.png", timeout=120)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    whole, other = _pngs_whole(d / "figures")
+    return Outcome(proc.returncode, f"{whole} whole PNGs, {other} other files; {_first_line(err)}", "Traceback" in err,
+                   lost=other > 0)
+
+
+def sigint_at_start(delay: float) -> Callable[[Path], Outcome]:
+    def case(work: Path) -> Outcome:
+        before = _entries(work)
+        proc = subprocess.Popen([*CODE, "from nnmpc.cli import run_main; run_main()", "scenario=reach",
+                                 "scenario.duration=2", *QUIET], cwd=work, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        time.sleep(delay)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        return Outcome(proc.returncode, f"{len(lines)} line(s): {_first_line(err)}", "Traceback" in err,
+                       _entries(work) - before)
+    return case
+
+
+def api_case(snippet: str) -> Callable[[Path], Outcome]:
+    """A Python API snippet; prints what it found (the exception's type and message)."""
+    def case(work: Path) -> Outcome:
+        before = _entries(work)
+        code = ("import nnmpc\nfrom nnmpc.errors import UserError\ntry:\n    " + snippet +
+                "\nexcept UserError as exc:\n    print(f'UserError ({type(exc).__name__}): {exc}'.splitlines()[0])"
+                "\n    raise SystemExit(2)\n")
+        done = subprocess.run([*CODE, code], cwd=work, capture_output=True, text=True, timeout=300)
+        return Outcome(done.returncode, (done.stdout.strip().splitlines() or [_first_line(done.stderr)])[-1][:160],
+                       "Traceback" in done.stderr, _entries(work) - before)
+    return case
+
+
+API_THREADS = ("import threading\n    out = {}\n    def go(i):\n        try:\n"
+               "            out[i] = nnmpc.run(['scenario=reach', 'scenario.duration=1', 'progress=false', "
+               "f'seed={i}']).metrics['samples']\n"
+               "        except BaseException as exc:\n            out[i] = repr(exc)[:80]\n"
+               "    ts = [threading.Thread(target=go, args=(i,)) for i in (0, 1)]\n"
+               "    [t.start() for t in ts]; [t.join() for t in ts]\n    print('two threads:', out)")
+
+
+def report_partial_shard(work: Path) -> Outcome:
+    d = work / "shard1"
+    proc = subprocess.Popen([RUN, "experiment=campaign_s2", "campaign.robots=4", "campaign.shards=2",
+                             "campaign.shard=1", "snapshot_every=5", f"run_dir={d}", *QUIET], cwd=work,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_for(d / "metrics.json", timeout=300)
+    time.sleep(2.0)
+    proc.kill()
+    proc.communicate(timeout=60)
+    rep = sh([REPORT, str(d)], work)
+    sys.path.insert(0, str(ROOT))
+    from nnmpc.report import CAMPAIGN_FIGURES
+    from nnmpc.report.data import load_run
+    from nnmpc.report.figures import Context
+
+    run = load_run(d)
+    fig = CAMPAIGN_FIGURES["campaign_tracking"]([run], Context("S2"))
+    worst = sorted({t.get_text() for ax in fig.axes if ax.get_legend() for t in ax.get_legend().get_texts()
+                    if t.get_text().startswith("worst")})
+    return Outcome(rep.rc, f"title note: {run.partial!r}; robots {run.robot_numbers}; legend {worst}", rep.traceback)
+
+
 # --- the table -------------------------------------------------------------------------------------
 
 Cmd = list[str]
@@ -276,14 +446,49 @@ CASES: list[tuple[str, Cmd | Callable[[Path], Outcome], str]] = [
     ("every README command", pytest_file("test_readme_commands.py"), ""),
 ]
 
+#: issue 19's classes: (case, command or function, note, expected exit status)
+HOSTILE: list[tuple[str, Cmd | Callable[[Path], Outcome], str, int]] = [
+    ("constructor check: solver.damping_factors=[-1,nan]", [RUN, "solver.damping_factors=[-1,nan]", *QUIET], "", USER),
+    ("constructor check: solver.damping_factors=[-1,2]", [RUN, "solver.damping_factors=[-1,2]", *QUIET], "", USER),
+    ("constructor check: solver.extra_iter=-3", [RUN, "solver.extra_iter=-3", *QUIET], "", USER),
+    ("unknown target key: +model.inputs=all+prev", [RUN, "+model.inputs=all+prev", *QUIET], "", USER),
+    ("unbounded: campaign.robots=1000000000", [RUN, "campaign.robots=1000000000", *QUIET], "", USER),
+    ("unbounded: mpc.horizon=100000", [RUN, "mpc.horizon=100000", *QUIET], "", USER),
+    ("unbounded: plant.substeps=1000000000", [RUN, "plant.substeps=1000000000", *QUIET], "", USER),
+    ("unbounded: solver.multi_start=10000000", [RUN, "solver.multi_start=10000000", *QUIET], "", USER),
+    ("unbounded: torch_threads=100000", [RUN, "torch_threads=100000", *QUIET], "", USER),
+    ("unbounded: seed=18446744073709551617", [RUN, "seed=18446744073709551617", *QUIET], "", USER),
+    ("unbounded: scenario.duration=1e9", [RUN, "scenario.duration=1e9", *QUIET], "", USER),
+    ("non-finite: solver.curvature_floor=nan", [RUN, "solver.curvature_floor=nan", *QUIET], "", USER),
+    ("non-finite: solver.initial_damping=inf", [RUN, "solver.initial_damping=inf", *QUIET], "", USER),
+    ("non-finite: scenario.reference.speed=inf", [RUN, "scenario.reference.speed=inf", *QUIET], "", USER),
+    ("overflow: cost.terms.tracking.weight=1e308", [RUN, "cost.terms.tracking.weight=1e308", *QUIET], "", USER),
+    ("solver failed at 3 of 4 samples (solver_fault_at)", not_controlled, "", NOT_CONTROLLED),
+    ("full disk when metrics.json is written", full_disk_at_metrics, "", OUTPUT),
+    ("nnmpc-aggregate --out <read-only>", aggregate_read_only, "", OUTPUT),
+    ("nnmpc-report --out <read-only>", report_read_only, "", OUTPUT),
+    ("SIGTERM during nnmpc-report", sigterm_during_report, "", INTERRUPT),
+    ("SIGINT 0.5 s after start", sigint_at_start(0.5), "", INTERRUPT),
+    ("SIGINT 1 s after start", sigint_at_start(1.0), "", INTERRUPT),
+    ("API: nnmpc.run solver.extra_iter=-3", api_case("nnmpc.run(['solver.extra_iter=-3'])"), "", USER),
+    ("API: nnmpc.run seed=18446744073709551617", api_case("nnmpc.run(['seed=18446744073709551617'])"), "", USER),
+    ("API: nnmpc.run({'scenario': 'reach'}) (a dict)", api_case("nnmpc.run({'scenario': 'reach'})"), "", USER),
+    ("API: two threads call nnmpc.run at once", api_case(API_THREADS), "", OK),
+    ("nnmpc-report on a SIGKILLed shard (robots 2, 3)", report_partial_shard, "", OK),
+    ("nnmpc-aggregate DIR, then again with --overwrite", aggregate_twice, "", OK),
+]
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("-k", default="", help="only cases whose name contains this")
+    ap.add_argument("--hostile", action="store_true", help="only issue 19's cases")
     args = ap.parse_args()
     rows = []
+    cases = [(*c, _expected(c)) for c in CASES] if not args.hostile else []
+    cases += HOSTILE
     with tempfile.TemporaryDirectory(prefix="nnmpc-user-paths-") as tmp:
-        for i, (name, what, note) in enumerate(CASES):
+        for i, (name, what, note, expect) in enumerate(cases):
             if args.k and args.k not in name:
                 continue
             work = Path(tmp) / f"case{i}"
@@ -293,19 +498,46 @@ def main() -> None:
                 out = what(work)
             else:
                 out = sh(what, work, env={"HYDRA_FULL_ERROR": "1"} if note == "env" else None)
-            rows.append({"case": name, "exit": out.rc, "traceback": "yes" if out.traceback else "no",
-                         "dirs_left": out.dirs_left, "message": out.message[:160],
+            rows.append({"case": name, "exit": out.rc, "expect": expect, "traceback": "yes" if out.traceback else "no",
+                         "dirs_left": out.dirs_left, "message": out.message[:160], "lost": out.lost,
+                         "complete_but_failed": out.complete_but_failed,
                          "note": "" if note == "env" else note, "seconds": round(time.perf_counter() - t0, 1)})
             print(f"[{time.perf_counter() - t0:5.1f} s] {name}: {out.rc} {out.message[:100]}", file=sys.stderr)
-    print("| case | exit | traceback | left in outputs/ (errors) | first line / what was found | note |")
+    print("| case | exit (expected) | traceback | left in outputs/ (errors) | first line / what was found | note |")
     print("|---|---|---|---|---|---|")
     for r in rows:
         msg = str(r["message"]).replace("|", "\\|")
-        print(f"| {r['case']} | {r['exit']} | {r['traceback']} | {r['dirs_left']} | {msg} | {r['note']} |")
+        exp = "" if r["expect"] is None else f" ({r['expect']})"
+        print(f"| {r['case']} | {r['exit']}{exp} | {r['traceback']} | {r['dirs_left']} | {msg} | {r['note']} |")
+    summary = _summary_counts(rows)
+    print("\n" + ", ".join(f"{k}: {v}" for k, v in summary.items()))
     sys.path.insert(0, str(ROOT / "benchmarks"))
     from _common import write_json
 
-    print(f"\nJSON: {write_json('user_paths', {'cases': rows})}")
+    print(f"\nJSON: {write_json('user_paths', {'cases': rows, 'summary': summary})}")
+
+
+def _expected(case: tuple) -> int | None:
+    """Issue 10's cases: a command line is a user error unless it asks for help or trains;
+    the special cases (functions) state their outcome in the message."""
+    name, what, note = case
+    if callable(what) or note == "a viewer lost mid-run: loop (lead)":
+        return USER if note == "a viewer lost mid-run: loop (lead)" else None
+    return OK if ("--help" in name or "tiny" in name) else USER
+
+
+def _summary_counts(rows: list[dict]) -> dict[str, int]:
+    """What must be 0 (issue 19's bar) and what mismatched the expected status."""
+    user = [r for r in rows if r["expect"] == USER]
+    return {
+        "tracebacks on user errors": sum(r["traceback"] == "yes" for r in user),
+        "user errors that left files": sum(isinstance(r["dirs_left"], int) and r["dirs_left"] > 0 for r in user),
+        "silent accepts": sum(r["expect"] not in (None, OK) and r["exit"] == 0 for r in rows),
+        "lost runs": sum(bool(r["lost"]) for r in rows),
+        "complete while the controller failed": sum(bool(r["complete_but_failed"]) for r in rows),
+        "exit status other than expected": sum(r["expect"] is not None and str(r["exit"]) != str(r["expect"])
+                                               and not str(r["exit"]).startswith(str(r["expect"])) for r in rows),
+    }
 
 
 if __name__ == "__main__":

@@ -169,8 +169,13 @@ def test_the_console_script_exits_4_with_one_line_on_a_full_disk(tmp_path, monke
     monkeypatch.setattr(sys, "argv", ["nnmpc-run", "scenario=reach", "scenario.duration=1", "progress=false",
                                       "logger.enabled=false", f"run_dir={tmp_path}"])
     monkeypatch.delenv("HYDRA_FULL_ERROR", raising=False)
-    with pytest.raises(SystemExit) as info:
-        runner_module.main()
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}  # main() installs its own
+    try:
+        with pytest.raises(SystemExit) as info:
+            runner_module.main()
+    finally:
+        for s, h in handlers.items():
+            signal.signal(s, h)
     assert info.value.code == EXIT_OUTPUT_ERROR
     err = capsys.readouterr().err
     assert "Traceback" not in err

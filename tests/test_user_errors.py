@@ -154,15 +154,14 @@ def test_pretrain_user_error(tmp_path):
 def _main_in_process(monkeypatch, argv: list[str]) -> None:
     import signal
 
-    for s in (signal.SIGINT, signal.SIGTERM):  # main() installs its handlers for the process
-        monkeypatch.setattr(signal, "_nnmpc_prev_" + s.name, signal.getsignal(s), raising=False)
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}  # main() installs its own
     monkeypatch.setattr(sys, "argv", ["nnmpc-run", *argv])
     monkeypatch.delenv("HYDRA_FULL_ERROR", raising=False)
     try:
         runner.main()
     finally:
-        for s in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(s, getattr(signal, "_nnmpc_prev_" + s.name))
+        for s, h in handlers.items():
+            signal.signal(s, h)
 
 
 def test_a_run_whose_controller_did_not_control_exits_3_and_says_why(tmp_path, monkeypatch, capsys):

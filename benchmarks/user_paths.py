@@ -146,10 +146,15 @@ def second_process_same_dir(work: Path) -> Outcome:
     return second
 
 
+def _default_sigint() -> None:
+    """In the child: Ctrl-C as at a terminal (a script started in the background inherits it ignored)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def interrupts(work: Path, signals: list[int], name: str) -> Outcome:
     d = work / name
     proc = subprocess.Popen([RUN, "scenario=rectangle_static", f"run_dir={d}", *QUIET], cwd=work,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint)
     _wait_for(d / "run.rrd")
     time.sleep(3.0)
     for s in signals:
@@ -342,7 +347,7 @@ def sigint_at_start(delay: float) -> Callable[[Path], Outcome]:
         before = _entries(work)
         proc = subprocess.Popen([*CODE, "from nnmpc.cli import run_main; run_main()", "scenario=reach",
                                  "scenario.duration=2", *QUIET], cwd=work, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True)
+                                stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint)
         time.sleep(delay)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=120)
@@ -357,7 +362,8 @@ def api_case(snippet: str) -> Callable[[Path], Outcome]:
     def case(work: Path) -> Outcome:
         before = _entries(work)
         code = ("import nnmpc\nfrom nnmpc.errors import UserError\ntry:\n    " + snippet +
-                "\nexcept UserError as exc:\n    print(f'UserError ({type(exc).__name__}): {exc}'.splitlines()[0])"
+                "\nexcept UserError as exc:\n    print(f'UserError ({type(exc).__name__}): ' + "
+                "' '.join(str(exc).split()))"
                 "\n    raise SystemExit(2)\n")
         done = subprocess.run([*CODE, code], cwd=work, capture_output=True, text=True, timeout=300)
         return Outcome(done.returncode, (done.stdout.strip().splitlines() or [_first_line(done.stderr)])[-1][:160],

@@ -10,6 +10,7 @@ removed), and runs that said complete with exit 0 while the controller did not c
 
     .venv/bin/python benchmarks/user_paths.py            # ~5 min on a shared 2-core machine
     .venv/bin/python benchmarks/user_paths.py -k lock    # only cases whose name contains "lock"
+    .venv/bin/python benchmarks/user_paths.py --hostile  # only issue 19's cases (~10 min)
 
 Prints a Markdown table and writes ``benchmarks/results/user_paths.json``.
 """

@@ -9,8 +9,13 @@ Before anything is written, :func:`prepare` validates the config (:mod:`nnmpc.va
 builds the robot and the scenario and checks them together, loads the checkpoint the model
 names, and checks the logger's target; :func:`run` then claims the run directory
 (:mod:`nnmpc.rundir`: one live run per directory, another run's files only replaced with
-``overwrite=true``). A user error (:class:`nnmpc.errors.UserError`) reaches a console user as one
-block on stderr with exit status 2.
+``overwrite=true``). The check builds the controller once (every constructor checks its own
+keys), so a value a constructor rejects is reported before Hydra's files, ``config.yaml`` or
+``runner.log`` exist. A user error (:class:`nnmpc.errors.UserError`) reaches a console user as
+one block on stderr with exit status 2; a finished run whose controller did not control (its
+health verdict, :func:`nnmpc.sim.metrics.health`) exits with status 3 and says why; results that
+cannot be written (:class:`nnmpc.errors.OutputError`: a full disk) exit with status 4, saying
+what was kept.
 
 Interrupts: the first Ctrl-C or SIGTERM stops the run (the loop writes its partial results);
 further ones are ignored until the results are written. The final ``metrics.json`` write of a

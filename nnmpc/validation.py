@@ -5,7 +5,13 @@ user typed it, the value, what is allowed):
 
 - :func:`validate_config`: the composed config alone (and the robot's joint count, read from
   its description), before anything is built. Group configs are checked only for the keys they
-  have, so a custom solver or forecaster with other options passes to its own constructor.
+  have, so a custom solver or forecaster with other options passes to its own constructor
+  (the runner builds the controller once before anything is written, so every constructor's
+  own checks run then; :func:`check_targets` checks that every key of a ``_target_`` node is a
+  parameter of its target). Every number anywhere in the config must be finite and at most
+  :data:`MAX_MAGNITUDE`; the sizes that multiply into memory and time (``mpc.horizon``,
+  ``plant.substeps``, ``solver.multi_start``, ``campaign.robots``, the duration) have bounds,
+  the message giving what the value would need.
 - :func:`snap_event_times`: fault and event times off the sample grid move to the next sample
   (they would otherwise never fire); returns the notes to log.
 - :func:`validate_world`: the built robot and scenario together: start angles inside the joint

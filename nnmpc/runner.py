@@ -143,8 +143,8 @@ def _check_model(cfg: DictConfig, robot: Any) -> None:
 
 #: the config node whose target builds what a module of the package is part of (for a
 #: constructor's error that does not name its key)
-_NODE_PACKAGES = {"model": "nnmpc.predictors", "adaptation": "nnmpc.adaptation", "solver": "nnmpc.mpc.solvers",
-                  "disturbance": "nnmpc.estimation", "object_predictor": "nnmpc.predictors",
+_NODE_PACKAGES = {"object_predictor": "nnmpc.predictors.moving_object", "model": "nnmpc.predictors",
+                  "adaptation": "nnmpc.adaptation", "solver": "nnmpc.mpc.solvers", "disturbance": "nnmpc.estimation",
                   "controller": "nnmpc.controller", "cost": "nnmpc.mpc.costs", "mpc": "nnmpc.mpc.objective"}
 
 
@@ -157,7 +157,7 @@ def _failed_node(exc: BaseException) -> str:
         frames.append(str(tb.tb_frame.f_globals.get("__name__", "")))
         tb = tb.tb_next
     for module in reversed(frames):
-        for node, package in _NODE_PACKAGES.items():
+        for node, package in _NODE_PACKAGES.items():  # the more specific package first
             if module == package or module.startswith(package + "."):
                 return node
     return "controller"

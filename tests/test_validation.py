@@ -309,3 +309,11 @@ def test_run_refuses_before_writing_anything(tmp_path):
     with pytest.raises(ConfigError, match="cost.terms.tracking.weight"):
         run(cfg_for("cost.terms.tracking.weight=-1", f"run_dir={tmp_path}"))
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_constructor_message_without_its_key_names_the_node():
+    cfg = cfg_for("object_predictor.window=5", "object_predictor.min_pairs=10")  # S2: a moving sphere
+    with pytest.raises(ConfigError) as info:
+        prepare(cfg)
+    assert str(info.value).startswith("invalid config: object_predictor: "), str(info.value)
+    assert "min_pairs (10) cannot exceed window (5)" in str(info.value)

@@ -87,6 +87,11 @@ def _bytes(n: float) -> str:
     return f"{n:.3g} PiB"  # pragma: no cover
 
 
+def _g(n: int) -> str:
+    """An integer as ``%g`` (``1e+09``), however large."""
+    return f"{n:g}" if n < 10**300 else f"1e+{len(str(n)) - 1}"
+
+
 def _duration(seconds: float) -> str:
     for unit, size in (("years", 3.156e7), ("days", 86400.0), ("hours", 3600.0), ("minutes", 60.0)):
         if seconds >= size:
@@ -95,7 +100,17 @@ def _duration(seconds: float) -> str:
 
 
 def _num(x: Any) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(float(x))
+    """A finite number of magnitude at most :data:`MAX_MAGNITUDE` (NaN fails every comparison)."""
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and -MAX_MAGNITUDE <= x <= MAX_MAGNITUDE
+
+
+def _number_note(x: Any) -> str:
+    """Why a number fails every range: not finite, or too large (empty for other values)."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return " (a finite number)"
+    if isinstance(x, (int, float)) and not isinstance(x, bool) and abs(x) > MAX_MAGNITUDE:
+        return f" (a number of magnitude <= {MAX_MAGNITUDE:g})"
+    return ""
 
 
 def _int(x: Any) -> bool:
@@ -424,7 +439,7 @@ def _check_numbers(cfg: DictConfig, errors: list[str]) -> None:
             continue
         if any(key == r or key.startswith((f"{r}.", f"{r}[")) for r in reported):
             continue
-        if not math.isfinite(float(value)):
+        if isinstance(value, float) and not math.isfinite(value):
             errors.append(_bad(key, value, "a finite number"))
         elif abs(value) > MAX_MAGNITUDE:
             errors.append(_bad(key, value, f"a number of magnitude <= {MAX_MAGNITUDE:g} (a larger one overflows "
@@ -500,6 +515,8 @@ def _check_resources(cfg: DictConfig, n: int | None, T: float | None, errors: li
     if None in (H, sub, S, robots):
         return  # a bad value reported by the rules (or by its constructor)
     assert H is not None and sub is not None and S is not None and robots is not None
+    shown = {"H": H, "sub": sub, "S": S, "robots": robots}
+    H, sub, S, robots = (min(x, 10**30) for x in (H, sub, S, robots))  # estimates only: floats stay finite
     nj = n or 6
     B = -(-robots // shards)
     factors = _select(cfg, "solver.damping_factors")[1]
@@ -512,18 +529,19 @@ def _check_resources(cfg: DictConfig, n: int | None, T: float | None, errors: li
     plant = 32.0 * B * (sub + 1) * nj                            # angles, velocities at every RK4 node
     steps = float(B) * K * sub
     if H > MAX_HORIZON:
-        errors.append(_bad("mpc.horizon", H, f"an integer in 1..{MAX_HORIZON} (N_P, samples); N_P = {H:g} would need "
-                                              f"about {_bytes(solver)} for the solver's predictions and curvature, "
-                                              "and time per sample in proportion"))
+        errors.append(_bad("mpc.horizon", shown["H"],
+                           f"an integer in 1..{MAX_HORIZON} (N_P, samples); N_P = {_g(shown['H'])} would need about "
+                           f"{_bytes(solver)} for the solver's predictions and curvature, and time per sample in "
+                           "proportion"))
     if sub > MAX_SUBSTEPS:
-        errors.append(_bad("plant.substeps", sub, f"an integer in 1..{MAX_SUBSTEPS} (RK4 steps per sample); {sub:g} "
-                                                  f"would need about {_bytes(plant)} for the plant's nodes and "
-                                                  f"{steps:.3g} RK4 steps in all (about {_duration(steps * 1e-5)} "
-                                                  "at 10 us each)"))
+        errors.append(_bad("plant.substeps", shown["sub"],
+                           f"an integer in 1..{MAX_SUBSTEPS} (RK4 steps per sample); {_g(shown['sub'])} would need "
+                           f"about {_bytes(plant)} for the plant's nodes and {steps:.3g} RK4 steps in all (about "
+                           f"{_duration(steps * 1e-5)} at 10 us each)"))
     if S > MAX_MULTI_START:
-        errors.append(_bad("solver.multi_start", S, f"an integer in 1..{MAX_MULTI_START} (starts per problem); {S:g} "
-                                                    f"starts would need about {_bytes(solver)} for the solver's "
-                                                    f"{B * S * D:.3g} rows"))
+        errors.append(_bad("solver.multi_start", shown["S"],
+                           f"an integer in 1..{MAX_MULTI_START} (starts per problem); {_g(shown['S'])} starts would "
+                           f"need about {_bytes(solver)} for the solver's {B * S * D:.3g} rows"))
     if closed and (H > MAX_HORIZON or sub > MAX_SUBSTEPS or S > MAX_MULTI_START):
         return
     avail = available_memory()
@@ -535,9 +553,10 @@ def _check_resources(cfg: DictConfig, n: int | None, T: float | None, errors: li
     parts = f"time series {_bytes(series)}, solver {_bytes(solver if closed else 0)}, plant {_bytes(plant)}"
     need = f"about {_bytes(total)} of memory ({parts}); this machine has {_bytes(avail)} available"
     if robots > 1:
-        errors.append(_bad("campaign.robots", robots, f"at most {most} robots here ({B:g} robots per shard "
-                                                      f"would need {need}; campaign.shards splits a campaign over "
-                                                      "processes)"))
+        per_shard = _g(-(-shown["robots"] // shards))
+        errors.append(_bad("campaign.robots", shown["robots"],
+                           f"at most {most} robots here ({per_shard} robots per shard would need {need}; "
+                           "campaign.shards splits a campaign over processes)"))
     else:
         key = "scenario.duration" if closed else "duration"
         errors.append(_bad(key, duration, f"a run that fits in memory: {K:g} samples would need {need}"))
@@ -557,7 +576,7 @@ def validate_config(cfg: DictConfig, n_joints: int | None = None) -> None:
         if key.startswith("scenario.") and families.has_distributions(value):
             continue  # checked by families.check, and each robot's draw by check_scenario_draw
         if not pred(value):
-            errors.append(_bad(key, value, allowed))
+            errors.append(_bad(key, value, allowed + _number_note(value)))
 
     def get(key: str) -> Any:
         return _select(cfg, key)[1]
@@ -992,7 +1011,7 @@ def validate_pretrain_config(cfg: DictConfig) -> None:
         if not present or value is None:
             continue
         if not pred(value):
-            errors.append(_bad(key, value, allowed))
+            errors.append(_bad(key, value, allowed + _number_note(value)))
     kinds = _select(cfg, "data.kinds")[1]
     known = ("piecewise", "per_sample", "random_walk", "bang_bang", "dither")
     if isinstance(kinds, str):

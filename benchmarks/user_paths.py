@@ -525,12 +525,13 @@ def main() -> None:
 
 
 def _expected(case: tuple) -> int | None:
-    """Issue 10's cases: a command line is a user error unless it asks for help or trains;
-    the special cases (functions) state their outcome in the message."""
+    """Issue 10's cases: a command line is a user error unless it asks for help, trains, or
+    only has its fault times moved onto the grid; the special cases (functions) and the ones
+    that ask for the traceback (debug=true, HYDRA_FULL_ERROR=1) state their outcome in the message."""
     name, what, note = case
-    if callable(what) or note == "a viewer lost mid-run: loop (lead)":
-        return USER if note == "a viewer lost mid-run: loop (lead)" else None
-    return OK if ("--help" in name or "tiny" in name) else USER
+    if callable(what) or note == "env" or "debug=true" in name:
+        return None
+    return OK if ("--help" in name or "tiny" in name or "off the grid" in name) else USER
 
 
 def _summary_counts(rows: list[dict]) -> dict[str, int]:

@@ -54,8 +54,8 @@ CASES = [
     (["seed=18446744073709551617"], "seed=18446744073709551617 is invalid: allowed an integer in 0..9223372036"),
     # non-finite and overflowing values
     (["solver.curvature_floor=nan"], "solver.curvature_floor=nan is invalid: allowed a finite number"),
-    (["cost.terms.tracking.weight=1e308"], "cost.terms.tracking.weight=1e+308 is invalid: allowed a number of "
-                                           "magnitude <= 1e+100"),
+    (["cost.terms.tracking.weight=1e308"], "cost.terms.tracking.weight=1e+308 is invalid: allowed >= 0 (Q) (a number "
+                                           "of magnitude <= 1e+100)"),
     (["scenario.reference.speed=inf"], "scenario.reference.speed=inf is invalid"),
 ]
 

@@ -17,7 +17,7 @@ defaults:
 job: closed_loop        # closed_loop: the NMPC against the scenario; open_loop: drive the plant with `profile`
 seed: 0
 torch_threads: 1        # small-tensor code is much slower with 2 threads under any other load
-sample_time: ${robot.sample_time}   # T, s: the robot's (paper4dof: 0.5 s, SPEC §4)
+sample_time: ${robot.sample_time}   # T, s: the robot's (paper4dof: 0.5 s, docs/model.md#sampling)
 duration: 20.0          # s, open_loop only (a scenario sets its own duration)
 mpc:
   horizon: ${robot.horizon}                  # N_P: the robot's (paper4dof: 5)
@@ -30,6 +30,7 @@ plant:
   substeps: 10          # RK4 steps per sample period
   compile: false        # torch.compile the plant's RK4 step (torch backend; pays off for long runs)
   backend: auto         # auto | torch | pinocchio: rigid-body backend of the simulated robot
+  joint_stops: true     # hard, inelastic stops at the joint limits (revolute joints): a real arm does not spin through them
   theta0: ${robot.theta0}   # rad, at rest; job=open_loop only (closed loops use scenario.theta0)
 run_dir: null           # null: outputs/DATE/HH-MM-SS-ffffff_PID (unique per run); a path: this run's directory (Hydra's files too)
 overwrite: false        # true: replace another run's files in run_dir (refused otherwise)

@@ -228,7 +228,7 @@ def merge_shards(dirs: Sequence[str | Path], out: str | Path | None = None, part
 def main(argv: list[str] | None = None) -> None:
     """Console script ``nnmpc-aggregate SHARD_DIR... [--out DIR] [--partial] [--overwrite]``."""
     from nnmpc.cli import exit_user_error
-    from nnmpc.sim.campaign import summary_table
+    from nnmpc.sim.campaign import campaign_summary_table
 
     doc = __doc__ or ""
     ap = argparse.ArgumentParser(prog=PROG, description=doc.splitlines()[0],
@@ -249,5 +249,5 @@ def main(argv: list[str] | None = None) -> None:
         sys.stderr.write(f"{PROG}: error: {exc}\n")
         raise SystemExit(EXIT_OUTPUT_ERROR) from None
     metrics = json.loads((out / "metrics.json").read_text())
-    print(summary_table(metrics))  # noqa: T201 - the console script's report
+    print(campaign_summary_table(metrics))  # noqa: T201 - the console script's report
     print(f"merged {len(metrics['shards'])} shard(s) into {out}")  # noqa: T201

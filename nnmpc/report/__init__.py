@@ -8,8 +8,9 @@ robots in its own ``figures/``.
 
 Figures (:data:`nnmpc.report.figures.FIGURES`): path3d, xyz, tracking_error, link_distances,
 inputs, joints, joint_prediction, forecast_error, adaptation, link_mass, solve_time; campaigns:
-campaign_metrics, campaign_tracking. Each is titled with the scenario and the settings that
-differ from the defaults; one with nothing to show is skipped with a logged note.
+campaign_metrics, campaign_tracking. Each is titled, in one line, with the scenario and what the
+command line changed (:mod:`nnmpc.report.titles`); ``caption.txt`` beside them holds the full
+settings. A figure with nothing to show is skipped with a logged note.
 
 A run that did not finish (``complete`` false, or a SIGKILLed run's snapshot) is drawn with
 ``partial: K of N samples`` in every title. Each PNG is written atomically (a temporary file,
@@ -34,8 +35,9 @@ from typing import Any
 
 from nnmpc.errors import EXIT_INTERRUPTED, EXIT_OUTPUT_ERROR, OutputError, output_error
 from nnmpc.report.campaign import CAMPAIGN_FIGURES
-from nnmpc.report.data import ReportInputError, RunData, label_runs, load_run
+from nnmpc.report.data import ReportInputError, RunData, load_run
 from nnmpc.report.figures import FIGURES, Context, Skip
+from nnmpc.report.titles import label_runs, write_caption
 
 log = logging.getLogger(__name__)
 
@@ -81,6 +83,15 @@ def _kept(paths: list[Path]) -> str:
     return f"{len(paths)} whole figure(s) were written before it: {', '.join(p.name for p in paths)}"
 
 
+def _caption(runs: list[RunData], title: str, settings: list[str], figures: list[Path], out: Path,
+             paths: list[Path]) -> None:
+    """``caption.txt`` beside the figures (:func:`~nnmpc.report.titles.write_caption`)."""
+    try:
+        write_caption(runs, title, settings, figures, out)
+    except OSError as exc:
+        raise output_error(out / "caption.txt", exc, _kept(paths)) from exc
+
+
 def _partial_title(title: str, runs: list[RunData]) -> str:
     """The title, with what is partial: ``… — partial: 50 of 220 samples`` (one run), or the
     partial runs' directories (several)."""
@@ -118,12 +129,16 @@ def write_report(run_dirs: str | Path | Sequence[str | Path], out: str | Path | 
     if runs:
         title, settings = label_runs(runs)
         target = Path(out) if out is not None else default_out([r.path for r in runs])
-        _save(FIGURES, runs, Context(_partial_title(title, runs), settings), target, paths)
+        before, title = len(paths), _partial_title(title, runs)
+        _save(FIGURES, runs, Context(title, settings), target, paths)
+        _caption(runs, title, settings, paths[before:], target, paths)
     for camp in (r for r in loaded if r.is_campaign):
         title, settings = label_runs([camp])
         target = Path(out) / camp.path.name if out is not None and len(loaded) > 1 else (
             Path(out) if out is not None else camp.path / "figures")
-        _save(CAMPAIGN_FIGURES, [camp], Context(_partial_title(title, [camp]), settings), target, paths)
+        before, title = len(paths), _partial_title(title, [camp])
+        _save(CAMPAIGN_FIGURES, [camp], Context(title, settings), target, paths)
+        _caption([camp], title, settings, paths[before:], target, paths)
     return paths
 
 

@@ -37,7 +37,7 @@ from nnmpc.viz.labels import JointLabels
 
 log = logging.getLogger(__name__)
 
-#: The paper's scenarios (SPEC §9) by scenario name.
+#: The paper's scenarios (docs/model.md#scenarios) by scenario name.
 PAPER_SCENARIOS = {"reach": "S0", "rectangle_static": "S1", "rectangle_dynamic": "S2", "moving_target": "S3",
                    "mass_change": "S4"}
 #: Config keys that never describe an experiment (paths, display, threads).
@@ -285,48 +285,3 @@ def group_option(group: str, target: Any) -> str:
         if f"_target_: {target}\n" in path.read_text():
             return path.stem
     return _fmt(target)
-
-
-def default_config(scenario_name: str) -> dict[str, Any] | None:
-    """The project's defaults with the scenario whose ``name`` is ``scenario_name`` (None if no
-    scenario file has that name or the config does not compose)."""
-    from hydra import compose, initialize_config_dir
-    from omegaconf import OmegaConf
-
-    from nnmpc.runner import CONF_DIR
-
-    files = sorted((Path(CONF_DIR) / "scenario").glob("*.yaml"))
-    choice = next((p.stem for p in files if p.stem == scenario_name), None)
-    if choice is None:
-        choice = next((p.stem for p in files if f"name: {scenario_name}\n" in p.read_text()), None)
-    if choice is None:
-        return None
-    try:
-        with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-            cfg = compose("config", overrides=[f"scenario={choice}"])
-        return OmegaConf.to_container(cfg, resolve=True)  # type: ignore[return-value]
-    except Exception as exc:  # a broken project config must not stop the report
-        log.info("cannot compose the default config for scenario %s (%s); titles list no settings", choice, exc)
-        return None
-
-
-def label_runs(runs: list[RunData]) -> tuple[str, list[str]]:
-    """Set each run's legend label to what differs among the runs (or its directory name when
-    nothing does), and return the shared title: the scenario(s) and the settings all runs share
-    that differ from the project's defaults."""
-    flats = [{k: v for k, v in flatten(r.cfg).items() if not _ignored(k)} for r in runs]
-    per_run = differences(flats) if len(runs) > 1 else [[] for _ in runs]
-    for r, items in zip(runs, per_run, strict=True):
-        r.label = ", ".join(items) if items else r.path.name
-    if len({r.label for r in runs}) < len(runs):
-        for r in runs:
-            r.label = f"{r.label} ({r.path.name})" if len(runs) > 1 else r.label
-    scenarios = sorted({r.scenario_title for r in runs})
-    common: list[str] = []
-    base = default_config(runs[0].scenario_name) if runs[0].cfg else None
-    if base is not None:
-        shared = {k: v for k, v in flats[0].items() if all(repr(f.get(k)) == repr(v) for f in flats[1:])}
-        base_flat = {k: v for k, v in flatten(base).items() if not _ignored(k)}
-        common = differences([shared, base_flat], set(shared) | set(base_flat))[0]
-        common = [c for c in common if not c.endswith("=–")]
-    return " | ".join(scenarios), common

@@ -1,4 +1,4 @@
-"""Scenario families: scenario values drawn per robot from the run's seed (SPEC §13).
+"""Scenario families: scenario values drawn per robot from the run's seed (docs/model.md#campaigns).
 
 Any numeric value of a scenario config, at any depth (inside lists, motions, obstacles, faults,
 ``mass_change``), may be a distribution instead of a number:
@@ -33,6 +33,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
+from omegaconf import DictConfig, ListConfig, OmegaConf
 
 __all__ = ["DISTRIBUTIONS", "NOT_DRAWN", "check", "draw", "generator", "has_distributions", "is_distribution",
            "plain"]
@@ -48,8 +49,6 @@ _MASK64 = (1 << 64) - 1
 def plain(node: Any) -> Any:
     """A config node (``DictConfig``/``ListConfig``, resolved) or nested mappings and sequences as
     plain dicts and lists."""
-    from omegaconf import DictConfig, ListConfig, OmegaConf
-
     if isinstance(node, (DictConfig, ListConfig)):
         return OmegaConf.to_container(node, resolve=True)
     if isinstance(node, Mapping):
@@ -82,14 +81,15 @@ def generator(seed: int, robot: int, key: str) -> np.random.Generator:
                                                          zlib.crc32(key.encode())]))
 
 
-def _number(x: Any) -> bool:
+def _is_finite_number(x: Any) -> bool:
+    """``x`` is an int or float (not a bool) and finite."""
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(float(x))
 
 
 def _distribution_error(key: str, value: Mapping[str, Any]) -> str | None:
     name, params = next(iter(value.items()))
     ok = (isinstance(params, Sequence) and not isinstance(params, (str, bytes)) and len(params) == 2
-          and all(_number(p) for p in params))
+          and all(_is_finite_number(p) for p in params))
     if ok and name == "uniform":
         ok = params[0] <= params[1]
     if ok and name == "normal":

@@ -1,4 +1,4 @@
-"""Campaigns: B robots run together, each with its own draw of the scenario (SPEC §13).
+"""Campaigns: B robots run together, each with its own draw of the scenario (docs/model.md#campaigns).
 
 The ``campaign`` config group (``conf/campaign/``) says how many robots run (``robots``, B), how
 many the recording shows (``record``), which part of the campaign this process runs (``shard``
@@ -8,7 +8,7 @@ so the shards of a campaign together run exactly the robots of the unsharded cam
 :mod:`nnmpc.aggregate` merges their directories into one.
 
 :func:`draw_scenarios` draws, checks and builds the scenarios of a shard's robots;
-:func:`summary_table` prints a campaign's aggregate (``metrics.json``'s ``aggregate`` and
+:func:`campaign_summary_table` prints a campaign's aggregate (``metrics.json``'s ``aggregate`` and
 ``counts``).
 """
 
@@ -19,14 +19,15 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from hydra.utils import instantiate
+from hydra.utils import get_object, instantiate
 from omegaconf import DictConfig
 
-from nnmpc.errors import ConfigError, describe, find_user_error
+from nnmpc.errors import ConfigError, _is_signature_error, describe, find_user_error
 from nnmpc.scenarios import Scenario, families
 from nnmpc.sim.metrics import AGGREGATED, HIGHER_IS_BETTER
+from nnmpc.validation import check_scenario_draw, robot_errors, snap_scenario_times
 
-__all__ = ["Campaign", "Draw", "draw_scenarios", "shard_range", "summary_table"]
+__all__ = ["Campaign", "Draw", "draw_scenarios", "campaign_summary_table", "shard_range"]
 
 #: robots shown in the recording when ``campaign.record`` is not set
 DEFAULT_RECORD = 4
@@ -94,10 +95,6 @@ def _seed(cfg: DictConfig) -> int:
 def _build(node: dict[str, Any]) -> Scenario:
     """The scenario of a plain drawn config: its ``_target_`` called with the values (Hydra's
     instantiate when some value holds a ``_target_`` of its own)."""
-    from hydra.utils import get_object
-
-    from nnmpc.errors import _is_signature_error
-
     rest = {k: v for k, v in node.items() if k != "_target_"}
     if "_target_" not in node or "_target_" in repr(rest):
         return instantiate(node)
@@ -115,8 +112,6 @@ def draw_scenarios(cfg: DictConfig, robots: Sequence[int] | None = None, n_joint
     drawn from (seed, robot) (:func:`nnmpc.scenarios.families.draw`), its event times moved onto
     the sample grid, checked like a plain scenario (``check``: :func:`nnmpc.validation.check_scenario_draw`)
     and built. Raises one :class:`ConfigError` naming the robots whose draws are invalid."""
-    from nnmpc.validation import check_scenario_draw, robot_errors, snap_scenario_times
-
     robots = list(Campaign.of(cfg).indices if robots is None else robots)
     seed = _seed(cfg)
     T = float(cfg.sample_time)
@@ -158,7 +153,7 @@ _ROWS = {"tracking_rmse_m": ("tracking RMSE (cm)", 100.0), "tracking_max_m": ("t
          "min_clearance_m": ("min clearance (cm)", 100.0), "capture_time_s": ("capture time (s)", 1.0)}
 
 
-def summary_table(metrics: dict[str, Any]) -> str:
+def campaign_summary_table(metrics: dict[str, Any]) -> str:
     """A campaign's ``metrics.json`` as a table: one row per aggregated metric (mean ± half the
     95 % interval, median, the bad tail, worst, robots with a value), then the counts."""
     agg = metrics.get("aggregate") or {}

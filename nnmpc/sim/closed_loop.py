@@ -2,7 +2,7 @@
 
 Per sample k (issue 5): apply the scenarios' events → measure → the controller adapts, forecasts
 and solves → apply the first input to the plants → record. The world side computes the true
-metrics of SPEC §10 (true clearance at every RK4 node, tracking error, capture time, ...) from
+metrics of docs/model.md#metrics (true clearance at every RK4 node, tracking error, capture time, ...) from
 the plants' state, which the controller never sees.
 
 B robots run in one batched loop (a campaign, :mod:`nnmpc.sim.campaign`): one batched solve
@@ -10,7 +10,7 @@ per sample, every robot with its own plant, scenario draw, adapted weights and d
 estimate. A campaign's results hold every robot's metrics and their aggregate (``metrics.json``:
 ``robots``, ``aggregate``, ``counts``, ``campaign``) and its time series have a robot axis
 (``timeseries.npz``: ``t`` (N,), every other series (B, N, ...)); its recording shows the first
-``campaign.record`` robots and the aggregate series (:mod:`nnmpc.viz.campaign`).
+``campaign.record`` robots and the aggregate series (:mod:`nnmpc.viz.campaign_recording`).
 
 Nothing is lost: while the run goes on, ``timeseries.npz`` and a partial ``metrics.json``
 (``"complete": false``) are refreshed atomically every ``snapshot_every`` samples or
@@ -49,7 +49,7 @@ from nnmpc.sim.history import History
 from nnmpc.sim.metrics import aggregate, campaign_counts, horizon_error, robot_metrics
 from nnmpc.sim.progress import Progress
 from nnmpc.sim.world import World
-from nnmpc.viz.campaign import log_campaign_sample, log_campaign_scene
+from nnmpc.viz.campaign_recording import log_campaign_sample, log_campaign_scene
 from nnmpc.viz.scene import log_sample, log_static_scene
 
 __all__ = ["deferred_signals", "resolve_path", "run_closed_loop"]
@@ -134,7 +134,8 @@ class _RunState:
             for b, (sc, draw) in enumerate(zip(world.scenarios, self.draws, strict=True)):
                 rm = robot_metrics(
                     _robot_arrays(a, b), sc, final[b], robot.u_max.numpy(), desc.lower.numpy(), desc.upper.numpy(),
-                    desc.velocity_limits.numpy(), int(world.plant.clip_count[b].sum()), float(cfg.sample_time))
+                    desc.velocity_limits.numpy(), int(world.plant.clip_count[b].sum()), float(cfg.sample_time),
+                    joint_limit_hits=int(world.plant.stop_count[b].sum()))
                 if self.is_campaign:
                     rm = {"robot": draw.robot, **rm, "draw": draw.values}
                 elif draw.values:
@@ -216,7 +217,7 @@ def _draws(cfg: DictConfig, scenarios: Sequence[Scenario | Draw] | None) -> list
 def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
                     on_sample: Callable[[int], None] | None = None, robot: ActuatedArm | None = None,
                     scenarios: Sequence[Scenario] | None = None) -> dict[str, Any]:
-    """Run ``cfg`` (job=closed_loop) and return the metrics of SPEC §10 (also written to
+    """Run ``cfg`` (job=closed_loop) and return the metrics of docs/model.md#metrics (also written to
     ``run_dir/metrics.json``, with the time series in ``timeseries.npz``).
 
     ``robot`` and ``scenarios`` (one per robot: a :class:`~nnmpc.scenarios.Scenario` or a
@@ -231,7 +232,8 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
     device = torch.device(campaign.device)
     warnings = _actuator_warnings(robot, draws, campaign.is_campaign or len(draws) > 1)
     world = World(copy.deepcopy(robot), scenarios, T, int(cfg.plant.substeps), bool(cfg.plant.get("compile", False)),
-                  str(cfg.plant.get("backend", "auto")), device=device)
+                  str(cfg.plant.get("backend", "auto")), device=device,
+                  joint_stops=cfg.plant.get("joint_stops", True))
     controller = build_controller(cfg, robot, scenarios, world.plant, device=device)
     n_samples = int(math.floor(min(s.duration for s in scenarios) / T + 1e-9))
     logger = instantiate(cfg.logger, path=resolve_path(cfg.logger.get("path"), run_dir))

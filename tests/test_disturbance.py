@@ -13,8 +13,8 @@ from hydra import compose, initialize_config_dir
 from nnmpc.controller import Measurement
 from nnmpc.estimation import InputDisturbance, noise_adaptive_gain
 from nnmpc.predictors.joint_mlp import JointMLPPredictor
-from nnmpc.runner import CONF_DIR, run
-from nnmpc.validation import ConfigError, validate_config
+from nnmpc.runner import CONF_DIR, prepare, run
+from nnmpc.validation import ConfigError
 
 F64 = torch.float64
 
@@ -112,10 +112,12 @@ def test_gradient_in_voltages_matches_finite_differences_with_offsets():
     ("disturbance.window=2", "disturbance.window"),
 ])
 def test_bad_config_values_name_the_key(override, key):
+    """The estimator's constructor is the keys' one home; the runner's checks before a run
+    (:func:`nnmpc.runner.prepare`) build it and report its error with the key."""
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         cfg = compose("config", overrides=[override])
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
-        validate_config(cfg)
+        prepare(cfg)
 
 
 @pytest.mark.parametrize(("kw", "key"), [({"weights": "both"}, "weights"), ({"filter": 1.0}, "filter"),

@@ -12,6 +12,18 @@ Adam steps and ``--lbfgs`` L-BFGS iterations on the one-step loss, ``--multistep
 rollout loss), and evaluated on held-out trajectories of another seed: one-step and N_P-step
 RMSE per joint (rad; N_P the robot's horizon), and the mean over joints. The packaged checkpoints
 are trained with the full schedule of ``conf/pretrain.yaml``; this script compares the options.
+
+``--hybrid`` (issue 20) measures instead, on held-out trajectories of the data settings of
+``conf/pretrain.yaml`` (computed-torque PD tracking of random joint references over ±1 rad around
+θ0, another seed), the 1-step and N_P-step joint prediction errors (RMSE per joint, mean over joints
+and the worst joint, rad) of the packaged checkpoint (``learned``), of ``model=hybrid``
+(``substeps`` 1 and 2), and of the hybrid on a mismatched plant (a payload at the flange, viscous
+friction and armature scaled) without and with the Lyapunov law adapting the residual along each
+trajectory (one instance per trajectory, λ = 0.9, η = 0.01; the N_P-step prediction from every
+sample uses the weights adapted up to it), plus the hybrid's velocity estimate against the plant's
+true θ̇ (shooting, and the backward difference (θ(k) − θ(k−1))/T beside it):
+
+    .venv/bin/python benchmarks/arm_models.py --hybrid                  # Panda and UR5
 """
 
 from __future__ import annotations
@@ -77,6 +89,133 @@ def measure(robot_name: str, options: list[str], iterations: int, lbfgs: int, mu
     return rows
 
 
+MISMATCH = {"payload": 1.0, "friction": 1.5, "armature": 1.2}  # kg at the last link; factors
+
+
+def _stats(err: "torch.Tensor") -> dict[str, object]:
+    """RMSE per joint of errors (M, n) rad, their mean and the worst joint."""
+    rmse = err.pow(2).mean(0).sqrt()
+    return {"mean": float(rmse.mean()), "max": float(rmse.max()), "per_joint": [round(float(x), 5) for x in rmse]}
+
+
+def _prediction_errors(model, data, horizon: int, adapt: bool = False) -> dict[str, object]:
+    """1-step and ``horizon``-step errors of ``model`` on ``data`` (windows from k = 1); with
+    ``adapt``, the Lyapunov law adapts ``model`` (one instance per trajectory) before each window."""
+    import torch
+
+    from nnmpc.adaptation.lyapunov import LyapunovOptimizer
+
+    th, u = data.theta, data.u
+    n_traj, k_max, n = th.shape[0], th.shape[1] - 1, th.shape[2]
+    one, multi = [], []
+    opt = LyapunovOptimizer([model.w_out], lam=0.9, eta=0.01) if adapt else None
+    for k in range(1, k_max):
+        if opt is not None and k >= 2:  # learn from the transition θ(k−1) → θ(k)
+            opt.zero_grad()
+            model.one_step_loss(th[:, k], th[:, k - 1], th[:, k - 2], u[:, k - 1], u[:, k - 2]).backward()
+            opt.step()
+        with torch.no_grad():
+            steps = min(horizon, k_max - k)
+            pred = model.rollout(th[:, k], th[:, k - 1], u[:, k:k + steps], u[:, k - 1])
+            one.append(pred[:, 0] - th[:, k + 1])
+            if steps == horizon:
+                multi.append(pred[:, -1] - th[:, k + horizon])
+    return {"one_step": _stats(torch.cat(one)), "N_P_step": _stats(torch.cat(multi))}
+
+
+def _velocity_errors(robot, model, seed: int, n_traj: int = 32, steps: int = 30) -> dict[str, object]:
+    """θ̇ estimate errors (rad/s, RMSE per joint) of the shooting and of the backward difference
+    against the plant's θ̇, under piecewise random torques of 3 % of u_max from random states."""
+    import torch
+
+    from nnmpc.robot import Plant
+
+    g = torch.Generator().manual_seed(seed)
+    n = robot.n_joints
+    f64 = torch.float64
+    plant = Plant(robot, batch_size=n_traj)
+    theta0 = torch.tensor(robot.run_defaults["theta0"], dtype=f64)
+    vmax = robot.description.velocity_limits.double()
+    plant.reset(theta0 + 0.5 * (2 * torch.rand(n_traj, n, generator=g, dtype=f64) - 1),
+                0.1 * vmax * (2 * torch.rand(n_traj, n, generator=g, dtype=f64) - 1))
+    th, vel, us = [plant.theta.clone()], [plant.theta_dot.clone()], []
+    u = torch.zeros(n_traj, n, dtype=f64)
+    for k in range(steps):
+        if k % 4 == 0:
+            u = 0.03 * robot.u_max * (2 * torch.rand(n_traj, n, generator=g, dtype=f64) - 1)
+        us.append(u)
+        th.append(plant.step(u))
+        vel.append(plant.theta_dot.clone())
+    shoot, diff = [], []
+    for k in range(1, steps + 1):
+        shoot.append(model.velocity(th[k], th[k - 1], us[k - 1]) - vel[k])
+        diff.append((th[k] - th[k - 1]) / plant.sample_time - vel[k])
+    return {"shooting": _stats(torch.cat(shoot)), "backward_difference": _stats(torch.cat(diff))}
+
+
+def measure_hybrid(robot_name: str, n_val: int) -> list[dict[str, object]]:
+    import torch
+
+    from nnmpc.predictors.checkpoint import load_checkpoint, robot_checkpoint_path
+    from nnmpc.predictors.hybrid import HybridPredictor
+    from nnmpc.robot.arm import build_robot
+
+    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
+        cfg = compose("pretrain", overrides=[f"robot={robot_name}"])
+    robot = _build_robot(cfg)
+    dc, T, H = cfg.data, float(cfg.sample_time), int(cfg.eval.horizon)
+    kwargs = data_kwargs(dc, T, int(cfg.plant.substeps))
+    if kwargs["excitation"] == "auto":
+        kwargs["excitation"] = auto_excitation(robot)
+    t0 = time.perf_counter()
+    nominal = collect_trajectories(robot, n_val, int(dc.steps), HELD_OUT_SEED, **kwargs)
+    d = robot.description
+    base = robot.friction.viscous.tolist(), robot.actuator.armature.tolist()
+    plant_robot = build_robot(robot_name, friction={"D_v": [x * MISMATCH["friction"] for x in base[0]]},
+                              actuator={"armature": [x * MISMATCH["armature"] for x in base[1]]})
+    payload = {d.n_joints: float(robot.link_masses[-1]) + MISMATCH["payload"]}
+    mismatched = collect_trajectories(plant_robot, n_val, int(dc.steps), HELD_OUT_SEED + 1, link_masses=payload,
+                                      **kwargs)
+    print(f"{robot_name}: {n_val} held-out trajectories x {int(dc.steps)} samples, T = {T:g} s, N_P = {H} "
+          f"({time.perf_counter() - t0:.0f} s)", flush=True)
+    learned, _ = load_checkpoint(robot_checkpoint_path(robot), robot, T)
+    rows = []
+
+    def row(name: str, plant: str, out: dict[str, object], seconds: float) -> None:
+        one, multi = out["one_step"], out["N_P_step"]  # type: ignore[index]
+        rows.append({"robot": robot_name, "model": name, "plant": plant, "one_step_mean": one["mean"],
+                     "one_step_max": one["max"], "N_P_step_mean": multi["mean"], "N_P_step_max": multi["max"],
+                     "one_step": one["per_joint"], "N_P_step": multi["per_joint"], "s": round(seconds, 1)})
+        print(f"  {name:28s} {plant:10s} 1-step {one['mean']:.2e} (max {one['max']:.2e})  {H}-step "
+              f"{multi['mean']:.2e} (max {multi['max']:.2e}) rad  ({seconds:.0f} s)", flush=True)
+
+    def timed(fn):
+        t = time.perf_counter()
+        out = fn()
+        return out, time.perf_counter() - t
+
+    out, sec = timed(lambda: _prediction_errors(learned, nominal, H))
+    row("learned", "nominal", out, sec)
+    out, sec = timed(lambda: _prediction_errors(learned, mismatched, H))
+    row("learned", "mismatched", out, sec)
+    for substeps in (1, 2):
+        hybrid = HybridPredictor(robot, T, substeps=substeps)
+        out, sec = timed(lambda h=hybrid: _prediction_errors(h, nominal, H))
+        row(f"hybrid substeps={substeps}", "nominal", out, sec)
+        out, sec = timed(lambda h=hybrid: _prediction_errors(h, mismatched, H))
+        row(f"hybrid substeps={substeps}", "mismatched", out, sec)
+        adapted = HybridPredictor(robot, T, substeps=substeps, n_instances=n_val)
+        out, sec = timed(lambda h=adapted: _prediction_errors(h, mismatched, H, adapt=True))
+        row(f"hybrid substeps={substeps} lyapunov", "mismatched", out, sec)
+        vel = _velocity_errors(robot, hybrid, HELD_OUT_SEED + 2)
+        print(f"  velocity estimate (substeps={substeps}): shooting {vel['shooting']['mean']:.2e} rad/s "  # type: ignore[index]
+              f"(max joint {vel['shooting']['max']:.2e}), backward difference "  # type: ignore[index]
+              f"{vel['backward_difference']['mean']:.2e} (max joint {vel['backward_difference']['max']:.2e})",  # type: ignore[index]
+              flush=True)
+        rows[-1]["velocity"] = vel
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--robots", nargs="+", default=["panda", "ur5"])
@@ -85,9 +224,20 @@ def main() -> None:
     ap.add_argument("--lbfgs", type=int, default=200)
     ap.add_argument("--multistep", type=int, default=300)
     ap.add_argument("--n-val", type=int, default=100)
+    ap.add_argument("--hybrid", action="store_true", help="the hybrid model's prediction errors (issue 20)")
     args = ap.parse_args()
     setup(1)
     register_resolvers()
+    if args.hybrid:
+        rows = []
+        for name in args.robots:
+            rows += measure_hybrid(name, args.n_val)
+        print()
+        print_table(rows, ["robot", "model", "plant", "one_step_mean", "one_step_max", "N_P_step_mean",
+                           "N_P_step_max"])
+        path = write_json("arm_models_hybrid", {"settings": vars(args), "mismatch": MISMATCH, "rows": rows})
+        print(f"\nJSON: {path}")
+        return
     rows = []
     for name in args.robots:
         rows += measure(name, args.inputs, args.iterations, args.lbfgs, args.multistep, args.n_val)

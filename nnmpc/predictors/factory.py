@@ -8,11 +8,12 @@ import torch
 
 from nnmpc.mpc.oracle import OraclePredictor
 from nnmpc.predictors.checkpoint import load_checkpoint, robot_checkpoint_path
+from nnmpc.predictors.hybrid import HybridPredictor
 from nnmpc.predictors.joint_mlp import JointMLPPredictor
 from nnmpc.robot import Plant
 from nnmpc.robot.arm import ActuatedArm
 
-__all__ = ["learned_model", "oracle_model"]
+__all__ = ["hybrid_model", "learned_model", "oracle_model"]
 
 
 def learned_model(robot: ActuatedArm, sample_time: float, plant: Plant | None = None, checkpoint: str | None = None,
@@ -32,3 +33,13 @@ def oracle_model(robot: ActuatedArm, sample_time: float, plant: Plant | None = N
                  kind: str = "oracle") -> OraclePredictor:
     """``model=oracle``: the true dynamics, reading the plant's true state and parameters."""
     return OraclePredictor(robot, sample_time=sample_time, substeps=substeps).attach(plant)
+
+
+def hybrid_model(robot: ActuatedArm, sample_time: float, plant: Plant | None = None, hidden: int = 16,
+                 substeps: int = 1, seed: int = 0, velocity_iterations: int = 3, velocity_scale: float = 0.5,
+                 n_instances: int = 1, dtype: torch.dtype = torch.float64, kind: str = "hybrid") -> HybridPredictor:
+    """``model=hybrid``: the nominal arm from its URDF (RK4) plus a residual MLP per joint whose
+    output layers start at zero (:mod:`nnmpc.predictors.hybrid`); the plant is not used (the
+    velocity is estimated from the measured angles and the last input)."""
+    return HybridPredictor(robot, sample_time, hidden=hidden, substeps=substeps, n_instances=n_instances, seed=seed,
+                           velocity_iterations=velocity_iterations, velocity_scale=velocity_scale, dtype=dtype)

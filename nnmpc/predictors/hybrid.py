@@ -440,9 +440,10 @@ class HybridPredictor(OffsetModel):
         q, v, w, d, v_off = self._prepare(theta, theta_prev, u_prev, offset, input_offset)
         u_all = self._np(inputs) if v_off is None else self._np(inputs) + v_off[:, None]
         outs = []
-        for j in range(inputs.shape[1]):
-            q, v, _, _ = self._step(q, v, u_all[:, j], w, d)
-            outs.append(q)
+        with np.errstate(over="ignore", invalid="ignore"):  # wild plans may diverge: non-finite rows are refused
+            for j in range(inputs.shape[1]):
+                q, v, _, _ = self._step(q, v, u_all[:, j], w, d)
+                outs.append(q)
         out = np.stack(outs, 1) if outs else np.zeros((theta.shape[0], 0, self.n_joints))
         return torch.from_numpy(out).to(dtype=inputs.dtype, device=inputs.device)
 
@@ -463,14 +464,33 @@ class HybridPredictor(OffsetModel):
         du_all = np.broadcast_to(self._np(d_inputs), (rows, horizon, n, n_dir))
         tq, tv = np.zeros((rows, n, n_dir)), np.zeros((rows, n, n_dir))
         outs, touts = [], []
-        for j in range(horizon):
-            q, v, tq, tv = self._step(q, v, u_all[:, j], w, d, tq, tv, du_all[:, j])
-            outs.append(q)
-            touts.append(tq)
+        with np.errstate(over="ignore", invalid="ignore"):  # wild plans may diverge: non-finite rows are refused
+            for j in range(horizon):
+                q, v, tq, tv = self._step(q, v, u_all[:, j], w, d, tq, tv, du_all[:, j])
+                outs.append(q)
+                touts.append(tq)
         like = dict(dtype=inputs.dtype, device=inputs.device)
         if not outs:
             return theta.new_zeros(rows, 0, n), theta.new_zeros(rows, 0, n, n_dir)
         return torch.from_numpy(np.stack(outs, 1)).to(**like), torch.from_numpy(np.stack(touts, 1)).to(**like)
+
+    def predict_from_state(self, theta: torch.Tensor, theta_dot: torch.Tensor, inputs: torch.Tensor
+                           ) -> tuple[torch.Tensor, torch.Tensor]:
+        """θ̂ and θ̇ (B, H, n) over the horizon from a known state θ(k), θ̇(k) (B, n) rad, rad/s
+        under inputs (B, H, n) (no velocity estimate, no offsets; the residual with the weights in
+        force)."""
+        if inputs.dim() != 3 or theta.shape != theta_dot.shape or inputs.shape[0] != theta.shape[0]:
+            raise ValueError(f"theta, theta_dot (B, n) and inputs (B, H, n) expected, got {tuple(theta.shape)}, "
+                             f"{tuple(theta_dot.shape)}, {tuple(inputs.shape)}")
+        q, v, w = self._np(theta), self._np(theta_dot), self._weights(theta.shape[0])
+        u_all = self._np(inputs)
+        qs, vs = [], []
+        for j in range(inputs.shape[1]):
+            q, v, _, _ = self._step(q, v, u_all[:, j], w, None)
+            qs.append(q)
+            vs.append(v)
+        like = dict(dtype=inputs.dtype, device=inputs.device)
+        return torch.from_numpy(np.stack(qs, 1)).to(**like), torch.from_numpy(np.stack(vs, 1)).to(**like)
 
     # ------------------------------------------------------------------ adaptation and offsets
     def features(self, theta: torch.Tensor, theta_prev: torch.Tensor, u: torch.Tensor,

@@ -24,12 +24,17 @@ sample uses the weights adapted up to it), plus the hybrid's velocity estimate a
 true θ̇ (shooting, and the backward difference (θ(k) − θ(k−1))/T beside it):
 
     .venv/bin/python benchmarks/arm_models.py --hybrid                  # Panda and UR5
+
+``--solve-ratio`` runs ``experiment=ROBOT_path`` (shortened) with ``model=learned`` and
+``model=hybrid`` alternately in one process (same solver, cost and settings) and prints the median
+solve times and their ratio (the bar: within 3×).
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from typing import Any
 
 from _common import print_table, setup, write_json
 from hydra import compose, initialize_config_dir
@@ -92,34 +97,43 @@ def measure(robot_name: str, options: list[str], iterations: int, lbfgs: int, mu
 MISMATCH = {"payload": 1.0, "friction": 1.5, "armature": 1.2}  # kg at the last link; factors
 
 
-def _stats(err: "torch.Tensor") -> dict[str, object]:
+def _stats(err: Any) -> dict[str, object]:
     """RMSE per joint of errors (M, n) rad, their mean and the worst joint."""
     rmse = err.pow(2).mean(0).sqrt()
     return {"mean": float(rmse.mean()), "max": float(rmse.max()), "per_joint": [round(float(x), 5) for x in rmse]}
 
 
-def _prediction_errors(model, data, horizon: int, adapt: bool = False) -> dict[str, object]:
+def _prediction_errors(model, data, horizon: int, adapt: bool = False, disturbance: bool = False
+                       ) -> dict[str, object]:
     """1-step and ``horizon``-step errors of ``model`` on ``data`` (windows from k = 1); with
-    ``adapt``, the Lyapunov law adapts ``model`` (one instance per trajectory) before each window."""
+    ``adapt``, the Lyapunov law adapts ``model`` (one instance per trajectory) before each window;
+    with ``disturbance``, the input offset that reproduces the last transition (estimated with the
+    weights in force before adapting, as the controller's ``weights: prior``) is held over it."""
     import torch
 
     from nnmpc.adaptation.lyapunov import LyapunovOptimizer
 
     th, u = data.theta, data.u
-    n_traj, k_max, n = th.shape[0], th.shape[1] - 1, th.shape[2]
+    k_max = th.shape[1] - 1
     one, multi = [], []
     opt = LyapunovOptimizer([model.w_out], lam=0.9, eta=0.01) if adapt else None
+    offset = None
     for k in range(1, k_max):
+        if disturbance and k >= 2:
+            offset = model.input_offset_for(th[:, k], th[:, k - 1], th[:, k - 2], u[:, k - 1], u[:, k - 2],
+                                            start=offset, bound=model.robot.u_max)
         if opt is not None and k >= 2:  # learn from the transition θ(k−1) → θ(k)
             opt.zero_grad()
             model.one_step_loss(th[:, k], th[:, k - 1], th[:, k - 2], u[:, k - 1], u[:, k - 2]).backward()
             opt.step()
+        model.input_offset = offset
         with torch.no_grad():
             steps = min(horizon, k_max - k)
             pred = model.rollout(th[:, k], th[:, k - 1], u[:, k:k + steps], u[:, k - 1])
             one.append(pred[:, 0] - th[:, k + 1])
             if steps == horizon:
                 multi.append(pred[:, -1] - th[:, k + horizon])
+    model.input_offset = None
     return {"one_step": _stats(torch.cat(one)), "N_P_step": _stats(torch.cat(multi))}
 
 
@@ -154,8 +168,6 @@ def _velocity_errors(robot, model, seed: int, n_traj: int = 32, steps: int = 30)
 
 
 def measure_hybrid(robot_name: str, n_val: int) -> list[dict[str, object]]:
-    import torch
-
     from nnmpc.predictors.checkpoint import load_checkpoint, robot_checkpoint_path
     from nnmpc.predictors.hybrid import HybridPredictor
     from nnmpc.robot.arm import build_robot
@@ -198,22 +210,47 @@ def measure_hybrid(robot_name: str, n_val: int) -> list[dict[str, object]]:
     row("learned", "nominal", out, sec)
     out, sec = timed(lambda: _prediction_errors(learned, mismatched, H))
     row("learned", "mismatched", out, sec)
-    for substeps in (1, 2):
-        hybrid = HybridPredictor(robot, T, substeps=substeps)
-        out, sec = timed(lambda h=hybrid: _prediction_errors(h, nominal, H))
-        row(f"hybrid substeps={substeps}", "nominal", out, sec)
-        out, sec = timed(lambda h=hybrid: _prediction_errors(h, mismatched, H))
-        row(f"hybrid substeps={substeps}", "mismatched", out, sec)
-        adapted = HybridPredictor(robot, T, substeps=substeps, n_instances=n_val)
-        out, sec = timed(lambda h=adapted: _prediction_errors(h, mismatched, H, adapt=True))
-        row(f"hybrid substeps={substeps} lyapunov", "mismatched", out, sec)
-        vel = _velocity_errors(robot, hybrid, HELD_OUT_SEED + 2)
-        print(f"  velocity estimate (substeps={substeps}): shooting {vel['shooting']['mean']:.2e} rad/s "  # type: ignore[index]
-              f"(max joint {vel['shooting']['max']:.2e}), backward difference "  # type: ignore[index]
-              f"{vel['backward_difference']['mean']:.2e} (max joint {vel['backward_difference']['max']:.2e})",  # type: ignore[index]
-              flush=True)
-        rows[-1]["velocity"] = vel
+    hybrid = HybridPredictor(robot, T)
+    out, sec = timed(lambda: _prediction_errors(hybrid, nominal, H))
+    row("hybrid", "nominal", out, sec)
+    out, sec = timed(lambda: _prediction_errors(HybridPredictor(robot, T, substeps=2), nominal, H))
+    row("hybrid substeps=2", "nominal", out, sec)
+    out, sec = timed(lambda: _prediction_errors(hybrid, mismatched, H))
+    row("hybrid", "mismatched", out, sec)
+    for adapt, dist, name in ((True, False, "hybrid lyapunov"), (False, True, "hybrid input offset"),
+                              (True, True, "hybrid lyapunov + input offset")):
+        model = HybridPredictor(robot, T, n_instances=n_val)
+        out, sec = timed(lambda m=model, a=adapt, d=dist: _prediction_errors(m, mismatched, H, adapt=a,
+                                                                          disturbance=d))
+        row(name, "mismatched", out, sec)
+    vel = _velocity_errors(robot, hybrid, HELD_OUT_SEED + 2)
+    print(f"  velocity estimate: shooting {vel['shooting']['mean']:.2e} rad/s "  # type: ignore[index]
+          f"(max joint {vel['shooting']['max']:.2e}), backward difference "  # type: ignore[index]
+          f"{vel['backward_difference']['mean']:.2e} (max joint {vel['backward_difference']['max']:.2e})",  # type: ignore[index]
+          flush=True)
+    rows.append({"robot": robot_name, "model": "velocity estimate (rad/s)", "plant": "nominal",
+                 "one_step_mean": vel["shooting"]["mean"], "one_step_max": vel["shooting"]["max"],  # type: ignore[index]
+                 "N_P_step_mean": None, "N_P_step_max": None, "velocity": vel})
     return rows
+
+
+def solve_ratio(robot_name: str, duration: float, rounds: int) -> dict[str, object]:
+    """Median solve ms of the learned and the hybrid model on ``ROBOT_path``, alternated in this
+    process ``rounds`` times; the ratio of the medians over all rounds."""
+    import statistics
+
+    import nnmpc
+
+    times: dict[str, list[float]] = {"learned": [], "hybrid": []}
+    for _ in range(rounds):
+        for model in times:
+            res = nnmpc.run([f"experiment={robot_name}_path", f"model={model}", f"scenario.duration={duration}",
+                             "logger.enabled=false", "progress=false", "adaptation=none", "disturbance=none"])
+            times[model].append(float(res.metrics["solve_time_ms"]["median"]))
+            print(f"  {robot_name} {model}: median solve {times[model][-1]:.1f} ms", flush=True)
+    med = {k: statistics.median(v) for k, v in times.items()}
+    return {"robot": robot_name, "learned_ms": med["learned"], "hybrid_ms": med["hybrid"],
+            "ratio": med["hybrid"] / med["learned"], "rounds": times}
 
 
 def main() -> None:
@@ -225,9 +262,18 @@ def main() -> None:
     ap.add_argument("--multistep", type=int, default=300)
     ap.add_argument("--n-val", type=int, default=100)
     ap.add_argument("--hybrid", action="store_true", help="the hybrid model's prediction errors (issue 20)")
+    ap.add_argument("--solve-ratio", action="store_true", help="hybrid against learned solve time, one process")
+    ap.add_argument("--duration", type=float, default=8.0, help="--solve-ratio: scenario duration, s")
+    ap.add_argument("--rounds", type=int, default=2, help="--solve-ratio: alternations")
     args = ap.parse_args()
     setup(1)
     register_resolvers()
+    if args.solve_ratio:
+        out = [solve_ratio(name, args.duration, args.rounds) for name in args.robots]
+        print_table(out, ["robot", "learned_ms", "hybrid_ms", "ratio"])
+        path = write_json("arm_models_solve_ratio", {"settings": vars(args), "rows": out})
+        print(f"\nJSON: {path}")
+        return
     if args.hybrid:
         rows = []
         for name in args.robots:

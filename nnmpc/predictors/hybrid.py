@@ -83,10 +83,10 @@ class HybridPredictor(OffsetModel):
         super().__init__()
         if not (math.isfinite(sample_time) and sample_time > 0):
             raise ValueError(f"model.sample_time: must be > 0 s, got {sample_time!r}")
-        for key, value, lo in (("hidden", hidden, 1), ("substeps", substeps, 1), ("n_instances", n_instances, 1),
-                               ("velocity_iterations", velocity_iterations, 1)):
-            if int(value) != value or value < lo:
-                raise ValueError(f"model.{key}: must be an integer >= {lo}, got {value!r}")
+        for key, value in (("hidden", hidden), ("substeps", substeps), ("n_instances", n_instances),
+                           ("velocity_iterations", velocity_iterations)):
+            if int(value) != value or value < 1:
+                raise ValueError(f"model.{key}: must be an integer >= 1, got {value!r}")
         if not (math.isfinite(velocity_scale) and velocity_scale > 0):
             raise ValueError(f"model.velocity_scale: must be > 0, got {velocity_scale!r}")
         import pinocchio as pin
@@ -124,7 +124,7 @@ class HybridPredictor(OffsetModel):
         n_in = 3 * n
         self.register_buffer("W1", ((torch.rand(n, h, n_in, generator=g, dtype=torch.float64) * 2 - 1)
                                     * (3.0 / n_in) ** 0.5).to(dtype))
-        self.register_buffer("b1", ((torch.rand(n, h, generator=g, dtype=torch.float64) * 2 - 1)).to(dtype))
+        self.register_buffer("b1", (torch.rand(n, h, generator=g, dtype=torch.float64) * 2 - 1).to(dtype))
         self.register_buffer("in_offset", offset.to(dtype))
         self.register_buffer("in_scale", scale.to(dtype))
         self.w_out = nn.Parameter(torch.zeros(int(n_instances), n, h + 1, dtype=dtype))
@@ -145,13 +145,13 @@ class HybridPredictor(OffsetModel):
                    + torch.diag(self.robot.actuator.armature.double())).numpy()
         lam = damping_rate * np.linalg.solve(inertia, np.diag(self._linear))
         h = self.sample_time / self.substeps
-        out = [lam]
+        factors = []
         for t in (0.5 * h, h):
             block = np.zeros((2 * n, 2 * n))
             block[:n, :n], block[:n, n:] = -lam * t, np.eye(n) * t
             ex = expm(block)  # [[e^{−Λt}, P_t], [0, I]]
-            out.append((ex[:n, :n], ex[:n, n:]))
-        (e1, p1), (e2, p2) = out[1], out[2]
+            factors.append((ex[:n, :n], ex[:n, n:]))
+        (e1, p1), (e2, p2) = factors
         return lam, e1, e2, p1, p2
 
     # ------------------------------------------------------------------ contract
@@ -469,10 +469,11 @@ class HybridPredictor(OffsetModel):
                 q, v, tq, tv = self._step(q, v, u_all[:, j], w, d, tq, tv, du_all[:, j])
                 outs.append(q)
                 touts.append(tq)
-        like = dict(dtype=inputs.dtype, device=inputs.device)
         if not outs:
             return theta.new_zeros(rows, 0, n), theta.new_zeros(rows, 0, n, n_dir)
-        return torch.from_numpy(np.stack(outs, 1)).to(**like), torch.from_numpy(np.stack(touts, 1)).to(**like)
+        dt, dev = inputs.dtype, inputs.device
+        return (torch.from_numpy(np.stack(outs, 1)).to(device=dev, dtype=dt),
+                torch.from_numpy(np.stack(touts, 1)).to(device=dev, dtype=dt))
 
     def predict_from_state(self, theta: torch.Tensor, theta_dot: torch.Tensor, inputs: torch.Tensor
                            ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -489,8 +490,9 @@ class HybridPredictor(OffsetModel):
             q, v, _, _ = self._step(q, v, u_all[:, j], w, None)
             qs.append(q)
             vs.append(v)
-        like = dict(dtype=inputs.dtype, device=inputs.device)
-        return torch.from_numpy(np.stack(qs, 1)).to(**like), torch.from_numpy(np.stack(vs, 1)).to(**like)
+        dt, dev = inputs.dtype, inputs.device
+        return (torch.from_numpy(np.stack(qs, 1)).to(device=dev, dtype=dt),
+                torch.from_numpy(np.stack(vs, 1)).to(device=dev, dtype=dt))
 
     # ------------------------------------------------------------------ adaptation and offsets
     def features(self, theta: torch.Tensor, theta_prev: torch.Tensor, u: torch.Tensor,
@@ -566,7 +568,7 @@ class _HybridRollout(torch.autograd.Function):
     autograd's backward pass."""
 
     @staticmethod
-    def forward(ctx, model: HybridPredictor, theta, theta_prev, inputs, u_prev, offset, input_offset):  # type: ignore[override]
+    def forward(ctx, model: HybridPredictor, theta, theta_prev, inputs, u_prev, offset, input_offset):
         rows, horizon, n = inputs.shape
         eye = torch.eye(horizon * n, dtype=inputs.dtype, device=inputs.device).view(1, horizon, n, horizon * n)
         with torch.no_grad():
@@ -575,7 +577,7 @@ class _HybridRollout(torch.autograd.Function):
         return out
 
     @staticmethod
-    def backward(ctx, grad_out):  # type: ignore[override]
+    def backward(ctx, grad_out):
         (jac,) = ctx.saved_tensors
         rows, horizon, n, _ = jac.shape
         grad_in = torch.einsum("bhn,bhnd->bd", grad_out, jac).view(rows, horizon, n)

@@ -1,16 +1,18 @@
 # @package _global_
 # The UR5 catching a moving target (conf/scenario/ur5_target.yaml).
-# No disturbance estimate: on these torque-driven arms the offset estimate (input or residual, at
-# any noise_scale) drives the loop unstable within seconds of the first motion (panda_path: 70-90 cm
-# RMSE, 35-54 collisions), filter=0.9 gives 0.90 cm, none 0.52 cm. The scenarios have no load change.
-# No online adaptation either: the Lyapunov law (λ = 0.9) raises the torque-driven models' prediction
-# errors (panda_dynamic 1-step 0.0055 -> 0.0088 rad, 10-step 0.047 -> 0.127 rad) and the tracking RMSE
-# (panda_path 0.40 -> 0.52 cm, panda_dynamic 0.28 -> 1.16, ur5_dynamic 0.46 -> 0.60; ur5_path 0.52 / 0.49).
+# The prediction model is the hybrid (conf/model/hybrid.yaml: the nominal arm from its URDF plus
+# residual MLPs adapted online), with the Lyapunov law and the input disturbance estimate on (the
+# global defaults). On the nominal plant its prediction errors are 1e-5 rad (1 step) and 1e-4 rad
+# (10 steps) against 0.005 / 0.06 rad for the learned joint MLPs (benchmarks/arm_models.py --hybrid);
+# with a 1 kg payload picked up at 8 s on panda_path the law and the input estimate keep the RMSE at
+# 0.55 cm (9.4 cm with neither; the output-residual estimate, disturbance=residual, diverges there).
+# model=learned restores the joint MLPs; they ran with adaptation=none disturbance=none (with either
+# on they destabilised the loop: panda_path 70-90 cm with the offset estimate; the law raised the
+# 10-step error of panda_dynamic from 0.047 to 0.127 rad).
 defaults:
   - override /robot: ur5
   - override /scenario: ur5_target
-  - override /disturbance: none
-  - override /adaptation: none
+  - override /model: hybrid
 # A 3 cm clearance margin beyond the UR5's capsules (they already envelope its links): with the default
 # 5 cm the forearm rests on that boundary for 1.5 s beside the box (a local minimum of the penalty at a
 # 1 s horizon; more starts or N_P = 20 do not leave it): 4.5 cm tracking error, ur5_path RMSE 1.18 cm;

@@ -132,7 +132,9 @@ def test_forward_mode_derivatives_match_finite_differences(name):
 def test_lyapunov_bound_holds_on_its_updates(panda):
     """On a mismatched plant (1 kg payload), the law's update of the residual's output layer
     leaves an a-posteriori error within λ|e| on every row (|ε| < λ|e|, SPEC §6), computed from the
-    model's own features and output; the one-step error shrinks."""
+    model's features held at the a-priori velocity estimate (the affine output the law adapts), and
+    also for the model's full prediction after the update (its velocity estimate re-shot with the
+    new weights: the affine form is its first-order expansion; measured |ε|/|e| ≤ 0.65 here)."""
     th, _, u = _trajectory(panda, batch=2, steps=8, payload=1.0, seed=6)
     model = HybridPredictor(panda, 0.1, n_instances=2)
     lam = 0.9
@@ -150,6 +152,9 @@ def test_lyapunov_bound_holds_on_its_updates(panda):
         with torch.no_grad():
             eps = x - (nominal + (phi * model.w_out).sum(-1))
         assert bool((eps.abs() < lam * e.abs() + 1e-15).all())
+        with torch.no_grad():
+            actual = x - model.output(th[k], th[k - 1], u[k], u[k - 1])
+        assert bool((actual.abs() < lam * e.abs()).all())
         law_eps, law_bound = opt.a_posteriori(model.w_out)
         assert torch.allclose(law_eps, eps.abs(), atol=1e-12)
         assert bool((law_eps <= law_bound + 1e-15).all())

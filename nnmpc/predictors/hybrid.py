@@ -3,16 +3,24 @@
 One sample of the prediction (``model=hybrid``, issue 20):
 
     (q⁺, q̇⁺) = RK4_T(q, q̇, u)           the nominal arm from its URDF (eq. [12] / SPEC §3: M, C, G,
-                                           armature, friction, actuator), ``substeps`` RK4 steps
+                                           armature, friction, actuator), ``substeps`` Lawson RK4 steps
     δ_i = w_i φ_i(z) + d_i                 the residual of joint i (rad), z = (θ, θ̇, u) ∈ R^{3n}
-    θ̂⁺ = q⁺ + δ,    θ̇⁺ = q̇⁺ + 2 δ / T    (δ read as a constant extra acceleration 2δ/T² over T)
+    θ̂⁺ = q⁺ + δ / 2,    θ̇⁺ = q̇⁺ + δ / T  (δ read as a constant extra acceleration δ/T² over T)
 
 with φ_i(z) = [tanh(W1_i s(z) + b1_i), 1] ∈ R^{h+1} (s: a fixed scaling by the joint ranges,
 velocity limits and input bounds) and d the disturbance estimate's output offset (None: 0). The
 hidden layer is fixed (random features drawn from ``seed``); the output layer w (n_instances, n,
-h+1) starts at zero, so that before any learning the hybrid *is* the nominal model. It is linear
-in w, so the Lyapunov law of SPEC §6 adapts it as it adapts the joint MLPs' output layers
-(:meth:`one_step_loss` is ½ Σ (θ(k+1) − θ̂(k+1))², whose gradient in w_i is −Γ_i φ_i).
+h+1) starts at zero, so that before any learning the hybrid *is* the nominal model.
+
+Why δ/T² and not 2δ/T²: the velocity estimate below shoots through the same hybrid step, so a
+constant extra acceleration α also shifts the estimated θ̇(k) by αT/2; over one sample the
+prediction then moves by αT² in all (½αT² from the step, ½αT² through the velocity). With
+α = δ/T² the one-step prediction moves by δ: a constant unmodelled acceleration Δa leaves a
+one-step error ΔaT², the residual (or the output-residual disturbance estimate) that explains it is
+δ = ΔaT², and the horizon then carries exactly Δa. For adaptation the prediction is affine in w
+with the features held at the a-priori velocity estimate: :meth:`output` is
+θ̂(w) = θ̂(w(k−1)) + (w − w(k−1)) φ, whose gradient in w_i is −Γ_i φ_i (the Lyapunov law of
+SPEC §6, applied as to the joint MLPs' output layers).
 
 The state. The NMPC gives θ(k), θ(k−1) and u(k−1); the velocity θ̇(k) is not measured. It is
 estimated by shooting: θ̇(k−1) is the velocity for which one hybrid step from θ(k−1) under u(k−1)
@@ -342,13 +350,13 @@ class HybridPredictor(OffsetModel):
         delta, g = self._residual(q, v, u, w, jet)
         if d is not None:
             delta = delta + d
-        c = 2.0 / self.sample_time
+        c = 1.0 / self.sample_time
         if not jet:
-            return qn + delta, vn + c * delta, None, None
+            return qn + 0.5 * delta, vn + c * delta, None, None
         assert g is not None and tq is not None and tv is not None and tu is not None and tqn is not None
         n = self.n_joints
         td = g[..., :n] @ tq + g[..., n:2 * n] @ tv + g[..., 2 * n:] @ tu
-        return qn + delta, vn + c * delta, tqn + td, tvn + c * td
+        return qn + 0.5 * delta, vn + c * delta, tqn + 0.5 * td, tvn + c * td
 
     # ------------------------------------------------------------------ the velocity estimate
     def _shoot(self, theta: np.ndarray, theta_prev: np.ndarray, u_prev: np.ndarray, w: np.ndarray,
@@ -509,19 +517,21 @@ class HybridPredictor(OffsetModel):
 
     def output(self, theta: torch.Tensor, theta_prev: torch.Tensor, u: torch.Tensor,
                u_prev: torch.Tensor | None = None) -> torch.Tensor:
-        """The raw one-step prediction θ̂(k+1) (B, n) rad without offsets, differentiable in
-        ``w_out`` (the nominal part is a constant)."""
+        """The raw one-step prediction θ̂(k+1) (B, n) rad without offsets, as an affine function
+        of the output layers at the features of the a-priori velocity estimate:
+        θ̂(w(k−1)) + (w − w(k−1)) φ (module docstring), differentiable in ``w_out``."""
         self._check(theta, theta_prev, u, u_prev)
         assert u_prev is not None
         b = theta.shape[0]
         w = self._weights(b)
-        vel = self._velocity(self._np(theta), self._np(theta_prev), self._np(u_prev), w, None)
-        qn, _, _, _ = self._nominal(self._np(theta), vel, self._np(u))
+        th = self._np(theta)
+        vel = self._velocity(th, self._np(theta_prev), self._np(u_prev), w, None)
+        pred, _, _, _ = self._step(th, vel, self._np(u), w, None)
         phi = self.features(theta, theta_prev, u, u_prev)
         w_t: torch.Tensor = self.w_out
         if self.n_instances not in (1, b):
             w_t = w_t.repeat_interleave(b // self.n_instances, 0)
-        return torch.from_numpy(qn).to(theta) + (phi * w_t).sum(-1)
+        return torch.from_numpy(pred).to(theta) + (phi * (w_t - w_t.detach())).sum(-1)
 
     def target_of(self, theta_next: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
         """The output's target: θ(k+1) (B, n) rad."""

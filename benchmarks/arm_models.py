@@ -103,12 +103,13 @@ def _stats(err: Any) -> dict[str, object]:
     return {"mean": float(rmse.mean()), "max": float(rmse.max()), "per_joint": [round(float(x), 5) for x in rmse]}
 
 
-def _prediction_errors(model, data, horizon: int, adapt: bool = False, disturbance: bool = False
+def _prediction_errors(model, data, horizon: int, adapt: bool = False, disturbance: str | None = None
                        ) -> dict[str, object]:
     """1-step and ``horizon``-step errors of ``model`` on ``data`` (windows from k = 1); with
     ``adapt``, the Lyapunov law adapts ``model`` (one instance per trajectory) before each window;
-    with ``disturbance``, the input offset that reproduces the last transition (estimated with the
-    weights in force before adapting, as the controller's ``weights: prior``) is held over it."""
+    with ``disturbance="input"`` the input offset that reproduces the last transition, with
+    ``"residual"`` the output offset θ(k) − θ̂(k) of the last transition (both estimated with the
+    weights in force before adapting, as the controller's ``weights: prior``), is held over it."""
     import torch
 
     from nnmpc.adaptation.lyapunov import LyapunovOptimizer
@@ -119,21 +120,27 @@ def _prediction_errors(model, data, horizon: int, adapt: bool = False, disturban
     opt = LyapunovOptimizer([model.w_out], lam=0.9, eta=0.01) if adapt else None
     offset = None
     for k in range(1, k_max):
-        if disturbance and k >= 2:
+        if disturbance == "input" and k >= 2:
             offset = model.input_offset_for(th[:, k], th[:, k - 1], th[:, k - 2], u[:, k - 1], u[:, k - 2],
                                             start=offset, bound=model.robot.u_max)
+        elif disturbance == "residual" and k >= 2:
+            with torch.no_grad():
+                offset = th[:, k] - model.output(th[:, k - 1], th[:, k - 2], u[:, k - 1], u[:, k - 2])
         if opt is not None and k >= 2:  # learn from the transition θ(k−1) → θ(k)
             opt.zero_grad()
             model.one_step_loss(th[:, k], th[:, k - 1], th[:, k - 2], u[:, k - 1], u[:, k - 2]).backward()
             opt.step()
-        model.input_offset = offset
+        if disturbance == "input":
+            model.input_offset = offset
+        elif disturbance == "residual":
+            model.output_offset = offset
         with torch.no_grad():
             steps = min(horizon, k_max - k)
             pred = model.rollout(th[:, k], th[:, k - 1], u[:, k:k + steps], u[:, k - 1])
             one.append(pred[:, 0] - th[:, k + 1])
             if steps == horizon:
                 multi.append(pred[:, -1] - th[:, k + horizon])
-    model.input_offset = None
+    model.input_offset = model.output_offset = None
     return {"one_step": _stats(torch.cat(one)), "N_P_step": _stats(torch.cat(multi))}
 
 
@@ -217,8 +224,9 @@ def measure_hybrid(robot_name: str, n_val: int) -> list[dict[str, object]]:
     row("hybrid substeps=2", "nominal", out, sec)
     out, sec = timed(lambda: _prediction_errors(hybrid, mismatched, H))
     row("hybrid", "mismatched", out, sec)
-    for adapt, dist, name in ((True, False, "hybrid lyapunov"), (False, True, "hybrid input offset"),
-                              (True, True, "hybrid lyapunov + input offset")):
+    for adapt, dist, name in ((True, None, "hybrid lyapunov"), (False, "input", "hybrid input offset"),
+                              (True, "input", "hybrid lyapunov + input offset"),
+                              (True, "residual", "hybrid lyapunov + output offset")):
         model = HybridPredictor(robot, T, n_instances=n_val)
         out, sec = timed(lambda m=model, a=adapt, d=dist: _prediction_errors(m, mismatched, H, adapt=a,
                                                                           disturbance=d))

@@ -197,3 +197,26 @@ def test_model_config_builds_the_hybrid():
         cfg = compose("config", overrides=["robot=panda", "model=hybrid"])
     model = instantiate(cfg.model)(robot=build_robot("panda"), sample_time=0.1)
     assert isinstance(model, HybridPredictor) and model.substeps == int(cfg.model.substeps)
+
+
+def test_output_offset_carries_a_constant_extra_acceleration(panda):
+    """A plant that is the hybrid with a constant residual δ* (an extra acceleration δ*/T² on every
+    joint): the one-step error of the zero-residual model is δ* to 10 % (the offset's units are
+    consistent with the velocity shooting), and held as the output offset it cuts the 6-step error
+    more than 20× (the rest: the joint damping acting on the shot velocity)."""
+    th0, vel0, u = _trajectory(panda, batch=2, steps=8, seed=8)
+    truth = HybridPredictor(panda, 0.1)
+    delta = 1e-3 * torch.tensor([1.0, -2.0, 1.5, 0.5, -1.0, 2.0, 0.3], dtype=f64)
+    with torch.no_grad():
+        truth.w_out[..., -1] = delta
+    q, _ = truth.predict_from_state(th0[0], vel0[0], u.transpose(0, 1))
+    th = torch.cat([th0[:1], q.transpose(0, 1)])
+    model = HybridPredictor(panda, 0.1)
+    with torch.no_grad():
+        y = th[2] - model.output(th[1], th[0], u[1], u[0])
+    assert torch.allclose(y, delta.expand_as(y), rtol=0.1, atol=0)
+    future = th[3:9].transpose(0, 1)
+    plain = (model.rollout(th[2], th[1], u[2:8].transpose(0, 1), u[1]) - future).abs().max()
+    model.output_offset = y
+    held = (model.rollout(th[2], th[1], u[2:8].transpose(0, 1), u[1]) - future).abs().max()
+    assert held < plain / 20

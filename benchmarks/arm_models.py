@@ -33,6 +33,7 @@ solve times and their ratio (the bar: within 3×).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from typing import Any
 
@@ -174,7 +175,7 @@ def _velocity_errors(robot, model, seed: int, n_traj: int = 32, steps: int = 30)
     return {"shooting": _stats(torch.cat(shoot)), "backward_difference": _stats(torch.cat(diff))}
 
 
-def measure_hybrid(robot_name: str, n_val: int) -> list[dict[str, object]]:
+def measure_hybrid(robot_name: str, n_val: int, whole_band: bool = False) -> list[dict[str, object]]:
     from nnmpc.predictors.checkpoint import load_checkpoint, robot_checkpoint_path
     from nnmpc.predictors.hybrid import HybridPredictor
     from nnmpc.robot.arm import build_robot
@@ -186,6 +187,8 @@ def measure_hybrid(robot_name: str, n_val: int) -> list[dict[str, object]]:
     kwargs = data_kwargs(dc, T, int(cfg.plant.substeps))
     if kwargs["excitation"] == "auto":
         kwargs["excitation"] = auto_excitation(robot)
+    if whole_band:  # references and starts anywhere inside the joint limits' guard band, not θ0 ± spread
+        kwargs["feedback"] = dataclasses.replace(kwargs["feedback"], spread=None)
     t0 = time.perf_counter()
     nominal = collect_trajectories(robot, n_val, int(dc.steps), HELD_OUT_SEED, **kwargs)
     d = robot.description
@@ -270,6 +273,8 @@ def main() -> None:
     ap.add_argument("--multistep", type=int, default=300)
     ap.add_argument("--n-val", type=int, default=100)
     ap.add_argument("--hybrid", action="store_true", help="the hybrid model's prediction errors (issue 20)")
+    ap.add_argument("--whole-band", action="store_true",
+                    help="--hybrid: joint references anywhere inside the limits (not theta0 +- data.feedback.spread)")
     ap.add_argument("--solve-ratio", action="store_true", help="hybrid against learned solve time, one process")
     ap.add_argument("--duration", type=float, default=8.0, help="--solve-ratio: scenario duration, s")
     ap.add_argument("--rounds", type=int, default=2, help="--solve-ratio: alternations")
@@ -285,11 +290,12 @@ def main() -> None:
     if args.hybrid:
         rows = []
         for name in args.robots:
-            rows += measure_hybrid(name, args.n_val)
+            rows += measure_hybrid(name, args.n_val, args.whole_band)
         print()
         print_table(rows, ["robot", "model", "plant", "one_step_mean", "one_step_max", "N_P_step_mean",
                            "N_P_step_max"])
-        path = write_json("arm_models_hybrid", {"settings": vars(args), "mismatch": MISMATCH, "rows": rows})
+        name = "arm_models_hybrid" + ("_whole_band" if args.whole_band else "")
+        path = write_json(name, {"settings": vars(args), "mismatch": MISMATCH, "rows": rows})
         print(f"\nJSON: {path}")
         return
     rows = []

@@ -2,13 +2,15 @@
 
 One sample of the prediction (``model=hybrid``, issue 20):
 
-    (q⁺, q̇⁺) = RK4_T(q, q̇, u)           the nominal arm from its URDF (eq. [12] / SPEC §3: M, C, G,
+    (q⁺, q̇⁺) = Φ_T(q, q̇, u + v)       the nominal arm from its URDF (eq. [12] / SPEC §3: M, C, G,
                                            armature, friction, actuator), ``substeps`` Lawson RK4 steps
     δ_i = w_i φ_i(z) + d_i                 the residual of joint i (rad), z = (θ, θ̇, u) ∈ R^{3n}
     θ̂⁺ = q⁺ + δ / 2,    θ̇⁺ = q̇⁺ + δ / T  (δ read as a constant extra acceleration δ/T² over T)
 
 with φ_i(z) = [tanh(W1_i s(z) + b1_i), 1] ∈ R^{h+1} (s: a fixed scaling by the joint ranges,
-velocity limits and input bounds) and d the disturbance estimate's output offset (None: 0). The
+velocity limits and input bounds), d the disturbance estimate's output offset and v its input
+offset (added to u(k) and u(k−1); None: 0). Inputs are not clipped (the solvers keep them within
+±u_max; the plant clips). The
 hidden layer is fixed (random features drawn from ``seed``); the output layer w (n_instances, n,
 h+1) starts at zero, so that before any learning the hybrid *is* the nominal model.
 
@@ -34,9 +36,10 @@ solve shoot once.
 Derivatives. :meth:`rollout_jet` (the ``pgn`` solver's forward-mode tangents) propagates the
 tangents of (q, q̇) through every RK4 stage with pinocchio's analytic derivatives of the
 articulated-body algorithm (``computeABADerivatives``: ∂q̈/∂q, ∂q̈/∂q̇ and M⁻¹), and through the
-residual with tanh' = 1 − tanh². Values and derivatives are computed in float64 numpy, one
-pinocchio call per row and RK4 stage (the nominal model is shared by every row); :meth:`rollout`
-is differentiable in the inputs through the same tangents (an autograd function).
+residual with tanh' = 1 − tanh². Values and derivatives are computed in float64 numpy on the CPU
+(tensors of another device are copied), one pinocchio call per row and RK4 stage (the nominal
+model is shared by every row); :meth:`rollout` is differentiable in the inputs through the same
+tangents (an autograd function).
 
 Batches: B rows, or r·I rows problem-major for I instances (rows b·r … b·r + r − 1 use instance
 b), as the joint MLPs. Units: θ rad, θ̇ rad/s, u in the actuator's unit, T s.
@@ -74,6 +77,8 @@ class HybridPredictor(OffsetModel):
         velocity_iterations: Newton iterations of the velocity shooting (≥ 1).
         velocity_scale: θ̇ in the residual's inputs is divided by this fraction of the URDF
             velocity limits.
+        damping_rate: factor on Λ, the damping rate the Lawson RK4 integrates exactly (0: the
+            kinematic part only; 1: the joints' b + D_v over M(θ0) + armature).
         dtype: dtype of the parameters (the computation is float64).
 
     Parameters: ``w_out`` (n_instances, n, h+1), zero at construction. Buffers: ``W1`` (n, h, 3n),

@@ -1,9 +1,12 @@
-"""The Lyapunov adaptation law (SPEC §6, eqs. [24], [25], [49]) and its optimizer."""
+"""The Lyapunov adaptation law (docs/model.md#adaptation, eqs. [24], [25], [49]) and its optimizer."""
 
 from __future__ import annotations
 
 import io
 import math
+import os
+import subprocess
+import sys
 
 import pytest
 import torch
@@ -34,7 +37,7 @@ def test_a_posteriori_bound_random(with_prediction):
     gamma = x - (w * phi).sum(-1)
     e = gamma if pred is None else x - pred
     eps = x - (w_new * phi).sum(-1)
-    # closed form of SPEC §6 and the strict bound |ε| < λ|e|
+    # closed form of docs/model.md#eq-25 and the strict bound |ε| < λ|e|
     torch.testing.assert_close(
         eps, lam * e.abs() * gamma / (eta + gamma.abs()), rtol=1e-9, atol=1e-12
     )
@@ -363,3 +366,16 @@ def test_non_finite_error_skipped_weights_finite(caplog):
     assert opt.last_info["n_skipped"] == 2 and opt.last_info["n_updated"] == 10
     assert math.isfinite(opt.last_info["ete"])
     assert "skipped 2" in caplog.text
+
+
+def test_the_law_does_not_import_torch_dynamo(tmp_path):
+    """torch.optim.Optimizer guards add_param_group and zero_grad with torch._disable_dynamo,
+    which imports torch._dynamo (seconds) at their first call; the law calls them unguarded, so
+    a whole default run (Lyapunov law every sample) never pays that import."""
+    code = ("import sys, nnmpc; nnmpc.run(['scenario=reach', 'scenario.duration=1.5', 'logger.enabled=false', "
+            f"'progress=false'], run_dir={str(tmp_path / 'run')!r}); "
+            "print('torch._dynamo' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                         env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().splitlines()[-1] == "False"

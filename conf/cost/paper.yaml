@@ -1,4 +1,4 @@
-# NMPC cost (SPEC §8): eq. [4] plus penalty forms of [6], the joint limits and (beyond the paper,
+# NMPC cost (docs/model.md#nmpc): eq. [4] plus penalty forms of [6], the joint limits and (beyond the paper,
 # on by default) the clearance D_O >= d_safe. Each term is a class with its weight and constants;
 # the robot's joint and velocity limits and the sample time are bound at run time.
 # `cost.terms.clearance=null` is the paper-pure cost; `cost.terms.<name>=null` drops any term.
@@ -22,8 +22,16 @@ terms:
   joint_limits:             # the robot's joint limits (URDF), per joint
     _target_: nnmpc.mpc.costs.JointLimitPenalty
     weight: 1000.0          # rad^-2
-    margin: 0.0             # rad kept inside each limit
+    margin: 0.0             # rad kept inside each limit (0.1 keeps plans off the plant's hard stops; it moves S1 by 1 %, S4 by 3 %: the solver's trial plans come near the limits)
   clearance:                # D_O >= d_safe (beyond the paper)
     _target_: nnmpc.mpc.costs.ClearancePenalty
     d_safe: 0.05            # m
     weight: 1.0e4           # m^-2
+  posture:                  # null-space pull toward a nominal posture (redundancy)
+    _target_: nnmpc.mpc.costs.PostureCost
+    weight: 1.0e-3          # rad^-2 (1 rad off on one joint costs what 1 mm of tracking error does)
+    nominal: null           # rad per joint; null: the robot's theta0
+    joint_weights: null     # per joint >= 0; null: 1 each
+    active: auto            # auto: on for arms with more joints than the 6 of a pose (the Panda), off otherwise; true | false
+# Optional: the tool's z axis within a cone around a direction (off by default), e.g.
+#   +cost.terms.orientation='{_target_: nnmpc.mpc.costs.ToolOrientationPenalty, direction: [0, 0, -1], half_angle_deg: 20, weight: 10}'

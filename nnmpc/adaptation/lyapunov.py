@@ -1,4 +1,4 @@
-"""The paper's Lyapunov adaptation law for linear-in-the-weights output layers (SPEC §6).
+"""The paper's Lyapunov adaptation law for linear-in-the-weights output layers (docs/model.md#adaptation).
 
 Eqs. [24], [25] with the η_i of [49]. For one output (joint i) with weights w_i(k−1) ∈ R^s in
 force, features φ_i ∈ R^s of the inputs of sample k−1 (a 1 appended for the bias), the target
@@ -10,7 +10,7 @@ x_i(k) measured at sample k and the prediction x̂_i(k) made at sample k−1:
     w_i(k) = w_i(k−1) + Ψ_i Γ_i
 
 so that the a-posteriori error ε_i = x_i − w_i(k) φ_i = λ_i |e_i| Γ_i / (η_i + |Γ_i|), hence
-|ε_i| < λ_i |e_i| for 0 < λ_i < 1, η_i > 0 (SPEC §6).
+|ε_i| < λ_i |e_i| for 0 < λ_i < 1, η_i > 0 (docs/model.md#theorem-1).
 
 :func:`lyapunov_update` is the law as a pure function. :class:`LyapunovOptimizer` is the same law
 as a ``torch.optim.Optimizer`` for the plain loop
@@ -45,14 +45,22 @@ from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 import torch
+from torch.optim import Optimizer
 
 log = logging.getLogger(__name__)
 
-LAMBDA_DEFAULT = 0.9  # SPEC §6 (the paper's "η_i = 0.01λ_i = 0.9" read as two constants)
+LAMBDA_DEFAULT = 0.9  # docs/model.md#gap-eta (the paper's "η_i = 0.01λ_i = 0.9" read as two constants)
 ETA_DEFAULT = 0.01
 MAX_ERROR_DEFAULT = 1.0e3
 
 ScalarOrSeq = float | Sequence[float] | torch.Tensor
+
+
+def _undecorated(method: Callable[..., Any]) -> Callable[..., Any]:
+    """An ``Optimizer`` method without its ``torch._disable_dynamo`` guard (``__wrapped__``):
+    the guard imports ``torch._dynamo`` at its first call, seconds of a run's start-up, and this
+    law is never compiled."""
+    return getattr(method, "__wrapped__", method)
 
 
 def _validate(name: str, value: ScalarOrSeq, low: float, high: float | None) -> None:
@@ -134,7 +142,7 @@ def lyapunov_update(
     return w_new, info
 
 
-class LyapunovOptimizer(torch.optim.Optimizer):
+class LyapunovOptimizer(Optimizer):
     """The Lyapunov law [24], [25], [49] as an optimizer over linear output layers.
 
     Each parameter has shape (..., s): every row along the last dim is one output's weight
@@ -183,8 +191,11 @@ class LyapunovOptimizer(torch.optim.Optimizer):
             raise ValueError(f"invalid grad_scale={group['grad_scale']!r}: need grad_scale > 0")
 
     def add_param_group(self, param_group: dict[str, Any]) -> None:
-        super().add_param_group(param_group)
+        _undecorated(Optimizer.add_param_group)(self, param_group)
         self._validate_group(self.param_groups[-1])
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        _undecorated(Optimizer.zero_grad)(self, set_to_none)
 
     def set_context(
         self,
@@ -227,7 +238,7 @@ class LyapunovOptimizer(torch.optim.Optimizer):
 
     def a_posteriori(self, param: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor] | None:
         """(|ε|, λ|e|) (...) of ``param``'s rows at the last step: the a-posteriori error and its
-        bound from Theorem 1, |ε_i| < λ_i |e_i| (SPEC §6); None before the first step."""
+        bound from Theorem 1, |ε_i| < λ_i |e_i| (docs/model.md#theorem-1); None before the first step."""
         state = self.state.get(param)
         if not state or "last_eps" not in state:
             return None

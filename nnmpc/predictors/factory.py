@@ -6,10 +6,10 @@ from pathlib import Path
 
 import torch
 
-from nnmpc.mpc.oracle import OraclePredictor
 from nnmpc.predictors.checkpoint import load_checkpoint, robot_checkpoint_path
 from nnmpc.predictors.hybrid import HybridPredictor
 from nnmpc.predictors.joint_mlp import JointMLPPredictor
+from nnmpc.predictors.oracle import OraclePredictor
 from nnmpc.robot import Plant
 from nnmpc.robot.arm import ActuatedArm
 

@@ -1,4 +1,4 @@
-"""Learned joint-space prediction model: one small MLP per joint (SPEC §5, paper eqs. [13]–[15]).
+"""Learned joint-space prediction model: one small MLP per joint (docs/model.md#joint-predictors, paper eqs. [13]–[15]).
 
 Joint ``i``'s net maps z_i(k) = (θ(k), Δθ(k), u_i(k)) ∈ R^{2n+1} (9 inputs for n = 4, the paper's
 ``inputs="paper"``, where u is the motor voltage V), with Δθ(k) = θ(k) − θ(k−1), or, with
@@ -11,8 +11,8 @@ units to one linear output
 
 where s_i is the fixed input scaling z ↦ (z − offset_i) / scale_i (buffers). The output target
 x_i is either the next angle θ_i(k+1) (``target="angle"``, the paper's eq. [15]) or the
-increment θ_i(k+1) − θ_i(k) (``target="increment"``, allowed by SPEC §5); the Lyapunov law of
-SPEC §6 applies to w_i unchanged in both cases because the output is linear in w_i.
+increment θ_i(k+1) − θ_i(k) (``target="increment"``, allowed by docs/model.md#joint-predictors); the Lyapunov law of
+docs/model.md#adaptation applies to w_i unchanged in both cases because the output is linear in w_i.
 
 Why u_i(k−1): the paper's motors have a mechanical time constant (≈ 3.3 s) long against
 T = 0.5 s, so the joint velocity at sample k is not determined by (θ(k), Δθ(k)) alone: Δθ(k) is
@@ -51,12 +51,15 @@ torque-driven arms).
 
 from __future__ import annotations
 
+import contextlib
 import copy
+from collections.abc import Iterator
 from typing import Literal
 
 import torch
 from torch import nn
 
+from nnmpc.linalg import batched_matmul, rowwise_matmul
 from nnmpc.predictors.base import OffsetModel
 
 Target = Literal["angle", "increment"]
@@ -136,6 +139,7 @@ class JointMLPPredictor(OffsetModel):
         self.W1 = nn.Parameter((w1 * bound1).to(dtype))
         self.b1 = nn.Parameter((b1 * bound1).to(dtype))
         self.w_out = nn.Parameter((wo * bound2).to(dtype).repeat(n_instances, 1, 1))
+        self._rows: torch.Tensor | None = None  # see instance_rows
         self._cache: tuple | None = None
         # output offset d (rows, n) in target units, added to every one-step output of step() and
         # rollout() when set (see the module docstring); plain state, not saved with the weights
@@ -229,12 +233,12 @@ class JointMLPPredictor(OffsetModel):
         return a, w_eff[..., 2 * n], wp, b_eff
 
     def _rollout_weights(self) -> tuple[torch.Tensor | None, ...]:
-        """(M1, M2, Wv, Wp, b): hidden pre-activation θ(k) M1 + θ(k−1) M2 + u_i(k) Wv_i
+        """(M, Wv, Wp, b): hidden pre-activation [θ(k), θ(k−1)] M + u_i(k) Wv_i
         [+ u_i(k−1) Wp_i] + b_i.
 
-        From pre_i = θ(k) A_θ + (θ(k) − θ(k−1)) A_Δ + …: M1 = A_θ + A_Δ, M2 = −A_Δ, both
-        (n, n·h). Cached while the hidden layer is frozen (no grad) and unchanged (tensor
-        version counters), since the NMPC calls ``rollout`` many times per sample.
+        From pre_i = θ(k) A_θ + (θ(k) − θ(k−1)) A_Δ + …: M = [A_θ + A_Δ; −A_Δ] (2n, n·h).
+        Cached while the hidden layer is frozen (no grad) and unchanged (tensor version
+        counters), since the NMPC calls ``rollout`` many times per sample.
         """
         return self._cached()[1]
 
@@ -244,7 +248,7 @@ class JointMLPPredictor(OffsetModel):
         if torch.compiler.is_compiling():  # traced once into the graph: no cache
             n = self.n_joints
             a, wv, wp, b = self._effective_hidden()
-            return None, (a[:n] + a[n:], -a[n:], wv, wp, b), {}
+            return None, (torch.cat([a[:n] + a[n:], -a[n:]]), wv, wp, b), {}
         tensors = (self.W1, self.b1, self.in_scale, self.in_offset)
         # tensors made under inference_mode cannot be saved for backward: not shared across modes
         key = (*((t._version, t.data_ptr(), t.dtype, t.device) for t in tensors), torch.is_inference_mode_enabled())
@@ -253,23 +257,23 @@ class JointMLPPredictor(OffsetModel):
         n = self.n_joints
         a, wv, wp, b = self._effective_hidden()
         maps: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
-        entry = (key if frozen else None, (a[:n] + a[n:], -a[n:], wv, wp, b), maps)
+        entry = (key if frozen else None, (torch.cat([a[:n] + a[n:], -a[n:]]), wv, wp, b), maps)
         self._cache = entry if frozen else None
         return entry
 
     def _input_map(self, horizon: int) -> tuple[torch.Tensor, torch.Tensor]:
         """G ((H+1)·n, H·n·h) and c ((H·n·h,)): the u and bias part of all H steps'
-        pre-activations is [u(k−1), u(k), …, u(k+H−1)] (B, (H+1)·n) @ G + c.
+        pre-activations is [u(k−1), u(k), …, u(k+H−1)] (B, (H+1)·n) @ G + c (row by row).
 
         Step j's block of G takes u(k+j) through Wv and u(k+j−1) through Wp (zero rows without
         previous inputs), block-diagonal in the joints for "paper" inputs (joint i's units see u_i
-        only), dense for "all" inputs. One ``addmm`` for the whole horizon is the fastest form at
+        only), dense for "all" inputs. One product for the whole horizon is the fastest form at
         NMPC sizes; G is cached per horizon with the hidden weights.
         """
         _, weights, maps = self._cached()
         if horizon in maps:
             return maps[horizon]
-        _, _, wv, wp, b = weights
+        _, wv, wp, b = weights
         assert wv is not None and b is not None
         n, h = self.n_joints, self.hidden
         eye = torch.eye(n, dtype=wv.dtype, device=wv.device)
@@ -288,7 +292,24 @@ class JointMLPPredictor(OffsetModel):
             maps[horizon] = out
         return out
 
+    @contextlib.contextmanager
+    def instance_rows(self, index: torch.Tensor) -> Iterator[None]:
+        """Within the block, a batch of R rows takes instance ``index[r]`` (R,) long for row r:
+        its output layer and its rows of the offsets. Lets a solver evaluate any subset or block
+        of a campaign's rows (each robot's rows keep their robot's weights), instead of batches
+        of r·n_instances problem-major rows only."""
+        before = self._rows
+        self._rows = index
+        try:
+            yield
+        finally:
+            self._rows = before
+
     def _check_instances(self, batch: int) -> None:
+        if self._rows is not None:
+            if self._rows.shape[0] != batch:
+                raise ValueError(f"batch size {batch} does not match the {self._rows.shape[0]} instance rows")
+            return
         inst = self.n_instances
         if inst != 1 and batch % inst != 0:
             raise ValueError(
@@ -304,7 +325,9 @@ class JointMLPPredictor(OffsetModel):
         """
         w: torch.Tensor = self.w_out
         inst = self.n_instances
-        if inst not in (1, batch):
+        if self._rows is not None and inst != 1:
+            w = w[self._rows]
+        elif inst not in (1, batch):
             w = w.repeat_interleave(batch // inst, 0)
         return w[..., : self.hidden], w[..., self.hidden]
 
@@ -321,6 +344,8 @@ class JointMLPPredictor(OffsetModel):
         if offset.dim() != 2 or offset.shape[-1] != self.n_joints:
             raise ValueError(f"offset must be (B, {self.n_joints}), got {tuple(offset.shape)}")
         rows = offset.shape[0]
+        if self._rows is not None and rows == self.n_instances and rows != 1:
+            return offset[self._rows]
         if rows in (1, batch):
             return offset
         if batch % rows != 0:
@@ -338,12 +363,12 @@ class JointMLPPredictor(OffsetModel):
         prev-input inputs, u(k−1) (B, n)."""
         a, wv, wp, b = eff
         if self.couples_inputs:
-            pre_flat = state @ a + u @ wv
+            pre_flat = rowwise_matmul(state, a) + rowwise_matmul(u, wv)
             if wp is not None:
                 assert u_prev is not None  # _check enforces it
-                pre_flat = pre_flat + u_prev @ wp
+                pre_flat = pre_flat + rowwise_matmul(u_prev, wp)
             return torch.tanh(pre_flat.view(state.shape[0], self.n_joints, self.hidden) + b)
-        pre = (state @ a).view(state.shape[0], self.n_joints, self.hidden)
+        pre = rowwise_matmul(state, a).view(state.shape[0], self.n_joints, self.hidden)
         pre = pre + u.unsqueeze(-1) * wv + b
         if wp is not None:
             assert u_prev is not None  # _check enforces it
@@ -432,7 +457,7 @@ class JointMLPPredictor(OffsetModel):
         transition: w_i φ_i(θ, Δθ, u + v[, u(k−1) + v]) = x_i(θ_next) for every joint (v enters
         both inputs, as :meth:`rollout` applies it), solved by Newton's method from ``start``
         (default 0), each iterate clipped to ±``bound`` (one value or (n,)). A load torque enters
-        the motor equation exactly as a voltage does (SPEC §3), so this is offset-free MPC's
+        the motor equation exactly as a voltage does (docs/model.md#eq-12), so this is offset-free MPC's
         input-disturbance estimate. No gradient flows.
 
         With the paper's per-joint inputs joint i's net sees only v_i: n scalar equations (a
@@ -456,7 +481,7 @@ class JointMLPPredictor(OffsetModel):
             if self.couples_inputs:
                 v = self._coupled_offset(state, u, u_prev, (a, wv, wp, b), w_h, bias, target, v, lim, iterations)
                 return torch.nan_to_num(v, nan=0.0)
-            pre0 = (state @ a).view(theta.shape[0], self.n_joints, self.hidden) + u.unsqueeze(-1) * wv + b
+            pre0 = rowwise_matmul(state, a).view(theta.shape[0], self.n_joints, self.hidden) + u.unsqueeze(-1) * wv + b
             gain = wv
             if wp is not None:
                 assert u_prev is not None  # _check enforces it
@@ -477,15 +502,15 @@ class JointMLPPredictor(OffsetModel):
         """Batched damped Newton on the n × n Jacobian for "all" inputs (see :meth:`input_offset_for`)."""
         a, wv, wp, b = eff
         batch, n, h = state.shape[0], self.n_joints, self.hidden
-        pre0 = state @ a + u @ wv + b.reshape(-1)  # (B, n·h)
+        pre0 = rowwise_matmul(state, a) + rowwise_matmul(u, wv) + b.reshape(-1)  # (B, n·h)
         gain = wv if wp is None else wv + wp  # (n, n·h): v enters u(k) and u(k−1)
         if wp is not None:
             assert u_prev is not None  # _check enforces it
-            pre0 = pre0 + u_prev @ wp
+            pre0 = pre0 + rowwise_matmul(u_prev, wp)
         gain3 = gain.view(n, n, h)  # [input j, joint i, unit k]
         eye = torch.eye(n, dtype=v.dtype, device=v.device)
         for _ in range(iterations):
-            act = torch.tanh(pre0 + v @ gain).view(batch, n, h)
+            act = torch.tanh(pre0 + rowwise_matmul(v, gain)).view(batch, n, h)
             r = target - (torch.linalg.vecdot(act, w_h) + bias)  # (B, n)
             # J[b, i, j] = Σ_k w_ik (1 − act_ik²) gain[j, i, k]
             jac = torch.einsum("bik,jik->bij", (1 - act * act) * w_h, gain3)
@@ -513,7 +538,7 @@ class JointMLPPredictor(OffsetModel):
         """½ Σ_{b,i} (x_{b,i} − w_{b,i} φ_{b,i})², summed over instances and joints (scalar).
 
         Its gradient w.r.t. w_out[b, i] is −Γ_{b,i} φ_{b,i}, which is what
-        :class:`nnmpc.adaptation.lyapunov.LyapunovOptimizer` reads (SPEC §6).
+        :class:`nnmpc.adaptation.lyapunov.LyapunovOptimizer` reads (docs/model.md#adaptation).
         theta_next = θ(k+1) measured, theta = θ(k), theta_prev = θ(k−1), u = u(k),
         u_prev = u(k−1) (prev-input models only).
         """
@@ -565,16 +590,16 @@ class JointMLPPredictor(OffsetModel):
         path, so it is written for few, fused ops (tensors are tiny and per-op overhead
         dominates): everything that does not depend on the fed-back angles is formed once per
         call (the scaled hidden weights, the u and bias part of every step's
-        pre-activation, (B, H, n·h)), so each of the H steps is two chained ``addmm`` (hidden
-        pre-activation from θ(k+j), θ(k+j−1)), one ``tanh``, one ``linalg.vecdot``
-        (per-instance output layers) and two adds. Measured (1 thread, float64, H = 5, B = 1):
-        forward ≈ 0.1 ms, forward + backward ≈ 0.35 ms. With the previous u, the u
-        part of all H steps is one ``cat`` and one ``addmm`` (:meth:`_input_map`), which costs
-        about what the paper inputs' mul and add do.
+        pre-activation, (B, H, n·h)), so each of the H steps is one ``cat`` and one row-wise
+        product (hidden pre-activation from θ(k+j), θ(k+j−1)), one ``tanh``, one
+        ``linalg.vecdot`` (per-instance output layers) and two adds. With the previous u, the u
+        part of all H steps is one ``cat`` and one row-wise product (:meth:`_input_map`). Every
+        product is formed row by row (:mod:`nnmpc.linalg`), so a robot's prediction does not
+        depend on how many robots share the batch.
         """
         if inputs.dim() != 3:
             raise ValueError(f"inputs must be (B, H, n), got {tuple(inputs.shape)}")
-        n, h, horizon = self.n_joints, self.hidden, inputs.shape[1]
+        n, horizon = self.n_joints, inputs.shape[1]
         batch = theta.shape[0]
         self._check(theta, theta_prev, inputs[:, 0] if horizon else theta, u_prev)
         if horizon == 0:
@@ -583,31 +608,47 @@ class JointMLPPredictor(OffsetModel):
         if v_off is not None:
             inputs = inputs + v_off.unsqueeze(1)
             u_prev = None if u_prev is None else u_prev + v_off
-        m1, m2, wv, wp, b = self._rollout_weights()
-        assert m1 is not None and m2 is not None and wv is not None and b is not None
-        if wp is None and self.couples_inputs:
-            c = torch.addmm(b.reshape(-1), inputs.reshape(batch * horizon, n), wv).view(batch, horizon, n * h)
-        elif wp is None:
-            c = (inputs.unsqueeze(-1) * wv + b).reshape(batch, horizon, n * h)  # (B, H, n*h)
-        else:
-            assert u_prev is not None  # _check enforces it
-            g, c0 = self._input_map(horizon)
-            seq = torch.cat([u_prev, inputs.reshape(batch, horizon * n)], 1)
-            c = torch.addmm(c0, seq, g).view(batch, horizon, n * h)  # (B, H, n*h)
+        m12, c = self._input_part(inputs, u_prev)
         w_h, bias = self._instance_weights(batch)  # (I', n, h), (I', n)
         d = self._offset_rows(offset, batch)
         if d is not None:
             bias = bias + d  # (B or 1, n): the constant part of every step's output
-        increment = self.target == "increment"
         cur, prev = theta, theta_prev
+        m_rows = m12.expand(batch, *m12.shape)  # one (1, 2n)·(2n, n·h) product per row
         outs = []
         for j in range(horizon):
-            act = torch.tanh(torch.addmm(torch.addmm(c[:, j], cur, m1), prev, m2))
-            x = torch.linalg.vecdot(act.view(batch, n, h), w_h)  # (B, n)
-            nxt = x + (cur + bias if increment else bias)
+            _, nxt = self._value_step(cur, prev, c[:, j], m_rows, w_h, bias)
             outs.append(nxt)
             prev, cur = cur, nxt
         return torch.stack(outs, dim=1)
+
+    def _input_part(self, inputs: torch.Tensor, u_prev: torch.Tensor | None
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The fed-back angles' weights M (2n, n·h) and the input and bias part of every step's
+        pre-activation, c (B, H, n·h), for inputs (B, H, n) (offsets applied) and u(k−1) (B, n)."""
+        batch, horizon, n = inputs.shape
+        m12, wv, wp, b = self._rollout_weights()
+        assert m12 is not None and wv is not None and b is not None
+        if wp is None and self.couples_inputs:
+            return m12, rowwise_matmul(inputs, wv, b.reshape(-1))
+        if wp is None:
+            return m12, (inputs.unsqueeze(-1) * wv + b).reshape(batch, horizon, n * self.hidden)
+        assert u_prev is not None  # _check enforces it
+        g, c0 = self._input_map(horizon)
+        seq = torch.cat([u_prev, inputs.reshape(batch, horizon * n)], 1)
+        return m12, rowwise_matmul(seq, g, c0).view(batch, horizon, n * self.hidden)
+
+    def _value_step(self, cur: torch.Tensor, prev: torch.Tensor, c_j: torch.Tensor, m_rows: torch.Tensor,
+                    w_h: torch.Tensor, bias: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One step of the fed-back chain: from θ̂(k+j), θ̂(k+j−1) (B, n) and the step's input
+        part c_j (B, n·h), the activations (B, n·h) and θ̂(k+j+1) (B, n); ``m_rows`` is M
+        (2n, n·h) expanded to (B, 2n, n·h), so that each row is its own product (as
+        :func:`nnmpc.linalg.rowwise_matmul` forms it, with one op). :meth:`rollout` and
+        :meth:`rollout_jet` share it, so their values agree bit for bit."""
+        pre = torch.baddbmm(c_j.unsqueeze(1), torch.cat([cur, prev], -1).unsqueeze(1), m_rows).squeeze(1)
+        act = torch.tanh(pre)
+        x = torch.linalg.vecdot(act.view(cur.shape[0], self.n_joints, self.hidden), w_h)  # (B, n)
+        return act, x + (cur + bias if self.target == "increment" else bias)
 
     def rollout_jet(
         self,
@@ -624,15 +665,16 @@ class JointMLPPredictor(OffsetModel):
         ``d_inputs`` (B or 1, H, n, d): the tangents of the inputs along d directions (e.g. the
         derivative of the held plan in the solver's decision variables); θ(k), θ(k−1),
         u(k−1) and the offsets are constants. Returns θ̂ (B, H, n) (the values of
-        :meth:`rollout`, up to rounding) and ∂θ̂ (B, H, n, d).
+        :meth:`rollout`) and ∂θ̂ (B, H, n, d).
 
-        Value and tangents travel as one jet of (1 + d)·B rows (the B values first, then the B
-        rows of each tangent) through the chain: the pre-activations are linear (one ``addmm``
-        pair per step for all rows), tanh' = 1 − tanh² scales the tangent rows, and the output
-        layer is one ``addmm`` with the block-diagonal output weights (one instance) or a
-        per-row dot product (per-instance weights), so a step costs a few ops more than the
-        value alone. The input part of every step's pre-activation tangents is d_inputs @ G
-        (:meth:`_input_map`), formed once per call.
+        The values are :meth:`rollout`'s, computed by the same code (:meth:`_value_step`), so
+        they agree bit for bit: a solver may evaluate values alone at some points and values
+        with derivatives at others and take the same iterates. The tangents travel robot-major,
+        (B, d, ·): the pre-activations are linear (one product per robot and step, of a shape B
+        does not change: :func:`nnmpc.linalg.batched_matmul`), tanh' = 1 − tanh² scales them,
+        and the output layer is a per-row dot product with each robot's output weights, so a
+        robot's rows round the same in a campaign as alone. The input part of every step's
+        pre-activation tangents is d_inputs @ G (:meth:`_input_map`), formed once per call.
         """
         if inputs.dim() != 3 or d_inputs.dim() != 4 or d_inputs.shape[1:3] != inputs.shape[1:]:
             raise ValueError(f"inputs (B, H, n) and d_inputs (B|1, H, n, d) expected, got "
@@ -647,44 +689,36 @@ class JointMLPPredictor(OffsetModel):
             if v_off is not None:
                 inputs = inputs + v_off.unsqueeze(1)
                 u_prev = None if u_prev is None else u_prev + v_off
-            m1, m2, wv, wp, b = self._rollout_weights()
-            assert m1 is not None and m2 is not None and wv is not None and b is not None
             nh = n * h
-            g, c0 = self._input_map(horizon)
-            if wp is None:
-                c = (inputs.unsqueeze(-1) * wv + b).reshape(batch, horizon, nh)
-            else:
-                assert u_prev is not None  # _check enforces it
-                seq = torch.cat([u_prev, inputs.reshape(batch, horizon * n)], 1)
-                c = torch.addmm(c0, seq, g).view(batch, horizon, nh)
-            # tangents of the input part (B', d, H, n·h); u(k−1) is a constant
-            dc = (d_inputs.reshape(-1, horizon * n, n_dir).transpose(1, 2) @ g[n:]).view(-1, n_dir, horizon, nh)
-            jet_c = torch.cat([c.transpose(0, 1).unsqueeze(1),
-                               dc.permute(2, 1, 0, 3).expand(horizon, n_dir, batch, nh)], 1)
-            steps = jet_c.reshape(horizon, (1 + n_dir) * batch, nh).unbind(0)  # (1 + d)·B rows each
+            m12, c = self._input_part(inputs, u_prev)
+            g, _ = self._input_map(horizon)
+            # tangents of the input part (B', d, H, n·h), one product per row of d_inputs; u(k−1) is a constant
+            dc = batched_matmul(d_inputs.reshape(-1, horizon * n, n_dir).transpose(1, 2),
+                                g[n:]).view(-1, n_dir, horizon, nh)
             w_h, bias = self._instance_weights(batch)  # (I', n, h), (I', n)
             d_off = self._offset_rows(offset, batch)
             if d_off is not None:
                 bias = bias + d_off
-            rows = (1 + n_dir) * batch
-            bias_jet = torch.cat([bias.expand(batch, n), bias.new_zeros(n_dir * batch, n)])
-            zeros = theta.new_zeros(n_dir * batch, n)
-            cur = torch.cat([theta, zeros])  # ((1 + d)·B, n)
-            prev = torch.cat([theta_prev, zeros])
+            w_rows = w_h.unsqueeze(1)  # (I', 1, n, h): every tangent row of a robot takes its output layer
             increment = self.target == "increment"
-            outs = []
-            for c_j in steps:
-                pre = torch.addmm(torch.addmm(c_j, cur, m1), prev, m2)
-                act = torch.tanh(pre[:batch])
-                dact = torch.ops.aten.tanh_backward(pre[batch:].view(n_dir, batch, nh), act)  # ∂ · (1 − tanh²)
-                act = torch.cat([act, dact.view(n_dir * batch, nh)])
-                base = cur + bias_jet if increment else bias_jet
-                # one form for one and for B output layers: a batch of robots rounds as each alone
-                nxt = base + torch.linalg.vecdot(act.view(1 + n_dir, batch, n, h), w_h).view(rows, n)
+            cur, prev = theta, theta_prev
+            d_cur = d_prev = theta.new_zeros(batch, n_dir, n)
+            m_rows = m12.expand(batch, *m12.shape)
+            outs, d_outs = [], []
+            for j in range(horizon):
+                act, nxt = self._value_step(cur, prev, c[:, j], m_rows, w_h, bias)
+                # the tangents, robot-major (B, d, ·): each robot's product has a shape B does not change
+                d_pre = (dc[:, :, j].expand(batch, n_dir, nh) if j == 0
+                         else torch.baddbmm(dc[:, :, j].expand(batch, n_dir, nh), torch.cat([d_cur, d_prev], -1),
+                                            m_rows))
+                d_act = torch.ops.aten.tanh_backward(d_pre, act.unsqueeze(1).expand(batch, n_dir, nh))
+                d_nxt = torch.linalg.vecdot(d_act.view(batch, n_dir, n, h), w_rows)  # (B, d, n)
+                if increment:
+                    d_nxt = d_nxt + d_cur
                 outs.append(nxt)
-                prev, cur = cur, nxt
-            out = torch.stack(outs)  # (H, (1 + d)·B, n)
-            return out[:, :batch].transpose(0, 1), out[:, batch:].view(horizon, n_dir, batch, n).permute(2, 0, 3, 1)
+                d_outs.append(d_nxt)
+                prev, cur, d_prev, d_cur = cur, nxt, d_cur, d_nxt
+            return torch.stack(outs, 1), torch.stack(d_outs, 1).transpose(2, 3)
 
     def extra_repr(self) -> str:
         return (

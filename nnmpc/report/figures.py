@@ -22,6 +22,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from nnmpc.report.data import RunData
+from nnmpc.report.titles import CHARS_PER_INCH, title_line
 
 DPI = 110
 DESIRED_STYLE = {"color": "black", "ls": "--", "lw": 1.6, "zorder": 5}
@@ -36,7 +37,8 @@ class Skip:
 
 @dataclass(frozen=True)
 class Context:
-    """title: the scenario(s); settings: the shared settings that differ from the defaults."""
+    """title: the scenario(s); settings: the command line's ``key=value`` items the runs share
+    (:func:`~nnmpc.report.titles.command_line`)."""
 
     title: str
     settings: Sequence[str] = ()
@@ -56,12 +58,11 @@ def _figure(nrows: int = 1, ncols: int = 1, height: float = 2.6, width: float = 
 
 
 def _finish(fig: Figure, ctx: Context, what: str, runs: list[RunData]) -> Figure:
-    """Title: the quantity and the scenario, then the settings (wrapped); a figure-level legend
-    naming the runs when there are several."""
-    lines = [f"{what} — {ctx.title}"]
-    if ctx.settings:
-        lines += textwrap.wrap(", ".join(ctx.settings), 110)
-    fig.suptitle("\n".join(lines), fontsize=9)
+    """Title: one line naming the quantity, the scenario and the command line's settings, long
+    values shortened (:func:`~nnmpc.report.titles.title_line`; the caption file has them whole); a
+    figure-level legend naming the runs when there are several."""
+    chars = int(CHARS_PER_INCH * fig.get_figwidth())
+    fig.suptitle(title_line(what, ctx.title, ctx.settings, chars), fontsize=9)
     if len(runs) > 1:
         handles = [fig.axes[0].plot([], [], color=_color(i), lw=2)[0] for i in range(len(runs))]
         labels = ["\n".join(textwrap.wrap(r.label, 60)) for r in runs]
@@ -90,6 +91,16 @@ def _mark_times(ax, run: RunData) -> None:
         ax.axvline(sc.hold_time, color="0.5", ls=":", lw=1)
     if sc.mass_event is not None:
         ax.axvline(sc.mass_event.time, color="crimson", ls="--", lw=1)
+
+
+def _mark_contacts(ax, runs: list[RunData]) -> None:
+    """Shade the samples where a plant that simulates contacts (MuJoCo) reported an arm–obstacle
+    contact (the history's ``contact`` series)."""
+    for r in runs:
+        c = r.ts.get("contact")
+        if c is not None and c.shape == r.t.shape and bool(np.any(c > 0)):
+            ax.fill_between(r.t, 0, 1, where=c > 0, step="post", color="crimson", alpha=0.15, lw=0,
+                            transform=ax.get_xaxis_transform())
 
 
 def _obstacle_names(run: RunData, m: int) -> list[str]:
@@ -342,7 +353,8 @@ def tracking_error(runs: list[RunData], ctx: Context) -> FigureResult:
 
 def link_distances(runs: list[RunData], ctx: Context) -> FigureResult:
     """Surface distance between each link and each obstacle (cm), from the plant's true state;
-    0 is contact, the dotted line the clearance penalty's d_safe."""
+    0 is contact, the dotted line the clearance penalty's d_safe; shaded: samples with a simulated
+    contact (MuJoCo plant)."""
     have = [r for r in runs if "link_distances" in r.ts]
     if not have:
         return Skip("the run's history has no link_distances (recorded by newer runs)")
@@ -368,6 +380,7 @@ def link_distances(runs: list[RunData], ctx: Context) -> FigureResult:
             ax.axhline(100 * d_safe, color="0.4", ls=":", lw=1)
         ax.set_ylabel(f"{labels.links[j] if j < len(labels.links) else f'link {j + 1}'} (cm)", fontsize=8)
         _mark_times(ax, have[0])
+        _mark_contacts(ax, have)
     axes[0, 0].legend(fontsize=7, ncol=len(names), loc="upper right",
                       title=None if len(have) == 1 else "line style: obstacle", title_fontsize=7)
     axes[-1, 0].set_xlabel("t (s)")

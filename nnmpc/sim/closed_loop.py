@@ -2,7 +2,7 @@
 
 Per sample k (issue 5): apply the scenarios' events → measure → the controller adapts, forecasts
 and solves → apply the first input to the plants → record. The world side computes the true
-metrics of SPEC §10 (true clearance at every RK4 node, tracking error, capture time, ...) from
+metrics of docs/model.md#metrics (true clearance at every RK4 node, tracking error, capture time, ...) from
 the plants' state, which the controller never sees.
 
 B robots run in one batched loop (a campaign, :mod:`nnmpc.sim.campaign`): one batched solve
@@ -10,7 +10,7 @@ per sample, every robot with its own plant, scenario draw, adapted weights and d
 estimate. A campaign's results hold every robot's metrics and their aggregate (``metrics.json``:
 ``robots``, ``aggregate``, ``counts``, ``campaign``) and its time series have a robot axis
 (``timeseries.npz``: ``t`` (N,), every other series (B, N, ...)); its recording shows the first
-``campaign.record`` robots and the aggregate series (:mod:`nnmpc.viz.campaign`).
+``campaign.record`` robots and the aggregate series (:mod:`nnmpc.viz.campaign_recording`).
 
 Nothing is lost: while the run goes on, ``timeseries.npz`` and a partial ``metrics.json``
 (``"complete": false``) are refreshed atomically every ``snapshot_every`` samples or
@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import dataclasses
 import logging
 import math
 import signal
@@ -43,14 +44,13 @@ from nnmpc.io import write_json_atomic
 from nnmpc.robot import check_actuators
 from nnmpc.robot.arm import ActuatedArm
 from nnmpc.scenarios import Scenario
-from nnmpc.sim.blas import request_batch_invariance, warn_if_not_batch_invariant
 from nnmpc.sim.build import build_controller
 from nnmpc.sim.campaign import Campaign, Draw, draw_scenarios
 from nnmpc.sim.history import History
 from nnmpc.sim.metrics import aggregate, campaign_counts, horizon_error, robot_metrics
 from nnmpc.sim.progress import Progress
-from nnmpc.sim.world import World
-from nnmpc.viz.campaign import log_campaign_sample, log_campaign_scene
+from nnmpc.sim.world import World, plant_options
+from nnmpc.viz.campaign_recording import log_campaign_sample, log_campaign_scene
 from nnmpc.viz.scene import log_sample, log_static_scene
 
 __all__ = ["deferred_signals", "resolve_path", "run_closed_loop"]
@@ -135,7 +135,8 @@ class _RunState:
             for b, (sc, draw) in enumerate(zip(world.scenarios, self.draws, strict=True)):
                 rm = robot_metrics(
                     _robot_arrays(a, b), sc, final[b], robot.u_max.numpy(), desc.lower.numpy(), desc.upper.numpy(),
-                    desc.velocity_limits.numpy(), int(world.plant.clip_count[b].sum()), float(cfg.sample_time))
+                    desc.velocity_limits.numpy(), int(world.plant.clip_count[b].sum()), float(cfg.sample_time),
+                    joint_limit_hits=int(world.plant.stop_count[b].sum()))
                 if self.is_campaign:
                     rm = {"robot": draw.robot, **rm, "draw": draw.values}
                 elif draw.values:
@@ -217,25 +218,27 @@ def _draws(cfg: DictConfig, scenarios: Sequence[Scenario | Draw] | None) -> list
 def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
                     on_sample: Callable[[int], None] | None = None, robot: ActuatedArm | None = None,
                     scenarios: Sequence[Scenario] | None = None) -> dict[str, Any]:
-    """Run ``cfg`` (job=closed_loop) and return the metrics of SPEC §10 (also written to
+    """Run ``cfg`` (job=closed_loop) and return the metrics of docs/model.md#metrics (also written to
     ``run_dir/metrics.json``, with the time series in ``timeseries.npz``).
 
     ``robot`` and ``scenarios`` (one per robot: a :class:`~nnmpc.scenarios.Scenario` or a
     robot's :class:`~nnmpc.sim.campaign.Draw`) may be given already built; by default they come
     from ``cfg.robot`` and the draws of ``cfg.scenario`` for the robots of ``cfg.campaign``.
     ``on_sample(k)`` is called after each completed sample (benchmarks, monitoring)."""
-    request_batch_invariance()
     T = float(cfg.sample_time)
     robot = instantiate(cfg.robot) if robot is None else robot
     draws = _draws(cfg, scenarios)
     scenarios = [d.scenario for d in draws]
     campaign = Campaign.of(cfg)
     device = torch.device(campaign.device)
-    if campaign.is_campaign or len(draws) > 1:
-        warn_if_not_batch_invariant()
     warnings = _actuator_warnings(robot, draws, campaign.is_campaign or len(draws) > 1)
+    plant_drawn: list[dict[str, float]] = []  # the MuJoCo plant's mismatch drawn per robot, reported with its draw
+    options = plant_options(cfg.plant, int(cfg.get("seed", 0)), [d.robot for d in draws], plant_drawn)
+    if plant_drawn:
+        draws = [dataclasses.replace(d, values={**d.values, **v}) for d, v in zip(draws, plant_drawn, strict=True)]
     world = World(copy.deepcopy(robot), scenarios, T, int(cfg.plant.substeps), bool(cfg.plant.get("compile", False)),
-                  str(cfg.plant.get("backend", "auto")), device=device)
+                  str(cfg.plant.get("backend", "auto")), device=device,
+                  joint_stops=cfg.plant.get("joint_stops", True), plant_options=options)
     controller = build_controller(cfg, robot, scenarios, world.plant, device=device)
     n_samples = int(math.floor(min(s.duration for s in scenarios) / T + 1e-9))
     logger = instantiate(cfg.logger, path=resolve_path(cfg.logger.get("path"), run_dir))
@@ -292,6 +295,10 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
                      a_posteriori_error=nan if step.a_posteriori_error is None else step.a_posteriori_error,
                      error_bound=nan if step.error_bound is None else step.error_bound,
                      link_distances=world.link_distances(theta, t))
+            contacts = world.contacts
+            if contacts is not None:  # the plant simulates contacts (MuJoCo): the period's, per robot
+                hist.add(contact=contacts["obstacle"], contact_force=contacts["force"], self_contact=contacts["self"],
+                         contact_point=contacts["point"])
             forecast_error = None
             if step.object_forecast is not None:
                 fut = t + T * np.arange(1, n_p + 1)
@@ -310,6 +317,8 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
                            theta_dot=theta_dot[0], ee=ee[0], desired=ref[0].numpy(), tracking_error=float(dp[0]),
                            clearance=float(clearance[0]), step=step, link_masses=world.plant.link_masses[0],
                            forecast_error=None if forecast_error is None else forecast_error[0])
+            if contacts is not None and not state.is_campaign and hasattr(logger, "log_contacts"):
+                logger.log_contacts(contacts["point"][0], float(contacts["force"][0]), bool(contacts["self"][0]))
             for b, e in events:
                 state.events.append((t, b, e))
                 text = f"robot {numbers[b]}: {e}" if state.is_campaign else e

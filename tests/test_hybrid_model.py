@@ -131,7 +131,7 @@ def test_forward_mode_derivatives_match_finite_differences(name):
 
 def test_lyapunov_bound_holds_on_its_updates(panda):
     """On a mismatched plant (1 kg payload), the law's update of the residual's output layer
-    leaves an a-posteriori error within λ|e| on every row (|ε| < λ|e|, SPEC §6), computed from the
+    leaves an a-posteriori error within λ|e| on every row (|ε| < λ|e|, docs/model.md#theorem-1), computed from the
     model's features held at the a-priori velocity estimate (the affine output the law adapts), and
     also for the model's full prediction after the update (its velocity estimate re-shot with the
     new weights: the affine form is its first-order expansion; measured |ε|/|e| ≤ 0.65 here)."""

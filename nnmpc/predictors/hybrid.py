@@ -2,7 +2,7 @@
 
 One sample of the prediction (``model=hybrid``, issue 20):
 
-    (q⁺, q̇⁺) = Φ_T(q, q̇, u + v)       the nominal arm from its URDF (eq. [12] / SPEC §3: M, C, G,
+    (q⁺, q̇⁺) = Φ_T(q, q̇, u + v)       the nominal arm from its URDF (eq. [12], docs/model.md#plant: M, C, G,
                                            armature, friction, actuator), ``substeps`` Lawson RK4 steps
     δ_i = w_i φ_i(z) + d_i                 the residual of joint i (rad), z = (θ, θ̇, u) ∈ R^{3n}
     θ̂⁺ = q⁺ + δ / 2,    θ̇⁺ = q̇⁺ + δ / T  (δ read as a constant extra acceleration δ/T² over T)
@@ -22,7 +22,7 @@ one-step error ΔaT², the residual (or the output-residual disturbance estimate
 δ = ΔaT², and the horizon then carries exactly Δa. For adaptation the prediction is affine in w
 with the features held at the a-priori velocity estimate: :meth:`output` is
 θ̂(w) = θ̂(w(k−1)) + (w − w(k−1)) φ, whose gradient in w_i is −Γ_i φ_i (the Lyapunov law of
-SPEC §6, applied as to the joint MLPs' output layers).
+docs/model.md#adaptation, applied as to the joint MLPs' output layers).
 
 The state. The NMPC gives θ(k), θ(k−1) and u(k−1); the velocity θ̇(k) is not measured. It is
 estimated by shooting: θ̇(k−1) is the velocity for which one hybrid step from θ(k−1) under u(k−1)
@@ -256,7 +256,7 @@ class HybridPredictor(OffsetModel):
 
     # ------------------------------------------------------------------ the nominal arm
     def _torque(self, v: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Joint torque k u − b q̇ − D(q̇) (R, n) and its q̇-slope ((n,) or (R, n)) (SPEC §3, [8])."""
+        """Joint torque k u − b q̇ − D(q̇) (R, n) and its q̇-slope ((n,) or (R, n)) (docs/model.md#friction, [8])."""
         tau = self._gain * u - self._linear * v
         if not self._has_coulomb:
             return tau, -self._linear
@@ -545,7 +545,7 @@ class HybridPredictor(OffsetModel):
     def one_step_loss(self, theta_next: torch.Tensor, theta: torch.Tensor, theta_prev: torch.Tensor,
                       u: torch.Tensor, u_prev: torch.Tensor | None = None) -> torch.Tensor:
         """½ Σ_{b,i} (θ_i(k+1) − θ̂_i(k+1))² (scalar); its gradient in w_out[b, i] is −Γ_{b,i} φ_{b,i}
-        (the Lyapunov law's form, SPEC §6)."""
+        (the Lyapunov law's form, docs/model.md#adaptation)."""
         gamma = theta_next - self.output(theta, theta_prev, u, u_prev)
         return 0.5 * (gamma ** 2).sum()
 

@@ -4,8 +4,9 @@
 # residual MLPs adapted online), with the Lyapunov law and the input disturbance estimate on (the
 # global defaults). On the nominal plant its prediction errors are 1e-5 rad (1 step) and 1e-4 rad
 # (10 steps) against 0.005 / 0.06 rad for the learned joint MLPs (benchmarks/arm_models.py --hybrid);
-# with a 1 kg payload picked up at 8 s on panda_path the law and the input estimate keep the RMSE at
-# 0.46 cm (hybrid with neither: 9.4 cm; the law alone 0.71 cm; the learned model 5.3 cm).
+# on a mismatched plant (+scenario.mismatch={payload:1.0,viscous_scale:1.5,armature_scale:1.2}) the
+# law and the input estimate keep panda_path at 0.42 cm and ur5_path at 0.38 cm (hybrid with neither:
+# 10.2 and 3.05 cm; the learned model without them 13.8 and 3.2 cm). README "The hybrid model".
 # model=learned restores the joint MLPs; they ran with adaptation=none disturbance=none (with either
 # on they destabilised the loop: panda_path 70-90 cm with the offset estimate; the law raised the
 # 10-step error of panda_dynamic from 0.047 to 0.127 rad).

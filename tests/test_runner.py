@@ -25,7 +25,7 @@ GROUPS = {
     "scenario": ["reach", "rectangle_static", "rectangle_dynamic", "moving_target", "mass_change",
                  *(f"{arm}_{name}" for arm in ("panda", "ur5") for name in ("path", "dynamic", "target")),
                  "panda_reach", "ur5_reach"],
-    "model": ["learned", "oracle"],
+    "model": ["learned", "hybrid", "oracle"],
     "adaptation": ["lyapunov", "sgd", "adam", "none"],
     "object_predictor": ["nn", "const_velocity", "const_accel"],
     "solver": ["pgn", "pgn_compiled", "pnewton", "pnewton_compiled", "newton", "bfgs", "lbfgs", "adam", "slsqp",

@@ -39,6 +39,16 @@ def _ctrl_c_raises():
     signal.signal(signal.SIGINT, before)
 
 
+@pytest.fixture(autouse=True)
+def _signal_handlers_restored():
+    """Each test leaves SIGINT and SIGTERM as it found them: an in-process ``nnmpc-run`` installs
+    its run's handler for the whole process, which would change what a later test's Ctrl-C does."""
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    yield
+    for s, handler in before.items():
+        signal.signal(s, handler)
+
+
 def planar_chain_urdf(lengths, masses, axis="0 -1 0", name="planar") -> str:
     """A chain of uniform thin rods along local x, joints about `axis`, first joint at the origin."""
     parts = ['<?xml version="1.0"?>', f'<robot name="{name}">', '  <link name="world"/>']

@@ -100,6 +100,17 @@ PLANS: dict[str, Plan] = {
     ".venv/bin/python benchmarks/experiments.py": Plan(skip="a benchmark (an hour)"),
     ".venv/bin/python benchmarks/memory.py": Plan(skip="a benchmark (25 min)"),
     ".venv/bin/rerun outputs/DATE/TIME/run.rrd": Plan(skip="opens the viewer (a GUI); `rerun rrd verify` runs instead"),
+    ".venv/bin/nnmpc-run -m experiment=panda_path campaign.robots=64 seed=1 adaptation=lyapunov,none "
+    "'+scenario.mismatch={payload:{uniform:[0,2]},viscous_scale:{uniform:[0.5,2]},armature_scale:{uniform:[0.7,1.3]},"
+    "coulomb:{uniform:[0,0.3]},pickup:{time:{uniform:[8,16]},mass:{uniform:[0,1]}}}'": Plan(
+        [*SHORT, "campaign.robots=2", "hydra.sweep.dir={tmp}/sweep"],
+        # braces doubled: the arguments go through str.format for {tmp}
+        replace={"campaign.robots=64 ": "",
+                 "'+scenario.mismatch={payload:{uniform:[0,2]},viscous_scale:{uniform:[0.5,2]},"
+                 "armature_scale:{uniform:[0.7,1.3]},coulomb:{uniform:[0,0.3]},pickup:{time:{uniform:[8,16]},"
+                 "mass:{uniform:[0,1]}}}'":
+                 "'+scenario.mismatch={{payload:{{uniform:[0,2]}},pickup:{{time:0.5,mass:0.5}}}}'"},
+        slow=True),
     "rerun rrd verify run.rrd": Plan(replace={"rerun ": ".venv/bin/rerun ", "run.rrd": "{run}/run.rrd"}),
 }
 

@@ -182,13 +182,11 @@ class ProjectedGaussNewton(Solver):
         """Evaluation, gradient (R, d) and Gauss–Newton Hessian (R, d, d) at x (R, d), in row
         blocks (large batches stay in cache). ``rows`` (R,): which of ``total`` problem-major
         rows these are (a subset, for the per-robot instances); None: all of them."""
-        blocks, n = self._blocks(x.shape[0]), x.shape[0]
-        index = torch.arange(n, device=x.device) if rows is None else rows
-        total = total or n
+        blocks = self._blocks(x.shape[0])
+        total = total or x.shape[0]
         parts = []
         for b in blocks:
-            sel = index[b]
-            with self._robots(b if rows is None else sel, total):
+            with self._robots(b if rows is None else rows[b], total):
                 parts.append(self.objective.second_order(problem if len(blocks) == 1 else problem.select(b),
                                                          self.to_plan(x[b]), seed))
         if len(parts) == 1:

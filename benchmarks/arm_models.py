@@ -57,8 +57,9 @@ from train.pretrain import (
 HELD_OUT_SEED = 10_000
 
 
-def measure(robot_name: str, options: list[str], iterations: int, lbfgs: int, multistep: int,
-            n_val: int) -> list[dict[str, object]]:
+def _setup(robot_name: str):
+    """The pretraining config of an arm, the robot, its data settings, T, the evaluation horizon
+    and the trajectory-collection arguments."""
     with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
         cfg = compose("pretrain", overrides=[f"robot={robot_name}"])
     robot = _build_robot(cfg)
@@ -66,6 +67,12 @@ def measure(robot_name: str, options: list[str], iterations: int, lbfgs: int, mu
     kwargs = data_kwargs(dc, T, int(cfg.plant.substeps))
     if kwargs["excitation"] == "auto":
         kwargs["excitation"] = auto_excitation(robot)
+    return cfg, robot, dc, T, H, kwargs
+
+
+def measure(robot_name: str, options: list[str], iterations: int, lbfgs: int, multistep: int,
+            n_val: int) -> list[dict[str, object]]:
+    cfg, robot, dc, T, H, kwargs = _setup(robot_name)
     t0 = time.perf_counter()
     data = collect_trajectories(robot, int(dc.n_train) + int(dc.n_val), int(dc.steps), int(cfg.seed), **kwargs)
     train, _ = split_by_kind(data, kwargs["kinds"], int(dc.n_val), int(cfg.seed) + 1)
@@ -180,13 +187,7 @@ def measure_hybrid(robot_name: str, n_val: int, whole_band: bool = False) -> lis
     from nnmpc.predictors.hybrid import HybridPredictor
     from nnmpc.robot.arm import build_robot
 
-    with initialize_config_dir(config_dir=str(conf_dir()), version_base="1.3"):
-        cfg = compose("pretrain", overrides=[f"robot={robot_name}"])
-    robot = _build_robot(cfg)
-    dc, T, H = cfg.data, float(cfg.sample_time), int(cfg.eval.horizon)
-    kwargs = data_kwargs(dc, T, int(cfg.plant.substeps))
-    if kwargs["excitation"] == "auto":
-        kwargs["excitation"] = auto_excitation(robot)
+    cfg, robot, dc, T, H, kwargs = _setup(robot_name)
     if whole_band:  # references and starts anywhere inside the joint limits' guard band, not θ0 ± spread
         kwargs["feedback"] = dataclasses.replace(kwargs["feedback"], spread=None)
     t0 = time.perf_counter()

@@ -35,7 +35,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 from urllib.parse import urlsplit
 
 import torch
@@ -59,6 +59,9 @@ from nnmpc.errors import (
 from nnmpc.io import atomic_write_bytes, write_json_atomic
 from nnmpc.rundir import RunLock, claim_run_dir, default_run_dir, register_resolvers
 from nnmpc.validation import check_targets, snap_event_times, validate_config, validate_world, validate_worlds
+
+if TYPE_CHECKING:
+    from nnmpc.sim.record import Observer
 
 log = logging.getLogger(__name__)
 
@@ -372,7 +375,8 @@ def run(cfg: DictConfig, prepared: Prepared | None = None) -> dict[str, Any]:
 
                     assert prepared.draws  # prepare() draws them for closed loops
                     metrics = run_closed_loop(cfg, run_dir, progress=bool(cfg.get("progress", True)),
-                                              robot=prepared.robot, scenarios=prepared.draws)
+                                              robot=prepared.robot, scenarios=prepared.draws,
+                                              observers=[recording(cfg, run_dir)])
             except OSError as exc:  # the loop could not write its results (a full disk, ...)
                 wrote_results = (run_dir / "metrics.json").exists()
                 if exc.errno not in WRITE_ERRNOS:
@@ -405,6 +409,15 @@ def run(cfg: DictConfig, prepared: Prepared | None = None) -> dict[str, Any]:
         raise
     finally:
         lock.release()
+
+
+def recording(cfg: DictConfig, run_dir: Path) -> Observer:
+    """The closed loop's Rerun recording (``cfg.logger``, a relative path inside ``run_dir``), an
+    observer of the loop that opens its logger when the run starts."""
+    from nnmpc.sim.closed_loop import resolve_path
+    from nnmpc.viz.observer import RecordingObserver
+
+    return RecordingObserver(lambda: instantiate(cfg.logger, path=resolve_path(cfg.logger.get("path"), run_dir)))
 
 
 def kept_results(run_dir: Path) -> str:

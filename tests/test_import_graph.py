@@ -26,8 +26,9 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("estimation",),                            # disturbance estimates (on a predictor)
     ("mpc",),                                   # the NMPC problem and its solvers
     ("controller",),                            # the adaptive NMPC controller
-    ("viz", "validation"),                      # the recording (below sim while the loop logs to it); checks
-    ("sim",),                                   # the world of B robots, the loops, campaigns
+    ("validation",),                            # checks before a run
+    ("sim",),                                   # the world of B robots, the loops, campaigns, observers
+    ("viz",),                                   # the recording: an observer of the loop (sim imports no viz)
     ("cli", "rundir"),                          # command-line plumbing, run directories
     ("runner",),                                # nnmpc-run
     ("api", "aggregate"),                       # nnmpc.run, nnmpc-aggregate

@@ -93,6 +93,23 @@ def horizon_error(model: JointPredictionModel, measured: deque[torch.Tensor], ap
     return (measured[k] - pred[:, -1]).abs().cpu().numpy()
 
 
+class HorizonError:
+    """The N_P-step prediction error of :func:`horizon_error`, sample by sample: call it with each
+    sample's measured θ(k) (B, n) and applied u(k) (B, n); it keeps the last N_P + 2 of them (on
+    ``device``, where the model is)."""
+
+    def __init__(self, model: JointPredictionModel, horizon: int, device: torch.device):
+        self.model, self.horizon, self.device = model, int(horizon), device
+        self.measured: deque[torch.Tensor] = deque(maxlen=self.horizon + 2)
+        self.applied: deque[torch.Tensor] = deque(maxlen=self.horizon + 2)
+
+    def __call__(self, theta: torch.Tensor, u: torch.Tensor) -> np.ndarray:
+        """|θ(k) − θ̂(k)| (B, n) rad after adding sample k (NaN too early)."""
+        self.measured.append(theta.to(self.device))
+        self.applied.append(u)
+        return horizon_error(self.model, self.measured, self.applied, self.horizon)
+
+
 def _nanstat(x: np.ndarray, fn) -> float:
     x = np.asarray(x, dtype=np.float64)
     x = x[np.isfinite(x)]

@@ -164,8 +164,8 @@ def test_posterior_residual_reproduces_the_measurement_in_the_loop():
     ctrl, plant = _controller("residual", weights="posterior", extra=("disturbance.noise_scale=null",))
     m = ctrl.model
     for _ in range(5):
-        th_prev_hist = [ctrl.theta_1, ctrl.theta_2]
-        v_last, v_before = ctrl.u_1, ctrl.u_2
+        th_prev_hist = [ctrl.state.theta_1, ctrl.state.theta_2]
+        v_last, v_before = ctrl.state.u_1, ctrl.state.u_2
         theta = plant.theta.clone()
         step = ctrl.step(Measurement(plant.time, theta))
         plant.step(step.u)

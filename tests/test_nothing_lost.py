@@ -142,7 +142,7 @@ def test_a_full_disk_at_the_final_metrics_write_keeps_the_loops_results(tmp_path
 
 
 def test_a_full_disk_in_the_loop_says_the_metrics_kept_are_partial(tmp_path, monkeypatch):
-    import nnmpc.sim.closed_loop as loop
+    import nnmpc.sim.observers as loop
     from nnmpc.errors import OutputError
 
     real = loop.write_json_atomic

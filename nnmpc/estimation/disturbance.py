@@ -141,12 +141,35 @@ class DisturbanceEstimator(ABC):
         self.raw_window: torch.Tensor | None = None  # (B, W, n) raw estimates, oldest first, NaN-padded
         self.count: torch.Tensor | None = None  # (B,) raw estimates in the window
         self.gain: torch.Tensor | None = None  # K (B, n) of the last update
+        self._pending: tuple[torch.Tensor | None, torch.Tensor | None] = (None, None)  # the prior raw estimate
         self._apply(None)
 
     def _apply(self, d: torch.Tensor | None) -> None:
         self.offset = d
         if self.active:
             setattr(self.model, self.model_attribute, d)  # type: ignore[arg-type]
+
+    def offsets(self) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """(output offset, input offset) (B, n) or None each: d(k) as the NMPC problem and the
+        prediction carry it (:class:`~nnmpc.mpc.rollout.MPCProblem`)."""
+        return None, None
+
+    def observe(self, tr: Transition | None) -> None:
+        """Sample k's transition, before adaptation: with ``prior`` weights the raw estimate is
+        taken now (the weights in force when x̂(k) was predicted)."""
+        self._pending = (None, None)
+        if tr is not None and self.weights == "prior":
+            self._pending = self.raw(tr)
+
+    def adapted(self, tr: Transition | None, usable: torch.Tensor) -> None:
+        """After adaptation: d(k) from the raw estimate (``posterior`` weights: taken now, with
+        the adapted weights) on the ``usable`` (B,) robots (valid measurement, no skipped
+        adaptation row, finite raw estimate); see :meth:`update`."""
+        y, ok = self._pending
+        if tr is not None and self.weights == "posterior":
+            y, ok = self.raw(tr)
+        self._pending = (None, None)
+        self.update(y, usable & ok if ok is not None else usable)
 
     @abstractmethod
     def _raw(self, model: OffsetModel, tr: Transition) -> torch.Tensor:
@@ -214,6 +237,9 @@ class InputDisturbance(DisturbanceEstimator):
     model_attribute = "input_offset"
     config_name = "input"
 
+    def offsets(self) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        return None, self.offset if self.active else None
+
     def _raw(self, model: OffsetModel, tr: Transition) -> torch.Tensor:
         u_2 = tr.u_2 if model.uses_previous_input else None
         bound = self.u_max if self.u_max is not None else torch.tensor(math.inf)
@@ -225,6 +251,9 @@ class OutputResidual(DisturbanceEstimator):
 
     model_attribute = "output_offset"
     config_name = "residual"
+
+    def offsets(self) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        return self.offset if self.active else None, None
 
     def _raw(self, model: OffsetModel, tr: Transition) -> torch.Tensor:
         u_2 = tr.u_2 if model.uses_previous_input else None

@@ -125,6 +125,9 @@ class MPCProblem:
         obstacles: forecast obstacle positions (:class:`Obstacles`).
         u_prev: u(k−1) (B, n), the input applied over the last period, for models that take it
             (``model.uses_previous_input``); None otherwise.
+        output_offset, input_offset: the disturbance offsets d(k) (B, n) that every one-step
+            prediction over the horizon carries (offset-free MPC, docs/model.md#disturbance):
+            added to the output in target units, or to u(k) and u(k−1) in input units; None: none.
     """
 
     theta: torch.Tensor
@@ -132,6 +135,8 @@ class MPCProblem:
     desired: torch.Tensor
     obstacles: Obstacles = field(default_factory=Obstacles)
     u_prev: torch.Tensor | None = None
+    output_offset: torch.Tensor | None = None
+    input_offset: torch.Tensor | None = None
 
     @property
     def batch_size(self) -> int:
@@ -147,7 +152,8 @@ class MPCProblem:
             if self.desired.shape[0] == 1
             else self.desired.repeat_interleave(times, 0),
             self.obstacles.repeat_interleave(times),
-            None if self.u_prev is None else self.u_prev.repeat_interleave(times, 0),
+            *(None if x is None else x.repeat_interleave(times, 0)
+              for x in (self.u_prev, self.output_offset, self.input_offset)),
         )
 
     def select(self, index: int | slice | torch.Tensor) -> MPCProblem:
@@ -156,7 +162,7 @@ class MPCProblem:
         desired = self.desired if self.desired.shape[0] == 1 else self.desired[sl]
         return MPCProblem(
             self.theta[sl], self.theta_prev[sl], desired, self.obstacles.select(index),
-            None if self.u_prev is None else self.u_prev[sl],
+            *(None if x is None else x[sl] for x in (self.u_prev, self.output_offset, self.input_offset)),
         )
 
     def to(
@@ -167,7 +173,8 @@ class MPCProblem:
             self.theta_prev.to(device=device, dtype=dtype),
             self.desired.to(device=device, dtype=dtype),
             self.obstacles.to(dtype, device),
-            None if self.u_prev is None else self.u_prev.to(device=device, dtype=dtype),
+            *(None if x is None else x.to(device=device, dtype=dtype)
+              for x in (self.u_prev, self.output_offset, self.input_offset)),
         )
 
 

@@ -71,8 +71,11 @@ class ControlTask:
         return desired, spheres
 
     def problem(self, theta: torch.Tensor, theta_prev: torch.Tensor, u_prev: torch.Tensor | None,
-                desired: torch.Tensor, spheres: torch.Tensor | None) -> MPCProblem:
-        """The MPC problem of B robots at this sample."""
+                desired: torch.Tensor, spheres: torch.Tensor | None, output_offset: torch.Tensor | None = None,
+                input_offset: torch.Tensor | None = None) -> MPCProblem:
+        """The MPC problem of B robots at this sample, with the disturbance estimate's offsets
+        d(k) (B, n) (output offset in target units, input offset in input units; None: none)
+        that every one-step prediction of its rollout carries (docs/model.md#disturbance)."""
         dtype = theta.dtype
 
         def cast(x: torch.Tensor | None) -> torch.Tensor | None:
@@ -80,4 +83,4 @@ class ControlTask:
 
         obstacles = Obstacles(spheres, cast(self.sphere_radii) if spheres is not None else None,
                               cast(self.box_centers), cast(self.box_half_extents))
-        return MPCProblem(theta, theta_prev, desired, obstacles, u_prev)
+        return MPCProblem(theta, theta_prev, desired, obstacles, u_prev, cast(output_offset), cast(input_offset))

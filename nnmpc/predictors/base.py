@@ -10,8 +10,8 @@ Optional abilities are declared, not probed:
 - :attr:`JointPredictionModel.uses_previous_input`: the model needs u(k−1) (``u_prev``);
 - :meth:`JointPredictionModel.adaptable_parameters`: the parameters online adaptation updates
   (none: the model is not adapted), with :meth:`JointPredictionModel.one_step_loss`;
-- :class:`OffsetModel`: the model holds a disturbance offset (offset-free MPC, see
-  :mod:`nnmpc.estimation.disturbance`).
+- :class:`OffsetModel`: the model's predictions take a disturbance offset (offset-free MPC, see
+  :mod:`nnmpc.estimation.disturbance`), passed per call (:func:`offset_kwargs`).
 
 Batches: a model with per-instance parameters (B robots, each adapted on its own) reads a batch
 of r·B rows problem-major (rows b·r … b·r + r − 1 use instance b), as multi-start solvers repeat
@@ -25,7 +25,19 @@ from abc import ABC, abstractmethod
 import torch
 from torch import nn
 
-__all__ = ["JointPredictionModel", "OffsetModel"]
+__all__ = ["JointPredictionModel", "OffsetModel", "offset_kwargs"]
+
+
+def offset_kwargs(output_offset: torch.Tensor | None, input_offset: torch.Tensor | None) -> dict[str, torch.Tensor]:
+    """The keyword arguments that pass disturbance offsets (B, n) to an :class:`OffsetModel`'s
+    ``step``, ``rollout`` and ``rollout_jet`` (``offset=``, ``input_offset=``); none for an offset
+    that is None, so that any model takes the call when there is no offset."""
+    out = {}
+    if output_offset is not None:
+        out["offset"] = output_offset
+    if input_offset is not None:
+        out["input_offset"] = input_offset
+    return out
 
 
 class JointPredictionModel(nn.Module, ABC):

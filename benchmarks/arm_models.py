@@ -138,17 +138,13 @@ def _prediction_errors(model, data, horizon: int, adapt: bool = False, disturban
             opt.zero_grad()
             model.one_step_loss(th[:, k], th[:, k - 1], th[:, k - 2], u[:, k - 1], u[:, k - 2]).backward()
             opt.step()
-        if disturbance == "input":
-            model.input_offset = offset
-        elif disturbance == "residual":
-            model.output_offset = offset
+        offsets = {} if offset is None else {"input_offset" if disturbance == "input" else "offset": offset}
         with torch.no_grad():
             steps = min(horizon, k_max - k)
-            pred = model.rollout(th[:, k], th[:, k - 1], u[:, k:k + steps], u[:, k - 1])
+            pred = model.rollout(th[:, k], th[:, k - 1], u[:, k:k + steps], u[:, k - 1], **offsets)
             one.append(pred[:, 0] - th[:, k + 1])
             if steps == horizon:
                 multi.append(pred[:, -1] - th[:, k + horizon])
-    model.input_offset = model.output_offset = None
     return {"one_step": _stats(torch.cat(one)), "N_P_step": _stats(torch.cat(multi))}
 
 

@@ -1,5 +1,6 @@
 """CasADi baseline (issue 15): the same problem as nnmpc's objective, solved by IPOPT and SQP."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -129,12 +130,13 @@ def test_objective_equals_mpc_objective(robot, learned, cost, case):
     model = learned.expand(b)  # per-instance output layers, each perturbed differently
     with torch.no_grad():
         model.w_out.add_(0.01 * torch.randn(model.w_out.shape, generator=g, dtype=F64))
+    offsets = {}
     if case.endswith("offsets"):
-        model.input_offset = 2.0 * torch.randn(b, 4, generator=g, dtype=F64)
-        model.output_offset = 0.01 * torch.randn(1, 4, generator=g, dtype=F64)
+        offsets = {"input_offset": 2.0 * torch.randn(b, 4, generator=g, dtype=F64),
+                   "output_offset": (0.01 * torch.randn(1, 4, generator=g, dtype=F64)).expand(b, -1)}
     objective = MPCObjective(model, robot.kinematics, cost, n_p, n_c)
     solver = CasadiSolver(objective, 24.0)
-    problem = _random_problem(robot, b, n_p, g, **CASES[case])
+    problem = dataclasses.replace(_random_problem(robot, b, n_p, g, **CASES[case]), **offsets)
     plan = 24 * (2 * torch.rand(b, n_c, 4, generator=g, dtype=F64) - 1)
     total, terms = solver.casadi_objective(problem, plan)
     with torch.no_grad():
@@ -216,7 +218,7 @@ def test_adapted_weights_and_offsets_need_no_rebuild(robot, learned, cost):
     before, _ = solver.casadi_objective(problem, plan)
     with torch.no_grad():
         model.w_out.mul_(1.05)
-    model.input_offset = torch.full((1, 4), 3.0, dtype=F64)
+    problem = dataclasses.replace(problem, input_offset=torch.full((1, 4), 3.0, dtype=F64))
     after, _ = solver.casadi_objective(problem, plan)
     with torch.no_grad():
         torch.testing.assert_close(after, objective(problem, plan).total, rtol=1e-12, atol=1e-9)

@@ -43,8 +43,6 @@ def test_residual_offset_reproduces_the_last_transition(target, inputs):
     eps = m.target_of(th_next, th) - m.output(th, tp, v[:, 0], **_kw(m, vp))
     assert torch.allclose(m.step(th, tp, v[:, 0], **_kw(m, vp), offset=eps), th_next, atol=1e-12, rtol=0)
     assert torch.allclose(m.rollout(th, tp, v[:, :1], **_kw(m, vp), offset=eps)[:, 0], th_next, atol=1e-12, rtol=0)
-    m.output_offset = eps  # as model state: what the NMPC's rollout sees
-    assert torch.allclose(m.step(th, tp, v[:, 0], **_kw(m, vp)), th_next, atol=1e-12, rtol=0)
 
 
 @pytest.mark.parametrize("inputs", ["paper", "paper+prev_voltage"])
@@ -67,9 +65,7 @@ def test_no_or_zero_offset_is_bit_identical():
     assert torch.equal(m.rollout(th, tp, v, u_prev=vp, offset=None, input_offset=None), ref)
     z = torch.zeros(3, 4, dtype=F64)
     assert torch.equal(m.rollout(th, tp, v, u_prev=vp, offset=z, input_offset=z), ref)
-    m.output_offset, m.input_offset = z, z
-    assert torch.equal(m.rollout(th, tp, v, u_prev=vp), ref)
-    assert torch.equal(m.step(th, tp, v[:, 0], u_prev=vp), ref_step)
+    assert torch.equal(m.step(th, tp, v[:, 0], u_prev=vp, offset=z, input_offset=z), ref_step)
 
 
 def test_batched_offsets_equal_looped_and_repeat_problem_major():
@@ -85,9 +81,8 @@ def test_batched_offsets_equal_looped_and_repeat_problem_major():
                           u_prev=vp[b : b + 1].expand(3, -1), offset=d[b : b + 1], input_offset=u[b : b + 1])
         assert torch.allclose(out[b], ref[0], atol=1e-13, rtol=0)
     # a multi-start batch of 2·3 rows takes row b's offset for rows 2b, 2b+1
-    m.output_offset, m.input_offset = d, u
     rep = m.rollout(th.repeat_interleave(2, 0), tp.repeat_interleave(2, 0), v.repeat_interleave(2, 0),
-                    u_prev=vp.repeat_interleave(2, 0))
+                    u_prev=vp.repeat_interleave(2, 0), offset=d, input_offset=u)
     assert torch.allclose(rep[::2], out, atol=1e-13, rtol=0) and torch.allclose(rep[1::2], out, atol=1e-13, rtol=0)
     with pytest.raises(ValueError, match="offset"):
         m.rollout(th, tp, v, u_prev=vp, offset=torch.zeros(2, 4, dtype=F64))
@@ -147,16 +142,43 @@ def _controller(disturbance, weights="prior", model="learned", duration=4, extra
 @pytest.mark.parametrize("disturbance", ["input", "residual"])
 def test_controller_sets_the_offset_and_zeroes_it_on_a_missing_measurement(disturbance):
     ctrl, plant = _controller(disturbance, weights="posterior")
-    state = "input_offset" if disturbance == "input" else "output_offset"
+    which = 1 if disturbance == "input" else 0  # offsets() is (output, input)
     for _ in range(8):  # the noise-adaptive filter holds zero until 4 raw estimates exist
         step = ctrl.step(Measurement(plant.time, plant.theta.clone()))
         plant.step(step.u)
-    d = getattr(ctrl.model, state)
+    d = ctrl.disturbance.offsets()[which]
+    assert ctrl.disturbance.offsets()[1 - which] is None
     assert d is not None and d.shape == (1, 4) and bool(torch.isfinite(d).all()) and float(d.abs().max()) > 0
-    ctrl.step(Measurement(plant.time, torch.full((1, 4), float("nan"), dtype=F64)))
-    assert torch.equal(getattr(ctrl.model, state), torch.zeros(1, 4, dtype=F64))
+    assert torch.equal((step.output_offset, step.input_offset)[which], d)  # the step reports what it carried
+    step = ctrl.step(Measurement(plant.time, torch.full((1, 4), float("nan"), dtype=F64)))
+    assert torch.equal(ctrl.disturbance.offsets()[which], torch.zeros(1, 4, dtype=F64))
     ctrl.reset()
-    assert ctrl.offset is None and getattr(ctrl.model, state) is None
+    assert ctrl.offset is None and ctrl.disturbance.offsets() == (None, None)
+    assert not hasattr(ctrl.model, "input_offset") and not hasattr(ctrl.model, "output_offset")  # the model holds none
+
+
+@pytest.mark.parametrize("disturbance", ["input", "residual"])
+def test_the_problem_carries_the_offsets_into_the_rollout(disturbance):
+    """The MPC problem's offsets reach every one-step prediction of the NMPC's rollout: its
+    prediction is the model's rollout with them, and differs from the one without."""
+    from nnmpc.mpc.rollout import hold_plan
+
+    ctrl, plant = _controller(disturbance, weights="posterior")
+    for _ in range(8):
+        step = ctrl.step(Measurement(plant.time, plant.theta.clone()))
+        plant.step(step.u)
+    d, v = ctrl.disturbance.offsets()
+    s = ctrl.state
+    theta, theta_prev, u_prev = s.theta_1, s.theta_2, s.u_1
+    desired = step.desired
+    plan = step.solve.plan
+    with torch.no_grad():
+        carried = ctrl.objective.rollout(ctrl.task.problem(theta, theta_prev, u_prev, desired, None, d, v), plan)
+        bare = ctrl.objective.rollout(ctrl.task.problem(theta, theta_prev, u_prev, desired, None), plan)
+        kw = {"offset": d} if d is not None else {"input_offset": v}
+        ref = ctrl.model.rollout(theta, theta_prev, hold_plan(plan, ctrl.horizon), u_prev=u_prev, **kw)
+    assert torch.equal(carried.theta, ref)
+    assert float((carried.theta - bare.theta).abs().max()) > 1e-9
 
 
 def test_posterior_residual_reproduces_the_measurement_in_the_loop():
@@ -172,7 +194,7 @@ def test_posterior_residual_reproduces_the_measurement_in_the_loop():
     th1, th2 = th_prev_hist
     vp = v_before if v_before is not None else torch.zeros(1, 4, dtype=F64)
     with torch.no_grad():
-        again = m.step(th1, th2, v_last, u_prev=vp)  # adapted weights + the offset set this sample
+        again = m.step(th1, th2, v_last, u_prev=vp, offset=step.output_offset)  # adapted weights + this sample's offset
     assert torch.allclose(again, theta, atol=1e-12, rtol=0)
 
 

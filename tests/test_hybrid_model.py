@@ -217,6 +217,5 @@ def test_output_offset_carries_a_constant_extra_acceleration(panda):
     assert torch.allclose(y, delta.expand_as(y), rtol=0.1, atol=0)
     future = th[3:9].transpose(0, 1)
     plain = (model.rollout(th[2], th[1], u[2:8].transpose(0, 1), u[1]) - future).abs().max()
-    model.output_offset = y
-    held = (model.rollout(th[2], th[1], u[2:8].transpose(0, 1), u[1]) - future).abs().max()
+    held = (model.rollout(th[2], th[1], u[2:8].transpose(0, 1), u[1], offset=y) - future).abs().max()
     assert held < plain / 20

@@ -440,25 +440,28 @@ def test_rollout_jet_is_the_rollout_and_its_jacobian(inputs, instances, target):
 @pytest.mark.parametrize("inputs", ["paper", PREV])
 def test_instance_rows_evaluate_any_subset_of_a_campaigns_rows(inputs):
     """Under ``instance_rows(index)`` a block of rows takes instance index[r] for row r (output
-    layer and offsets): any subset of the r·B problem-major rows, in any order, gives those rows'
-    values and tangents bit for bit (each robot's products do not depend on the others)."""
+    layer; the offsets are the block's rows, as a problem's rows are selected): any subset of the
+    r·B problem-major rows, in any order, gives those rows' values and tangents bit for bit (each
+    robot's products do not depend on the others)."""
     m, g = (_prev_model if inputs == PREV else _model)(seed=5, batch=3)
     th, tp, v = _inputs(g, batch=3, horizon=4)
     vp = 24 * (2 * torch.rand(3, 4, generator=g, dtype=F64) - 1) if inputs == PREV else None
-    m.output_offset = 0.01 * torch.randn(3, 4, generator=g, dtype=F64)
-    m.input_offset = torch.randn(3, 4, generator=g, dtype=F64)
+    offsets = {"offset": 0.01 * torch.randn(3, 4, generator=g, dtype=F64),
+               "input_offset": torch.randn(3, 4, generator=g, dtype=F64)}
     r = 2
     rows = [x.repeat_interleave(r, 0) for x in (th, tp, v)]
     vp_rows = None if vp is None else vp.repeat_interleave(r, 0)
+    off_rows = {k: x.repeat_interleave(r, 0) for k, x in offsets.items()}
     eye = torch.eye(16, dtype=F64).view(1, 4, 4, 16)
     with torch.no_grad():
-        full = m.rollout(*rows, u_prev=vp_rows)
-        full_v, full_t = m.rollout_jet(*rows, eye, u_prev=vp_rows)
+        full = m.rollout(*rows, u_prev=vp_rows, **offsets)
+        full_v, full_t = m.rollout_jet(*rows, eye, u_prev=vp_rows, **offsets)
         pick = torch.tensor([5, 0, 3])  # robots 2, 0, 1
+        picked = {k: x[pick] for k, x in off_rows.items()}
         with m.instance_rows(pick // r):
-            sub = m.rollout(*(x[pick] for x in rows), u_prev=None if vp_rows is None else vp_rows[pick])
+            sub = m.rollout(*(x[pick] for x in rows), u_prev=None if vp_rows is None else vp_rows[pick], **picked)
             sub_v, sub_t = m.rollout_jet(*(x[pick] for x in rows), eye,
-                                         u_prev=None if vp_rows is None else vp_rows[pick])
+                                         u_prev=None if vp_rows is None else vp_rows[pick], **picked)
         with pytest.raises(ValueError, match="instance rows"), m.instance_rows(pick[:2] // r):
             m.rollout(*(x[pick] for x in rows), u_prev=None if vp_rows is None else vp_rows[pick])
     assert torch.equal(sub, full[pick]) and torch.equal(sub_v, full_v[pick]) and torch.equal(sub_t, full_t[pick])

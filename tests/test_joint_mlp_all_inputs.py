@@ -150,9 +150,10 @@ def test_input_disturbance_estimator_for_n_joints(n):
     y, usable = est.raw(tr)
     assert y is not None and y.shape == (2, n) and usable.tolist() == [True, False]
     est.update(y, usable)
-    assert m.input_offset is not None and torch.equal(m.input_offset[1], torch.zeros(n, dtype=F64))
+    _, v = est.offsets()
+    assert v is not None and torch.equal(v[1], torch.zeros(n, dtype=F64))
     with torch.no_grad():
-        again = m.step(th, tp, u[:, 0], up)  # the offset as model state, as the NMPC's rollout sees it
+        again = m.step(th, tp, u[:, 0], up, input_offset=v)  # the offset as the NMPC problem carries it
     torch.testing.assert_close(again[0], th_next[0], rtol=0, atol=1e-8)
     assert not torch.allclose(again[1], th_next[1])
 

@@ -1,9 +1,11 @@
-"""Offset-free MPC: a disturbance estimate d(k) held by the prediction model over the horizon.
+"""Offset-free MPC: a disturbance estimate d(k) held over the horizon of the NMPC problem.
 
 Each sample the estimator looks at the last measured transition θ(k−1) → θ(k) and computes a raw
-estimate y(k) (B, n) of what the model misses; the model
-(:class:`~nnmpc.predictors.base.OffsetModel`) then carries the filtered d(k) in every fed-back
-one-step prediction, and in the prediction x̂(k+1) the next adaptation compares with. One class
+estimate y(k) (B, n) of what the model misses; the NMPC problem
+(:class:`~nnmpc.mpc.rollout.MPCProblem`) then carries the filtered d(k) (:meth:`DisturbanceEstimator.
+offsets`) into every fed-back one-step prediction of the model
+(:class:`~nnmpc.predictors.base.OffsetModel`), and so does the prediction x̂(k+1) the next
+adaptation compares with; the model holds no offset. One class
 per disturbance model (``conf/disturbance/<name>.yaml``):
 
 - :class:`NoDisturbance` (``none``): the paper, no estimate.
@@ -86,8 +88,10 @@ class DisturbanceEstimator(ABC):
         window: W >= 3 raw estimates in the noise level.
     """
 
-    #: the model attribute that carries the offset (None: the estimator applies nothing)
-    model_attribute: str | None = None
+    #: which offset of the model's predictions carries the estimate: ``"input"`` (added to u(k)
+    #: and u(k−1), input units), ``"output"`` (added to each one-step output, target units), or
+    #: None (the estimator applies nothing)
+    offset_kind: str | None = None
 
     def __init__(self, weights: str = "prior", filter: float = 0.0, noise_scale: float | None = 1.5,
                  window: int = 16):
@@ -118,12 +122,12 @@ class DisturbanceEstimator(ABC):
 
     @property
     def active(self) -> bool:
-        return self.model is not None and self.model_attribute is not None
+        return self.model is not None and self.offset_kind is not None
 
     def attach(self, model: JointPredictionModel, u_max: torch.Tensor) -> DisturbanceEstimator:
         """Use ``model`` (which must hold offsets) with input bounds ``u_max`` (n,); a model that
         cannot (the oracle) makes the estimator inactive, with a warning. Returns self."""
-        if self.model_attribute is not None and not isinstance(model, OffsetModel):
+        if self.offset_kind is not None and not isinstance(model, OffsetModel):
             log.warning("disturbance=%s: the %s model takes no offset; ignored (none)", self.config_name,
                         type(model).__name__)
             self.model = None
@@ -134,7 +138,7 @@ class DisturbanceEstimator(ABC):
         return self
 
     def reset(self) -> None:
-        """Forget the estimate (the model's offset too)."""
+        """Forget the estimate."""
         self.offset: torch.Tensor | None = None  # d(k) applied (B, n); None: no correction yet
         self.state: torch.Tensor | None = None  # filtered estimate (B, n), held over unusable samples
         self.has_state: torch.Tensor | None = None  # (B,) bool
@@ -146,13 +150,13 @@ class DisturbanceEstimator(ABC):
 
     def _apply(self, d: torch.Tensor | None) -> None:
         self.offset = d
-        if self.active:
-            setattr(self.model, self.model_attribute, d)  # type: ignore[arg-type]
 
     def offsets(self) -> tuple[torch.Tensor | None, torch.Tensor | None]:
         """(output offset, input offset) (B, n) or None each: d(k) as the NMPC problem and the
-        prediction carry it (:class:`~nnmpc.mpc.rollout.MPCProblem`)."""
-        return None, None
+        prediction carry it (:class:`~nnmpc.mpc.rollout.MPCProblem`); both None while inactive."""
+        if not self.active or self.offset is None:
+            return None, None
+        return (self.offset, None) if self.offset_kind == "output" else (None, self.offset)
 
     def observe(self, tr: Transition | None) -> None:
         """Sample k's transition, before adaptation: with ``prior`` weights the raw estimate is
@@ -224,7 +228,7 @@ class DisturbanceEstimator(ABC):
 class NoDisturbance(DisturbanceEstimator):
     """``disturbance=none``: the paper, no estimate."""
 
-    model_attribute = None
+    offset_kind = None
 
     def _raw(self, model: OffsetModel, tr: Transition) -> torch.Tensor:  # pragma: no cover - inactive
         raise RuntimeError("NoDisturbance has no estimate")
@@ -234,11 +238,8 @@ class InputDisturbance(DisturbanceEstimator):
     """``disturbance=input``: the input offset (B, n) that makes the model reproduce θ(k),
     within ±u_max (see the module docstring)."""
 
-    model_attribute = "input_offset"
+    offset_kind = "input"
     config_name = "input"
-
-    def offsets(self) -> tuple[torch.Tensor | None, torch.Tensor | None]:
-        return None, self.offset if self.active else None
 
     def _raw(self, model: OffsetModel, tr: Transition) -> torch.Tensor:
         u_2 = tr.u_2 if model.uses_previous_input else None
@@ -249,11 +250,8 @@ class InputDisturbance(DisturbanceEstimator):
 class OutputResidual(DisturbanceEstimator):
     """``disturbance=residual``: the output offset x(k) − w φ(k−1) (B, n) in target units."""
 
-    model_attribute = "output_offset"
+    offset_kind = "output"
     config_name = "residual"
-
-    def offsets(self) -> tuple[torch.Tensor | None, torch.Tensor | None]:
-        return self.offset if self.active else None, None
 
     def _raw(self, model: OffsetModel, tr: Transition) -> torch.Tensor:
         u_2 = tr.u_2 if model.uses_previous_input else None

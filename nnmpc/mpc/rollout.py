@@ -27,7 +27,7 @@ import torch
 from torch import nn
 
 from nnmpc.geometry import link_obstacle_contacts, link_obstacle_distances
-from nnmpc.predictors.base import JointPredictionModel
+from nnmpc.predictors.base import JointPredictionModel, offset_kwargs
 from nnmpc.robot.kinematics import SerialChainKinematics
 
 __all__ = [
@@ -239,22 +239,25 @@ class TangentRolloutModel(Protocol):
     :meth:`~nnmpc.predictors.joint_mlp.JointMLPPredictor.rollout_jet`)."""
 
     def rollout_jet(self, theta: torch.Tensor, theta_prev: torch.Tensor, inputs: torch.Tensor,
-                    d_inputs: torch.Tensor, u_prev: torch.Tensor | None = None
-                    ) -> tuple[torch.Tensor, torch.Tensor]: ...
+                    d_inputs: torch.Tensor, u_prev: torch.Tensor | None = None, offset: torch.Tensor | None = None,
+                    input_offset: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]: ...
 
 
 def rollout_tangents(model: JointPredictionModel, theta: torch.Tensor, theta_prev: torch.Tensor,
                      inputs: torch.Tensor, d_inputs: torch.Tensor, u_prev: torch.Tensor | None = None,
-                     step: float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                     step: float | None = None, output_offset: torch.Tensor | None = None,
+                     input_offset: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """θ̂ (B, N_P, n) = ``model.rollout(...)`` and ∂θ̂ (B, N_P, n, d) along ``d_inputs``
-    (B or 1, N_P, n, d), without autograd.
+    (B or 1, N_P, n, d), without autograd, with the disturbance offsets (B, n) of the problem
+    (None: none; :func:`~nnmpc.predictors.base.offset_kwargs`).
 
     A :class:`TangentRolloutModel` gives them itself; any other model by central differences,
     all 2d + 1 rollouts in one batched call (the model contract: batches that are multiples of
     B, problem-major), with the step ``step`` along each tangent (default 1e-5 in float64,
     1e-2 in float32; truncation error O(step²))."""
     if isinstance(model, TangentRolloutModel):
-        return model.rollout_jet(theta, theta_prev, inputs, d_inputs, u_prev=u_prev)
+        return model.rollout_jet(theta, theta_prev, inputs, d_inputs, u_prev=u_prev,
+                                 **offset_kwargs(output_offset, input_offset))
     batch, horizon, n = inputs.shape
     n_dir = d_inputs.shape[-1]
     h = step if step is not None else (1e-5 if inputs.dtype == torch.float64 else 1e-2)
@@ -266,7 +269,9 @@ def rollout_tangents(model: JointPredictionModel, theta: torch.Tensor, theta_pre
         rows = (inputs.unsqueeze(1) + h * pert).reshape(batch * (2 * n_dir + 1), horizon, n)
         rep = 2 * n_dir + 1
         out = model.rollout(theta.repeat_interleave(rep, 0), theta_prev.repeat_interleave(rep, 0), rows,
-                            u_prev=None if u_prev is None else u_prev.repeat_interleave(rep, 0))
+                            u_prev=None if u_prev is None else u_prev.repeat_interleave(rep, 0),
+                            **offset_kwargs(*(None if x is None else x.repeat_interleave(rep, 0)
+                                              for x in (output_offset, input_offset))))
         out = out.view(batch, rep, horizon, n)
         tangent = (out[:, 1 : n_dir + 1] - out[:, n_dir + 1 :]) / (2 * h)  # (B, d, N_P, n)
         return out[:, 0], tangent.permute(0, 2, 3, 1)
@@ -349,7 +354,8 @@ class HorizonRollout(nn.Module):
         inputs = hold_plan(plan, n_p)
         if self.model.uses_previous_input and problem.u_prev is None:
             raise ValueError("problem.u_prev: the model takes u(k-1); give the last applied input")
-        theta = self.model.rollout(problem.theta, problem.theta_prev, inputs, u_prev=problem.u_prev)  # (B, N_P, n)
+        theta = self.model.rollout(problem.theta, problem.theta_prev, inputs, u_prev=problem.u_prev,
+                                   **offset_kwargs(problem.output_offset, problem.input_offset))  # (B, N_P, n)
         q = theta.reshape(B * n_p, n)
         kin = self.kinematics
         frames = kin.frames(q)
@@ -411,7 +417,8 @@ class HorizonRollout(nn.Module):
             d_inputs = plan_tangent if n_c == n_p else torch.cat(
                 [plan_tangent, plan_tangent[:, -1:].expand(-1, n_p - n_c, -1, -1)], 1)
             theta, d_theta = rollout_tangents(self.model, problem.theta, problem.theta_prev, inputs, d_inputs,
-                                              problem.u_prev)
+                                              problem.u_prev, output_offset=problem.output_offset,
+                                              input_offset=problem.input_offset)
             q = theta.reshape(B * n_p, n)
             dq = d_theta.reshape(B * n_p, n, d)
             kin = self.kinematics

@@ -76,13 +76,10 @@ class JointPredictionModel(nn.Module, ABC):
 class OffsetModel(JointPredictionModel):
     """A model that carries a disturbance offset over the horizon (offset-free MPC).
 
-    ``input_offset`` (B, n) in input units is added to u(k) and u(k−1) of every one-step
-    prediction; ``output_offset`` (B, n) in target units to every one-step output; None: none.
-    The controller's disturbance estimator sets them once per sample (the NMPC rollout passes no
-    offset itself)."""
-
-    input_offset: torch.Tensor | None
-    output_offset: torch.Tensor | None
+    Its ``step``, ``rollout`` (and ``rollout_jet``) take ``input_offset=`` (B, n) in input units,
+    added to u(k) and u(k−1) of every one-step prediction, and ``offset=`` (B, n) in target units,
+    added to every one-step output; None: none. The NMPC problem carries the disturbance
+    estimate's offsets (:class:`~nnmpc.mpc.rollout.MPCProblem`), the model holds none."""
 
     @abstractmethod
     def output(self, theta: torch.Tensor, theta_prev: torch.Tensor, u: torch.Tensor,

@@ -141,8 +141,6 @@ class HybridPredictor(OffsetModel):
         self.register_buffer("in_offset", offset.to(dtype))
         self.register_buffer("in_scale", scale.to(dtype))
         self.w_out = nn.Parameter(torch.zeros(int(n_instances), n, h + 1, dtype=dtype))
-        self.output_offset: torch.Tensor | None = None
-        self.input_offset: torch.Tensor | None = None
         self._velocity_cache: dict[bytes, np.ndarray] = {}
         self._cache_key: tuple[Any, ...] | None = None
 
@@ -241,8 +239,7 @@ class HybridPredictor(OffsetModel):
     def _offsets(self, batch: int, offset: torch.Tensor | None, input_offset: torch.Tensor | None
                  ) -> tuple[np.ndarray | None, np.ndarray | None]:
         n = self.n_joints
-        d = offset if offset is not None else self.output_offset
-        v = input_offset if input_offset is not None else self.input_offset
+        d, v = offset, input_offset
         for name, x in (("offset", d), ("input_offset", v)):
             if x is not None and (x.dim() != 2 or x.shape[-1] != n):
                 raise ValueError(f"{name} must be (B, {n}), got {tuple(x.shape)}")
@@ -408,12 +405,13 @@ class HybridPredictor(OffsetModel):
                 cache[keys[r]] = vel[j]
         return np.stack([cache[k] for k in keys])
 
-    def velocity(self, theta: torch.Tensor, theta_prev: torch.Tensor, u_prev: torch.Tensor) -> torch.Tensor:
+    def velocity(self, theta: torch.Tensor, theta_prev: torch.Tensor, u_prev: torch.Tensor,
+                 offset: torch.Tensor | None = None, input_offset: torch.Tensor | None = None) -> torch.Tensor:
         """The estimate θ̇(k) (B, n) rad/s from θ(k), θ(k−1) (B, n) rad and u(k−1) (B, n), with the
-        offsets in force."""
+        offsets (B, n) given (None: none)."""
         self._check(theta, theta_prev, theta, u_prev)
         b = theta.shape[0]
-        d, v_off = self._offsets(b, None, None)
+        d, v_off = self._offsets(b, offset, input_offset)
         up = self._np(u_prev) if v_off is None else self._np(u_prev) + v_off
         vel = self._velocity(self._np(theta), self._np(theta_prev), up, self._weights(b), d)
         return torch.from_numpy(vel).to(dtype=theta.dtype, device=theta.device)
@@ -435,8 +433,7 @@ class HybridPredictor(OffsetModel):
              u_prev: torch.Tensor | None = None, offset: torch.Tensor | None = None,
              input_offset: torch.Tensor | None = None) -> torch.Tensor:
         """θ̂(k+1) (B, n) rad from θ(k), θ(k−1) (B, n) rad, u(k) and u(k−1) (B, n); ``offset``,
-        ``input_offset`` (B, n) as :class:`~nnmpc.predictors.base.OffsetModel` (None: the held
-        :attr:`output_offset`, :attr:`input_offset`)."""
+        ``input_offset`` (B, n) as :class:`~nnmpc.predictors.base.OffsetModel` (None: none)."""
         return self.rollout(theta, theta_prev, u.unsqueeze(1), u_prev, offset, input_offset)[:, 0]
 
     def rollout(self, theta: torch.Tensor, theta_prev: torch.Tensor, inputs: torch.Tensor,

@@ -33,11 +33,10 @@ Offsets (offset-free MPC, :class:`~nnmpc.predictors.base.OffsetModel`): :meth:`s
 :meth:`rollout` add an optional per-row output offset d (B, n), in target units, to every
 one-step output, x̂_i(k+1) = w_i φ_i(k) + d_i, and an input offset (B, n) to u(k) and u(k−1),
 inside the fed-back loop (so each corrected prediction is the next step's input). They are given
-per call (``offset=``, ``input_offset=``) or held as model state (:attr:`output_offset`,
-:attr:`input_offset`, set by the controller's disturbance estimator once per sample, since the
-NMPC's rollout does not pass them); None means no offset and the exact previous arithmetic. The
-raw output :meth:`output` and :meth:`one_step_loss` (what the adaptation law sees) never include
-them.
+per call (``offset=``, ``input_offset=``; the NMPC problem carries the disturbance estimate's,
+:class:`~nnmpc.mpc.rollout.MPCProblem`), one row per batch row (or 1, or rows dividing the batch,
+problem-major); None means no offset and the exact previous arithmetic. The raw output
+:meth:`output` and :meth:`one_step_loss` (what the adaptation law sees) never include them.
 
 Why every joint's input (``all``, ``all+prev``): a torque-driven arm's joints are coupled through
 M(θ)⁻¹ (joint i accelerates under every joint's torque), which the paper's per-joint inputs cannot
@@ -141,11 +140,6 @@ class JointMLPPredictor(OffsetModel):
         self.w_out = nn.Parameter((wo * bound2).to(dtype).repeat(n_instances, 1, 1))
         self._rows: torch.Tensor | None = None  # see instance_rows
         self._cache: tuple | None = None
-        # output offset d (rows, n) in target units, added to every one-step output of step() and
-        # rollout() when set (see the module docstring); plain state, not saved with the weights
-        self.output_offset: torch.Tensor | None = None
-        # input offset v (rows, n), input units, added to u(k) and u(k−1) in step() and rollout()
-        self.input_offset: torch.Tensor | None = None
         self.register_buffer("in_offset", self._scaling(in_offset, 0.0, dtype))
         self.register_buffer("in_scale", self._scaling(in_scale, 1.0, dtype))
         if not bool((self.in_scale > 0).all()):
@@ -295,7 +289,7 @@ class JointMLPPredictor(OffsetModel):
     @contextlib.contextmanager
     def instance_rows(self, index: torch.Tensor) -> Iterator[None]:
         """Within the block, a batch of R rows takes instance ``index[r]`` (R,) long for row r:
-        its output layer and its rows of the offsets. Lets a solver evaluate any subset or block
+        its output layer (offsets are given per row). Lets a solver evaluate any subset or block
         of a campaign's rows (each robot's rows keep their robot's weights), instead of batches
         of r·n_instances problem-major rows only."""
         before = self._rows
@@ -331,21 +325,15 @@ class JointMLPPredictor(OffsetModel):
             w = w.repeat_interleave(batch // inst, 0)
         return w[..., : self.hidden], w[..., self.hidden]
 
-    def _offset_rows(self, offset: torch.Tensor | None, batch: int, state: str = "output_offset"
-                     ) -> torch.Tensor | None:
-        """An offset for a batch: ``offset`` if given, else the attribute ``state``
-        (:attr:`output_offset` or :attr:`input_offset`); rows R ∈ {1, batch}, or R dividing
-        batch (problem-major, like the output layers: rows b·r … b·r + r − 1 take row b).
-        None: no offset."""
-        if offset is None:
-            offset = getattr(self, state)
+    def _offset_rows(self, offset: torch.Tensor | None, batch: int) -> torch.Tensor | None:
+        """An offset (R, n) for a batch: rows R ∈ {1, batch}, or R dividing batch (problem-major,
+        like the output layers: rows b·r … b·r + r − 1 take row b); within :meth:`instance_rows`
+        it is one row per batch row, as the problem's rows are selected. None: no offset."""
         if offset is None:
             return None
         if offset.dim() != 2 or offset.shape[-1] != self.n_joints:
             raise ValueError(f"offset must be (B, {self.n_joints}), got {tuple(offset.shape)}")
         rows = offset.shape[0]
-        if self._rows is not None and rows == self.n_instances and rows != 1:
-            return offset[self._rows]
         if rows in (1, batch):
             return offset
         if batch % rows != 0:
@@ -557,9 +545,8 @@ class JointMLPPredictor(OffsetModel):
     ) -> torch.Tensor:
         """θ̂(k+1) (B, n) rad from θ(k), θ(k−1) (B, n) rad, u(k) (B, n) and, for
         prev-input models, u(k−1) (B, n); ``offset`` (B, n) in target units is added to the
-        output (None: :attr:`output_offset`, which None leaves out); ``input_offset`` (B, n) to
-        u(k) and u(k−1) (None: :attr:`input_offset`)."""
-        v = self._offset_rows(input_offset, theta.shape[0], "input_offset")
+        output, ``input_offset`` (B, n) to u(k) and u(k−1) (None: none)."""
+        v = self._offset_rows(input_offset, theta.shape[0])
         if v is not None:
             u = u + v
             u_prev = None if u_prev is None else u_prev + v
@@ -581,10 +568,9 @@ class JointMLPPredictor(OffsetModel):
         """θ̂(k+1..k+H) (B, H, n) rad, feeding predictions back; inputs u(k..k+H−1) (B, H, n)
         ; u_prev u(k−1) (B, n)  (prev-input models; step j > 0 uses
         inputs[:, j−1] as its previous input); ``offset`` (B, n) in target units is added to
-        every step's output (None: :attr:`output_offset`, which None leaves out). The offset is
-        folded into the output bias once per call, so it costs nothing per step.
-        ``input_offset`` (B, n) is added to every input, u(k−1) included (None:
-        :attr:`input_offset`): two adds per call.
+        every step's output (None: none). The offset is folded into the output bias once per
+        call, so it costs nothing per step. ``input_offset`` (B, n) is added to every input,
+        u(k−1) included (None: none): two adds per call.
 
         Differentiable in ``inputs`` (and ``u_prev``, ``w_out``). This is the NMPC's hot
         path, so it is written for few, fused ops (tensors are tiny and per-op overhead
@@ -604,7 +590,7 @@ class JointMLPPredictor(OffsetModel):
         self._check(theta, theta_prev, inputs[:, 0] if horizon else theta, u_prev)
         if horizon == 0:
             return theta.new_zeros(batch, 0, n)
-        v_off = self._offset_rows(input_offset, batch, "input_offset")
+        v_off = self._offset_rows(input_offset, batch)
         if v_off is not None:
             inputs = inputs + v_off.unsqueeze(1)
             u_prev = None if u_prev is None else u_prev + v_off
@@ -685,7 +671,7 @@ class JointMLPPredictor(OffsetModel):
         if horizon == 0:
             return theta.new_zeros(batch, 0, n), theta.new_zeros(batch, 0, n, n_dir)
         with torch.no_grad():
-            v_off = self._offset_rows(input_offset, batch, "input_offset")
+            v_off = self._offset_rows(input_offset, batch)
             if v_off is not None:
                 inputs = inputs + v_off.unsqueeze(1)
                 u_prev = None if u_prev is None else u_prev + v_off

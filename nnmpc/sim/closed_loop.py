@@ -179,7 +179,8 @@ def _sample(run: RunInfo, k: int, clearance: torch.Tensor, horizon: HorizonError
     record = SampleRecord(
         k, t, theta, theta_dot, step.u, ee, ref, torch.linalg.vector_norm(ee - ref, dim=-1), clearance,
         clearance_period, world.plant.link_masses, world.link_distances(theta, t), world.contacts, forecast_error,
-        horizon(theta, step.u), world.plant.theta.clone(), step, events + step.events)
+        horizon(theta, step.u, step.output_offset, step.input_offset), world.plant.theta.clone(), step,
+        events + step.events)
     timing["monitor"] += time.perf_counter() - t1
     return record
 

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from nnmpc.predictors.base import JointPredictionModel
+from nnmpc.predictors.base import JointPredictionModel, offset_kwargs
 from nnmpc.scenarios import Scenario
 
 __all__ = ["AGGREGATED", "HIGHER_IS_BETTER", "MAX_FAILED_SHARE", "MAX_HELD_SHARE", "aggregate", "campaign_counts",
@@ -78,10 +78,12 @@ def capture_time(t: np.ndarray, dp: np.ndarray, radius: float, hold: float, samp
 
 
 def horizon_error(model: JointPredictionModel, measured: deque[torch.Tensor], applied: deque[torch.Tensor],
-                  n_p: int) -> np.ndarray:
+                  n_p: int, output_offset: torch.Tensor | None = None,
+                  input_offset: torch.Tensor | None = None) -> np.ndarray:
     """|θ(k) − θ̂(k)| (B, n), θ̂(k) the model's N_P-step prediction from θ(k−N_P), θ(k−N_P−1)
-    under the inputs actually applied (adaptable models; NaN for others or too early).
-    ``measured``, ``applied``: the last N_P + 2 samples' θ and u (B, n), newest last."""
+    under the inputs actually applied, with the disturbance offsets (B, n) in force now
+    (adaptable models; NaN for others or too early). ``measured``, ``applied``: the last
+    N_P + 2 samples' θ and u (B, n), newest last."""
     b, n = measured[-1].shape
     if not model.adaptable_parameters() or len(measured) < n_p + 2:
         return np.full((b, n), np.nan)
@@ -89,7 +91,8 @@ def horizon_error(model: JointPredictionModel, measured: deque[torch.Tensor], ap
     k = len(m) - 1
     u_prev = a[k - n_p - 1] if model.uses_previous_input else None
     with torch.no_grad():
-        pred = model.rollout(m[k - n_p], m[k - n_p - 1], torch.stack(a[k - n_p:k], 1), u_prev=u_prev)
+        pred = model.rollout(m[k - n_p], m[k - n_p - 1], torch.stack(a[k - n_p:k], 1), u_prev=u_prev,
+                             **offset_kwargs(output_offset, input_offset))
     return (measured[k] - pred[:, -1]).abs().cpu().numpy()
 
 
@@ -103,11 +106,13 @@ class HorizonError:
         self.measured: deque[torch.Tensor] = deque(maxlen=self.horizon + 2)
         self.applied: deque[torch.Tensor] = deque(maxlen=self.horizon + 2)
 
-    def __call__(self, theta: torch.Tensor, u: torch.Tensor) -> np.ndarray:
-        """|θ(k) − θ̂(k)| (B, n) rad after adding sample k (NaN too early)."""
+    def __call__(self, theta: torch.Tensor, u: torch.Tensor, output_offset: torch.Tensor | None = None,
+                 input_offset: torch.Tensor | None = None) -> np.ndarray:
+        """|θ(k) − θ̂(k)| (B, n) rad after adding sample k (NaN too early), with the controller's
+        disturbance offsets (B, n) of sample k."""
         self.measured.append(theta.to(self.device))
         self.applied.append(u)
-        return horizon_error(self.model, self.measured, self.applied, self.horizon)
+        return horizon_error(self.model, self.measured, self.applied, self.horizon, output_offset, input_offset)
 
 
 def _nanstat(x: np.ndarray, fn) -> float:

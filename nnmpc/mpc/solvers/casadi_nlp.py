@@ -439,9 +439,9 @@ class CasadiNMPC:
 
     # ------------------------------------------------------------------ parameters
     def pack(self, problem: MPCProblem, model: JointMLPPredictor) -> np.ndarray:
-        """p (B, n_params) float64 for the B problems of ``problem`` (float64) and the model's
-        current weights and offsets (per-instance output layers and offset rows map problem-major
-        onto the batch, as :class:`JointMLPPredictor` does)."""
+        """p (B, n_params) float64 for the B problems of ``problem`` (float64, with their
+        disturbance offsets) and the model's current weights (per-instance output layers map
+        problem-major onto the batch, as :class:`JointMLPPredictor` does)."""
         B = problem.batch_size
         out = np.zeros((B, self.n_params))
 
@@ -475,8 +475,8 @@ class CasadiNMPC:
         put("w_hidden", w_eff, per_problem=False)
         put("b_hidden", b_eff, per_problem=False)
         put("w_out", model.w_out)
-        put("output_offset", model.output_offset)
-        put("input_offset", model.input_offset)
+        put("output_offset", problem.output_offset)
+        put("input_offset", problem.input_offset)
         return out
 
 

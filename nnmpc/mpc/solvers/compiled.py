@@ -58,7 +58,7 @@ def _contiguous(problem: MPCProblem) -> MPCProblem:
     return MPCProblem(
         _dense(problem.theta), _dense(problem.theta_prev), _dense(problem.desired),
         Obstacles(c(o.sphere_centers), c(o.sphere_radii), c(o.box_centers), c(o.box_half_extents)),
-        c(problem.u_prev),
+        c(problem.u_prev), c(problem.output_offset), c(problem.input_offset),
     )
 
 

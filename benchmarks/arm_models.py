@@ -41,6 +41,7 @@ from _common import print_table, setup, write_json
 from hydra import compose, initialize_config_dir
 
 from nnmpc.cli import conf_dir
+from nnmpc.estimation.input_offset import solve_input_offset
 from nnmpc.predictors.joint_mlp import INPUTS, JointMLPPredictor
 from nnmpc.rundir import register_resolvers
 from train.pretrain import (
@@ -129,7 +130,7 @@ def _prediction_errors(model, data, horizon: int, adapt: bool = False, disturban
     offset = None
     for k in range(1, k_max):
         if disturbance == "input" and k >= 2:
-            offset = model.input_offset_for(th[:, k], th[:, k - 1], th[:, k - 2], u[:, k - 1], u[:, k - 2],
+            offset = solve_input_offset(model, th[:, k], th[:, k - 1], th[:, k - 2], u[:, k - 1], u[:, k - 2],
                                             start=offset, bound=model.robot.u_max)
         elif disturbance == "residual" and k >= 2:
             with torch.no_grad():

@@ -12,6 +12,7 @@ from hydra import compose, initialize_config_dir
 
 from nnmpc.controller import Measurement
 from nnmpc.estimation import InputDisturbance, noise_adaptive_gain
+from nnmpc.estimation.input_offset import solve_input_offset
 from nnmpc.predictors.joint_mlp import JointMLPPredictor
 from nnmpc.runner import CONF_DIR, prepare, run
 from nnmpc.validation import ConfigError
@@ -50,7 +51,7 @@ def test_input_offset_reproduces_the_last_transition(inputs):
     m, g, th, tp, v, vp = _model(inputs)
     true = torch.tensor([[3.0, -2.0, 5.0, -1.0]], dtype=F64).expand(3, -1)
     th_next = m.step(th, tp, v[:, 0], **_kw(m, vp), input_offset=true)
-    est = m.input_offset_for(th_next, th, tp, v[:, 0], vp if m.uses_previous_input else None, iterations=20,
+    est = solve_input_offset(m, th_next, th, tp, v[:, 0], vp if m.uses_previous_input else None, iterations=20,
                              bound=100.0)
     assert torch.allclose(m.step(th, tp, v[:, 0], **_kw(m, vp), input_offset=est), th_next, atol=1e-9, rtol=0)
     # and the offset is the one voltages plus v give, V(k−1) included

@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from nnmpc.adaptation.lyapunov import LyapunovOptimizer
+from nnmpc.estimation.input_offset import solve_input_offset
 from nnmpc.predictors.hybrid import HybridPredictor
 from nnmpc.robot import Plant
 from nnmpc.robot.arm import build_robot
@@ -166,7 +167,7 @@ def test_input_offset_reproduces_a_load(panda):
     with a payload to 1e-9 rad."""
     th, _, u = _trajectory(panda, batch=2, steps=4, payload=1.0, seed=7)
     model = HybridPredictor(panda, 0.1)
-    v = model.input_offset_for(th[3], th[2], th[1], u[2], u[1], bound=panda.u_max)
+    v = solve_input_offset(model, th[3], th[2], th[1], u[2], u[1], bound=panda.u_max)
     pred = model.step(th[2], th[1], u[2], u[1], input_offset=v)
     assert (pred - th[3]).abs().max() < 1e-9
     assert (model.step(th[2], th[1], u[2], u[1]) - th[3]).abs().max() > 1e-4  # there was a load to explain

@@ -10,6 +10,7 @@ import torch
 
 from nnmpc.adaptation.lyapunov import LyapunovOptimizer
 from nnmpc.estimation import InputDisturbance, Transition
+from nnmpc.estimation.input_offset import solve_input_offset
 from nnmpc.predictors.joint_mlp import ALL_INPUTS, JointMLPPredictor
 
 F64 = torch.float64
@@ -98,7 +99,7 @@ def test_coupled_input_offset_reproduces_the_transition(inputs, n):
     m, g, th, tp, u, up = _model(inputs, n=n)
     true = 0.5 * torch.randn(3, n, generator=g, dtype=F64)
     th_next = m.step(th, tp, u[:, 0], **_kw(m, up), input_offset=true)
-    est = m.input_offset_for(th_next, th, tp, u[:, 0], up if m.uses_previous_input else None,
+    est = solve_input_offset(m, th_next, th, tp, u[:, 0], up if m.uses_previous_input else None,
                              iterations=12, bound=100.0)
     assert torch.allclose(m.step(th, tp, u[:, 0], **_kw(m, up), input_offset=est), th_next, atol=1e-10, rtol=0)
     # batched equals looped (each row its own n x n system, with its own output layer)
@@ -108,7 +109,7 @@ def test_coupled_input_offset_reproduces_the_transition(inputs, n):
             single.w_out.copy_(m.w_out[b:b + 1].expand(3, -1, -1))
         single = single.expand(3)
         rows = [x[b:b + 1].expand(3, *x.shape[1:]) for x in (th_next, th, tp, u[:, 0], up)]
-        one = single.input_offset_for(*rows[:4], rows[4] if m.uses_previous_input else None, iterations=12,
+        one = solve_input_offset(single, *rows[:4], rows[4] if m.uses_previous_input else None, iterations=12,
                                       bound=100.0)
         torch.testing.assert_close(one[0], est[b], rtol=1e-9, atol=1e-9)
 
@@ -117,12 +118,12 @@ def test_coupled_input_offset_is_bounded_and_finite():
     m, g, th, tp, u, up = _model("all+prev", n=7)
     far = th + 5.0  # a transition no input explains
     bound = torch.linspace(1.0, 7.0, 7, dtype=F64)
-    est = m.input_offset_for(far, th, tp, u[:, 0], up, bound=bound)
+    est = solve_input_offset(m, far, th, tp, u[:, 0], up, bound=bound)
     assert bool(torch.isfinite(est).all()) and bool((est.abs() <= bound + 1e-12).all())
     # an output layer that ignores the inputs (zero weights): a singular J, the step stays finite (0)
     with torch.no_grad():
         m.w_out.zero_()
-    est = m.input_offset_for(far, th, tp, u[:, 0], up)
+    est = solve_input_offset(m, far, th, tp, u[:, 0], up)
     assert torch.equal(est, torch.zeros_like(est))
 
 

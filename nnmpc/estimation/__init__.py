@@ -1,4 +1,6 @@
-"""State estimation on the controller side: the disturbance estimate of offset-free MPC."""
+"""State estimation on the controller side: the disturbance estimate of offset-free MPC
+(:mod:`~nnmpc.estimation.disturbance`) and the input offset that reproduces a transition
+(:mod:`~nnmpc.estimation.input_offset`)."""
 
 from nnmpc.estimation.disturbance import (
     DisturbanceEstimator,
@@ -8,6 +10,7 @@ from nnmpc.estimation.disturbance import (
     Transition,
     noise_adaptive_gain,
 )
+from nnmpc.estimation.input_offset import solve_input_offset
 
 __all__ = [
     "DisturbanceEstimator",
@@ -16,4 +19,5 @@ __all__ = [
     "OutputResidual",
     "Transition",
     "noise_adaptive_gain",
+    "solve_input_offset",
 ]

@@ -43,6 +43,7 @@ from dataclasses import dataclass
 
 import torch
 
+from nnmpc.estimation.input_offset import solve_input_offset
 from nnmpc.predictors.base import JointPredictionModel, OffsetModel
 
 __all__ = ["DisturbanceEstimator", "InputDisturbance", "NoDisturbance", "OutputResidual", "Transition",
@@ -244,7 +245,7 @@ class InputDisturbance(DisturbanceEstimator):
     def _raw(self, model: OffsetModel, tr: Transition) -> torch.Tensor:
         u_2 = tr.u_2 if model.uses_previous_input else None
         bound = self.u_max if self.u_max is not None else torch.tensor(math.inf)
-        return model.input_offset_for(tr.theta, tr.theta_1, tr.theta_2, tr.u_1, u_2, start=self.offset, bound=bound)
+        return solve_input_offset(model, tr.theta, tr.theta_1, tr.theta_2, tr.u_1, u_2, start=self.offset, bound=bound)
 
 
 class OutputResidual(DisturbanceEstimator):

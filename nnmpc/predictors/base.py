@@ -21,11 +21,12 @@ them; a single-instance model broadcasts over any batch.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from dataclasses import dataclass
 
 import torch
 from torch import nn
 
-__all__ = ["JointPredictionModel", "OffsetModel", "offset_kwargs"]
+__all__ = ["InputResponse", "JointPredictionModel", "OffsetModel", "offset_kwargs"]
 
 
 def offset_kwargs(output_offset: torch.Tensor | None, input_offset: torch.Tensor | None) -> dict[str, torch.Tensor]:
@@ -73,6 +74,18 @@ class JointPredictionModel(nn.Module, ABC):
         raise NotImplementedError(f"{type(self).__name__} is not adaptable")
 
 
+@dataclass
+class InputResponse:
+    """A model's raw one-step output x̂(v) (B, n) in target units under an input offset v (B, n),
+    and its derivative ∂x̂/∂v: (B, n), the diagonal, when joint i's output depends on v_i only,
+    else the Jacobian (B, n, n) [b, i, j] = ∂x̂_i/∂v_j, which ``may_be_singular`` (an input that no
+    output sees) or not."""
+
+    value: torch.Tensor
+    jacobian: torch.Tensor
+    may_be_singular: bool = False
+
+
 class OffsetModel(JointPredictionModel):
     """A model that carries a disturbance offset over the horizon (offset-free MPC).
 
@@ -90,9 +103,13 @@ class OffsetModel(JointPredictionModel):
     def target_of(self, theta_next: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
         """The output's target (B, n) for a measured transition θ(k) → θ(k+1)."""
 
+    #: Newton steps the input-offset estimate takes with this model
+    #: (:func:`nnmpc.estimation.input_offset.solve_input_offset`)
+    newton_iterations: int = 4
+
     @abstractmethod
-    def input_offset_for(self, theta_next: torch.Tensor, theta: torch.Tensor, theta_prev: torch.Tensor,
-                         u: torch.Tensor, u_prev: torch.Tensor | None = None, start: torch.Tensor | None = None,
-                         bound: float | torch.Tensor = 1.0) -> torch.Tensor:
-        """The constant input offset (B, n) that makes the model reproduce the transition,
-        within ±``bound``."""
+    def input_response(self, theta: torch.Tensor, theta_prev: torch.Tensor, u: torch.Tensor,
+                       u_prev: torch.Tensor | None, v: torch.Tensor) -> InputResponse:
+        """The raw one-step output (B, n) with the input offset v (B, n) added to u(k) and u(k−1),
+        and its derivative in v (for the input-disturbance estimate,
+        :mod:`nnmpc.estimation.input_offset`). No gradient flows."""

@@ -55,7 +55,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from nnmpc.predictors.base import OffsetModel
+from nnmpc.predictors.base import InputResponse, OffsetModel
 from nnmpc.robot.arm import ActuatedArm
 from nnmpc.robot.backends.pinocchio_backend import build_pinocchio_model
 
@@ -89,6 +89,9 @@ class HybridPredictor(OffsetModel):
     b1: torch.Tensor
     in_offset: torch.Tensor
     in_scale: torch.Tensor
+
+    #: Newton steps of the input-offset estimate (:mod:`nnmpc.estimation.input_offset`)
+    newton_iterations = 3
 
     def __init__(self, robot: ActuatedArm, sample_time: float, hidden: int = 16, substeps: int = 1,
                  n_instances: int = 1, seed: int = 0, velocity_iterations: int = 3, velocity_scale: float = 0.5,
@@ -546,29 +549,22 @@ class HybridPredictor(OffsetModel):
         gamma = theta_next - self.output(theta, theta_prev, u, u_prev)
         return 0.5 * (gamma ** 2).sum()
 
-    def input_offset_for(self, theta_next: torch.Tensor, theta: torch.Tensor, theta_prev: torch.Tensor,
-                         u: torch.Tensor, u_prev: torch.Tensor | None = None, start: torch.Tensor | None = None,
-                         bound: float | torch.Tensor = math.inf, iterations: int = 3) -> torch.Tensor:
-        """The constant input offset v (B, n) (input units) with which the model, v added to u(k)
-        and u(k−1), reproduces θ(k+1) from θ(k), θ(k−1): Newton's method on the n × n Jacobian
-        of θ̂(k+1) in v (through the step and the velocity shooting), from ``start`` (default 0),
-        each iterate clipped to ±``bound``. No gradient flows."""
+    def input_response(self, theta: torch.Tensor, theta_prev: torch.Tensor, u: torch.Tensor,
+                       u_prev: torch.Tensor | None, v: torch.Tensor) -> InputResponse:
+        """θ̂(k+1) (B, n) rad with v (B, n) added to u(k) and u(k−1), without other offsets, and its
+        n × n Jacobian in v (B, n, n), through the step and the velocity shooting (regular: v
+        moves the joints through the arm's inertia). No gradient flows."""
         self._check(theta, theta_prev, u, u_prev)
         assert u_prev is not None
         b, n = theta.shape
-        th, tp, un, upn, target = (self._np(x) for x in (theta, theta_prev, u, u_prev, theta_next))
+        th, tp, un, upn, vn = (self._np(x) for x in (theta, theta_prev, u, u_prev, v))
         w = self._weights(b)
-        v = np.zeros((b, n)) if start is None else self._np(start).copy()
-        lim = np.broadcast_to(self._np(torch.as_tensor(bound, dtype=torch.float64)), (n,))
-        eye = np.broadcast_to(np.eye(n), (b, n, n))
-        for _ in range(int(iterations)):
-            vel, dvel = self._shoot(th, tp, upn + v, w, None, with_input_tangent=True)
-            assert dvel is not None
-            q1, _, jq, _ = self._step(th, vel, un + v, w, None, np.zeros((b, n, n)), dvel, eye)
-            assert jq is not None
-            step = np.linalg.solve(jq, (target - q1)[..., None])[..., 0]
-            v = np.clip(v + np.where(np.isfinite(step), step, 0.0), -lim, lim)
-        return torch.nan_to_num(torch.from_numpy(v).to(theta), nan=0.0)
+        vel, dvel = self._shoot(th, tp, upn + vn, w, None, with_input_tangent=True)
+        assert dvel is not None
+        q1, _, jq, _ = self._step(th, vel, un + vn, w, None, np.zeros((b, n, n)), dvel,
+                                  np.broadcast_to(np.eye(n), (b, n, n)))
+        assert jq is not None
+        return InputResponse(torch.from_numpy(q1).to(theta), torch.from_numpy(np.ascontiguousarray(jq)).to(theta))
 
     def extra_repr(self) -> str:
         return (f"n_joints={self.n_joints}, hidden={self.hidden}, substeps={self.substeps}, "

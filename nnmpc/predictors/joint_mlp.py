@@ -59,7 +59,7 @@ import torch
 from torch import nn
 
 from nnmpc.linalg import batched_matmul, rowwise_matmul
-from nnmpc.predictors.base import OffsetModel
+from nnmpc.predictors.base import InputResponse, OffsetModel
 
 Target = Literal["angle", "increment"]
 _TARGETS = ("angle", "increment")
@@ -430,64 +430,33 @@ class JointMLPPredictor(OffsetModel):
         state = torch.cat([theta, theta - theta_prev], dim=-1)
         return self._out(self._hidden(state, u, u_prev, self._effective_hidden()))
 
-    def input_offset_for(
-        self,
-        theta_next: torch.Tensor,
-        theta: torch.Tensor,
-        theta_prev: torch.Tensor,
-        u: torch.Tensor,
-        u_prev: torch.Tensor | None = None,
-        start: torch.Tensor | None = None,
-        bound: float | torch.Tensor = 24.0,
-        iterations: int = 4,
-    ) -> torch.Tensor:
-        """The constant input offset v (B, n) that makes the model reproduce a measured
-        transition: w_i φ_i(θ, Δθ, u + v[, u(k−1) + v]) = x_i(θ_next) for every joint (v enters
-        both inputs, as :meth:`rollout` applies it), solved by Newton's method from ``start``
-        (default 0), each iterate clipped to ±``bound`` (one value or (n,)). A load torque enters
-        the motor equation exactly as a voltage does (docs/model.md#eq-12), so this is offset-free MPC's
-        input-disturbance estimate. No gradient flows.
-
-        With the paper's per-joint inputs joint i's net sees only v_i: n scalar equations (a
-        joint whose output is flat in v keeps its iterate). With every joint's input (``all``,
-        ``all+prev``) they are coupled: each iterate solves the n × n Newton system J Δv = r,
-        J_ij = ∂x̂_i/∂v_j, batched, in the damped least-squares form
-        (JᵀJ + μ diag(JᵀJ) + δ I) Δv = Jᵀ r (μ = 1e-9, δ tiny), so a singular J (an input that no
-        output sees) gives the minimum-norm step instead of a blow-up.
-
-        (Giving u(k−1) the previous sample's estimate instead, so that only u(k) carries the new
-        one, makes the recursion unstable with the packaged checkpoint: its estimates alternate
-        in sign and grow.)"""
+    def input_response(self, theta: torch.Tensor, theta_prev: torch.Tensor, u: torch.Tensor,
+                       u_prev: torch.Tensor | None, v: torch.Tensor) -> InputResponse:
+        """x̂(v) = w φ(θ, Δθ, u + v[, u(k−1) + v]) (B, n) in target units (v enters both inputs,
+        as :meth:`rollout` applies it) and ∂x̂/∂v: with the paper's per-joint inputs the diagonal
+        (B, n) (joint i's net sees only v_i), with every joint's input (``all``, ``all+prev``)
+        the Jacobian (B, n, n), J_ij = Σ_k w_ik (1 − tanh²) ∂pre_ik/∂v_j, which may be singular.
+        No gradient flows."""
         self._check(theta, theta_prev, u, u_prev)
         with torch.no_grad():
             a, wv, wp, b = self._effective_hidden()
             state = torch.cat([theta, theta - theta_prev], dim=-1)
             w_h, bias = self._instance_weights(theta.shape[0])
-            target = self.target_of(theta_next, theta)
-            v = torch.zeros_like(theta) if start is None else start.to(theta.dtype).clone()
-            lim = torch.as_tensor(bound, dtype=theta.dtype, device=theta.device)
             if self.couples_inputs:
-                v = self._coupled_offset(state, u, u_prev, (a, wv, wp, b), w_h, bias, target, v, lim, iterations)
-                return torch.nan_to_num(v, nan=0.0)
+                return self._coupled_response(state, u, u_prev, (a, wv, wp, b), w_h, bias, v)
             pre0 = rowwise_matmul(state, a).view(theta.shape[0], self.n_joints, self.hidden) + u.unsqueeze(-1) * wv + b
             gain = wv
             if wp is not None:
                 assert u_prev is not None  # _check enforces it
                 pre0 = pre0 + u_prev.unsqueeze(-1) * wp
                 gain = wv + wp
-            for _ in range(iterations):
-                act = torch.tanh(pre0 + v.unsqueeze(-1) * gain)
-                r = target - (torch.linalg.vecdot(act, w_h) + bias)
-                slope = torch.linalg.vecdot((1 - act * act) * gain, w_h)  # ∂x/∂v (B, n)
-                ok = slope.abs() > 1e-9
-                v = torch.where(ok, v + r / torch.where(ok, slope, torch.ones_like(slope)), v)
-                v = torch.maximum(torch.minimum(v, lim), -lim)
-            return torch.nan_to_num(v, nan=0.0)
+            act = torch.tanh(pre0 + v.unsqueeze(-1) * gain)
+            value = torch.linalg.vecdot(act, w_h) + bias
+            return InputResponse(value, torch.linalg.vecdot((1 - act * act) * gain, w_h))  # ∂x_i/∂v_i (B, n)
 
-    def _coupled_offset(self, state: torch.Tensor, u: torch.Tensor, u_prev: torch.Tensor | None, eff: _Hidden,
-                        w_h: torch.Tensor, bias: torch.Tensor, target: torch.Tensor, v: torch.Tensor,
-                        lim: torch.Tensor, iterations: int) -> torch.Tensor:
-        """Batched damped Newton on the n × n Jacobian for "all" inputs (see :meth:`input_offset_for`)."""
+    def _coupled_response(self, state: torch.Tensor, u: torch.Tensor, u_prev: torch.Tensor | None, eff: _Hidden,
+                          w_h: torch.Tensor, bias: torch.Tensor, v: torch.Tensor) -> InputResponse:
+        """:meth:`input_response` for "all" inputs: the n × n Jacobian, batched."""
         a, wv, wp, b = eff
         batch, n, h = state.shape[0], self.n_joints, self.hidden
         pre0 = rowwise_matmul(state, a) + rowwise_matmul(u, wv) + b.reshape(-1)  # (B, n·h)
@@ -495,21 +464,11 @@ class JointMLPPredictor(OffsetModel):
         if wp is not None:
             assert u_prev is not None  # _check enforces it
             pre0 = pre0 + rowwise_matmul(u_prev, wp)
-        gain3 = gain.view(n, n, h)  # [input j, joint i, unit k]
-        eye = torch.eye(n, dtype=v.dtype, device=v.device)
-        for _ in range(iterations):
-            act = torch.tanh(pre0 + rowwise_matmul(v, gain)).view(batch, n, h)
-            r = target - (torch.linalg.vecdot(act, w_h) + bias)  # (B, n)
-            # J[b, i, j] = Σ_k w_ik (1 − act_ik²) gain[j, i, k]
-            jac = torch.einsum("bik,jik->bij", (1 - act * act) * w_h, gain3)
-            jtj = jac.transpose(1, 2) @ jac
-            diag = torch.diagonal(jtj, dim1=1, dim2=2)
-            scale = diag.amax(-1, keepdim=True).clamp_min(1e-300)[..., None]
-            lhs = jtj + 1e-9 * torch.diag_embed(diag) + 1e-14 * scale * eye
-            step = torch.linalg.solve(lhs, (jac.transpose(1, 2) @ r.unsqueeze(-1)))[..., 0]
-            v = torch.where(torch.isfinite(step), v + step, v)
-            v = torch.maximum(torch.minimum(v, lim), -lim)
-        return v
+        act = torch.tanh(pre0 + rowwise_matmul(v, gain)).view(batch, n, h)
+        value = torch.linalg.vecdot(act, w_h) + bias  # (B, n)
+        # J[b, i, j] = Σ_k w_ik (1 − act_ik²) gain[j, i, k]
+        jac = torch.einsum("bik,jik->bij", (1 - act * act) * w_h, gain.view(n, n, h))
+        return InputResponse(value, jac, may_be_singular=True)
 
     def target_of(self, theta_next: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
         """The output layer's target x (B, n): θ(k+1) (angle) or θ(k+1) − θ(k) (increment)."""

@@ -46,7 +46,7 @@ def child(samples: int, recording: bool) -> dict[str, object]:
     from _common import setup
     from hydra import compose, initialize_config_dir
 
-    from nnmpc.runner import CONF_DIR
+    from nnmpc.runner import CONF_DIR, recording_observer
     from nnmpc.sim.closed_loop import run_closed_loop
 
     setup(1)
@@ -65,7 +65,8 @@ def child(samples: int, recording: bool) -> dict[str, object]:
         cfg = compose("config", overrides=["scenario=rectangle_dynamic", f"scenario.duration={duration}",
                                            f"scenario.reference.laps={laps}", "progress=false",
                                            f"run_dir={tmp}", f"logger.enabled={recording}"])
-        metrics = run_closed_loop(cfg, Path(tmp), progress=False, on_sample=on_sample)
+        metrics = run_closed_loop(cfg, Path(tmp), progress=False, on_sample=on_sample,
+                                  observers=[recording_observer(cfg, Path(tmp))])
         rrd = Path(tmp) / "run.rrd"
         rrd_mib, chunks = 0.0, 0
         if rrd.exists():

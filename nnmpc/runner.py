@@ -376,7 +376,7 @@ def run(cfg: DictConfig, prepared: Prepared | None = None) -> dict[str, Any]:
                     assert prepared.draws  # prepare() draws them for closed loops
                     metrics = run_closed_loop(cfg, run_dir, progress=bool(cfg.get("progress", True)),
                                               robot=prepared.robot, scenarios=prepared.draws,
-                                              observers=[recording(cfg, run_dir)])
+                                              observers=[recording_observer(cfg, run_dir)])
             except OSError as exc:  # the loop could not write its results (a full disk, ...)
                 wrote_results = (run_dir / "metrics.json").exists()
                 if exc.errno not in WRITE_ERRNOS:
@@ -411,7 +411,7 @@ def run(cfg: DictConfig, prepared: Prepared | None = None) -> dict[str, Any]:
         lock.release()
 
 
-def recording(cfg: DictConfig, run_dir: Path) -> Observer:
+def recording_observer(cfg: DictConfig, run_dir: Path) -> Observer:
     """The closed loop's Rerun recording (``cfg.logger``, a relative path inside ``run_dir``), an
     observer of the loop that opens its logger when the run starts."""
     from nnmpc.sim.closed_loop import resolve_path

@@ -151,6 +151,13 @@ def test_imports_only_go_down_the_layers():
     assert upward == []
 
 
+def test_the_loop_imports_no_recording():
+    """The simulation layer knows nothing of Rerun: the recording is an observer the runner attaches."""
+    edges = sorted(f"{a} -> {b}" for a, targets in _graph().items() for b in targets
+                   if _top(a) == "sim" and _top(b) == "viz")
+    assert edges == []
+
+
 def test_the_checks_can_fail():
     """The checks see a cycle and an upward edge where there is one."""
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]

@@ -223,10 +223,10 @@ def run_closed_loop(cfg: DictConfig, run_dir: Path, progress: bool = True,
     chain: list[Observer] = [ProgressObserver(progress), history, results, *extra, snapshots]
     world, timing = run.world, run.timing
     horizon = HorizonError(run.controller.model, run.controller.horizon, torch.device(run.campaign.device))
+    for obs in chain:  # what cannot start (a recording that cannot be opened) stops the run before any result
+        obs.on_start(run)
     interrupted: BaseException | None = None
     try:
-        for obs in chain:
-            obs.on_start(run)
         clearance = world.true_clearance(world.plant.theta[:, None], np.array([0.0]))
         for k in range(run.n_samples):
             record = _sample(run, k, clearance, horizon)

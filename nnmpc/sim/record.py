@@ -119,11 +119,13 @@ class SampleRecord:
 class Observer:
     """Something that watches a closed loop; every method is optional (the defaults do nothing).
 
-    ``on_start(run)`` before sample 0; ``on_sample(record)`` after each completed sample, in the
-    order the observers were given; ``flush()`` when a snapshot makes what was observed durable;
-    ``on_end(error)`` once at the end (``error``: what stopped the run early, or None), after the
-    results are written. An observer whose ``on_end`` raises is reported in the metrics as
-    ``<name>_error`` (the run's results are kept)."""
+    ``on_start(run)`` before sample 0 (an error there stops the run before anything is written,
+    and no observer is ended: open resources here, log to them from the first sample);
+    ``on_sample(record)`` after each completed sample, in the order the observers were given;
+    ``flush()`` when a snapshot makes what was observed durable; ``on_end(error)`` once at the end
+    (``error``: what stopped the run early, or None), after the results are written. An observer
+    whose ``on_end`` raises is reported in the metrics as ``<name>_error`` (the run's results are
+    kept)."""
 
     #: the name in ``<name>_error`` of the metrics
     name = "observer"

@@ -28,7 +28,8 @@ class ControllerState:
         adapt_skipped_total: adaptation rows skipped over the run; measurement_holds: samples
             × robots at which the model's estimate replaced the measurement.
         frozen: (B,) bool, robots whose adaptation a :class:`~nnmpc.controller.guard.StepGuard`
-            froze (their next updates are skipped and counted), or None.
+            froze: their updates are skipped (and counted, with the event "frozen by the guard")
+            until the guard clears it; None: none.
     """
 
     k: int = 0

@@ -8,6 +8,7 @@ from nnmpc.mpc.solvers.compiled import CompiledProjectedNewton
 from nnmpc.mpc.solvers.compiled_gauss_newton import CompiledProjectedGaussNewton
 from nnmpc.mpc.solvers.first_order import LBFGS, Adam
 from nnmpc.mpc.solvers.gauss_newton import ProjectedGaussNewton
+from nnmpc.mpc.solvers.mppi import MPPI
 from nnmpc.mpc.solvers.newton import SquashedNewton
 from nnmpc.mpc.solvers.pnewton import ProjectedNewton
 from nnmpc.mpc.solvers.slsqp import SLSQP
@@ -15,6 +16,7 @@ from nnmpc.mpc.solvers.slsqp import SLSQP
 __all__ = [
     "BFGS",
     "LBFGS",
+    "MPPI",
     "SLSQP",
     "Adam",
     "CasadiSolver",

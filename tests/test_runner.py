@@ -29,7 +29,7 @@ GROUPS = {
     "adaptation": ["lyapunov", "sgd", "adam", "none"],
     "object_predictor": ["nn", "const_velocity", "const_accel"],
     "solver": ["pgn", "pgn_compiled", "pnewton", "pnewton_compiled", "newton", "bfgs", "lbfgs", "adam", "slsqp",
-               "casadi"],
+               "casadi", "mppi"],
     "profile": ["steps", "random"],
 }
 EXPERIMENTS = ["paper_fig6", "paper_fig15", "paper_fig22", "paper_fig28"]

@@ -58,7 +58,7 @@ from nnmpc.mpc.solvers.base import Optimum, Solver
 
 __all__ = ["ENGINES", "INSTALL_HINT", "MPPI", "MissingExtraError"]
 
-INSTALL_HINT = "pip install 'nnmpc[mppi]' (or pip install 'pytorch-mppi>=0.9')"
+INSTALL_HINT = "pip install 'nnmpc[mppi]' (or pip install 'pytorch-mppi>=0.9,<0.10')"
 #: the sampling engines (module docstring)
 ENGINES = ("pytorch_mppi", "torch")
 #: the cost a non-finite sample is given (finite, so that the weights of a row stay defined)

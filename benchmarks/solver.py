@@ -4,6 +4,7 @@
     .venv/bin/python benchmarks/solver.py --cpu-time       # thread CPU time (on a shared machine)
     .venv/bin/python benchmarks/solver.py --quick          # 20 problems, B = 256, no sweep
     .venv/bin/python benchmarks/solver.py --no-compile     # skip the compiled solver
+    .venv/bin/python benchmarks/solver.py --quick --mppi   # MPPI against pgn (benchmarks/_mppi_rows.py)
 
 Problems: states along scenario S2 (rectangle path, static cube A, the moving sphere of docs/model.md#scenarios
 [50]-[51] with τ = t − 10), recorded from a closed loop in which the oracle model drives the
@@ -77,6 +78,18 @@ SOLVERS: dict[str, Callable[[MPCObjective, torch.Tensor], Solver]] = {
     "pnewton_compiled": lambda obj, u: CompiledProjectedNewton(obj, u),
 }
 COMPILED_SOLVERS = {COMPILED, "pnewton_compiled"}
+MPPI_SOLVERS = {"mppi": "pytorch_mppi", "mppi_torch": "torch"}  # conf/solver/mppi.yaml, per engine
+
+
+def _mppi_solver(engine: str) -> Callable[[MPCObjective, torch.Tensor], Solver]:
+    def build(obj: MPCObjective, u: torch.Tensor) -> Solver:
+        from _mppi_rows import mppi
+
+        return mppi(obj, u, engine=engine)
+    return build
+
+
+SOLVERS.update({name: _mppi_solver(engine) for name, engine in MPPI_SOLVERS.items()})
 
 
 # ----------------------------------------------------------------------------- problems
@@ -300,6 +313,37 @@ def profile_solve(solver: ProjectedGaussNewton, problem: MPCProblem, warm: torch
     return out
 
 
+# ----------------------------------------------------------------------------- MPPI
+def add_mppi_arguments(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--mppi", action="store_true",
+                    help="only MPPI against pgn on the same problems (benchmarks/_mppi_rows.py; "
+                         "pip install -e '.[mppi]')")
+    ap.add_argument("--mppi-tune", choices=sorted(MPPI_SOLVERS.values()), default=None,
+                    help="tune MPPI (this engine) on other S2 states than the reported ones")
+    ap.add_argument("--mppi-closed-loop", action="store_true",
+                    help="with --mppi: also S2 and panda_dynamic closed loops with pgn and mppi")
+
+
+def mppi_figures(args: argparse.Namespace, obj: MPCObjective, u_max: torch.Tensor, probs: Problems, idx: list[int],
+                 n_states: int, clock: Callable[[], float]) -> bool:
+    """The MPPI figures when asked for (``--mppi``, ``--mppi-tune``); True when they were the run."""
+    if not (args.mppi or args.mppi_tune):
+        return False
+    from _mppi_rows import closed_loop, mppi_rows, tune, tuning_indices
+
+    command = "python benchmarks/solver.py " + " ".join(sys.argv[1:])
+    if args.mppi_tune:
+        tune(obj, u_max, probs, tuning_indices(n_states, idx), clock, engine=args.mppi_tune)
+        return True
+    print(f"{len(idx)} S2 problems, N_P = 5, N_C = 2, learned model; MPPI against pgn; clock: "
+          f"{'thread CPU time' if args.cpu_time else 'wall'}")
+    mppi_rows(obj, u_max, probs, idx, clock, command)
+    if args.mppi_closed_loop:
+        print("\nclosed loop (one run each, this process):")
+        closed_loop(command)
+    return True
+
+
 # ----------------------------------------------------------------------------- main
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -319,6 +363,7 @@ def main() -> None:
     ap.add_argument("--casadi", action="store_true",
                     help="also the CasADi IPOPT/SQP rows (benchmarks/_casadi_rows.py; pip install -e '.[bench]')")
     ap.add_argument("--casadi-only", action="store_true", help="only the CasADi rows")
+    add_mppi_arguments(ap)
     args = ap.parse_args()
     if args.compile_probe:
         compile_probe(args)
@@ -342,6 +387,8 @@ def main() -> None:
                     command="python benchmarks/solver.py " + " ".join(sys.argv[1:]))
         if args.casadi_only:
             return
+    if mppi_figures(args, obj, u_max, probs, idx, n_states, clock):
+        return
     print(f"{n_main} S2 problems, N_P = 5, N_C = 2, learned model; clock: "
           f"{'thread CPU time' if args.cpu_time else 'wall'}")
 

@@ -129,15 +129,15 @@ def test_bad_options_name_their_key(objective, option, value, key):
 def test_config_instantiates(objective):
     cfg = OmegaConf.load("conf/solver/mppi.yaml")
     s = instantiate(cfg)(objective, u_max=torch.full((4,), U_MAX, dtype=F64))
-    assert type(s) is MPPI and s.engine == "pytorch_mppi"
+    assert type(s) is MPPI and s.engine == "torch"
 
 
 def test_missing_extra_is_a_user_error_with_the_install_line(objective, monkeypatch):
     monkeypatch.setitem(sys.modules, "pytorch_mppi", None)
     with pytest.raises(MissingExtraError, match=r"pip install 'nnmpc\[mppi\]'") as info:
-        MPPI(objective, U_MAX)
+        MPPI(objective, U_MAX, engine="pytorch_mppi")
     assert isinstance(info.value, UserError)
-    MPPI(objective, U_MAX, engine="torch")  # the engine written here needs no extra
+    MPPI(objective, U_MAX)  # the default engine, written here, needs no extra
 
 
 def test_runner_exits_2_with_the_install_line_without_the_extra(tmp_path, monkeypatch, capsys):
@@ -146,8 +146,8 @@ def test_runner_exits_2_with_the_install_line_without_the_extra(tmp_path, monkey
     monkeypatch.setitem(sys.modules, "pytorch_mppi", None)
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv("HYDRA_FULL_ERROR", raising=False)
-    monkeypatch.setattr(sys, "argv", ["nnmpc-run", "solver=mppi", "scenario.duration=1.0", "progress=false",
-                                      "logger.enabled=false", f"run_dir={tmp_path / 'run'}"])
+    monkeypatch.setattr(sys, "argv", ["nnmpc-run", "solver=mppi", "solver.engine=pytorch_mppi", "scenario.duration=1.0",
+                                      "progress=false", "logger.enabled=false", f"run_dir={tmp_path / 'run'}"])
     with pytest.raises(SystemExit) as info:
         runner.main()
     assert info.value.code == 2

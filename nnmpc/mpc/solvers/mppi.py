@@ -17,22 +17,29 @@ never returns a plan worse than its warm start.
 
 Two engines do the sampling and the update (``engine``):
 
-- ``pytorch_mppi`` (the default; the ``mppi`` extra, ``pip install 'nnmpc[mppi]'``): the
+- ``torch`` (the default): the update above, written here in torch: the mean itself evaluated as
+  sample 0 of every iteration (K + 1 rows per row, one objective call), the noise (K, d), shared by
+  all rows, from a :class:`torch.Generator` seeded with ``seed`` at every solve. No extra needed.
+- ``pytorch_mppi`` (the ``mppi`` extra, ``pip install 'nnmpc[mppi]'``; without it this engine
+  raises :class:`MissingExtraError`, and ``nnmpc-run`` exits 2 with the install line): the
   :class:`pytorch_mppi.MPPI_Batched` update of the PyPI package ``pytorch-mppi``, one environment per
-  row. Its interface is per step (dynamics (N·K, n_x) → (N·K, n_x) and a running cost per step of the
-  horizon), and this objective is a cost of the whole plan through a model with history
-  (θ(k−1), u(k−1), the disturbance estimate) and moving obstacles, so the adaptor's "state" is the
-  plan built so far: the dynamics writes u_t into it, the running cost is zero until the last step
-  of N_C, where one objective call evaluates all R·K plans. The package draws its noise from the
-  global RNG, (K, N_C, n) shared by all environments: it is drawn under
-  :func:`torch.random.fork_rng` seeded with ``seed`` at every solve (the caller's RNG is left as it
-  was, and a row solved in a batch sees the noise it sees alone). Its weights carry the
-  information-theoretic control cost λ·Uᵀ Σ⁻¹ ε, which pulls the mean toward zero input: MPPI then
-  minimises J plus a control cost that this objective does not have (the package offers no switch).
-- ``torch``: the update above written here in torch, without that control-cost term, with the
-  mean itself evaluated as sample 0 of every iteration (K + 1 rows per row) and its noise
-  (K, d), shared by all rows, from a :class:`torch.Generator` seeded with ``seed`` at every solve.
-  It needs no extra.
+  row, kept as the baseline that users of that package get. Its interface is per step (dynamics
+  (N·K, n_x) → (N·K, n_x) and a running cost per step of the horizon), and this objective is a cost
+  of the whole plan through a model with history (θ(k−1), u(k−1), the disturbance estimate) and
+  moving obstacles, so the adaptor's "state" is the plan built so far: the dynamics writes u_t into
+  it, the running cost is zero until the last step of N_C, where one objective call evaluates all
+  R·K plans. The package draws its noise from the global RNG, (K, N_C, n) shared by all
+  environments: it is drawn under :func:`torch.random.fork_rng` seeded with ``seed`` at every solve
+  (the caller's RNG is left as it was). The warm start is evaluated first (the package does not
+  evaluate its mean).
+
+Why the update is written here: the package's weights carry the information-theoretic control cost
+of Williams et al., exp(−(S_k + λ Σ_t U_tᵀ Σ⁻¹ ε_k,t) / λ) = exp(−S_k / λ) · exp(−Σ_t U_tᵀ Σ⁻¹ ε_k,t),
+whose second factor does not depend on λ and, with U in volts and σ a fraction of u_max, dominates:
+the mean is pulled toward zero input, an optimum of J plus a control cost this objective does not
+have, and the package offers no switch for it (``u_scale`` cancels out of the term). On the S2
+problems its mean stops improving after two iterations and its result is its best sample
+(``benchmarks/solver.py --mppi``).
 
 Either way a row's noise does not depend on the other rows, so a batched solve equals B single
 solves (to the round-off of the batched products), and the closed loop draws the same noise
@@ -60,7 +67,7 @@ __all__ = ["ENGINES", "INSTALL_HINT", "MPPI", "MissingExtraError"]
 
 INSTALL_HINT = "pip install 'nnmpc[mppi]' (or pip install 'pytorch-mppi>=0.9,<0.10')"
 #: the sampling engines (module docstring)
-ENGINES = ("pytorch_mppi", "torch")
+ENGINES = ("torch", "pytorch_mppi")
 #: the cost a non-finite sample is given (finite, so that the weights of a row stay defined)
 _BAD_COST = 1e30
 
@@ -88,7 +95,7 @@ class MPPI(Solver):
         temperature: λ > 0, cost units.
         noise: σ > 0 of the perturbations, x = u / u_max units.
         noise_decay: factor in (0, 1] on σ after each iteration.
-        engine: ``"pytorch_mppi"`` (the package) or ``"torch"`` (written here).
+        engine: ``"torch"`` (written here) or ``"pytorch_mppi"`` (the package's update).
 
     Raises:
         ValueError: a bad option (naming its ``solver.`` key).
@@ -101,7 +108,7 @@ class MPPI(Solver):
     def __init__(self, objective: MPCObjective, u_max: float | torch.Tensor, multi_start: int = 1, seed: int = 0,
                  dtype: torch.dtype = torch.float64, samples: int = 256, iterations: int = 4,
                  temperature: float = 1e-3, noise: float = 0.1, noise_decay: float = 1.0,
-                 engine: str = "pytorch_mppi"):
+                 engine: str = "torch"):
         super().__init__(objective, u_max, multi_start, seed, dtype)
         if isinstance(samples, bool) or int(samples) != samples or samples < 1:
             raise ValueError(f"solver.samples={samples!r} is invalid: allowed an integer >= 1")

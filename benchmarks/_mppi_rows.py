@@ -151,7 +151,8 @@ def mppi_rows(obj: MPCObjective, u_max: torch.Tensor, probs: Any, idx: list[int]
 def tune(obj: MPCObjective, u_max: torch.Tensor, probs: Any, idx: list[int], clock: Callable[[], float],
          engine: str = "torch") -> list[dict[str, object]]:
     """The --mppi-tune grid on the problems ``idx``: per setting, the cost at pgn's median time
-    there (iterations fitted to the budget from the anytime curve), best first."""
+    there (iterations fitted to the budget from the anytime curve), best first (the rule below;
+    ``conf/solver/mppi.yaml`` holds the first row)."""
     pgn_t, pgn_c = _solve_all(ProjectedGaussNewton(obj, u_max), probs, idx, clock)
     budget = statistics.median(pgn_t)
     print(f"tuning on {len(idx)} problems {idx}; pgn median {1e3 * budget:.1f} ms")
@@ -163,7 +164,10 @@ def tune(obj: MPCObjective, u_max: torch.Tensor, probs: Any, idx: list[int], clo
         row = {**settings, **equal_time(curve, pgn_c, budget)}
         rows.append(row)
         print(row, flush=True)
-    rows.sort(key=lambda r: (-r["share_within_0.1%"], r["cost_ratio_median"]))  # type: ignore[operator]
+    # the rule: settings whose worst problem is within 1 % of pgn first (a stuck solve is a bad
+    # closed loop), then the most problems within 0.1 %, then the lowest median cost ratio
+    rows.sort(key=lambda r: (r["worst_rel_cost"] > 1e-2, -r["share_within_0.1%"],  # type: ignore[operator]
+                             r["cost_ratio_median"]))
     print()
     print_table(rows[:15], [*keys, "iterations", "median_ms", "cost_ratio_median", "share_within_0.1%",
                             "worst_rel_cost"])

@@ -5,10 +5,12 @@
 _target_: nnmpc.mpc.solvers.MPPI
 _partial_: true
 engine: torch             # torch (the update written here) | pytorch_mppi (the PyPI package's MPPI_Batched; the mppi extra)
-samples: 256              # K perturbed plans per problem and iteration
-iterations: 4             # MPPI updates per solve
-temperature: 1.0e-3       # lambda, cost units
-noise: 0.1                # sigma of the perturbations, u / u_max units
-noise_decay: 1.0          # factor on sigma after each iteration
+# samples, temperature, noise, noise_decay: tuned (benchmarks/solver.py --quick --cpu-time --mppi-tune torch)
+# on 12 recorded S2 states other than the reported ones, at pgn's median time; iterations: what fits in it
+samples: 32               # K perturbed plans per problem and iteration
+iterations: 6             # MPPI updates per solve
+temperature: 1.0e-2       # lambda, cost units
+noise: 0.05               # sigma of the perturbations, u / u_max units
+noise_decay: 0.7          # factor on sigma after each iteration
 multi_start: 1
 seed: 0                   # the noise (the same draws at every solve and for every problem)

@@ -14,8 +14,9 @@ same recorded S2 problems (B = 1, the recording's warm start) in one process:
 5. with ``--mppi-closed-loop``: ``experiment=paper_fig15`` (S2) and ``experiment=panda_dynamic``
    with ``solver=pgn`` and ``solver=mppi`` in turn, in this process: RMSE, collisions, solve median.
 
-MPPI's settings were tuned with ``--mppi-tune`` on other problems than those reported: recorded
-S2 states between the reported ones (:func:`tuning_indices`), whose pgn median time is the budget.
+MPPI's settings were tuned on other problems than those reported: ``conf/solver/mppi.yaml``'s on
+the S1 closed loop (``--mppi-tune-loop``), :data:`STATIC_TUNED` on recorded S2 states between the
+reported ones (``--mppi-tune``, :func:`tuning_indices`), whose pgn median time is the budget.
 """
 
 from __future__ import annotations
@@ -41,7 +42,10 @@ CONFIG = Path(__file__).resolve().parents[1] / "conf" / "solver" / "mppi.yaml"
 ITERATIONS = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64)
 #: "reached pgn's cost": within this relative margin
 REACH_RTOL = 1e-3
-ENGINES = {"mppi": "pytorch_mppi", "mppi_torch": "torch"}
+ENGINES = {"mppi": "torch", "mppi_package": "pytorch_mppi"}  # row name: engine
+#: the settings --mppi-tune chose on the 12 tuning states (for the static problems alone: small steps
+#: that refine a good warm start; conf/solver/mppi.yaml holds those of the closed-loop tuning)
+STATIC_TUNED = {"samples": 32, "temperature": 1e-2, "noise": 0.05, "noise_decay": 0.7, "iterations": 6}
 #: the --mppi-tune grid (the engines share it)
 TUNE_GRID = {"samples": (16, 32, 64, 128), "temperature": (1e-3, 3e-3, 1e-2), "noise": (0.03, 0.05, 0.1),
              "noise_decay": (1.0, 0.85, 0.7)}
@@ -119,10 +123,12 @@ def mppi_rows(obj: MPCObjective, u_max: torch.Tensor, probs: Any, idx: list[int]
     rows = [{"solver": "pgn", "n": len(idx), "median_ms": 1e3 * budget, "median_cost": statistics.median(pgn_c),
              "cost_ratio_vs_pgn": 1.0, "share_within_0.1%": 1.0}]
     out: dict[str, object] = {"problems": idx, "pgn": {"times": pgn_t, "costs": pgn_c}}
-    for name, engine in ENGINES.items():
-        t, c = _solve_all(mppi(obj, u_max, engine=engine), probs, idx, clock)
+    variants = {**{name: {"engine": engine} for name, engine in ENGINES.items()},
+                "mppi static-tuned": {"engine": "torch", **STATIC_TUNED}}
+    for name, settings in variants.items():
+        t, c = _solve_all(mppi(obj, u_max, **settings), probs, idx, clock)
         rel = np.asarray(c) / np.asarray(pgn_c) - 1.0
-        rows.append({"solver": f"{name} (yaml)", "n": len(idx), "median_ms": 1e3 * statistics.median(t),
+        rows.append({"solver": name, "n": len(idx), "median_ms": 1e3 * statistics.median(t),
                      "median_cost": statistics.median(c), "cost_ratio_vs_pgn": float(np.median(rel) + 1.0),
                      "share_within_0.1%": float(np.mean(rel <= REACH_RTOL)), "worst_rel_cost": float(rel.max())})
     print_table(rows, ["solver", "n", "median_ms", "median_cost", "cost_ratio_vs_pgn", "share_within_0.1%",
@@ -130,8 +136,8 @@ def mppi_rows(obj: MPCObjective, u_max: torch.Tensor, probs: Any, idx: list[int]
     out["rows"] = rows
     if curves:
         eq_rows, reach_rows = [], []
-        for name, engine in ENGINES.items():
-            curve = anytime(obj, u_max, probs, idx, clock, engine=engine)
+        for name, settings in variants.items():
+            curve = anytime(obj, u_max, probs, idx, clock, **{k: v for k, v in settings.items() if k != "iterations"})
             out[f"{name}_curve"] = {it: {"times": t, "costs": c} for it, (t, c) in curve.items()}
             eq_rows.append({"solver": name, "budget_ms": 1e3 * budget, **equal_time(curve, pgn_c, budget)})
             reach_rows.append({"solver": name, **time_to_reach(curve, pgn_c, pgn_t)})
@@ -172,6 +178,42 @@ def tune(obj: MPCObjective, u_max: torch.Tensor, probs: Any, idx: list[int], clo
     print_table(rows[:15], [*keys, "iterations", "median_ms", "cost_ratio_median", "share_within_0.1%",
                             "worst_rel_cost"])
     write_json(f"solver_mppi_tune_{engine}", {"problems": idx, "pgn_budget_ms": 1e3 * budget, "rows": rows})
+    return rows
+
+
+#: the --mppi-tune-loop grid: (samples, iterations) pairs of about pgn's solve time, then the rest
+LOOP_GRID = {"samples_iterations": ((32, 6), (64, 4), (128, 2)), "noise": (0.2, 0.35, 0.5),
+             "temperature": (1e-2, 3e-2, 1e-1), "noise_decay": (0.7, 1.0)}
+#: the tuning closed loop: S1 (another experiment than the reported S2), its first 40 s
+LOOP_TUNE = ["experiment=paper_fig6", "scenario.duration=40"]
+
+
+def _loop_metrics(overrides: list[str]) -> dict[str, Any]:
+    import nnmpc
+
+    with tempfile.TemporaryDirectory() as tmp:
+        res = nnmpc.run([*overrides, "logger.enabled=false", "progress=false"], run_dir=Path(tmp) / "run")
+    return res.metrics
+
+
+def tune_closed_loop(command: str) -> list[dict[str, object]]:
+    """The --mppi-tune-loop grid on the S1 closed loop (:data:`LOOP_TUNE`): RMSE, collisions and the
+    solve median per setting, pgn first; best (lowest RMSE without collisions) first."""
+    ref = _loop_metrics([*LOOP_TUNE, "solver=pgn"])
+    rows: list[dict[str, object]] = [{"solver": "pgn", "rmse_cm": 100 * ref["tracking_rmse_m"],
+                                      "collisions": ref["collisions"],
+                                      "solve_ms_median": ref["solve_time_ms"]["median"]}]
+    print(rows[0], flush=True)
+    for (k, it), sigma, lam, decay in itertools.product(*LOOP_GRID.values()):
+        settings = {"samples": k, "iterations": it, "noise": sigma, "temperature": lam, "noise_decay": decay}
+        m = _loop_metrics([*LOOP_TUNE, "solver=mppi", *(f"solver.{key}={v}" for key, v in settings.items())])
+        rows.append({"solver": "mppi", **settings, "rmse_cm": 100 * m["tracking_rmse_m"],
+                     "collisions": m["collisions"], "solve_ms_median": m["solve_time_ms"]["median"]})
+        print(rows[-1], flush=True)
+    rows[1:] = sorted(rows[1:], key=lambda r: (r["collisions"] > 0, r["rmse_cm"]))  # type: ignore[operator]
+    print_table(rows[:16], ["solver", "samples", "iterations", "noise", "temperature", "noise_decay", "rmse_cm",
+                            "collisions", "solve_ms_median"])
+    write_json("solver_mppi_tune_loop", {"rows": rows, "overrides": LOOP_TUNE, "command": command})
     return rows
 
 

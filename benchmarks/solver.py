@@ -78,7 +78,7 @@ SOLVERS: dict[str, Callable[[MPCObjective, torch.Tensor], Solver]] = {
     "pnewton_compiled": lambda obj, u: CompiledProjectedNewton(obj, u),
 }
 COMPILED_SOLVERS = {COMPILED, "pnewton_compiled"}
-MPPI_SOLVERS = {"mppi": "pytorch_mppi", "mppi_torch": "torch"}  # conf/solver/mppi.yaml, per engine
+MPPI_SOLVERS = {"mppi": "torch", "mppi_package": "pytorch_mppi"}  # conf/solver/mppi.yaml, per engine
 
 
 def _mppi_solver(engine: str) -> Callable[[MPCObjective, torch.Tensor], Solver]:
@@ -320,6 +320,8 @@ def add_mppi_arguments(ap: argparse.ArgumentParser) -> None:
                          "pip install -e '.[mppi]')")
     ap.add_argument("--mppi-tune", choices=sorted(MPPI_SOLVERS.values()), default=None,
                     help="tune MPPI (this engine) on other S2 states than the reported ones")
+    ap.add_argument("--mppi-tune-loop", action="store_true",
+                    help="tune MPPI on the S1 closed loop (its first 40 s; the reported loops are S2 and the Panda's)")
     ap.add_argument("--mppi-closed-loop", action="store_true",
                     help="with --mppi: also S2 and panda_dynamic closed loops with pgn and mppi")
 
@@ -327,11 +329,14 @@ def add_mppi_arguments(ap: argparse.ArgumentParser) -> None:
 def mppi_figures(args: argparse.Namespace, obj: MPCObjective, u_max: torch.Tensor, probs: Problems, idx: list[int],
                  n_states: int, clock: Callable[[], float]) -> bool:
     """The MPPI figures when asked for (``--mppi``, ``--mppi-tune``); True when they were the run."""
-    if not (args.mppi or args.mppi_tune):
+    if not (args.mppi or args.mppi_tune or args.mppi_tune_loop):
         return False
-    from _mppi_rows import closed_loop, mppi_rows, tune, tuning_indices
+    from _mppi_rows import closed_loop, mppi_rows, tune, tune_closed_loop, tuning_indices
 
     command = "python benchmarks/solver.py " + " ".join(sys.argv[1:])
+    if args.mppi_tune_loop:
+        tune_closed_loop(command)
+        return True
     if args.mppi_tune:
         tune(obj, u_max, probs, tuning_indices(n_states, idx), clock, engine=args.mppi_tune)
         return True

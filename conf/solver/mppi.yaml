@@ -5,12 +5,14 @@
 _target_: nnmpc.mpc.solvers.MPPI
 _partial_: true
 engine: torch             # torch (the update written here) | pytorch_mppi (the PyPI package's MPPI_Batched; the mppi extra)
-# samples, temperature, noise, noise_decay: tuned (benchmarks/solver.py --quick --cpu-time --mppi-tune torch)
-# on 12 recorded S2 states other than the reported ones, at pgn's median time; iterations: what fits in it
+# Tuned on the S1 closed loop, its first 40 s (benchmarks/solver.py --mppi-tune-loop: lowest RMSE
+# without collisions; the reported loops are S2 and panda_dynamic), with (samples, iterations) pairs
+# that take about pgn's solve time. Tuned on static S2 problems alone (--mppi-tune) the steps come
+# out small (noise 0.05), which refines a good warm start but cannot follow S2 (42 cm RMSE).
 samples: 32               # K perturbed plans per problem and iteration
 iterations: 6             # MPPI updates per solve
 temperature: 1.0e-2       # lambda, cost units
-noise: 0.05               # sigma of the perturbations, u / u_max units
+noise: 0.2                # sigma of the perturbations, u / u_max units
 noise_decay: 0.7          # factor on sigma after each iteration
 multi_start: 1
 seed: 0                   # the noise (the same draws at every solve and for every problem)

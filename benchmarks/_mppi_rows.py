@@ -10,7 +10,8 @@ same recorded S2 problems (B = 1, the recording's warm start) in one process:
 3. the cost reached at equal time: MPPI with the most iterations whose median time over the
    problems fits in pgn's median time, its cost against pgn's on each problem;
 4. the time to reach pgn's cost: per problem, the first run of the curve within 0.1 % of pgn's
-   cost, its time (or "not reached" within the longest run);
+   cost (and 0.01 %, 0.001 %), its time (or "not reached" within the longest run); pgn's own curve
+   (its iteration cap 0, 1, 2, ...) beside it;
 5. with ``--mppi-closed-loop``: ``experiment=paper_fig15`` (S2) and ``experiment=panda_dynamic``
    with ``solver=pgn`` and ``solver=mppi`` in turn, in this process: RMSE, collisions, solve median.
 
@@ -40,8 +41,11 @@ from nnmpc.mpc.solvers import MPPI, ProjectedGaussNewton, Solver
 CONFIG = Path(__file__).resolve().parents[1] / "conf" / "solver" / "mppi.yaml"
 #: iteration counts of the anytime curves
 ITERATIONS = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64)
-#: "reached pgn's cost": within this relative margin
+#: "reached pgn's cost": within this relative margin (and the tighter ones of the second table)
 REACH_RTOL = 1e-3
+REACH_TIGHTER = (1e-4, 1e-5)
+#: pgn's anytime curve: its iteration cap (no quality-check iterations)
+PGN_ITERATIONS = (0, 1, 2, 3, 4, 6, 8)
 ENGINES = {"mppi": "torch", "mppi_package": "pytorch_mppi"}  # row name: engine
 #: the settings --mppi-tune chose on the 12 tuning states (for the static problems alone: small steps
 #: that refine a good warm start; conf/solver/mppi.yaml holds those of the closed-loop tuning)
@@ -95,23 +99,24 @@ def equal_time(curve: dict[int, tuple[list, list]], ref_costs: list[float], budg
             "share_within_0.1%": float(np.mean(rel <= REACH_RTOL))}
 
 
-def time_to_reach(curve: dict[int, tuple[list, list]], ref_costs: list[float], ref_times: list[float]
-                  ) -> dict[str, object]:
-    """Per problem the time of the first run of the curve within :data:`REACH_RTOL` of pgn's cost
-    (inf where none is); the median over problems, the share reached and the ratio to pgn's time."""
+def time_to_reach(curve: dict[int, tuple[list, list]], ref_costs: list[float], ref_times: list[float],
+                  rtol: float = REACH_RTOL) -> dict[str, object]:
+    """Per problem the time of the first run of the curve within ``rtol`` of pgn's cost (inf where
+    none is); the median over problems (inf when fewer than half reach it), the share reached and
+    the median ratio to pgn's time on the same problem."""
     its = sorted(curve)
     reach = []
     for p, ref in enumerate(ref_costs):
-        t = next((curve[it][0][p] for it in its if curve[it][1][p] <= (1.0 + REACH_RTOL) * ref), np.inf)
+        t = next((curve[it][0][p] for it in its if curve[it][1][p] <= (1.0 + rtol) * ref), np.inf)
         reach.append(t)
     reach_a = np.asarray(reach)
     longest = float(max(curve[its[-1]][0]))
     med = float(np.median(reach_a))
-    ratio = reach_a / np.asarray(ref_times)
-    return {"reach_median_ms": 1e3 * med if np.isfinite(med) else None,
+    ratio = float(np.median(reach_a / np.asarray(ref_times)))
+    return {"rtol": rtol, "reach_median_ms": 1e3 * med if np.isfinite(med) else None,
             "reach_text": f"{1e3 * med:.1f} ms" if np.isfinite(med) else f"not reached in {longest:.2f} s",
             "share_reached": float(np.mean(np.isfinite(reach_a))), "longest_run_s": longest,
-            "reach_vs_pgn_time_median": float(np.median(ratio)) if np.isfinite(np.median(ratio)) else None}
+            "reach_vs_pgn_time_median": ratio if np.isfinite(ratio) else None}
 
 
 def mppi_rows(obj: MPCObjective, u_max: torch.Tensor, probs: Any, idx: list[int], clock: Callable[[], float],
@@ -136,16 +141,25 @@ def mppi_rows(obj: MPCObjective, u_max: torch.Tensor, probs: Any, idx: list[int]
     out["rows"] = rows
     if curves:
         eq_rows, reach_rows = [], []
+        # pgn's own curve (iteration caps, no quality check): when it is within rtol of its result
+        pgn_curve = {it: _solve_all(ProjectedGaussNewton(obj, u_max, max_iter=it, extra_iter=0), probs, idx, clock)
+                     for it in PGN_ITERATIONS}
+        out["pgn_curve"] = {it: {"times": t, "costs": c} for it, (t, c) in pgn_curve.items()}
+        curves = {"pgn": pgn_curve}
         for name, settings in variants.items():
             curve = anytime(obj, u_max, probs, idx, clock, **{k: v for k, v in settings.items() if k != "iterations"})
             out[f"{name}_curve"] = {it: {"times": t, "costs": c} for it, (t, c) in curve.items()}
             eq_rows.append({"solver": name, "budget_ms": 1e3 * budget, **equal_time(curve, pgn_c, budget)})
-            reach_rows.append({"solver": name, **time_to_reach(curve, pgn_c, pgn_t)})
+            curves[name] = curve
+        for rtol in (REACH_RTOL, *REACH_TIGHTER):
+            reach_rows += [{"solver": name, **time_to_reach(curve, pgn_c, pgn_t, rtol)}
+                           for name, curve in curves.items()]
         print(f"\ncost at equal time (pgn's median {1e3 * budget:.1f} ms; cost ratio = MPPI / pgn per problem):")
         print_table(eq_rows, ["solver", "budget_ms", "iterations", "median_ms", "cost_ratio_median",
                               "share_within_0.1%", "worst_rel_cost"])
-        print(f"\ntime to reach pgn's cost (within {REACH_RTOL:.1%}; pgn median {1e3 * budget:.1f} ms):")
-        print_table(reach_rows, ["solver", "reach_text", "share_reached", "reach_vs_pgn_time_median",
+        print(f"\ntime to reach pgn's cost (within rtol of pgn's result per problem; pgn's full solve: median "
+              f"{1e3 * budget:.1f} ms; pgn's row: its own iterations, capped at 0, 1, 2, ...):")
+        print_table(reach_rows, ["solver", "rtol", "reach_text", "share_reached", "reach_vs_pgn_time_median",
                                  "longest_run_s"])
         out["equal_time"], out["time_to_reach"] = eq_rows, reach_rows
     path = write_json("solver_mppi", {**out, "command": command, "settings": OmegaConf.to_container(

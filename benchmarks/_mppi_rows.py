@@ -200,6 +200,13 @@ LOOP_GRID = {"samples_iterations": ((32, 6), (64, 4), (128, 2)), "noise": (0.2, 
              "temperature": (1e-2, 3e-2, 1e-1), "noise_decay": (0.7, 1.0)}
 #: the tuning closed loop: S1 (another experiment than the reported S2), its first 40 s
 LOOP_TUNE = ["experiment=paper_fig6", "scenario.duration=40"]
+#: the Panda's: panda_path (not the reported panda_dynamic), its first 10 s; σ is a fraction of
+#: u_max, and the Panda's useful torques (on top of gravity compensation) are a few % of its efforts
+LOOP_GRID_PANDA = {"samples_iterations": ((32, 6),), "noise": (0.01, 0.02, 0.05), "temperature": (3e-3, 1e-2, 3e-2),
+                   "noise_decay": (0.7,)}
+LOOP_TUNE_PANDA = ["experiment=panda_path", "scenario.duration=10"]
+#: what --mppi-tune-loop panda chose; the reported panda_dynamic row runs with it
+PANDA_OVERRIDES: list[str] = []
 
 
 def _loop_metrics(overrides: list[str]) -> dict[str, Any]:
@@ -210,29 +217,32 @@ def _loop_metrics(overrides: list[str]) -> dict[str, Any]:
     return res.metrics
 
 
-def tune_closed_loop(command: str) -> list[dict[str, object]]:
-    """The --mppi-tune-loop grid on the S1 closed loop (:data:`LOOP_TUNE`): RMSE, collisions and the
-    solve median per setting, pgn first; best (lowest RMSE without collisions) first."""
-    ref = _loop_metrics([*LOOP_TUNE, "solver=pgn"])
+def tune_closed_loop(command: str, arm: str = "paper4dof") -> list[dict[str, object]]:
+    """The --mppi-tune-loop grid on the S1 closed loop (:data:`LOOP_TUNE`; the Panda's:
+    :data:`LOOP_TUNE_PANDA`): RMSE, collisions and the solve median per setting, pgn first; best
+    (lowest RMSE without collisions) first."""
+    base, grid = (LOOP_TUNE_PANDA, LOOP_GRID_PANDA) if arm == "panda" else (LOOP_TUNE, LOOP_GRID)
+    ref = _loop_metrics([*base, "solver=pgn"])
     rows: list[dict[str, object]] = [{"solver": "pgn", "rmse_cm": 100 * ref["tracking_rmse_m"],
                                       "collisions": ref["collisions"],
                                       "solve_ms_median": ref["solve_time_ms"]["median"]}]
     print(rows[0], flush=True)
-    for (k, it), sigma, lam, decay in itertools.product(*LOOP_GRID.values()):
+    for (k, it), sigma, lam, decay in itertools.product(*grid.values()):
         settings = {"samples": k, "iterations": it, "noise": sigma, "temperature": lam, "noise_decay": decay}
-        m = _loop_metrics([*LOOP_TUNE, "solver=mppi", *(f"solver.{key}={v}" for key, v in settings.items())])
+        m = _loop_metrics([*base, "solver=mppi", *(f"solver.{key}={v}" for key, v in settings.items())])
         rows.append({"solver": "mppi", **settings, "rmse_cm": 100 * m["tracking_rmse_m"],
                      "collisions": m["collisions"], "solve_ms_median": m["solve_time_ms"]["median"]})
         print(rows[-1], flush=True)
     rows[1:] = sorted(rows[1:], key=lambda r: (r["collisions"] > 0, r["rmse_cm"]))  # type: ignore[operator]
     print_table(rows[:16], ["solver", "samples", "iterations", "noise", "temperature", "noise_decay", "rmse_cm",
                             "collisions", "solve_ms_median"])
-    write_json("solver_mppi_tune_loop", {"rows": rows, "overrides": LOOP_TUNE, "command": command})
+    write_json(f"solver_mppi_tune_loop_{arm}", {"rows": rows, "overrides": base, "command": command})
     return rows
 
 
-#: the closed-loop runs: (row, overrides)
-CLOSED_LOOP = (("S2", ["experiment=paper_fig15"]), ("panda_dynamic", ["experiment=panda_dynamic"]))
+#: the closed-loop runs: (row, overrides, MPPI's extra overrides)
+CLOSED_LOOP = (("S2", ["experiment=paper_fig15"], []),
+               ("panda_dynamic", ["experiment=panda_dynamic"], PANDA_OVERRIDES))
 
 
 def closed_loop(command: str, solvers: tuple[str, ...] = ("pgn", "mppi")) -> list[dict[str, object]]:
@@ -240,13 +250,14 @@ def closed_loop(command: str, solvers: tuple[str, ...] = ("pgn", "mppi")) -> lis
     import nnmpc
 
     rows = []
-    for name, overrides in CLOSED_LOOP:
+    for name, overrides, extra in CLOSED_LOOP:
         for solver in solvers:
+            mine = extra if solver == "mppi" else []
             with tempfile.TemporaryDirectory() as tmp:
-                res = nnmpc.run([*overrides, f"solver={solver}", "logger.enabled=false", "progress=false"],
+                res = nnmpc.run([*overrides, f"solver={solver}", *mine, "logger.enabled=false", "progress=false"],
                                 run_dir=Path(tmp) / "run")
             m = res.metrics
-            rows.append({"run": name, "solver": solver, "rmse_cm": 100 * m["tracking_rmse_m"],
+            rows.append({"run": name, "solver": " ".join([solver, *mine]), "rmse_cm": 100 * m["tracking_rmse_m"],
                          "max_cm": 100 * m["tracking_max_m"], "collisions": m["collisions"],
                          "min_clearance_cm": 100 * m["min_clearance_m"] if m.get("min_clearance_m") is not None
                          else None, "solve_ms_median": m["solve_time_ms"]["median"],

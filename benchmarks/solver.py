@@ -320,8 +320,9 @@ def add_mppi_arguments(ap: argparse.ArgumentParser) -> None:
                          "pip install -e '.[mppi]')")
     ap.add_argument("--mppi-tune", choices=sorted(MPPI_SOLVERS.values()), default=None,
                     help="tune MPPI (this engine) on other S2 states than the reported ones")
-    ap.add_argument("--mppi-tune-loop", action="store_true",
-                    help="tune MPPI on the S1 closed loop (its first 40 s; the reported loops are S2 and the Panda's)")
+    ap.add_argument("--mppi-tune-loop", choices=["paper4dof", "panda"], default=None,
+                    help="tune MPPI on a closed loop: S1's first 40 s (paper4dof) or panda_path's first 10 s "
+                         "(panda); the reported loops are S2 and panda_dynamic")
     ap.add_argument("--mppi-closed-loop", action="store_true",
                     help="with --mppi: also S2 and panda_dynamic closed loops with pgn and mppi")
 
@@ -335,7 +336,7 @@ def mppi_figures(args: argparse.Namespace, obj: MPCObjective, u_max: torch.Tenso
 
     command = "python benchmarks/solver.py " + " ".join(sys.argv[1:])
     if args.mppi_tune_loop:
-        tune_closed_loop(command)
+        tune_closed_loop(command, args.mppi_tune_loop)
         return True
     if args.mppi_tune:
         tune(obj, u_max, probs, tuning_indices(n_states, idx), clock, engine=args.mppi_tune)

@@ -4,11 +4,13 @@
 # Partial: the caller passes the objective and the robot's u_max.
 _target_: nnmpc.mpc.solvers.MPPI
 _partial_: true
-engine: torch             # torch (the update written here) | pytorch_mppi (the PyPI package's MPPI_Batched; the mppi extra)
-# Tuned on the S1 closed loop, its first 40 s (benchmarks/solver.py --mppi-tune-loop: lowest RMSE
+engine: torch             # torch (the update written here) | pytorch_mppi (the package's; the mppi extra)
+# Tuned on the S1 closed loop, its first 40 s (benchmarks/solver.py --mppi-tune-loop paper4dof: lowest RMSE
 # without collisions; the reported loops are S2 and panda_dynamic), with (samples, iterations) pairs
 # that take about pgn's solve time. Tuned on static S2 problems alone (--mppi-tune) the steps come
 # out small (noise 0.05), which refines a good warm start but cannot follow S2 (42 cm RMSE).
+# noise is a fraction of u_max: on the Panda (torques on top of gravity compensation, a few % of its
+# efforts) use solver.noise=0.02 (tuned on panda_path: --mppi-tune-loop panda).
 samples: 32               # K perturbed plans per problem and iteration
 iterations: 6             # MPPI updates per solve
 temperature: 1.0e-2       # lambda, cost units

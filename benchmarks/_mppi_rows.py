@@ -202,8 +202,8 @@ LOOP_GRID = {"samples_iterations": ((32, 6), (64, 4), (128, 2)), "noise": (0.2, 
 LOOP_TUNE = ["experiment=paper_fig6", "scenario.duration=40"]
 #: the Panda's: panda_path (not the reported panda_dynamic), its first 10 s; σ is a fraction of
 #: u_max, and the Panda's useful torques (on top of gravity compensation) are a few % of its efforts
-LOOP_GRID_PANDA = {"samples_iterations": ((32, 6),), "noise": (0.01, 0.02, 0.05), "temperature": (3e-3, 1e-2, 3e-2),
-                   "noise_decay": (0.7,)}
+LOOP_GRID_PANDA = {"samples_iterations": ((32, 6),), "noise": (0.005, 0.01, 0.02, 0.05),
+                   "temperature": (3e-3, 1e-2, 3e-2, 1e-1), "noise_decay": (0.7,)}
 LOOP_TUNE_PANDA = ["experiment=panda_path", "scenario.duration=10"]
 #: what --mppi-tune-loop panda chose; the reported panda_dynamic row runs with it
 PANDA_OVERRIDES: list[str] = []

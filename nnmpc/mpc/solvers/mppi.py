@@ -62,6 +62,7 @@ from nnmpc.errors import UserError
 from nnmpc.mpc.objective import MPCObjective
 from nnmpc.mpc.rollout import MPCProblem
 from nnmpc.mpc.solvers.base import Optimum, Solver
+from nnmpc.mpc.solvers.gauss_newton import select_evaluation
 
 __all__ = ["ENGINES", "INSTALL_HINT", "MPPI", "MissingExtraError"]
 
@@ -106,8 +107,8 @@ class MPPI(Solver):
     inference_mode = True
 
     def __init__(self, objective: MPCObjective, u_max: float | torch.Tensor, multi_start: int = 1, seed: int = 0,
-                 dtype: torch.dtype = torch.float64, samples: int = 256, iterations: int = 4,
-                 temperature: float = 1e-3, noise: float = 0.1, noise_decay: float = 1.0,
+                 dtype: torch.dtype = torch.float64, samples: int = 32, iterations: int = 6,
+                 temperature: float = 1e-2, noise: float = 0.2, noise_decay: float = 0.7,
                  engine: str = "torch"):
         super().__init__(objective, u_max, multi_start, seed, dtype)
         if isinstance(samples, bool) or int(samples) != samples or samples < 1:
@@ -135,19 +136,22 @@ class MPPI(Solver):
         return torch.where(torch.isfinite(f), f, _BAD_COST)
 
     def optimize(self, problem: MPCProblem, z0: torch.Tensor, counter: list[int]) -> Optimum:
+        """The engine's iterations, then the final mean and the best plan evaluated, both evaluated
+        in one call of 2R rows; each row keeps the lower (the mean on a tie), with its evaluation.
+        Every row counts as converged: MPPI runs a fixed number of iterations."""
         x0 = z0.clamp(-1.0, 1.0)
-        r = x0.shape[0]
+        r, d = x0.shape
         run = self._torch_engine if self._mppi is None else self._package_engine
-        mean, best, f_best = run(problem, x0, counter)
-        # the final mean against the best plan evaluated
-        f_mean = self.costs(problem, mean)
+        mean, best, _ = run(problem, x0, counter)
+        pair = torch.stack([mean, best], 1).view(2 * r, d)  # row-major: row i's mean, then its best
+        with torch.no_grad():
+            ev = self.objective(problem.repeat_interleave(2), self.to_plan(pair))
         counter[0] += 1
-        take = f_mean <= f_best
-        x = torch.where(take[:, None], mean, best)
-        f = torch.where(take, f_mean, f_best)
-        f = torch.where(f < _BAD_COST, f, math.inf)
-        iterations = torch.full((r,), self.iterations, dtype=torch.long, device=x.device)
-        return Optimum(x, f, iterations, torch.ones(r, dtype=torch.bool, device=x.device))
+        total = torch.where(torch.isfinite(ev.total), ev.total, math.inf).view(r, 2)
+        pick = torch.arange(r, device=x0.device) * 2 + (total[:, 1] < total[:, 0]).long()
+        iterations = torch.full((r,), self.iterations, dtype=torch.long, device=x0.device)
+        return Optimum(pair[pick], ev.total[pick], iterations, torch.ones(r, dtype=torch.bool, device=x0.device),
+                       select_evaluation(ev, pick))
 
     # ------------------------------------------------------------------ the engines
     def _torch_engine(self, problem: MPCProblem, x: torch.Tensor, counter: list[int]

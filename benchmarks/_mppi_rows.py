@@ -206,7 +206,7 @@ LOOP_GRID_PANDA = {"samples_iterations": ((32, 6),), "noise": (0.005, 0.01, 0.02
                    "temperature": (3e-3, 1e-2, 3e-2, 1e-1), "noise_decay": (0.7,)}
 LOOP_TUNE_PANDA = ["experiment=panda_path", "scenario.duration=10"]
 #: what --mppi-tune-loop panda chose; the reported panda_dynamic row runs with it
-PANDA_OVERRIDES: list[str] = []
+PANDA_OVERRIDES = ["solver.noise=0.01", "solver.temperature=0.03"]
 
 
 def _loop_metrics(overrides: list[str]) -> dict[str, Any]:

@@ -10,7 +10,7 @@ engine: torch             # torch (the update written here) | pytorch_mppi (the 
 # that take about pgn's solve time. Tuned on static S2 problems alone (--mppi-tune) the steps come
 # out small (noise 0.05), which refines a good warm start but cannot follow S2 (42 cm RMSE).
 # noise is a fraction of u_max: on the Panda (torques on top of gravity compensation, a few % of its
-# efforts) use solver.noise=0.02 (tuned on panda_path: --mppi-tune-loop panda).
+# efforts) use solver.noise=0.01 solver.temperature=0.03 (tuned on panda_path: --mppi-tune-loop panda).
 samples: 32               # K perturbed plans per problem and iteration
 iterations: 6             # MPPI updates per solve
 temperature: 1.0e-2       # lambda, cost units

@@ -324,13 +324,13 @@ def add_mppi_arguments(ap: argparse.ArgumentParser) -> None:
                     help="tune MPPI on a closed loop: S1's first 40 s (paper4dof) or panda_path's first 10 s "
                          "(panda); the reported loops are S2 and panda_dynamic")
     ap.add_argument("--mppi-closed-loop", action="store_true",
-                    help="with --mppi: also S2 and panda_dynamic closed loops with pgn and mppi")
+                    help="S2 and panda_dynamic closed loops with pgn and mppi (after the --mppi figures if given)")
 
 
 def mppi_figures(args: argparse.Namespace, obj: MPCObjective, u_max: torch.Tensor, probs: Problems, idx: list[int],
                  n_states: int, clock: Callable[[], float]) -> bool:
     """The MPPI figures when asked for (``--mppi``, ``--mppi-tune``); True when they were the run."""
-    if not (args.mppi or args.mppi_tune or args.mppi_tune_loop):
+    if not (args.mppi or args.mppi_tune or args.mppi_tune_loop or args.mppi_closed_loop):
         return False
     from _mppi_rows import closed_loop, mppi_rows, tune, tune_closed_loop, tuning_indices
 
@@ -341,9 +341,10 @@ def mppi_figures(args: argparse.Namespace, obj: MPCObjective, u_max: torch.Tenso
     if args.mppi_tune:
         tune(obj, u_max, probs, tuning_indices(n_states, idx), clock, engine=args.mppi_tune)
         return True
-    print(f"{len(idx)} S2 problems, N_P = 5, N_C = 2, learned model; MPPI against pgn; clock: "
-          f"{'thread CPU time' if args.cpu_time else 'wall'}")
-    mppi_rows(obj, u_max, probs, idx, clock, command)
+    if args.mppi:
+        print(f"{len(idx)} S2 problems, N_P = 5, N_C = 2, learned model; MPPI against pgn; clock: "
+              f"{'thread CPU time' if args.cpu_time else 'wall'}")
+        mppi_rows(obj, u_max, probs, idx, clock, command)
     if args.mppi_closed_loop:
         print("\nclosed loop (one run each, this process):")
         closed_loop(command)

@@ -329,7 +329,8 @@ def add_mppi_arguments(ap: argparse.ArgumentParser) -> None:
 
 def mppi_figures(args: argparse.Namespace, obj: MPCObjective, u_max: torch.Tensor, probs: Problems, idx: list[int],
                  n_states: int, clock: Callable[[], float]) -> bool:
-    """The MPPI figures when asked for (``--mppi``, ``--mppi-tune``); True when they were the run."""
+    """The MPPI figures when asked for (``--mppi``, ``--mppi-tune``, ``--mppi-tune-loop``,
+    ``--mppi-closed-loop``; benchmarks/_mppi_rows.py); True when they were the run."""
     if not (args.mppi or args.mppi_tune or args.mppi_tune_loop or args.mppi_closed_loop):
         return False
     from _mppi_rows import closed_loop, mppi_rows, tune, tune_closed_loop, tuning_indices

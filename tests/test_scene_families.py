@@ -63,7 +63,8 @@ def test_the_drawn_values_are_in_their_ranges(drawn):
         np.testing.assert_allclose(edges[0], edges[2], atol=1e-12)  # a rectangle
         np.testing.assert_allclose(np.dot(s.corners[1] - s.corners[0], s.corners[3] - s.corners[0]), 0.0, atol=1e-12)
         centre = s.corners.mean(0)
-        assert np.all(np.asarray(fam.center_low) - 1e-9 <= centre) and np.all(centre <= np.asarray(fam.center_high) + 1e-9)
+        assert np.all(np.asarray(fam.center_low) - 1e-9 <= centre)
+        assert np.all(centre <= np.asarray(fam.center_high) + 1e-9)
         assert fam.speed[0] <= s.speed <= fam.speed[1]
         # the laps fill the run: the reference moves until its end
         assert s.hold + s.laps * edges.sum() / s.speed == pytest.approx(s.duration)

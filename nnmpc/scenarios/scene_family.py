@@ -241,7 +241,8 @@ def _sphere_distances(segments: np.ndarray, radii: torch.Tensor, centers: np.nda
     seg = torch.as_tensor(segments, dtype=torch.float64)
     c = torch.as_tensor(centers, dtype=torch.float64)[:, None]
     with torch.no_grad():
-        return link_obstacle_distances(seg, radii, c, torch.tensor([float(radius)], dtype=torch.float64))[..., 0].numpy()
+        r = torch.tensor([float(radius)], dtype=torch.float64)
+        return link_obstacle_distances(seg, radii, c, r)[..., 0].numpy()
 
 
 def _point_box_distance(points: np.ndarray, center: np.ndarray, half: float) -> np.ndarray:
@@ -252,7 +253,7 @@ def _point_box_distance(points: np.ndarray, center: np.ndarray, half: float) -> 
 
 def _normal_to(axis: np.ndarray, angle: float) -> np.ndarray:
     """The unit vector normal to ``axis`` at ``angle`` rad about it."""
-    a = axis / max(np.linalg.norm(axis), 1e-12)
+    a = axis / max(float(np.linalg.norm(axis)), 1e-12)
     ref = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     u = np.cross(a, ref)
     u /= np.linalg.norm(u)
@@ -307,16 +308,13 @@ class SceneFamily:
                 raise ScenarioConfigError(f"{key}.{name}={getattr(self, name)!r} is invalid: allowed >= 0")
         if not self.ik_tolerance > 0:
             raise ScenarioConfigError(f"{key}.ik_tolerance={self.ik_tolerance!r} is invalid: allowed > 0 m")
-        for name, default in (("tries", 20), ("placement_tries", 20)):
-            v = node.get(name, default)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ScenarioConfigError(f"{key}.{name}={v!r} is invalid: allowed an integer >= 1")
-            setattr(self, name, v)
+        self.tries = self._count(f"{key}.tries", node.get("tries", 20))
+        self.placement_tries = self._count(f"{key}.placement_tries", node.get("placement_tries", 20))
         self.sample_time = _float(f"{key}.sample_time", node.get("sample_time", 0.1), "> 0 s")
         if not self.sample_time > 0:
             raise ScenarioConfigError(f"{key}.sample_time={self.sample_time!r} is invalid: allowed > 0 s")
-        box = node.get("box") or {}
-        sphere = node.get("sphere") or {}
+        box: Mapping[str, Any] = node.get("box") or {}  # type: ignore[assignment]
+        sphere: Mapping[str, Any] = node.get("sphere") or {}  # type: ignore[assignment]
         for name, sub, known in (("box", box, self.BOX_KEYS), ("sphere", sphere, self.SPHERE_KEYS)):
             if not isinstance(sub, Mapping):
                 raise ScenarioConfigError(f"{key}.{name}={sub!r} is invalid: allowed a mapping of {list(known)}")
@@ -338,6 +336,12 @@ class SceneFamily:
             if value < 0:
                 raise ScenarioConfigError(f"{key}.{name}={value!r} is invalid: allowed >= 0")
 
+    @staticmethod
+    def _count(key: str, value: object) -> int:
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ScenarioConfigError(f"{key}={value!r} is invalid: allowed an integer >= 1")
+        return value
+
     # --- the draw ---------------------------------------------------------------------------
     def times(self) -> np.ndarray:
         """The sample times (K,) s of the run."""
@@ -348,14 +352,14 @@ class SceneFamily:
         """Corners (4, 3) m, speed m/s and laps of one drawn rectangle."""
         center = rng.uniform(self.center_low, self.center_high)
         normal = rng.normal(size=3)
-        normal /= max(np.linalg.norm(normal), 1e-12)
+        normal /= max(float(np.linalg.norm(normal)), 1e-12)
         u = _normal_to(normal, float(rng.uniform(0.0, 2.0 * math.pi)))
         v = np.cross(normal, u)
         a, b = rng.uniform(*self.side), rng.uniform(*self.side)
         corners = np.stack([center + sa * 0.5 * a * u + sb * 0.5 * b * v
                             for sa, sb in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
         speed = float(rng.uniform(*self.speed))
-        laps = speed * (self.duration - self.hold) / polygon_perimeter(corners)
+        laps = speed * (self.duration - self.hold) / polygon_perimeter(torch.as_tensor(corners))
         return corners, speed, laps
 
     def draw(self, arm: Any, theta0: Sequence[float], seed: int, robot: int
@@ -374,7 +378,7 @@ class SceneFamily:
             start_segments = arm.kinematics.capsule_segments(q0).numpy()
         moving = times >= self.hold
         reasons: list[str] = []
-        for attempt in range(1, self.tries + 1):  # type: ignore[attr-defined]
+        for attempt in range(1, self.tries + 1):
             corners, speed, laps = self.rectangle(rng)
             if corners[:, 2].min() < self.z_min:
                 reasons.append("below z_min")
@@ -407,7 +411,7 @@ class SceneFamily:
             return reference, boxes, spheres, checks, free
         counts = {r: reasons.count(r) for r in dict.fromkeys(reasons)}
         raise ScenarioConfigError(f"{FAMILY_KEY}: robot {robot} (seed {seed}): no draw passed the checks in "
-                                  f"{self.tries} tries ({counts}); allowed a family whose rectangles the arm "  # type: ignore[attr-defined]
+                                  f"{self.tries} tries ({counts}); allowed a family whose rectangles the arm "
                                   "can follow (move center_low/center_high inward, shrink side) and whose "
                                   "obstacles fit (lower tool_margin, box.start_margin, sphere.appear_margin)")
 
@@ -420,7 +424,7 @@ class SceneFamily:
                    start_segments: np.ndarray) -> tuple[np.ndarray, float, tuple[float, ...]] | None:
         """(centre (3,), side, (free depth, tool clearance, start clearance, time)) of a box on the
         link at a drawn path fraction, or None when no placement passed."""
-        for _ in range(self.placement_tries):  # type: ignore[attr-defined]
+        for _ in range(self.placement_tries):
             k = min(self._motion_index(rng, self.box_fraction), len(free.times) - 1)
             p0, p1 = free.segments[k, self.link]
             p = p0 + rng.uniform(0.2, 0.8) * (p1 - p0)
@@ -451,7 +455,7 @@ class SceneFamily:
         the link, or None when no placement passed."""
         T = self.sample_time
         times = free.times
-        for _ in range(self.placement_tries):  # type: ignore[attr-defined]
+        for _ in range(self.placement_tries):
             k = min(self._motion_index(rng, self.sphere_fraction), len(times) - 1)
             p0, p1 = free.segments[k, self.link]
             p = p0 + rng.uniform(0.2, 0.8) * (p1 - p0)

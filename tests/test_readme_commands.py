@@ -112,10 +112,12 @@ PLANS: dict[str, Plan] = {
                  "'+scenario.mismatch={{payload:{{uniform:[0,2]}},pickup:{{time:0.5,mass:0.5}}}}'"},
         slow=True),
     ".venv/bin/nnmpc-run -m experiment=panda_family campaign.robots=16 seed=1000 adaptation=lyapunov,none": Plan(
-        ["scenario.duration=5", "progress=false", "campaign.robots=2", "hydra.sweep.dir={tmp}/sweep"],
+        ["scenario.duration=5", "scenario.mismatch.pickup.time=2.0", "progress=false", "campaign.robots=2",
+         "hydra.sweep.dir={tmp}/sweep"],
         replace={"campaign.robots=16 ": ""}, slow=True),
     ".venv/bin/nnmpc-run -m experiment=ur5_family campaign.robots=16 seed=1000 adaptation=lyapunov,none": Plan(
-        ["scenario.duration=5", "progress=false", "campaign.robots=2", "hydra.sweep.dir={tmp}/sweep"],
+        ["scenario.duration=5", "scenario.mismatch.pickup.time=2.0", "progress=false", "campaign.robots=2",
+         "hydra.sweep.dir={tmp}/sweep"],
         replace={"campaign.robots=16 ": ""}, slow=True),
     ".venv/bin/python benchmarks/scene_families.py pairs multirun/DATE/TIME/0 multirun/DATE/TIME/1": Plan(
         skip="needs the two campaigns above (an hour on 2 cores)"),

@@ -43,16 +43,10 @@ from hydra import compose, initialize_config_dir
 from nnmpc.cli import conf_dir
 from nnmpc.predictors.joint_mlp import INPUTS, JointMLPPredictor
 from nnmpc.rundir import register_resolvers
-from train.pretrain import (
-    _build_robot,
-    auto_excitation,
-    collect_trajectories,
-    data_kwargs,
-    evaluate,
-    fit,
-    input_scaling,
-    split_by_kind,
-)
+from train.config import data_kwargs
+from train.data import auto_excitation, collect_trajectories, input_scaling, split_by_kind
+from train.fit import evaluate, fit
+from train.pretrain import _build_robot
 
 HELD_OUT_SEED = 10_000
 

@@ -7,7 +7,7 @@ Both packaged joint predictors are measured: ``paper4dof.pt`` (the default) and
 ``paper4dof_paper_inputs.pt`` (the paper's 9 inputs), whatever their inputs are.
 
 1. Joint-predictor accuracy: one-step and 5-step RMSE per joint on 50 held-out trajectories of
-   each excitation kind of ``train.pretrain.collect_trajectories`` (unseen seed; fixed settings,
+   each excitation kind of ``train.data.collect_trajectories`` (unseen seed; fixed settings,
    the same for every checkpoint: amplitude 3–100 % V_max log-uniform, piecewise holds 1–6 s,
    θ(0) in 80 % of the limits): ``piecewise`` (the random excitation of docs/model.md#pretraining), ``per_sample`` (a
    new random voltage every sample, as an NMPC that re-plans every sample), ``random_walk``,
@@ -58,7 +58,7 @@ from nnmpc.predictors.moving_object import (  # noqa: E402
 )
 from nnmpc.robot import Plant, build_robot  # noqa: E402
 from nnmpc.scenarios.trajectories import paper_sphere_center, paper_target  # noqa: E402
-from train.pretrain import (  # noqa: E402
+from train.data import (  # noqa: E402
     EXCITATION_KINDS,
     Trajectories,
     collect_trajectories,

@@ -25,7 +25,7 @@ model:
   inputs: auto
   dtype: float64
 
-data:                     # excitation of the nominal plant (train.pretrain.collect_trajectories)
+data:                     # excitation of the nominal plant (train.data.collect_trajectories)
   n_train: 480            # trajectories used for fitting
   n_val: 120              # held-out trajectories (validation metrics), same mix of kinds
   steps: 100              # samples per trajectory

@@ -141,3 +141,28 @@ def debug_requested(debug_flag: object = False) -> bool:
     """Whether tracebacks were asked for: a ``debug=true`` config key or ``HYDRA_FULL_ERROR=1``."""
     env = os.environ.get("HYDRA_FULL_ERROR", "")
     return bool(debug_flag) or env not in ("", "0")
+
+
+#: how many robots' messages a campaign's error lists before it counts the rest
+SHOWN_ROBOTS = 5
+
+
+def robot_errors(messages: list[tuple[int, str]], robots: int) -> list[str]:
+    """Per-robot messages (robot index, message) as the lines of one error: a message every one
+    of the ``robots`` robots has is listed once without a robot; the others are listed for the
+    first :data:`SHOWN_ROBOTS` robots that have them, then counted."""
+    by_message: dict[str, list[int]] = {}
+    for b, msg in messages:
+        by_message.setdefault(msg, []).append(b)
+    lines = [msg for msg, bs in by_message.items() if len(set(bs)) == robots and robots > 1]
+    common = set(lines)
+    rest = [(b, msg) for b, msg in messages if msg not in common]
+    if robots == 1:
+        return [msg for _, msg in rest]
+    shown = sorted({b for b, _ in rest})[:SHOWN_ROBOTS]
+    lines += [f"robot {b}: {msg}" for b, msg in rest if b in shown]
+    more = len({b for b, _ in rest}) - len(shown)
+    if more > 0:
+        lines.append(f"... and {more} more robot(s) with invalid draws (robots are numbered from 0; each draw "
+                     "comes from seed and the robot's number)")
+    return lines

@@ -19,16 +19,16 @@ PACKAGE = Path(__file__).resolve().parents[1] / "nnmpc"
 #: The layers, lowest first: a top-level module or subpackage of ``nnmpc`` may import only from
 #: strictly lower layers (never from its own layer's other members, nor from above).
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("errors", "io", "linalg"),                 # user errors, atomic files, row-invariant products
-    ("robot", "geometry"),                      # the arm and its plant, distances
+    ("errors", "io", "linalg", "params"),       # user errors, atomic files, row-invariant products, key rules
+    ("robot", "geometry", "runspec"),           # the arm and its plant, distances, the run's shape
     ("scenarios",),                             # what the world does (plant mismatch included)
     ("predictors", "adaptation"),               # prediction models, online laws
     ("estimation",),                            # disturbance estimates (on a predictor)
     ("mpc",),                                   # the NMPC problem and its solvers
     ("controller",),                            # the adaptive NMPC controller
-    ("viz", "validation"),                      # the recording (below sim while the loop logs to it); checks
+    ("viz",),                                   # the recording (below sim while the loop logs to it)
     ("sim",),                                   # the world of B robots, the loops, campaigns
-    ("cli", "rundir"),                          # command-line plumbing, run directories
+    ("cli", "rundir", "validation"),            # command-line plumbing, run directories, config checks
     ("runner",),                                # nnmpc-run
     ("api", "aggregate"),                       # nnmpc.run, nnmpc-aggregate
     ("report",),                                # nnmpc-report

@@ -19,17 +19,12 @@ from nnmpc.predictors.checkpoint import (
 )
 from nnmpc.predictors.joint_mlp import JointMLPPredictor
 from nnmpc.robot import build_robot
-from train.pretrain import (
-    EXCITATION_KINDS,
-    collect_trajectories,
-    horizon_windows,
-    one_step_pairs,
-    pretrain,
-    split_by_kind,
-)
+from train.data import EXCITATION_KINDS, collect_trajectories, horizon_windows, one_step_pairs, split_by_kind
+from train.pretrain import pretrain
 
 CONF = str(Path(__file__).resolve().parents[1] / "conf")
 F64 = torch.float64
+T = 0.5  # s: the paper arm's sample time (conf/robot/paper4dof.yaml)
 
 
 @pytest.fixture(scope="module")
@@ -57,9 +52,9 @@ def tiny_run(request, tmp_path_factory, robot):
 
 
 def test_collected_data_respects_limits_and_is_seeded(robot):
-    a = collect_trajectories(robot, 8, 40, seed=3)
-    b = collect_trajectories(robot, 8, 40, seed=3)
-    c = collect_trajectories(robot, 8, 40, seed=4)
+    a = collect_trajectories(robot, 8, 40, seed=3, sample_time=T)
+    b = collect_trajectories(robot, 8, 40, seed=3, sample_time=T)
+    c = collect_trajectories(robot, 8, 40, seed=4, sample_time=T)
     assert a.theta.shape == (8, 41, 4) and a.u.shape == (8, 40, 4)
     assert torch.equal(a.theta, b.theta) and torch.equal(a.u, b.u)
     assert not torch.equal(a.theta, c.theta)
@@ -72,7 +67,7 @@ def test_collected_data_respects_limits_and_is_seeded(robot):
 
 
 def test_pairs_and_windows_align(robot):
-    d = collect_trajectories(robot, 2, 10, seed=0)
+    d = collect_trajectories(robot, 2, 10, seed=0, sample_time=T)
     th, tp, v, vp, nxt = one_step_pairs(d)
     assert th.shape == (2 * 9, 4)
     torch.testing.assert_close(th[0], d.theta[0, 1])
@@ -95,7 +90,7 @@ def test_excitation_kinds(robot):
     vmax = robot.v_max
     data = {
         # guard off (band far beyond the limits): the raw patterns
-        kind: collect_trajectories(robot, n, k, seed=1, kinds=kind, limit_margin=-1e3)
+        kind: collect_trajectories(robot, n, k, seed=1, sample_time=T, kinds=kind, limit_margin=-1e3)
         for kind in EXCITATION_KINDS
     }
     for kind, d in data.items():
@@ -116,7 +111,7 @@ def test_excitation_kinds(robot):
     iid_step = data["per_sample"].u.diff(dim=1).abs().median()
     assert float(walk_step) < 0.5 * float(iid_step)
     mix = collect_trajectories(
-        robot, 10, 5, seed=0, kinds={"piecewise": 0.5, "bang_bang": 0.3, "per_sample": 0.2}
+        robot, 10, 5, seed=0, sample_time=T, kinds={"piecewise": 0.5, "bang_bang": 0.3, "per_sample": 0.2}
     )
     counts = torch.bincount(mix.kind, minlength=len(EXCITATION_KINDS)).tolist()
     assert counts == [5, 2, 0, 3, 0]
@@ -124,8 +119,8 @@ def test_excitation_kinds(robot):
     train, val = split_by_kind(mix, {"piecewise": 0.5, "bang_bang": 0.3, "per_sample": 0.2}, 4, 0)
     assert train.n_traj == 6 and val.n_traj == 4
     assert sorted(val.kind.tolist()) == [0, 0, 1, 3]
-    with pytest.raises(ValueError, match="unknown excitation"):
-        collect_trajectories(robot, 2, 2, seed=0, kinds="chirp")
+    with pytest.raises(ValueError, match="data.kinds='chirp' is invalid: allowed one of"):
+        collect_trajectories(robot, 2, 2, seed=0, sample_time=T, kinds="chirp")
 
 
 def test_pretrain_writes_checkpoint_and_metrics(tiny_run, robot):
@@ -216,7 +211,7 @@ def test_default_predictor_is_packaged_and_accurate(robot):
     model = load_default_predictor(n_instances=2, robot=robot, sample_time=0.5)
     assert model.n_instances == 2 and model.target == "increment"
     # sanity on fresh plant data: one-step error well below the motion itself
-    d = collect_trajectories(robot, 4, 20, seed=123)
+    d = collect_trajectories(robot, 4, 20, seed=123, sample_time=T)
     th, tp, v, vp, nxt = one_step_pairs(d)
     single = load_default_predictor()
     with torch.no_grad():

@@ -18,8 +18,10 @@ from nnmpc.predictors.checkpoint import (
 from nnmpc.predictors.factory import learned_model
 from nnmpc.robot import build_robot
 from nnmpc.runner import CONF_DIR
-from nnmpc.validation import ConfigError, validate_pretrain_config
-from train.pretrain import Feedback, auto_excitation, auto_inputs, collect_trajectories, one_step_pairs, pretrain
+from nnmpc.validation import ConfigError
+from train.config import validate_pretrain_config
+from train.data import Feedback, auto_excitation, collect_trajectories, one_step_pairs
+from train.pretrain import auto_inputs, pretrain
 
 F64 = torch.float64
 
@@ -63,7 +65,7 @@ def test_feedback_needs_no_compensation_either(panda):
     # the data-collection controller holds the arm: its torques follow gravity
     assert float((d.u - G).abs().mean()) < 0.2 * float(G.abs().mean())
     with pytest.raises(ValueError, match="data.excitation"):
-        collect_trajectories(plain, 2, 3, seed=0, excitation="wild")
+        collect_trajectories(plain, 2, 3, seed=0, sample_time=0.1, excitation="wild")
 
 
 @pytest.mark.parametrize(("override", "key"), [

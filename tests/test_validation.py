@@ -7,14 +7,10 @@ import torch
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
+from nnmpc.errors import UserError
 from nnmpc.runner import CONF_DIR, prepare, run
-from nnmpc.validation import (
-    ConfigError,
-    snap_event_times,
-    validate_config,
-    validate_pretrain_config,
-    validate_world,
-)
+from nnmpc.validation import ConfigError, snap_event_times, validate_config, validate_world
+from train.config import validate_pretrain_config
 
 
 def cfg_for(*overrides: str):
@@ -30,12 +26,6 @@ BAD = [
     ("mpc.control_horizon=0", "mpc.control_horizon", "0", "1 <= N_C"),
     ("plant.substeps=0", "plant.substeps", "0", ">= 1"),
     ("torch_threads=0", "torch_threads", "0", "an integer in 1.."),
-    ("robot.actuator.v_max=0", "robot.actuator.v_max", "0", "> 0 V"),
-    ("robot.link_radius=-0.1", "robot.link_radius", "-0.1", ">= 0 m"),
-    ("robot.actuator.gear_ratios=[0.01,0,0.1,0.1]", "robot.actuator.gear_ratios", "0", "non-zero"),
-    ("robot.actuator.R_a=-6.5", "robot.actuator.R_a", "-6.5", "> 0 ohm"),
-    ("robot.link_masses=[1,-0.5,0.4,0.3]", "robot.link_masses", "-0.5", "> 0 kg"),
-    ("robot.friction.smoothing=0", "robot.friction.smoothing", "0", "> 0"),
     ("cost.terms.tracking.weight=-1", "cost.terms.tracking.weight", "-1", ">= 0"),
     ("cost.terms.obstacle.weight=-0.9", "cost.terms.obstacle.weight", "-0.9", ">= 0"),
     ("cost.terms.tracking.d_max=0", "cost.terms.tracking.d_max", "0", "> cost.terms.tracking.d_min"),
@@ -56,7 +46,7 @@ BAD = [
     ("scenario.duration=1e9", "scenario.duration", "1000000000.0", "samples would need about"),
     ("solver.curvature_floor=nan", "solver.curvature_floor", "nan", "a finite number"),
     ("solver.initial_damping=inf", "solver.initial_damping", "inf", "a finite number"),
-    ("solver.damping_factors=[-1,nan]", "solver.damping_factors[1]", "nan", "a finite number"),
+    ("solver.damping_factors=[-1,nan]", "solver.damping_factors", "nan", "finite factors >= 0"),
     ("cost.terms.tracking.weight=1e308", "cost.terms.tracking.weight", "1e+308", "magnitude <= 1e+100"),
     ("cost.terms.clearance.weight=-inf", "cost.terms.clearance.weight", "-inf", ">= 0 (a finite number)"),
     ("sample_time=1e200", "sample_time", "1e+200", "> 0 s (a number of magnitude <= 1e+100)"),
@@ -93,14 +83,38 @@ BAD = [
 ]
 
 
+def refused(cfg) -> list[str]:
+    """The lines of the user error :func:`prepare` raises for ``cfg`` (before anything is written)."""
+    with pytest.raises(UserError) as info:
+        prepare(cfg)
+    lines = str(info.value).splitlines()
+    head = lines[0].removeprefix("invalid config:").strip() if lines[0].startswith("invalid config:") else lines[0]
+    return ([head] if head else []) + [ln.strip() for ln in lines[1:]]
+
+
 @pytest.mark.parametrize(("override", "key", "value", "allowed"), BAD, ids=[b[0] for b in BAD])
 def test_bad_value_names_key_value_and_range(override, key, value, allowed):
-    cfg = cfg_for(*override.split(" "))
-    with pytest.raises(ConfigError) as info:
-        validate_config(cfg)
-    lines = [ln.strip() for ln in str(info.value).splitlines()[1:]]
+    lines = refused(cfg_for(*override.split(" ")))
     assert len(lines) == 1, lines  # one message per bad key, and only the bad key
     assert lines[0].startswith(f"{key}=") and value in lines[0] and allowed in lines[0], lines[0]
+
+
+#: keys the robot's own constructor checks (its messages: ``KEY: value for JOINT must be ...``)
+ROBOT_BAD = [
+    ("robot.actuator.v_max=0", "robot.actuator.v_max", "0", "> 0"),
+    ("robot.link_radius=-0.1", "robot.link_radius", "-0.1", ">= 0 m"),
+    ("robot.actuator.gear_ratios=[0.01,0,0.1,0.1]", "robot.actuator.gear_ratios", "0", "non-zero"),
+    ("robot.actuator.R_a=-6.5", "robot.actuator.R_a", "-6.5", "> 0"),
+    ("robot.link_masses=[1,-0.5,0.4,0.3]", "robot.link_masses", "-0.5", ">= 0"),
+    ("robot.friction.smoothing=0", "robot.friction.smoothing", "0", "> 0"),
+]
+
+
+@pytest.mark.parametrize(("override", "key", "value", "allowed"), ROBOT_BAD, ids=[b[0] for b in ROBOT_BAD])
+def test_bad_robot_value_names_key_value_and_range(override, key, value, allowed):
+    lines = refused(cfg_for(override))
+    assert len(lines) == 1, lines
+    assert lines[0].startswith(key) and value in lines[0] and allowed in lines[0], lines[0]
 
 
 #: keys checked by their class's constructor, which prepare() builds before anything is written
@@ -129,7 +143,7 @@ def test_constructor_checks_run_in_prepare(override, needle):
 
 
 def test_the_memory_bound_follows_the_machine(monkeypatch):
-    import nnmpc.validation as v
+    import nnmpc.validation.resources as v
 
     cfg = cfg_for("experiment=campaign_s2", "campaign.robots=64")
     validate_config(cfg)
@@ -141,7 +155,7 @@ def test_the_memory_bound_follows_the_machine(monkeypatch):
 
 
 def test_at_least_twenty_distinct_keys_are_covered():
-    assert len({b[1] for b in BAD}) >= 20
+    assert len({b[1] for b in BAD + ROBOT_BAD}) >= 20
 
 
 def test_several_bad_keys_give_one_line_each():
@@ -149,7 +163,7 @@ def test_several_bad_keys_give_one_line_each():
     with pytest.raises(ConfigError) as info:
         validate_config(cfg)
     keys = [ln.strip().split("=")[0] for ln in str(info.value).splitlines()[1:]]
-    assert keys == ["sample_time", "cost.terms.tracking.weight", "adaptation.eta"]
+    assert sorted(keys) == ["adaptation.eta", "cost.terms.tracking.weight", "sample_time"]
 
 
 def test_the_default_config_and_every_experiment_are_valid():
@@ -164,14 +178,14 @@ def test_the_default_config_and_every_experiment_are_valid():
 
 def test_unknown_fault_keys_are_named():
     with pytest.raises(ConfigError, match=r"scenario.faults: unknown key\(s\) \['bogus'\]: allowed \["):
-        validate_config(cfg_for("+scenario.faults.bogus=1"))
+        prepare(cfg_for("+scenario.faults.bogus=1"))
     with pytest.raises(ConfigError, match=r"scenario.faults.joint_spike: unknown key\(s\) \['joints'\]"):
-        validate_config(cfg_for("+scenario.faults.joint_spike={time:1,joints:2}"))
+        prepare(cfg_for("+scenario.faults.joint_spike={time:1,joints:2}"))
 
 
 def test_the_joint_count_comes_from_the_robot_not_a_default():
-    with pytest.raises(ConfigError, match=r"joint=4 is invalid: allowed an integer in 1..3"):
-        validate_config(cfg_for("+scenario.faults.joint_spike={time:1,joint:4}"), n_joints=3)
+    with pytest.raises(ConfigError, match=r"scenario.theta0=\[0.0, 0.6, -1.2, 0.6\] is invalid: allowed 3 finite angles"):
+        validate_config(cfg_for(), n_joints=3)
 
 
 def test_off_grid_fault_times_move_to_the_next_sample():

@@ -40,12 +40,13 @@ are skipped: their weights are left unchanged, the skip is logged and counted
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Callable, Iterable, Sequence
-from typing import Any
+from typing import Annotated, Any
 
 import torch
 from torch.optim import Optimizer
+
+from nnmpc.params import gt, interval, per_joint, problems, raise_problems
 
 log = logging.getLogger(__name__)
 
@@ -63,16 +64,10 @@ def _undecorated(method: Callable[..., Any]) -> Callable[..., Any]:
     return getattr(method, "__wrapped__", method)
 
 
-def _validate(name: str, value: ScalarOrSeq, low: float, high: float | None) -> None:
-    vals = torch.as_tensor(value, dtype=torch.float64).reshape(-1)
-    if vals.numel() == 0:
-        raise ValueError(f"{name} must not be empty")
-    ok = torch.isfinite(vals) & (vals > low)
-    if high is not None:
-        ok &= vals < high
-    if not bool(ok.all()):
-        rng = f"{low} < {name} < {high}" if high is not None else f"{name} > {low}"
-        raise ValueError(f"invalid {name}={value!r}: need {rng}")
+#: λ_i's range (scalar or per joint): 0 < λ < 1
+LAM = per_joint(interval(0, 1, "0 < lambda < 1"))
+#: η_i's range: > 0 [49]
+ETA = per_joint(gt(0))
 
 
 def lyapunov_update(
@@ -80,8 +75,8 @@ def lyapunov_update(
     phi: torch.Tensor,
     target: torch.Tensor,
     prediction: torch.Tensor | None,
-    lam: ScalarOrSeq = LAMBDA_DEFAULT,
-    eta: ScalarOrSeq = ETA_DEFAULT,
+    lam: Annotated[ScalarOrSeq, LAM] = LAMBDA_DEFAULT,
+    eta: Annotated[ScalarOrSeq, ETA] = ETA_DEFAULT,
     max_error: float = MAX_ERROR_DEFAULT,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """One step of the Lyapunov law, eqs. [24], [25], [49], batched over leading dims.
@@ -101,8 +96,7 @@ def lyapunov_update(
         finite), ``valid`` (bool: row updated), and the scalars ``ete`` (Σ e² over valid rows,
         the paper's EᵀE of [26]) and ``n_skipped``.
     """
-    _validate("lam", lam, 0.0, 1.0)
-    _validate("eta", eta, 0.0, None)
+    raise_problems(problems(lyapunov_update, {"lam": lam, "eta": eta}))
     if w.shape != phi.shape:
         raise ValueError(f"w {tuple(w.shape)} and phi {tuple(phi.shape)} must have equal shapes")
     if target.shape != w.shape[:-1]:
@@ -168,10 +162,10 @@ class LyapunovOptimizer(Optimizer):
     def __init__(
         self,
         params: Iterable[torch.Tensor] | Iterable[dict[str, Any]],
-        lam: ScalarOrSeq = LAMBDA_DEFAULT,
-        eta: ScalarOrSeq = ETA_DEFAULT,
-        max_error: float = MAX_ERROR_DEFAULT,
-        grad_scale: float = 1.0,
+        lam: Annotated[ScalarOrSeq, LAM] = LAMBDA_DEFAULT,
+        eta: Annotated[ScalarOrSeq, ETA] = ETA_DEFAULT,
+        max_error: Annotated[float, gt(0)] = MAX_ERROR_DEFAULT,
+        grad_scale: Annotated[float, gt(0)] = 1.0,
     ) -> None:
         defaults = {"lam": lam, "eta": eta, "max_error": max_error, "grad_scale": grad_scale}
         self._validate_group(defaults)
@@ -183,12 +177,9 @@ class LyapunovOptimizer(Optimizer):
 
     @staticmethod
     def _validate_group(group: dict[str, Any]) -> None:
-        _validate("lam", group["lam"], 0.0, 1.0)
-        _validate("eta", group["eta"], 0.0, None)
-        if not (group["max_error"] > 0):
-            raise ValueError(f"invalid max_error={group['max_error']!r}: need max_error > 0")
-        if not (math.isfinite(group["grad_scale"]) and group["grad_scale"] > 0):
-            raise ValueError(f"invalid grad_scale={group['grad_scale']!r}: need grad_scale > 0")
+        """A param group's lam, eta, max_error and grad_scale against the constructor's rules."""
+        values = {k: group[k] for k in ("lam", "eta", "max_error", "grad_scale")}
+        raise_problems(problems(LyapunovOptimizer, values, "adaptation."))
 
     def add_param_group(self, param_group: dict[str, Any]) -> None:
         _undecorated(Optimizer.add_param_group)(self, param_group)

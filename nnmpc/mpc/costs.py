@@ -45,7 +45,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any
 
 import torch
 from hydra.utils import instantiate
@@ -53,6 +53,7 @@ from torch import nn
 
 from nnmpc.errors import ConfigError
 from nnmpc.mpc.rollout import Prediction, PredictionJet
+from nnmpc.params import Rule, above, checked, ge, gt, interval
 
 __all__ = [
     "ClearancePenalty",
@@ -184,14 +185,10 @@ def autograd_second_order(term: nn.Module, prediction: Prediction, jet: Predicti
     return value.detach(), grad.detach(), (0.5 * (hess + hess.transpose(1, 2))).detach()
 
 
-def _check_range(lo: float, hi: float) -> None:
-    if not (math.isfinite(lo) and math.isfinite(hi) and hi > lo):
-        raise ValueError(f"d_max={hi!r} is invalid: allowed finite and > d_min={lo!r}")
-
-
-def _check_weight(weight: float) -> None:
-    if not (math.isfinite(weight) and weight >= 0):
-        raise ValueError(f"weight={weight!r} is invalid: allowed a finite number >= 0")
+#: a cost weight's range (every term's ``weight``)
+WEIGHT = ge(0)
+#: :class:`PostureCost`'s ``active``
+ACTIVE = Rule(lambda x: x in ("auto", True, False), "auto, true or false")
 
 
 class TrackingCost(CostTerm):
@@ -203,14 +200,10 @@ class TrackingCost(CostTerm):
         epsilon: smoothing ε in m of D_P = √(‖p − p_d‖² + ε²) − ε (1 mm; 0 = the paper's cost).
     """
 
-    def __init__(
-        self, weight: float = 10.0, d_min: float = 0.0, d_max: float = 2.4, epsilon: float = 1e-3
-    ):
+    @checked()
+    def __init__(self, weight: Annotated[float, ge(0, "(Q)")] = 10.0, d_min: Annotated[float, ge(0, "m")] = 0.0,
+                 d_max: Annotated[float, above("d_min")] = 2.4, epsilon: Annotated[float, ge(0, "m")] = 1e-3):
         super().__init__()
-        _check_weight(weight)
-        _check_range(d_min, d_max)
-        if not epsilon >= 0:
-            raise ValueError(f"epsilon={epsilon!r} is invalid: allowed >= 0 m")
         self.weight, self.d_min, self.d_max, self.epsilon = (
             float(weight),
             float(d_min),
@@ -269,14 +262,10 @@ class ObstacleCost(CostTerm):
             0) and lies below the exact minimum by at most τ log(C·M).
     """
 
-    def __init__(
-        self, weight: float = 0.9, d_min: float = 0.0, d_max: float = 1.2, smoothing: float = 1e-3
-    ):
+    @checked()
+    def __init__(self, weight: Annotated[float, ge(0, "(R)")] = 0.9, d_min: Annotated[float, ge(0, "m")] = 0.0,
+                 d_max: Annotated[float, above("d_min")] = 1.2, smoothing: Annotated[float, ge(0, "m")] = 1e-3):
         super().__init__()
-        _check_weight(weight)
-        _check_range(d_min, d_max)
-        if not smoothing >= 0:
-            raise ValueError(f"smoothing={smoothing!r} is invalid: allowed >= 0 m")
         self.weight, self.d_min, self.d_max = float(weight), float(d_min), float(d_max)
         self.smoothing = float(smoothing)
         self.scale = self.weight / (math.exp(-self.d_min) - math.exp(-self.d_max))
@@ -340,11 +329,10 @@ class JointVelocityPenalty(CostTerm):
 
     limit: torch.Tensor
 
-    def __init__(self, limit_deg: float | None = None, weight: float = 10.0):
+    @checked()
+    def __init__(self, limit_deg: Annotated[float | None, gt(0, "deg/s (or null: the robot's)")] = None,
+                 weight: Annotated[float, WEIGHT] = 10.0):
         super().__init__()
-        _check_weight(weight)
-        if limit_deg is not None and not (math.isfinite(limit_deg) and limit_deg > 0):
-            raise ValueError(f"limit_deg={limit_deg!r} is invalid: allowed > 0 deg/s (or null: the robot's)")
         self.limit_deg, self.weight = limit_deg, float(weight)
         self.sample_time = 0.0
         self.register_buffer("limit", torch.zeros(0, dtype=torch.float64))
@@ -398,12 +386,10 @@ class JointLimitPenalty(CostTerm):
     lower: torch.Tensor
     upper: torch.Tensor
 
-    def __init__(self, weight: float = 1000.0, margin: float = 0.0, lower: torch.Tensor | None = None,
-                 upper: torch.Tensor | None = None):
+    @checked()
+    def __init__(self, weight: Annotated[float, WEIGHT] = 1000.0, margin: Annotated[float, ge(0, "rad")] = 0.0,
+                 lower: torch.Tensor | None = None, upper: torch.Tensor | None = None):
         super().__init__()
-        _check_weight(weight)
-        if not (math.isfinite(margin) and margin >= 0):
-            raise ValueError(f"margin={margin!r} is invalid: allowed >= 0 rad")
         self.weight, self.margin = float(weight), float(margin)
         self.register_buffer("lower", torch.zeros(0, dtype=torch.float64))
         self.register_buffer("upper", torch.zeros(0, dtype=torch.float64))
@@ -451,11 +437,9 @@ class ClearancePenalty(CostTerm):
         weight: in m⁻².
     """
 
-    def __init__(self, d_safe: float = 0.05, weight: float = 1.0e4):
+    @checked()
+    def __init__(self, d_safe: Annotated[float, ge(0, "m")] = 0.05, weight: Annotated[float, WEIGHT] = 1.0e4):
         super().__init__()
-        _check_weight(weight)
-        if not d_safe >= 0:
-            raise ValueError(f"d_safe={d_safe!r} is invalid: allowed >= 0 m")
         self.d_safe, self.weight = float(d_safe), float(weight)
 
     def forward(self, prediction: Prediction) -> torch.Tensor:
@@ -505,12 +489,10 @@ class PostureCost(CostTerm):
     nominal: torch.Tensor
     joint_weights: torch.Tensor
 
-    def __init__(self, weight: float = 1.0e-3, nominal: Any = None, joint_weights: Any = None,
-                 active: bool | str = "auto"):
+    @checked()
+    def __init__(self, weight: Annotated[float, WEIGHT] = 1.0e-3, nominal: Any = None, joint_weights: Any = None,
+                 active: Annotated[bool | str, ACTIVE] = "auto"):
         super().__init__()
-        _check_weight(weight)
-        if active not in ("auto", True, False):
-            raise ValueError(f"active={active!r} is invalid: allowed auto, true or false")
         self.weight, self.mode = float(weight), active
         self.active = active is True
         self._nominal = None if nominal is None else self._vector(nominal, "nominal", nonnegative=False)
@@ -583,14 +565,14 @@ class ToolOrientationPenalty(CostTerm):
     direction: torch.Tensor
     tool_z: torch.Tensor
 
-    def __init__(self, direction: Any = (0.0, 0.0, -1.0), half_angle_deg: float = 20.0, weight: float = 10.0):
+    @checked()
+    def __init__(self, direction: Any = (0.0, 0.0, -1.0),
+                 half_angle_deg: Annotated[float, interval(0, 180, "[0, 180) degrees", lo_open=False)] = 20.0,
+                 weight: Annotated[float, WEIGHT] = 10.0):
         super().__init__()
-        _check_weight(weight)
         a = PostureCost._vector(direction, "direction", nonnegative=False)
         if a.shape != (3,) or not float(a.norm()) > 0:
             raise ValueError(f"direction={list(direction)!r} is invalid: allowed 3 numbers, not all zero")
-        if not (math.isfinite(half_angle_deg) and 0 <= half_angle_deg < 180):
-            raise ValueError(f"half_angle_deg={half_angle_deg!r} is invalid: allowed [0, 180) degrees")
         self.weight, self.half_angle_deg = float(weight), float(half_angle_deg)
         self.cos_half = math.cos(math.radians(half_angle_deg))
         self.register_buffer("direction", a / a.norm())

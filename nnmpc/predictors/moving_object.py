@@ -25,10 +25,12 @@ from __future__ import annotations
 
 import logging
 from abc import ABC, abstractmethod
+from typing import Annotated
 
 import torch
 
 from nnmpc.linalg import rowwise_matmul
+from nnmpc.params import checked, ge, gt, int_ge
 
 log = logging.getLogger(__name__)
 
@@ -179,26 +181,21 @@ class NNObjectPredictor(ObjectPredictor):
         last_fit_rows: rows of Φ entering the last fit per object (= window once full).
     """
 
+    @checked("object_predictor.")
     def __init__(
         self,
-        window: int = 100,
-        hidden: int = 10,
-        input_scale: float = 0.3,
+        window: Annotated[int, int_ge(3, "(pairs in the least-squares window)")] = 100,
+        hidden: Annotated[int, int_ge(1)] = 10,
+        input_scale: Annotated[float, gt(0, "m")] = 0.3,
         weight_gain: float = 1.0,
         bias_gain: float = 0.0,
-        ridge: float = 1e-7,
-        min_pairs: int = 20,
+        ridge: Annotated[float, ge(0)] = 1e-7,
+        min_pairs: Annotated[int, int_ge(1)] = 20,
         seed: int = 0,
     ) -> None:
         super().__init__()
-        if window < 1 or hidden < 1 or min_pairs < 1:
-            raise ValueError(
-                f"window, hidden and min_pairs must be >= 1, got {window}, {hidden}, {min_pairs}"
-            )
         if min_pairs > window:
             raise ValueError(f"min_pairs ({min_pairs}) cannot exceed window ({window})")
-        if not (input_scale > 0) or ridge < 0:
-            raise ValueError(f"need input_scale > 0 and ridge >= 0, got {input_scale}, {ridge}")
         self.window = window
         self.hidden = hidden
         self.input_scale = float(input_scale)

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from nnmpc.errors import ConfigError
+from nnmpc.params import ANGLES, Annotated, bad, block, check_fields, finite, ge, gt, is_number
 from nnmpc.robot.plant import PlantMismatch
 from nnmpc.scenarios.families import generator, is_distribution
 from nnmpc.scenarios.motions import Motion, PaperSphere, PaperTarget, Static, make_motion
@@ -27,6 +28,11 @@ from nnmpc.scenarios.trajectories import (
 )
 
 REFERENCES = ("point", "rectangle", "target", "paper_target")
+#: the ranges of ``scenario.reference``'s numbers (a rectangle's)
+REFERENCE_KEYS = block(speed=gt(0, "m/s"), hold=ge(0, "s"), laps=gt(0))
+#: the ranges of ``scenario.faults``' numbers (the event times are checked on the sample grid,
+#: :mod:`nnmpc.validation.events`)
+FAULT_KEYS = block(joint_noise_std=ge(0, "rad"))
 
 
 class ScenarioConfigError(ConfigError):
@@ -221,24 +227,23 @@ class Scenario:
     """
 
     name: str
-    duration: float
-    reference: Mapping[str, object]
+    duration: Annotated[float, gt(0, "s")]
+    reference: Annotated[Mapping[str, object], REFERENCE_KEYS]
+    theta0: Annotated[Sequence[float], ANGLES]
     boxes: Mapping[str, Mapping[str, object]] = field(default_factory=dict)
     spheres: Mapping[str, Mapping[str, object]] = field(default_factory=dict)
-    theta0: Sequence[float] = (0.0, 0.6, -1.2, 0.6)
     mass_change: Mapping[str, float] | None = None
-    mass_delta: float | None = None
-    capture_radius: float = 0.03
-    capture_hold: float = 5.0
-    faults: Mapping[str, object] | None = None
+    mass_delta: Annotated[float | None, finite("a finite number of kg (or null)")] = None
+    capture_radius: Annotated[float, gt(0, "m")] = 0.03
+    capture_hold: Annotated[float, ge(0, "s")] = 5.0
+    faults: Annotated[Mapping[str, object] | None, FAULT_KEYS] = None
     mismatch: Mapping[str, object] | None = None
     seed: int = 0
     robot: int = 0
 
     def __post_init__(self) -> None:
         _refuse_distributions(self)
-        if not (isinstance(self.duration, (int, float)) and math.isfinite(self.duration) and self.duration > 0):
-            raise ScenarioConfigError(f"scenario.duration={self.duration!r} is invalid: allowed > 0 s")
+        check_fields(self, "scenario.", ScenarioConfigError)
         theta0 = _seq("scenario.theta0", self.theta0, "a list of finite angles, rad (one per joint)")
         self.theta0 = tuple(_scenario_float("scenario.theta0", x, "a list of finite angles, rad (one per joint)")
                             for x in theta0)
@@ -262,12 +267,6 @@ class Scenario:
             if self.corners.ndim != 2 or self.corners.shape[1] != 3 or self.corners.shape[0] < 2:
                 raise ScenarioConfigError("scenario.reference.corners: expected a list of >= 2 points [x, y, z]")
             self.corners = self.corners + _offset(ref)
-            if not self.speed > 0:
-                raise ScenarioConfigError(f"scenario.reference.speed={self.speed!r} is invalid: allowed > 0 m/s")
-            if not self.hold >= 0:
-                raise ScenarioConfigError(f"scenario.reference.hold={self.hold!r} is invalid: allowed >= 0 s")
-            if not self.laps > 0:
-                raise ScenarioConfigError(f"scenario.reference.laps={self.laps!r} is invalid: allowed > 0")
         elif kind == "target":
             if ref.get("motion") is None:
                 raise ScenarioConfigError("scenario.reference.motion: a moving target needs a motion {kind: ...}")
@@ -276,8 +275,11 @@ class Scenario:
             self.target_motion = PaperTarget()
         self.box_list: list[tuple[str, Box]] = []
         for name, b in dict(self.boxes).items():
+            side = b.get("side")
+            sides: list[Any] = list(side) if isinstance(side, Sequence) else [side]  # type: ignore[arg-type]
+            if not (sides and all(is_number(x) and x > 0 for x in sides)):
+                raise ScenarioConfigError(bad(f"scenario.boxes.{name}.side", side, "> 0 m"))
             try:
-                side = b["side"]
                 self.box_list.append((name, Box(center=tuple(b["center"]), side=side)))  # type: ignore[arg-type]
             except (KeyError, ValueError, TypeError) as exc:
                 raise ScenarioConfigError(f"scenario.boxes.{name}: {exc}") from exc
@@ -288,9 +290,6 @@ class Scenario:
                 raise ScenarioConfigError(f"scenario.spheres.{name}.radius={radius!r} is invalid: allowed > 0 m")
             motion = sphere_motion(f"scenario.spheres.{name}", s)
             appear = _scenario_float(f"scenario.spheres.{name}.appear_at", s.get("appear_at", 0.0), "a time >= 0 s")
-            if not 0.0 <= appear < self.duration:
-                raise ScenarioConfigError(f"scenario.spheres.{name}.appear_at={appear!r} is invalid: allowed "
-                                          f"[0, duration={self.duration}) s")
             self.sphere_list.append(MovingSphere(name, radius, motion, appear))
         self.mass_event: MassChange | None = None
         if self.mass_change is not None:
@@ -298,14 +297,11 @@ class Scenario:
             delta = (_scenario_float("scenario.mass_change.delta", mc.get("delta", 2.0), "a finite number of kg")
                      if self.mass_delta is None else _scenario_float("scenario.mass_delta", self.mass_delta,
                                                               "a finite number of kg"))
-            t_change = _scenario_float("scenario.mass_change.time", mc.get("time", 20.0), "a time >= 0 s")
-            link = mc.get("link", 4)
+            t_change = _scenario_float("scenario.mass_change.time", mc.get("time"), "a time >= 0 s")
+            link = mc.get("link")
             if isinstance(link, bool) or not isinstance(link, int) or not 1 <= link <= len(self.theta0):
                 raise ScenarioConfigError(f"scenario.mass_change.link={link!r} is invalid: allowed an integer in "
-                                          f"1..{len(self.theta0)}")
-            if not 0.0 <= t_change < self.duration:
-                raise ScenarioConfigError(f"scenario.mass_change.time={t_change!r} is invalid: allowed "
-                                          f"[0, duration={self.duration}) s")
+                                          f"1..{len(self.theta0)} (the link whose mass changes)")
             self.mass_event = MassChange(t_change, link, delta)
         self.plant_mismatch = PlantMismatch.from_config(
             None if self.mismatch is None else dict(self.mismatch), "scenario.mismatch", len(self.theta0))
@@ -316,8 +312,8 @@ class Scenario:
         f = dict(self.faults or {})
         unknown = [k for k in f if k not in Faults.__dataclass_fields__]
         if unknown:
-            raise ScenarioConfigError(f"scenario.faults: unknown key(s) {unknown}; known: "
-                                      f"{sorted(Faults.__dataclass_fields__)}")
+            raise ScenarioConfigError(f"scenario.faults: unknown key(s) {unknown}: allowed "
+                                      f"{list(Faults.__dataclass_fields__)}")
         f_any: dict[str, Any] = f
         n = len(self.theta0)
         noise = _scenario_float("scenario.faults.joint_noise_std", f_any.get("joint_noise_std", 0.0) or 0.0, ">= 0 rad")
@@ -333,15 +329,10 @@ class Scenario:
             solver_fault_at=tuple(_scenario_float(f"scenario.faults.solver_fault_at[{i}]", x, "a time >= 0 s")
                                   for i, x in enumerate(times)),
         )
-        if self.fault.joint_noise_std < 0:
-            raise ScenarioConfigError(f"scenario.faults.joint_noise_std={self.fault.joint_noise_std!r} is "
-                                      "invalid: allowed >= 0 rad")
         gl = self.fault.motor_gain_loss
         if gl is not None and gl["factor"] < 0:
-            raise ScenarioConfigError(f"scenario.faults.motor_gain_loss.factor={gl['factor']!r} is invalid: "
-                                      "allowed >= 0 (a gain factor)")
-        if not self.capture_radius > 0:
-            raise ScenarioConfigError(f"scenario.capture_radius={self.capture_radius!r}: allowed > 0 m")
+            raise ScenarioConfigError(bad("scenario.faults.motor_gain_loss.factor", gl["factor"],
+                                          ">= 0 (a gain factor)"))
         self._rng = generator(int(self.seed), int(self.robot), "measurement_noise")
 
     # --- the reference -------------------------------------------------------------------------

@@ -22,10 +22,10 @@ from typing import Any
 from hydra.utils import get_object, instantiate
 from omegaconf import DictConfig
 
-from nnmpc.errors import ConfigError, _is_signature_error, describe, find_user_error
+from nnmpc.errors import ConfigError, _is_signature_error, describe, find_user_error, robot_errors
 from nnmpc.scenarios import Scenario, families
+from nnmpc.scenarios.grid import check_scenario_draw, snap_scenario_times
 from nnmpc.sim.metrics import AGGREGATED, HIGHER_IS_BETTER
-from nnmpc.validation import check_scenario_draw, robot_errors, snap_scenario_times
 
 __all__ = ["Campaign", "Draw", "draw_scenarios", "campaign_summary_table", "shard_range"]
 
@@ -110,7 +110,7 @@ def draw_scenarios(cfg: DictConfig, robots: Sequence[int] | None = None, n_joint
                    check: bool = True) -> list[Draw]:
     """The scenarios of robots ``robots`` (default: this shard's, :attr:`Campaign.indices`), each
     drawn from (seed, robot) (:func:`nnmpc.scenarios.families.draw`), its event times moved onto
-    the sample grid, checked like a plain scenario (``check``: :func:`nnmpc.validation.check_scenario_draw`)
+    the sample grid, checked like a plain scenario (``check``: :func:`nnmpc.scenarios.grid.check_scenario_draw`)
     and built. Raises one :class:`ConfigError` naming the robots whose draws are invalid."""
     robots = list(Campaign.of(cfg).indices if robots is None else robots)
     seed = _seed(cfg)
@@ -122,7 +122,7 @@ def draw_scenarios(cfg: DictConfig, robots: Sequence[int] | None = None, n_joint
     for b in robots:
         node, values = families.draw(base, seed, b)
         snapped = snap_scenario_times(node, T) if drawn_any else []
-        errors = check_scenario_draw(cfg, node, n_joints) if check and drawn_any else []
+        errors = check_scenario_draw(node, T, n_joints) if check and drawn_any else []
         if errors:
             messages += [(b, e) for e in errors]
             continue

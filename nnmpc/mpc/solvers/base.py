@@ -27,12 +27,14 @@ import logging
 import math
 import time
 from dataclasses import dataclass
+from typing import Annotated
 
 import torch
 from torch import nn
 
 from nnmpc.mpc.objective import Evaluation, MPCObjective, SolveResult, fallback_plan
 from nnmpc.mpc.rollout import MPCProblem
+from nnmpc.params import checked, int_ge, interval, one_of
 
 __all__ = ["DECISION_RTOL", "Optimum", "Solver", "SquashedSolver", "decision_tolerance", "finite_rows", "first_best",
            "per_joint_bound"]
@@ -110,11 +112,10 @@ class Solver(nn.Module):
     inference_mode = False
     u_max: torch.Tensor
 
-    def __init__(self, objective: MPCObjective, u_max: float | torch.Tensor, multi_start: int = 1, seed: int = 0,
-                 dtype: torch.dtype = torch.float64):
+    @checked("solver.")
+    def __init__(self, objective: MPCObjective, u_max: float | torch.Tensor,
+                 multi_start: Annotated[int, int_ge(1)] = 1, seed: int = 0, dtype: torch.dtype = torch.float64):
         super().__init__()
-        if int(multi_start) != multi_start or multi_start < 1:
-            raise ValueError(f"solver.multi_start={multi_start!r} is invalid: allowed an integer >= 1")
         self.objective = objective
         self.multi_start = int(multi_start)
         self.seed = int(seed)
@@ -247,13 +248,11 @@ class SquashedSolver(Solver):
         warm_limit: |u| / u_max cap of the starts (keeps dz/du finite), in (0, 1).
     """
 
+    @checked("solver.")
     def __init__(self, objective: MPCObjective, u_max: float | torch.Tensor, multi_start: int = 1, seed: int = 0,
-                 dtype: torch.dtype = torch.float64, squash: str = "tanh", warm_limit: float = 0.99):
+                 dtype: torch.dtype = torch.float64, squash: Annotated[str, one_of("tanh", "sin")] = "tanh",
+                 warm_limit: Annotated[float, interval(0, 1, "(0, 1)")] = 0.99):
         super().__init__(objective, u_max, multi_start, seed, dtype)
-        if squash not in ("tanh", "sin"):
-            raise ValueError(f"solver.squash={squash!r} is invalid: allowed 'tanh' or 'sin'")
-        if not 0 < warm_limit < 1:
-            raise ValueError(f"solver.warm_limit={warm_limit!r} is invalid: allowed (0, 1)")
         self.squash, self.warm_limit = squash, float(warm_limit)
 
     def to_plan(self, z: torch.Tensor) -> torch.Tensor:

@@ -7,12 +7,15 @@ with the initial scaling (6.20)).
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import torch
 
 from nnmpc.mpc.objective import MPCObjective
 from nnmpc.mpc.rollout import MPCProblem
 from nnmpc.mpc.solvers.base import Optimum, SquashedSolver, finite_rows
 from nnmpc.mpc.solvers.derivatives import value_and_grad
+from nnmpc.params import checked, int_ge
 
 __all__ = ["BFGS"]
 
@@ -29,13 +32,12 @@ class BFGS(SquashedSolver):
 
     name = "bfgs"
 
+    @checked("solver.")
     def __init__(self, objective: MPCObjective, u_max: float | torch.Tensor, multi_start: int = 2, seed: int = 0,
                  dtype: torch.dtype = torch.float64, squash: str = "tanh", warm_limit: float = 0.99,
-                 max_iter: int = 8, tol: float = 1e-7, gtol: float = 1e-6, initial_step: float = 0.5,
-                 max_line_search: int = 8):
+                 max_iter: Annotated[int, int_ge(0)] = 8, tol: float = 1e-7, gtol: float = 1e-6,
+                 initial_step: float = 0.5, max_line_search: int = 8):
         super().__init__(objective, u_max, multi_start, seed, dtype, squash, warm_limit)
-        if int(max_iter) != max_iter or max_iter < 0:
-            raise ValueError(f"solver.max_iter={max_iter!r} is invalid: allowed an integer >= 0")
         self.max_iter, self.tol, self.gtol = int(max_iter), float(tol), float(gtol)
         self.initial_step, self.max_line_search = float(initial_step), int(max_line_search)
 

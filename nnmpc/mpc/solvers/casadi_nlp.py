@@ -50,7 +50,7 @@ import sys
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 import torch
@@ -67,9 +67,10 @@ from nnmpc.mpc.costs import (
 from nnmpc.mpc.objective import MPCObjective, SolveResult
 from nnmpc.mpc.rollout import MPCProblem
 from nnmpc.mpc.solvers.base import Optimum, Solver
+from nnmpc.params import Rule, check_fields, gt, int_ge, options_from
 from nnmpc.predictors.joint_mlp import JointMLPPredictor
 
-__all__ = ["METHODS", "CasadiNMPC", "CasadiSolver", "import_casadi", "layout_key"]
+__all__ = ["METHODS", "CasadiNMPC", "CasadiOptions", "CasadiSolver", "import_casadi", "layout_key"]
 
 log = logging.getLogger(__name__)
 
@@ -511,6 +512,41 @@ def _quiet_stdout(active: bool) -> Iterator[None]:
         os.close(saved)
 
 
+@dataclass(frozen=True)
+class CasadiOptions:
+    """The options of :class:`CasadiSolver` (the ``solver.*`` keys of ``solver=casadi``; each
+    field's range is its rule).
+
+    method: ``"ipopt"`` or ``"sqpmethod"``.
+    qpsol: sqpmethod's QP solver, ``"qpoases"`` or ``"osqp"``.
+    max_iter: iteration cap per solve.
+    tol: IPOPT ``tol`` (scaled NLP error); sqpmethod ``tol_du`` (and ``tol_pr``).
+    acceptable_tol, acceptable_iter: IPOPT's early exit (``acceptable_*``).
+    warm_start_multipliers: IPOPT: start from the previous solve's bound multipliers (shifted with
+        the plan) when ``previous_plan`` is the plan this solver returned last.
+    mu_init: IPOPT initial barrier parameter.
+    convexify: sqpmethod's ``convexify_strategy`` for the exact, often indefinite Hessian
+        (``"eigen-clip"``: eigenvalues clipped to a margin, a descent direction every time).
+    max_line_search: sqpmethod's ``max_iter_ls`` (backtracking steps of its line search).
+    options: extra ``nlpsol`` options (``{"ipopt.linear_solver": ...}``), merged last.
+    """
+
+    method: Annotated[str, Rule(lambda x: x in METHODS, f"one of {list(METHODS)}")] = "ipopt"
+    qpsol: Annotated[str, Rule(lambda x: x in QP_SOLVERS, f"one of {list(QP_SOLVERS)}")] = "qpoases"
+    max_iter: Annotated[int, int_ge(1)] = 100
+    tol: Annotated[float, gt(0)] = 1e-8
+    acceptable_tol: Annotated[float, gt(0)] = 1e-6
+    acceptable_iter: Annotated[int, int_ge(1)] = 5
+    warm_start_multipliers: bool = True
+    mu_init: Annotated[float, gt(0)] = 1e-3
+    convexify: Annotated[str, Rule(lambda x: x in CONVEXIFY, f"one of {list(CONVEXIFY)}")] = "eigen-clip"
+    max_line_search: Annotated[int, int_ge(0)] = 20
+    options: Mapping[str, Any] | None = None
+
+    def __post_init__(self) -> None:
+        check_fields(self, "solver.")
+
+
 class CasadiSolver(Solver):
     """NMPC solver over CasADi's ``nlpsol`` (IPOPT or ``sqpmethod``), rows one at a time.
 
@@ -518,70 +554,33 @@ class CasadiSolver(Solver):
     warm start only; 2 adds the zero input, as :class:`~nnmpc.mpc.solvers.ProjectedNewton`):
         objective: the NMPC objective (a :class:`JointMLPPredictor` model and the cost terms of
             :mod:`nnmpc.mpc.costs`).
-        method: ``"ipopt"`` or ``"sqpmethod"``.
-        qpsol: sqpmethod's QP solver, ``"qpoases"`` or ``"osqp"``.
-        max_iter: iteration cap per solve.
-        tol: IPOPT ``tol`` (scaled NLP error); sqpmethod ``tol_du`` (and ``tol_pr``).
-        acceptable_tol, acceptable_iter: IPOPT's early exit (``acceptable_*``).
-        warm_start_multipliers: IPOPT: start from the previous solve's bound multipliers (shifted
-            with the plan) when ``previous_plan`` is the plan this solver returned last.
-        mu_init: IPOPT initial barrier parameter.
-        convexify: sqpmethod's ``convexify_strategy`` for the exact, often indefinite Hessian
-            (``"eigen-clip"``: eigenvalues clipped to a margin, a descent direction every time).
-        max_line_search: sqpmethod's ``max_iter_ls`` (backtracking steps of its line search).
-        options: extra ``nlpsol`` options (``{"ipopt.linear_solver": ...}``), merged last.
+        settings: a :class:`CasadiOptions`, or its fields as keyword arguments (``method="sqpmethod"``).
     """
 
     name = "casadi"
 
-    def __init__(
-        self,
-        objective: MPCObjective,
-        u_max: float | Sequence[float] | torch.Tensor,
-        multi_start: int = 1,
-        seed: int = 0,
-        dtype: torch.dtype = torch.float64,
-        method: str = "ipopt",
-        qpsol: str = "qpoases",
-        max_iter: int = 100,
-        tol: float = 1e-8,
-        acceptable_tol: float = 1e-6,
-        acceptable_iter: int = 5,
-        warm_start_multipliers: bool = True,
-        mu_init: float = 1e-3,
-        convexify: str = "eigen-clip",
-        max_line_search: int = 20,
-        options: Mapping[str, Any] | None = None,
-    ):
+    Options = CasadiOptions
+
+    def __init__(self, objective: MPCObjective, u_max: float | Sequence[float] | torch.Tensor, multi_start: int = 1,
+                 seed: int = 0, dtype: torch.dtype = torch.float64, settings: CasadiOptions | None = None,
+                 **values: Any):
         if dtype != torch.float64:
             raise ValueError(f"solver.dtype={dtype!r} is invalid: allowed torch.float64 (CasADi computes in double)")
         super().__init__(objective, torch.as_tensor(u_max, dtype=torch.float64), multi_start, seed, dtype)
-        if method not in METHODS:
-            raise ValueError(f"solver.method={method!r} is invalid: allowed one of {list(METHODS)}")
-        if qpsol not in QP_SOLVERS:
-            raise ValueError(f"solver.qpsol={qpsol!r} is invalid: allowed one of {list(QP_SOLVERS)}")
-        if int(max_iter) != max_iter or max_iter < 1:
-            raise ValueError(f"solver.max_iter={max_iter!r} is invalid: allowed an integer >= 1")
-        for key, value in (("tol", tol), ("acceptable_tol", acceptable_tol), ("mu_init", mu_init)):
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"solver.{key}={value!r} is invalid: allowed > 0")
-        if int(acceptable_iter) != acceptable_iter or acceptable_iter < 1:
-            raise ValueError(f"solver.acceptable_iter={acceptable_iter!r} is invalid: allowed an integer >= 1")
-        if convexify not in CONVEXIFY:
-            raise ValueError(f"solver.convexify={convexify!r} is invalid: allowed one of {list(CONVEXIFY)}")
-        if int(max_line_search) != max_line_search or max_line_search < 0:
-            raise ValueError(f"solver.max_line_search={max_line_search!r} is invalid: allowed an integer >= 0")
+        opts = options_from(CasadiOptions, settings, values, "solver.")
+        self.settings = opts
+        method, qpsol = opts.method, opts.qpsol
         import_casadi()  # fail at construction, before a run starts, when casadi is missing
         for term_name, term in objective.cost.terms.items():  # and when a cost term has no CasADi form
             _term_signature(term_name, term)  # type: ignore[arg-type]
         self.name = f"casadi-{method}"
         self.method, self.qpsol = method, qpsol
-        self.max_iter, self.tol = int(max_iter), float(tol)
-        self.acceptable_tol, self.acceptable_iter = float(acceptable_tol), int(acceptable_iter)
-        self.warm_start_multipliers = bool(warm_start_multipliers)
-        self.mu_init = float(mu_init)
-        self.convexify, self.max_line_search = str(convexify), int(max_line_search)
-        self.options = dict(options or {})
+        self.max_iter, self.tol = int(opts.max_iter), float(opts.tol)
+        self.acceptable_tol, self.acceptable_iter = float(opts.acceptable_tol), int(opts.acceptable_iter)
+        self.warm_start_multipliers = bool(opts.warm_start_multipliers)
+        self.mu_init = float(opts.mu_init)
+        self.convexify, self.max_line_search = str(opts.convexify), int(opts.max_line_search)
+        self.options = dict(opts.options or {})
         self.build_time = 0.0  # s, the last build of a symbolic problem and its nlpsol
         self.builds = 0
         self.last_stats: list[dict[str, Any]] = []  # CasADi's stats of each row of the last solve

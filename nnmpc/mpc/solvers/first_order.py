@@ -10,12 +10,14 @@ from __future__ import annotations
 
 import logging
 import math
+from typing import Annotated
 
 import torch
 
 from nnmpc.mpc.objective import MPCObjective
 from nnmpc.mpc.rollout import MPCProblem
 from nnmpc.mpc.solvers.base import Optimum, SquashedSolver
+from nnmpc.params import checked, int_ge
 
 __all__ = ["LBFGS", "Adam"]
 
@@ -45,12 +47,11 @@ class Adam(SquashedSolver):
 
     name = "adam"
 
+    @checked("solver.")
     def __init__(self, objective: MPCObjective, u_max: float | torch.Tensor, multi_start: int = 2, seed: int = 0,
                  dtype: torch.dtype = torch.float64, squash: str = "tanh", warm_limit: float = 0.99,
-                 max_iter: int = 8, gtol: float = 1e-6, lr: float = 0.3):
+                 max_iter: Annotated[int, int_ge(0)] = 8, gtol: float = 1e-6, lr: float = 0.3):
         super().__init__(objective, u_max, multi_start, seed, dtype, squash, warm_limit)
-        if int(max_iter) != max_iter or max_iter < 0:
-            raise ValueError(f"solver.max_iter={max_iter!r} is invalid: allowed an integer >= 0")
         self.max_iter, self.gtol, self.lr = int(max_iter), float(gtol), float(lr)
 
     def optimize(self, problem: MPCProblem, z0: torch.Tensor, counter: list[int]) -> Optimum:
@@ -85,12 +86,12 @@ class LBFGS(SquashedSolver):
 
     name = "lbfgs"
 
+    @checked("solver.")
     def __init__(self, objective: MPCObjective, u_max: float | torch.Tensor, multi_start: int = 2, seed: int = 0,
                  dtype: torch.dtype = torch.float64, squash: str = "tanh", warm_limit: float = 0.99,
-                 max_iter: int = 8, tol: float = 1e-7, gtol: float = 1e-6, lr: float = 0.3, history_size: int = 10):
+                 max_iter: Annotated[int, int_ge(0)] = 8, tol: float = 1e-7, gtol: float = 1e-6, lr: float = 0.3,
+                 history_size: int = 10):
         super().__init__(objective, u_max, multi_start, seed, dtype, squash, warm_limit)
-        if int(max_iter) != max_iter or max_iter < 0:
-            raise ValueError(f"solver.max_iter={max_iter!r} is invalid: allowed an integer >= 0")
         self.max_iter, self.tol, self.gtol = int(max_iter), float(tol), float(gtol)
         self.lr, self.history_size = float(lr), int(history_size)
 

@@ -46,14 +46,17 @@ from __future__ import annotations
 import contextlib
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Annotated, Any
 
 import torch
 
 from nnmpc.mpc.objective import Evaluation, MPCObjective
 from nnmpc.mpc.rollout import MPCProblem, Prediction
 from nnmpc.mpc.solvers.base import Optimum, Solver, decision_tolerance, first_best
+from nnmpc.params import Rule, check_fields, ge, gt, int_ge, is_number, options_from
 
-__all__ = ["ProjectedGaussNewton"]
+__all__ = ["GaussNewtonOptions", "ProjectedGaussNewton"]
 
 _EDGE = 1.0 - 1e-12
 _MU_MAX = 1e12
@@ -77,25 +80,55 @@ def select_evaluation(ev: Evaluation, index: torch.Tensor) -> Evaluation:
     return Evaluation(ev.total[index], {k: v[index] for k, v in ev.terms.items()}, ev.prediction.select(index))
 
 
+def _factors_ok(factors: Any) -> bool:
+    """A non-empty list of finite factors >= 0."""
+    return (isinstance(factors, Sequence) and not isinstance(factors, str) and len(factors) > 0
+            and all(is_number(f) and f >= 0 for f in factors))
+
+
+@dataclass(frozen=True)
+class GaussNewtonOptions:
+    """The iteration options of :class:`ProjectedGaussNewton` (the ``solver.*`` keys of
+    ``solver=pgn``; each field's range is its rule).
+
+    max_iter: iteration cap (one batched evaluation each).
+    tol: relative Newton-decrement tolerance.
+    gtol: free-gradient tolerance (∞-norm, x units).
+    initial_damping: μ of the first iteration, relative to the largest curvature |λ|.
+    damping_factors: the K damping values μ·factor tried per iteration (one batched call);
+        0 is the undamped Gauss–Newton step.
+    curvature_floor: eigenvalue floor of the model, relative to the largest |λ|.
+    candidate_derivatives: evaluate every candidate with its derivatives (one batched call per
+        iteration, best while per-op overhead dominates), or the candidates' values only and the
+        derivatives at the accepted points (less work per row: large batches). None: the former
+        up to :attr:`ProjectedGaussNewton.JET_ROWS` candidate rows, else the latter.
+    extra_iter, extra_tol: the quality check (module docstring): up to ``extra_iter`` more
+        iterations for the best start of a problem whose decrement is still above
+        ``extra_tol``·(1 + |J|) after ``max_iter``.
+    """
+
+    max_iter: Annotated[int, int_ge(0)] = 4
+    tol: Annotated[float, ge(0)] = 1e-7
+    gtol: Annotated[float, ge(0)] = 1e-6
+    initial_damping: Annotated[float, gt(0)] = 1.0
+    damping_factors: Annotated[Sequence[float], Rule(_factors_ok, "finite factors >= 0")] = (
+        0.0, 0.1, 1.0, 10.0, 100.0)
+    curvature_floor: float = 1e-6
+    candidate_derivatives: bool | None = None
+    extra_iter: Annotated[int, int_ge(0)] = 4
+    extra_tol: Annotated[float, ge(0)] = 1e-3
+
+    def __post_init__(self) -> None:
+        check_fields(self, "solver.")
+
+
 class ProjectedGaussNewton(Solver):
     """Projected Gauss–Newton / Levenberg–Marquardt on the input box (see the module docstring).
 
     Args (besides :class:`~nnmpc.mpc.solvers.base.Solver`'s; ``multi_start`` defaults to 2:
     the warm start and zero input):
-        max_iter: iteration cap (one batched evaluation each).
-        tol: relative Newton-decrement tolerance.
-        gtol: free-gradient tolerance (∞-norm, x units).
-        initial_damping: μ of the first iteration, relative to the largest curvature |λ|.
-        damping_factors: the K damping values μ·factor tried per iteration (one batched call);
-            0 is the undamped Gauss–Newton step.
-        curvature_floor: eigenvalue floor of the model, relative to the largest |λ|.
-        candidate_derivatives: evaluate every candidate with its derivatives (one batched call
-            per iteration, best while per-op overhead dominates), or the candidates' values only
-            and the derivatives at the accepted points (less work per row: large batches).
-            None: the former up to :attr:`JET_ROWS` candidate rows, else the latter.
-        extra_iter, extra_tol: the quality check (module docstring): up to ``extra_iter`` more
-            iterations for the best start of a problem whose decrement is still above
-            ``extra_tol``·(1 + |J|) after ``max_iter``.
+        options: a :class:`GaussNewtonOptions`, or its fields as keyword arguments
+            (``max_iter=8``).
     """
 
     #: candidate rows (R·K) up to which ``candidate_derivatives=None`` evaluates derivatives at
@@ -107,30 +140,19 @@ class ProjectedGaussNewton(Solver):
 
     name = "pgn"
     inference_mode = True
+    Options = GaussNewtonOptions
     _factors: torch.Tensor
 
     def __init__(self, objective: MPCObjective, u_max: float | torch.Tensor, multi_start: int = 2, seed: int = 0,
-                 dtype: torch.dtype = torch.float64, max_iter: int = 4, tol: float = 1e-7, gtol: float = 1e-6,
-                 initial_damping: float = 1.0, damping_factors: Sequence[float] = (0.0, 0.1, 1.0, 10.0, 100.0),
-                 curvature_floor: float = 1e-6, candidate_derivatives: bool | None = None, extra_iter: int = 4,
-                 extra_tol: float = 1e-3):
+                 dtype: torch.dtype = torch.float64, options: GaussNewtonOptions | None = None, **values: Any):
         super().__init__(objective, u_max, multi_start, seed, dtype)
-        if int(max_iter) != max_iter or max_iter < 0:
-            raise ValueError(f"solver.max_iter={max_iter!r} is invalid: allowed an integer >= 0")
-        factors = sorted(float(f) for f in damping_factors)
-        if not factors or factors[0] < 0 or not all(math.isfinite(f) for f in factors):
-            raise ValueError(f"solver.damping_factors={list(damping_factors)!r} is invalid: allowed finite "
-                             "factors >= 0")
-        if not initial_damping > 0:
-            raise ValueError(f"solver.initial_damping={initial_damping!r} is invalid: allowed > 0")
-        if int(extra_iter) != extra_iter or extra_iter < 0:
-            raise ValueError(f"solver.extra_iter={extra_iter!r} is invalid: allowed an integer >= 0")
-        if not (math.isfinite(extra_tol) and extra_tol >= 0):
-            raise ValueError(f"solver.extra_tol={extra_tol!r} is invalid: allowed >= 0")
-        self.max_iter, self.extra_iter, self.extra_tol = int(max_iter), int(extra_iter), float(extra_tol)
-        self.tol, self.gtol = float(tol), float(gtol)
-        self.initial_damping, self.curvature_floor = float(initial_damping), float(curvature_floor)
-        self.candidate_derivatives = candidate_derivatives
+        opts = options_from(GaussNewtonOptions, options, values, "solver.")
+        self.options = opts
+        self.max_iter, self.extra_iter, self.extra_tol = int(opts.max_iter), int(opts.extra_iter), float(opts.extra_tol)
+        self.tol, self.gtol = float(opts.tol), float(opts.gtol)
+        self.initial_damping, self.curvature_floor = float(opts.initial_damping), float(opts.curvature_floor)
+        self.candidate_derivatives = opts.candidate_derivatives
+        factors = sorted(float(f) for f in opts.damping_factors)
         self.register_buffer("_factors", torch.tensor(factors, dtype=dtype), persistent=False)
 
     def plan_tangent(self) -> torch.Tensor:

@@ -11,6 +11,9 @@ convergence, one batched evaluation per iteration.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Annotated, Any
+
 import torch
 
 from nnmpc.mpc.objective import MPCObjective
@@ -18,32 +21,52 @@ from nnmpc.mpc.rollout import MPCProblem
 from nnmpc.mpc.solvers.base import Optimum, SquashedSolver, finite_rows
 from nnmpc.mpc.solvers.derivatives import default_fd_step, value_grad_hessian
 from nnmpc.mpc.solvers.pnewton import ProjectedNewton
+from nnmpc.params import check_fields, ge, int_ge, options_from
 
-__all__ = ["SquashedNewton"]
+__all__ = ["SquashedNewton", "SquashedNewtonOptions"]
+
+
+@dataclass(frozen=True)
+class SquashedNewtonOptions:
+    """The iteration options of :class:`SquashedNewton` (the ``solver.*`` keys of
+    ``solver=newton``; each field's range is its rule).
+
+    max_iter, tol, gtol: iteration cap, relative Newton-decrement and gradient tolerances.
+    max_step: initial trust radius (z units); capped at 4·max_step.
+    damping: eigenvalue floor, relative to the largest |λ|.
+    fd_step: forward-difference step (default 1e-6 in float64, 1e-2 in float32).
+    """
+
+    max_iter: Annotated[int, int_ge(0)] = 8
+    tol: Annotated[float, ge(0)] = 1e-7
+    gtol: Annotated[float, ge(0)] = 1e-6
+    max_step: float = 2.0
+    damping: float = 1e-6
+    fd_step: float | None = None
+
+    def __post_init__(self) -> None:
+        check_fields(self, "solver.")
 
 
 class SquashedNewton(SquashedSolver):
     """Trust-region Newton in z-space (see the module docstring).
 
     Args (besides :class:`~nnmpc.mpc.solvers.base.SquashedSolver`'s):
-        max_iter, tol, gtol: iteration cap, relative Newton-decrement and gradient tolerances.
-        max_step: initial trust radius (z units); capped at 4·max_step.
-        damping: eigenvalue floor, relative to the largest |λ|.
-        fd_step: forward-difference step (default 1e-6 in float64, 1e-2 in float32).
+        options: a :class:`SquashedNewtonOptions`, or its fields as keyword arguments.
     """
 
     name = "newton"
+    Options = SquashedNewtonOptions
 
     def __init__(self, objective: MPCObjective, u_max: float | torch.Tensor, multi_start: int = 2, seed: int = 0,
                  dtype: torch.dtype = torch.float64, squash: str = "tanh", warm_limit: float = 0.99,
-                 max_iter: int = 8, tol: float = 1e-7, gtol: float = 1e-6, max_step: float = 2.0,
-                 damping: float = 1e-6, fd_step: float | None = None):
+                 options: SquashedNewtonOptions | None = None, **values: Any):
         super().__init__(objective, u_max, multi_start, seed, dtype, squash, warm_limit)
-        if int(max_iter) != max_iter or max_iter < 0:
-            raise ValueError(f"solver.max_iter={max_iter!r} is invalid: allowed an integer >= 0")
-        self.max_iter, self.tol, self.gtol = int(max_iter), float(tol), float(gtol)
-        self.max_step, self.damping = float(max_step), float(damping)
-        self.fd_step = default_fd_step(fd_step, dtype)
+        opts = options_from(SquashedNewtonOptions, options, values, "solver.")
+        self.options = opts
+        self.max_iter, self.tol, self.gtol = int(opts.max_iter), float(opts.tol), float(opts.gtol)
+        self.max_step, self.damping = float(opts.max_step), float(opts.damping)
+        self.fd_step = default_fd_step(opts.fd_step, dtype)
 
     def optimize(self, problem: MPCProblem, z0: torch.Tensor, counter: list[int]) -> Optimum:
         fgh3 = value_grad_hessian(self.objective, problem, self.to_plan, self.fd_step, counter)

@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Annotated, Any
 
 import torch
 
@@ -28,10 +30,48 @@ from nnmpc.mpc.objective import MPCObjective
 from nnmpc.mpc.rollout import MPCProblem
 from nnmpc.mpc.solvers.base import Optimum, Solver, decision_tolerance, finite_rows, first_best
 from nnmpc.mpc.solvers.derivatives import default_fd_step, value_grad_hessian
+from nnmpc.params import Rule, check_fields, ge, int_ge, is_number, options_from
 
-__all__ = ["ProjectedNewton"]
+__all__ = ["NewtonOptions", "ProjectedNewton"]
 
 _Fgh = Callable[[torch.Tensor], tuple[torch.Tensor, ...]]
+
+
+def _positive_factors(factors: Any) -> bool:
+    """A non-empty list of finite factors > 0."""
+    return (isinstance(factors, Sequence) and not isinstance(factors, str) and len(factors) > 0
+            and all(is_number(f) and f > 0 for f in factors))
+
+
+@dataclass(frozen=True)
+class NewtonOptions:
+    """The iteration options of :class:`ProjectedNewton` (the ``solver.*`` keys of
+    ``solver=pnewton``; each field's range is its rule).
+
+    max_iter: iteration cap per problem (one batched evaluation each).
+    tol: relative Newton-decrement tolerance.
+    gtol: free-gradient tolerance (∞-norm, x units).
+    initial_step: initial trust radius (x units).
+    max_step: the radius is capped at 4·max_step.
+    damping: eigenvalue floor of the saddle-free model, relative to the largest |λ|.
+    fd_step: forward-difference step (default 1e-6 in float64, 1e-2 in float32).
+    radius_factors: trust radii tried per iteration, relative to the current one.
+    gradient_candidate: also try the long projected-gradient step clip(x − 2 g / ‖g‖∞) (helps
+        from poor starts; it jumps to the bang-bang corner that weak, saturating motors often want).
+    """
+
+    max_iter: Annotated[int, int_ge(0)] = 8
+    tol: Annotated[float, ge(0)] = 1e-7
+    gtol: Annotated[float, ge(0)] = 1e-6
+    initial_step: float = 0.5
+    max_step: float = 2.0
+    damping: float = 1e-6
+    fd_step: float | None = None
+    radius_factors: Annotated[Sequence[float], Rule(_positive_factors, "positive factors")] = (0.25, 1.0, 4.0)
+    gradient_candidate: bool = False
+
+    def __post_init__(self) -> None:
+        check_fields(self, "solver.")
 
 
 class ProjectedNewton(Solver):
@@ -39,38 +79,25 @@ class ProjectedNewton(Solver):
 
     Args (besides :class:`~nnmpc.mpc.solvers.base.Solver`'s; ``multi_start`` defaults to 2:
     the warm start and zero input):
-        max_iter: iteration cap per problem (one batched evaluation each).
-        tol: relative Newton-decrement tolerance.
-        gtol: free-gradient tolerance (∞-norm, x units).
-        initial_step: initial trust radius (x units).
-        max_step: the radius is capped at 4·max_step.
-        damping: eigenvalue floor of the saddle-free model, relative to the largest |λ|.
-        fd_step: forward-difference step (default 1e-6 in float64, 1e-2 in float32).
-        radius_factors: trust radii tried per iteration, relative to the current one.
-        gradient_candidate: also try the long projected-gradient step clip(x − 2 g / ‖g‖∞)
-            (helps from poor starts; it jumps to the bang-bang corner that weak, saturating
-            motors often want).
+        options: a :class:`NewtonOptions`, or its fields as keyword arguments (``max_iter=8``).
     """
 
     name = "pnewton"
     _radius_factors: torch.Tensor
+    Options = NewtonOptions
 
     def __init__(self, objective: MPCObjective, u_max: float | torch.Tensor, multi_start: int = 2, seed: int = 0,
-                 dtype: torch.dtype = torch.float64, max_iter: int = 8, tol: float = 1e-7, gtol: float = 1e-6,
-                 initial_step: float = 0.5, max_step: float = 2.0, damping: float = 1e-6,
-                 fd_step: float | None = None, radius_factors: Sequence[float] = (0.25, 1.0, 4.0),
-                 gradient_candidate: bool = False):
+                 dtype: torch.dtype = torch.float64, options: NewtonOptions | None = None, **values: Any):
         super().__init__(objective, u_max, multi_start, seed, dtype)
-        if int(max_iter) != max_iter or max_iter < 0:
-            raise ValueError(f"solver.max_iter={max_iter!r} is invalid: allowed an integer >= 0")
-        factors = tuple(float(r) for r in radius_factors)
-        if not factors or min(factors) <= 0:
-            raise ValueError(f"solver.radius_factors={list(radius_factors)!r} is invalid: allowed positive factors")
-        self.max_iter = int(max_iter)
-        self.tol, self.gtol = float(tol), float(gtol)
-        self.initial_step, self.max_step, self.damping = float(initial_step), float(max_step), float(damping)
-        self.fd_step = default_fd_step(fd_step, dtype)
-        self.gradient_candidate = bool(gradient_candidate)
+        opts = options_from(NewtonOptions, options, values, "solver.")
+        self.options = opts
+        factors = tuple(float(r) for r in opts.radius_factors)
+        self.max_iter = int(opts.max_iter)
+        self.tol, self.gtol = float(opts.tol), float(opts.gtol)
+        self.initial_step, self.max_step = float(opts.initial_step), float(opts.max_step)
+        self.damping = float(opts.damping)
+        self.fd_step = default_fd_step(opts.fd_step, dtype)
+        self.gradient_candidate = bool(opts.gradient_candidate)
         self.register_buffer("_radius_factors", torch.tensor(sorted(factors), dtype=dtype), persistent=False)
 
     @property

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from typing import Annotated
 
 import numpy as np
 import torch
@@ -19,6 +20,7 @@ import torch
 from nnmpc.mpc.objective import MPCObjective
 from nnmpc.mpc.rollout import MPCProblem
 from nnmpc.mpc.solvers.base import Optimum, Solver
+from nnmpc.params import checked, gt, int_ge
 
 __all__ = ["SLSQP"]
 
@@ -33,13 +35,11 @@ class SLSQP(Solver):
 
     name = "slsqp"
 
+    @checked("solver.")
     def __init__(self, objective: MPCObjective, u_max: float | torch.Tensor, multi_start: int = 1, seed: int = 0,
-                 dtype: torch.dtype = torch.float64, max_iter: int = 100, ftol: float = 1e-6):
+                 dtype: torch.dtype = torch.float64, max_iter: Annotated[int, int_ge(1)] = 100,
+                 ftol: Annotated[float, gt(0)] = 1e-6):
         super().__init__(objective, u_max, multi_start, seed, dtype)
-        if int(max_iter) != max_iter or max_iter < 1:
-            raise ValueError(f"solver.max_iter={max_iter!r} is invalid: allowed an integer >= 1")
-        if not (math.isfinite(ftol) and ftol > 0):
-            raise ValueError(f"solver.ftol={ftol!r} is invalid: allowed > 0")
         self.max_iter, self.ftol = int(max_iter), float(ftol)
 
     def _solve_one(self, problem: MPCProblem, x0: np.ndarray, counter: list[int]

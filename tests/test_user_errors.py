@@ -41,7 +41,7 @@ CASES = [
     (["robot.gear_ratios=[0.01,0.01]"], "robot.gear_ratios"),
     (["model.checkpoint=/"], "is a directory"),
     # constructor checks, run by prepare() before anything is written (issue 19)
-    (["solver.damping_factors=[-1,nan]"], "solver.damping_factors[1]=nan is invalid: allowed a finite number"),
+    (["solver.damping_factors=[-1,nan]"], "solver.damping_factors=[-1, nan] is invalid: allowed finite factors >= 0"),
     (["solver.damping_factors=[-1,2]"], "solver.damping_factors=[-1, 2] is invalid"),
     (["solver.extra_iter=-3"], "solver.extra_iter=-3 is invalid: allowed an integer >= 0"),
     (["+model.inputs=all+prev"], "model.inputs='all+prev' is invalid: unexpected keyword argument 'inputs'"),

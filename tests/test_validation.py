@@ -184,7 +184,8 @@ def test_unknown_fault_keys_are_named():
 
 
 def test_the_joint_count_comes_from_the_robot_not_a_default():
-    with pytest.raises(ConfigError, match=r"scenario.theta0=\[0.0, 0.6, -1.2, 0.6\] is invalid: allowed 3 finite angles"):
+    needle = r"scenario.theta0=\[0.0, 0.6, -1.2, 0.6\] is invalid: allowed 3 finite angles"
+    with pytest.raises(ConfigError, match=needle):
         validate_config(cfg_for(), n_joints=3)
 
 

@@ -67,6 +67,27 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=None, help="fixed repeats per row instead of --budget")
     args = ap.parse_args()
     setup(1)
+    rows, crossover = plant_rows(args)
+    print_table(rows, ["robot", "n", "T_s", "backend", "compiled", "B", "period_ms", "per_robot_ms",
+                       "robot_periods_per_s", "vs_pinocchio", "first_call_s", "repeats", "timer"])
+    print(f"\nauto_max_batch (largest measured B where pinocchio <= torch): {crossover}; "
+          f"AUTO_PINOCCHIO_MAX_BATCH = {AUTO_PINOCCHIO_MAX_BATCH}")
+    geo_rows = distance_rows(args)
+    print()
+    print_table(geo_rows, ["robot", "capsules", "B", "median_ms"])
+    b1 = {name: next(r["period_ms"] for r in rows if r["robot"] == name and r["backend"] == "pinocchio"
+                     and r["B"] == 1) for name in args.robots if 1 in args.pinocchio_batches}
+    path = write_json("plant", {"rows": rows, "kinematics_distance": geo_rows, "auto_max_batch": crossover,
+                                "AUTO_PINOCCHIO_MAX_BATCH": AUTO_PINOCCHIO_MAX_BATCH,
+                                "bars": {"B1_period_ms": 1.0, "mujoco_panda_B1_period_ms": 1.0},
+                                "B1_pinocchio_period_ms": b1,
+                                "timer": "time.thread_time, median"})
+    print(f"\nJSON: {path}")
+
+
+def plant_rows(args: argparse.Namespace) -> tuple[list[dict[str, object]], dict[str, int | None]]:
+    """One row per robot, backend and B: the period of one plant step; and per robot the
+    largest measured B at which pinocchio is not slower than torch."""
     rows: list[dict[str, object]] = []
     crossover: dict[str, int | None] = {}
     for name in args.robots:
@@ -104,11 +125,11 @@ def main() -> None:
         wins = [B for B in args.pinocchio_batches if ("torch", False, B) in period
                 and period[("pinocchio", False, B)] <= period[("torch", False, B)]]
         crossover[name] = max(wins) if wins else None
-    print_table(rows, ["robot", "n", "T_s", "backend", "compiled", "B", "period_ms", "per_robot_ms",
-                       "robot_periods_per_s", "vs_pinocchio", "first_call_s", "repeats", "timer"])
-    print(f"\nauto_max_batch (largest measured B where pinocchio <= torch): {crossover}; "
-          f"AUTO_PINOCCHIO_MAX_BATCH = {AUTO_PINOCCHIO_MAX_BATCH}")
+    return rows, crossover
 
+
+def distance_rows(args: argparse.Namespace) -> list[dict[str, object]]:
+    """The capsule-obstacle distance's time per robot and B."""
     geo_rows: list[dict[str, object]] = []
     for name in args.robots:
         kin = build_robot(name).kinematics
@@ -127,16 +148,7 @@ def main() -> None:
             with torch.no_grad():
                 t = thread_median(call, repeats=args.repeats or 200)
             geo_rows.append({"robot": name, "capsules": kin.n_capsules, "B": B, "median_ms": 1e3 * t})
-    print()
-    print_table(geo_rows, ["robot", "capsules", "B", "median_ms"])
-    b1 = {name: next(r["period_ms"] for r in rows if r["robot"] == name and r["backend"] == "pinocchio"
-                     and r["B"] == 1) for name in args.robots if 1 in args.pinocchio_batches}
-    path = write_json("plant", {"rows": rows, "kinematics_distance": geo_rows, "auto_max_batch": crossover,
-                                "AUTO_PINOCCHIO_MAX_BATCH": AUTO_PINOCCHIO_MAX_BATCH,
-                                "bars": {"B1_period_ms": 1.0, "mujoco_panda_B1_period_ms": 1.0},
-                                "B1_pinocchio_period_ms": b1,
-                                "timer": "time.thread_time, median"})
-    print(f"\nJSON: {path}")
+    return geo_rows
 
 
 if __name__ == "__main__":

@@ -301,7 +301,7 @@ def profile_solve(solver: ProjectedGaussNewton, problem: MPCProblem, warm: torch
 
 
 # ----------------------------------------------------------------------------- main
-def main() -> None:
+def parse_args() -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--problems", type=int, default=100, help="problems at N_P = 5, N_C = 2")
     ap.add_argument("--solvers", nargs="+", default=[SLSQP_NAME, DEFAULT, COMPILED, "pnewton"],
@@ -319,7 +319,86 @@ def main() -> None:
     ap.add_argument("--casadi", action="store_true",
                     help="also the CasADi IPOPT/SQP rows (benchmarks/_casadi_rows.py; pip install -e '.[bench]')")
     ap.add_argument("--casadi-only", action="store_true", help="only the CasADi rows")
-    args = ap.parse_args()
+    return ap.parse_args()
+
+
+def batched_row(states: dict, obj, u_max, b: int, batch_check: int, clock) -> dict[str, object]:
+    """B distinct problems in one call, and the first ``batch_check`` of them one by one."""
+    problem, warm = distinct_problems(states, b)
+    solver = SOLVERS[DEFAULT](obj, u_max)
+    small, small_warm = problem.select(slice(0, 8)), warm[:8]
+    solver.solve(small, small_warm)
+    t0 = clock()
+    res = solver.solve(problem, warm)
+    t_batch = clock() - t0
+    n_check = min(batch_check, b)
+    looped = torch.cat([solver.solve(problem.select(i), warm[i : i + 1]).cost for i in range(n_check)])
+    return {
+        "solver": f"{DEFAULT} batched", "B": b, "batch_call_s": t_batch, "problems_per_s": b / t_batch,
+        "median_cost": float(res.cost.median()), "evaluations": res.evaluations,
+        "looped_max_rel_diff": float(((res.cost[:n_check] - looped).abs() / looped).max()),
+        "fallbacks": int(res.fallback.sum()),
+    }
+
+
+def sweep(robot, probs: Problems, n_states: int, args: argparse.Namespace, u_max, clock) -> list[dict[str, object]]:
+    """The default solver's time against N_P (N_C = 2)."""
+    sweep_idx = np.linspace(0, n_states - 1, args.sweep_problems).round().astype(int).tolist()
+    rows = []
+    for n_p in args.horizons:
+        _, o = model_and_objective(robot, n_p, 2)
+        r = run_solver(SOLVERS[DEFAULT](o, u_max), probs, sweep_idx, n_p, 2, clock)
+        rows.append(summarize(DEFAULT, n_p, 2, r, None))
+    base = rows[0]["median_ms"] if rows and rows[0]["N_P"] == 5 else None
+    for row in rows:
+        if base:
+            row["time_vs_np5"] = row["median_ms"] / base  # type: ignore[operator]
+            row["linear_would_be"] = row["N_P"] / 5  # type: ignore[operator]
+    return rows
+
+
+def bars_of(rows: list[dict], compile_rows: list[dict], batch_row: dict[str, object]) -> dict[str, object]:
+    """The issue's bars, true or false."""
+    by = {r["solver"]: r for r in rows}
+    bars: dict[str, object] = {}
+    if DEFAULT in by:
+        d = by[DEFAULT]
+        bars.update({"default_median_ms_le_10": d["median_ms"] <= 10.0,
+                     "default_speedup_ge_8": d["speedup_vs_slsqp"] >= 8.0,  # type: ignore[operator]
+                     "default_cost_le_slsqp": d["cost_ratio_vs_slsqp"] <= 1.0 + 1e-6})  # type: ignore[operator]
+    if COMPILED in by:
+        c = by[COMPILED]
+        bars.update({"compiled_median_ms_le_2": c["median_ms"] <= 2.0,
+                     "compiled_speedup_ge_40": c["speedup_vs_slsqp"] >= 40.0,  # type: ignore[operator]
+                     "compiled_cost_le_slsqp": c["cost_ratio_vs_slsqp"] <= 1.0 + 1e-6})  # type: ignore[operator]
+    for cr in compile_rows:
+        if cr["solver"] == COMPILED:
+            bars["cold_compile_le_30_s"] = cr["compile_s"] <= 30.0  # type: ignore[operator]
+    bars[f"batched_B{batch_row['B']}_ge_1000_per_s"] = batch_row["problems_per_s"] >= 1000.0  # type: ignore[operator]
+    return bars
+
+
+def report(rows: list[dict], compile_rows: list[dict], batch_row: dict[str, object], sweep_rows: list[dict],
+           prof: dict) -> None:
+    print_table(rows, ["solver", "n", "median_ms", "p95_ms", "median_cost", "cost_ratio_vs_slsqp",
+                       "speedup_vs_slsqp", "share_within_1e-4", "worst_rel_cost", "mean_evals"])
+    if compile_rows:
+        print("\ncold compile (fresh process, empty TORCHINDUCTOR_CACHE_DIR, wall clock):")
+        print_table(compile_rows, ["solver", "compile_s", "second_solve_s"])
+    print()
+    print_table([batch_row], list(batch_row))
+    if sweep_rows:
+        print("\nsolve time against N_P (N_C = 2):")
+        print_table(sweep_rows, ["solver", "N_P", "median_ms", "p95_ms", "time_vs_np5", "linear_would_be"])
+    print(f"\nprofile of one {DEFAULT} solve (B = 1, {int(prof['rows_per_evaluation'])} rows per evaluation), ms "
+          "and ATen ops (views included):")
+    keys = [k[:-3] for k in prof if k.endswith("_ms")]
+    print_table([{"part": k, "ms": prof[f"{k}_ms"], "ops": prof.get(f"{k}_ops", "")} for k in keys],
+                ["part", "ms", "ops"])
+
+
+def main() -> None:
+    args = parse_args()
     if args.compile_probe:
         compile_probe(args)
         return
@@ -344,89 +423,23 @@ def main() -> None:
             return
     print(f"{n_main} S2 problems, N_P = 5, N_C = 2, learned model; clock: "
           f"{'thread CPU time' if args.cpu_time else 'wall'}")
-
     # 1. one problem at a time
     results = {name: run_solver(SOLVERS[name](obj, u_max), probs, idx, 5, 2, clock) for name in names}
     ref = results[SLSQP_NAME]
     rows = [summarize(name, 5, 2, r, None if name == SLSQP_NAME else ref) for name, r in results.items()]
-
     # 2. cold compile, in a fresh process with an empty cache
-    compile_rows = []
-    if not args.no_compile and not args.quick:
-        for name in names:
-            if name in COMPILED_SOLVERS:
-                compile_rows.append(cold_compile(name))
-
-    # 3. B distinct problems in one call
-    b = 256 if args.quick else args.batch
-    problem, warm = distinct_problems(states, b)
-    solver = SOLVERS[DEFAULT](obj, u_max)
-    small, small_warm = problem.select(slice(0, 8)), warm[:8]
-    solver.solve(small, small_warm)
-    t0 = clock()
-    res = solver.solve(problem, warm)
-    t_batch = clock() - t0
-    n_check = min(args.batch_check, b)
-    looped = torch.cat([solver.solve(problem.select(i), warm[i : i + 1]).cost for i in range(n_check)])
-    batch_row = {
-        "solver": f"{DEFAULT} batched", "B": b, "batch_call_s": t_batch, "problems_per_s": b / t_batch,
-        "median_cost": float(res.cost.median()), "evaluations": res.evaluations,
-        "looped_max_rel_diff": float(((res.cost[:n_check] - looped).abs() / looped).max()),
-        "fallbacks": int(res.fallback.sum()),
-    }
-
-    # 4. N_P growth (N_C = 2)
-    sweep_rows = []
-    if not args.quick:
-        sweep_idx = np.linspace(0, n_states - 1, args.sweep_problems).round().astype(int).tolist()
-        for n_p in args.horizons:
-            _, o = model_and_objective(robot, n_p, 2)
-            r = run_solver(SOLVERS[DEFAULT](o, u_max), probs, sweep_idx, n_p, 2, clock)
-            sweep_rows.append(summarize(DEFAULT, n_p, 2, r, None))
-        base = sweep_rows[0]["median_ms"] if sweep_rows and sweep_rows[0]["N_P"] == 5 else None
-        for row in sweep_rows:
-            if base:
-                row["time_vs_np5"] = row["median_ms"] / base  # type: ignore[operator]
-                row["linear_would_be"] = row["N_P"] / 5  # type: ignore[operator]
-
+    compile_rows = [cold_compile(name) for name in names
+                    if name in COMPILED_SOLVERS and not args.no_compile and not args.quick]
+    # 3. B distinct problems in one call; 4. N_P growth (N_C = 2)
+    batch_row = batched_row(states, obj, u_max, 256 if args.quick else args.batch, args.batch_check, clock)
+    sweep_rows = [] if args.quick else sweep(robot, probs, n_states, args, u_max, clock)
     # 5. profile of one default solve
     mid = idx[len(idx) // 2]
     default = SOLVERS[DEFAULT](obj, u_max)
     assert isinstance(default, ProjectedGaussNewton)
     prof = profile_solve(default, probs.problem(mid, 5), probs.warm(mid, 2), clock)
-
-    # report
-    print_table(rows, ["solver", "n", "median_ms", "p95_ms", "median_cost", "cost_ratio_vs_slsqp",
-                       "speedup_vs_slsqp", "share_within_1e-4", "worst_rel_cost", "mean_evals"])
-    if compile_rows:
-        print("\ncold compile (fresh process, empty TORCHINDUCTOR_CACHE_DIR, wall clock):")
-        print_table(compile_rows, ["solver", "compile_s", "second_solve_s"])
-    print()
-    print_table([batch_row], list(batch_row))
-    if sweep_rows:
-        print("\nsolve time against N_P (N_C = 2):")
-        print_table(sweep_rows, ["solver", "N_P", "median_ms", "p95_ms", "time_vs_np5", "linear_would_be"])
-    print(f"\nprofile of one {DEFAULT} solve (B = 1, {int(prof['rows_per_evaluation'])} rows per evaluation), ms "
-          "and ATen ops (views included):")
-    keys = [k[:-3] for k in prof if k.endswith("_ms")]
-    print_table([{"part": k, "ms": prof[f"{k}_ms"], "ops": prof.get(f"{k}_ops", "")} for k in keys],
-                ["part", "ms", "ops"])
-    by = {r["solver"]: r for r in rows}
-    bars: dict[str, object] = {}
-    if DEFAULT in by:
-        d = by[DEFAULT]
-        bars.update({"default_median_ms_le_10": d["median_ms"] <= 10.0,
-                     "default_speedup_ge_8": d["speedup_vs_slsqp"] >= 8.0,  # type: ignore[operator]
-                     "default_cost_le_slsqp": d["cost_ratio_vs_slsqp"] <= 1.0 + 1e-6})  # type: ignore[operator]
-    if COMPILED in by:
-        c = by[COMPILED]
-        bars.update({"compiled_median_ms_le_2": c["median_ms"] <= 2.0,
-                     "compiled_speedup_ge_40": c["speedup_vs_slsqp"] >= 40.0,  # type: ignore[operator]
-                     "compiled_cost_le_slsqp": c["cost_ratio_vs_slsqp"] <= 1.0 + 1e-6})  # type: ignore[operator]
-    for cr in compile_rows:
-        if cr["solver"] == COMPILED:
-            bars["cold_compile_le_30_s"] = cr["compile_s"] <= 30.0  # type: ignore[operator]
-    bars[f"batched_B{b}_ge_1000_per_s"] = batch_row["problems_per_s"] >= 1000.0
+    report(rows, compile_rows, batch_row, sweep_rows, prof)
+    bars = bars_of(rows, compile_rows, batch_row)
     print("\nbars:", bars)
     path = write_json("solver", {
         "clock": "thread_time" if args.cpu_time else "wall", "model": "learned", "rows": rows,

@@ -144,12 +144,46 @@ def merge_shards(dirs: Sequence[str | Path], out: str | Path | None = None, part
                  overwrite: bool = False) -> Path:
     """Merge the campaign shards in ``dirs`` (see :func:`shard_directories`) into ``out``
     (default: ``merged`` in their common parent); returns ``out``. Raises :class:`AggregateError`."""
-    from nnmpc.sim.campaign import Campaign
-    from nnmpc.sim.metrics import aggregate, campaign_counts
-
     shard_dirs = shard_directories(dirs)
     loaded = [(d, *_load(d)) for d in shard_dirs]
+    _check_same_campaign(loaded)
     first_dir, first_m, first_ts, first_cfg = loaded[0]
+    total = int(first_m["campaign"]["robots"])
+    missing = _missing_robots(loaded, total, partial)
+    out = Path(out) if out is not None else Path(os.path.commonpath([str(d.resolve()) for d in shard_dirs])) / "merged"
+    if out.resolve() in {d.resolve() for d in shard_dirs}:
+        raise AggregateError(f"--out {out}: is one of the shard directories")
+    if (out / "metrics.json").exists() and not overwrite:
+        raise AggregateError(f"--out {out}: already holds a metrics.json (--overwrite replaces it)")
+    order = sorted(range(len(loaded)), key=lambda i: min(int(r["robot"]) for r in loaded[i][1]["robots"]))
+    loaded = [loaded[i] for i in order]
+    series = {"t": first_ts["t"]}
+    for key in first_ts:
+        if key != "t":
+            series[key] = np.concatenate([ts[key] for _, _, ts, _ in loaded], axis=0)
+    metrics = _merged_metrics(loaded, total, missing)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **series)  # type: ignore[arg-type]
+    from omegaconf import OmegaConf
+
+    cfg = dict(first_cfg)
+    cfg["campaign"] = {**(cfg.get("campaign") or {}), "shard": 0, "shards": 1}
+    cfg["run_dir"] = str(out)
+    from nnmpc.io import json_bytes
+
+    _write_merge(out, {"timeseries.npz": buf.getvalue(),
+                       "config.yaml": OmegaConf.to_yaml(OmegaConf.create(cfg)).encode(),
+                       "metrics.json": json_bytes(metrics)})
+    return out
+
+
+Shard = tuple[Path, dict[str, Any], dict[str, Any], dict[str, Any]]
+"""A shard's directory, metrics, time series and config."""
+
+
+def _check_same_campaign(loaded: list[Shard]) -> None:
+    """Every shard has the first's campaign keys, sample times and series."""
+    first_dir, _, first_ts, first_cfg = loaded[0]
     reference = _campaign_keys(first_cfg)
     for d, _, ts, cfg in loaded[1:]:
         keys = _campaign_keys(cfg)
@@ -163,7 +197,10 @@ def merge_shards(dirs: Sequence[str | Path], out: str | Path | None = None, part
         if set(ts) != set(first_ts):
             raise AggregateError(f"{d / 'timeseries.npz'}: series {sorted(set(ts) ^ set(first_ts))} are in one of "
                                  f"it and {first_dir} only")
-    total = int(first_m["campaign"]["robots"])
+
+
+def _missing_robots(loaded: list[Shard], total: int, partial: bool) -> list[int]:
+    """The campaign's robots in no shard (refused unless ``partial``); a robot in two is refused."""
     owner: dict[int, Path] = {}
     for d, m, _, _ in loaded:
         for r in m["robots"]:
@@ -176,18 +213,16 @@ def merge_shards(dirs: Sequence[str | Path], out: str | Path | None = None, part
         shown = ", ".join(map(str, missing[:10])) + (" ..." if len(missing) > 10 else "")
         raise AggregateError(f"{len(missing)} of the campaign's {total} robots are in none of the directories "
                              f"(robots {shown}); give every shard's directory, or --partial to merge what is there")
-    out = Path(out) if out is not None else Path(os.path.commonpath([str(d.resolve()) for d in shard_dirs])) / "merged"
-    if out.resolve() in {d.resolve() for d in shard_dirs}:
-        raise AggregateError(f"--out {out}: is one of the shard directories")
-    if (out / "metrics.json").exists() and not overwrite:
-        raise AggregateError(f"--out {out}: already holds a metrics.json (--overwrite replaces it)")
-    order = sorted(range(len(loaded)), key=lambda i: min(int(r["robot"]) for r in loaded[i][1]["robots"]))
-    loaded = [loaded[i] for i in order]
+    return missing
+
+
+def _merged_metrics(loaded: list[Shard], total: int, missing: list[int]) -> dict[str, Any]:
+    """The merged campaign's ``metrics.json`` (shards in robot order)."""
+    from nnmpc.sim.campaign import Campaign
+    from nnmpc.sim.metrics import aggregate, campaign_counts
+
+    first_m = loaded[0][1]
     robots = sorted((r for _, m, _, _ in loaded for r in m["robots"]), key=lambda r: int(r["robot"]))
-    series = {"t": first_ts["t"]}
-    for key in first_ts:
-        if key != "t":
-            series[key] = np.concatenate([ts[key] for _, _, ts, _ in loaded], axis=0)
     merged_campaign = Campaign(total, int(first_m["campaign"].get("record", 4)), 0, 1,
                                str(first_m["campaign"].get("device", "cpu"))).describe()
     merged_campaign["robots_here"] = len(robots)
@@ -210,19 +245,7 @@ def merge_shards(dirs: Sequence[str | Path], out: str | Path | None = None, part
                     "complete": m.get("complete"), "wall_time_s": m.get("wall_time_s")} for d, m, _, _ in loaded],
         "wall_time_s": sum(float(m.get("wall_time_s") or 0.0) for _, m, _, _ in loaded),
     }
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **series)  # type: ignore[arg-type]
-    from omegaconf import OmegaConf
-
-    cfg = dict(first_cfg)
-    cfg["campaign"] = {**(cfg.get("campaign") or {}), "shard": 0, "shards": 1}
-    cfg["run_dir"] = str(out)
-    from nnmpc.io import json_bytes
-
-    _write_merge(out, {"timeseries.npz": buf.getvalue(),
-                       "config.yaml": OmegaConf.to_yaml(OmegaConf.create(cfg)).encode(),
-                       "metrics.json": json_bytes(metrics)})
-    return out
+    return metrics
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -16,6 +16,8 @@ from nnmpc.scenarios.trajectories import paper_sphere_center, paper_target
 T = np.linspace(-1.0, 12.0, 27)
 
 
+THETA0 = (0.0, 0.6, -1.2, 0.6)  # rad: the paper arm at rest
+
 def test_static_and_linear_are_their_closed_forms():
     s = make_motion({"kind": "static", "center": [0.1, 0.2, 0.3]})
     assert s.position(T).shape == (27, 3) and np.all(s.position(T) == [0.1, 0.2, 0.3])
@@ -81,7 +83,7 @@ def test_bad_motions_name_the_key(spec, message):
 
 def test_a_scenario_with_declared_motions():
     sc = Scenario("moving", 10.0, {"kind": "target", "motion": {"kind": "linear", "start": [0.5, 0, 0.4],
-                                                                "velocity": [0, 0.02, 0]}},
+                                                                "velocity": [0, 0.02, 0]}}, THETA0,
                   spheres={"a": {"radius": 0.05, "motion": {"kind": "circle", "center": [0.4, 0, 0.3], "radius": 0.1,
                                                             "angular_speed": 0.5}},
                            "b": {"radius": 0.05, "motion": "static", "center": [0.0, 0.5, 0.2]}})
@@ -91,8 +93,8 @@ def test_a_scenario_with_declared_motions():
     assert objects.shape == (3, 3) and np.allclose(objects[1], [0.0, 0.5, 0.2]) and np.allclose(objects[2],
                                                                                              [0.5, 0.04, 0.4])
     with pytest.raises(ConfigError, match="scenario.spheres.a.motion.radius"):
-        Scenario("bad", 5.0, {"kind": "point", "point": [0.5, 0, 0.4]},
+        Scenario("bad", 5.0, {"kind": "point", "point": [0.5, 0, 0.4]}, THETA0,
                  spheres={"a": {"radius": 0.05, "motion": {"kind": "circle", "center": [0, 0, 0], "radius": 0,
                                                            "angular_speed": 1}}})
     with pytest.raises(ConfigError, match="needs a motion"):
-        Scenario("bad", 5.0, {"kind": "target"})
+        Scenario("bad", 5.0, {"kind": "target"}, THETA0)

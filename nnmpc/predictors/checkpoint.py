@@ -309,6 +309,28 @@ def load_checkpoint(
             sampling or shapes (the message says which).
     """
     path = resolve_checkpoint_path(path)
+    ckpt = _read(path)
+    if expected_signature is None and robot is not None:
+        if sample_time is None:
+            raise ValueError("load_checkpoint: give sample_time together with robot")
+        expected_signature = robot_signature(robot, sample_time)
+    cfg = _model_options(path, ckpt, expected_signature, {"hidden": hidden, "target": target, "inputs": inputs})
+    model = JointMLPPredictor(
+        n_joints=cfg["n_joints"],
+        hidden=cfg["hidden"],
+        target=cfg["target"],
+        inputs=cfg["inputs"],
+        dtype=dtype,
+    )
+    _load_weights(path, model, ckpt["state_dict"], cfg, dtype)
+    model = model.expand(n_instances, freeze_hidden=freeze_hidden)
+    if device is not None:
+        model = model.to(device)
+    return model, ckpt
+
+
+def _read(path: Path) -> dict[str, Any]:
+    """The checkpoint dict at ``path``, weights only, of the expected structure."""
     if path.is_dir():
         raise CheckpointNotFoundError(f"checkpoint {path} is a directory, not a checkpoint file")
     if not path.is_file():
@@ -322,10 +344,13 @@ def load_checkpoint(
             f"{type(exc).__name__}: {reason[:200]}"
         ) from None
     _check_structure(path, ckpt)
-    if expected_signature is None and robot is not None:
-        if sample_time is None:
-            raise ValueError("load_checkpoint: give sample_time together with robot")
-        expected_signature = robot_signature(robot, sample_time)
+    return ckpt
+
+
+def _model_options(path: Path, ckpt: dict[str, Any], expected_signature: dict[str, Any] | None,
+                   wanted: dict[str, str | int | None]) -> dict[str, Any]:
+    """The checkpoint's model options, checked against the robot's signature and the options
+    asked for (``wanted``: None where any will do)."""
     if expected_signature is not None:
         diffs = signature_differences(expected_signature, ckpt["robot"])
         if diffs:
@@ -334,7 +359,7 @@ def load_checkpoint(
             )
     cfg = dict(ckpt["model"])
     cfg.setdefault("inputs", "paper")  # checkpoints from before the option
-    for key, want in (("hidden", hidden), ("target", target), ("inputs", inputs)):
+    for key, want in wanted.items():
         if want is not None and cfg.get(key) != want:
             raise CheckpointMismatchError(
                 f"{path}: checkpoint has {key}={cfg.get(key)!r}, expected {want!r}"
@@ -348,14 +373,12 @@ def load_checkpoint(
         raise CheckpointMismatchError(
             f"{path}: checkpoint has inputs={cfg['inputs']!r}, this nnmpc knows {INPUTS}"
         )
-    model = JointMLPPredictor(
-        n_joints=cfg["n_joints"],
-        hidden=cfg["hidden"],
-        target=cfg["target"],
-        inputs=cfg["inputs"],
-        dtype=dtype,
-    )
-    sd = ckpt["state_dict"]
+    return cfg
+
+
+def _load_weights(path: Path, model: JointMLPPredictor, sd: dict[str, torch.Tensor], cfg: dict[str, Any],
+                  dtype: torch.dtype) -> None:
+    """Load the finite weights ``sd`` into ``model`` (its tensors' shapes must match)."""
     _check_finite(path, sd)
     want_shapes = {k: tuple(v.shape) for k, v in model.state_dict().items()}
     got_shapes = {k: tuple(v.shape) for k, v in sd.items()}
@@ -369,10 +392,6 @@ def load_checkpoint(
             f"{path}: tensor shapes do not match the model {cfg}: " + "; ".join(diffs)
         )
     model.load_state_dict({k: v.to(dtype) for k, v in sd.items()})
-    model = model.expand(n_instances, freeze_hidden=freeze_hidden)
-    if device is not None:
-        model = model.to(device)
-    return model, ckpt
 
 
 def load_default_predictor(

@@ -229,22 +229,8 @@ def _combine(bodies: list[tuple[float, np.ndarray, np.ndarray]]) -> tuple[float,
     return mass, com, inertia
 
 
-def load_description(urdf: str | Path = "paper4dof", ee_link: str | None = None, *,
-                     continuous_range: tuple[float, float] = (-math.pi, math.pi)) -> SerialChainDescription:
-    """Parse a URDF into a :class:`SerialChainDescription`.
-
-    Args:
-        urdf: a packaged robot name (``paper4dof``, ``panda``, ``ur5``) or a path to a ``.urdf``.
-        ee_link: the end-effector link; default: the tree's single leaf link.
-        continuous_range: (lower, upper) rad given to ``continuous`` joints.
-
-    Raises:
-        RobotConfigError: missing file, unparsable XML, a link with two parents or several roots,
-            an unknown end-effector link, a joint type other than revolute, continuous or fixed
-            on the path to the end effector (e.g. prismatic), no revolute joint on it.
-    """
-    path = urdf_path(urdf)
-    model = read_urdf(path)
+def _chain(model: UrdfModel, ee_link: str | None) -> tuple[str, dict[str, list[UrdfJoint]], str, list[UrdfJoint]]:
+    """(root, children, the end-effector link, the joints from the root to it)."""
     root, children, parent_joint = _tree(model)
     leaves = [name for name in model.links if not children[name]]
     if ee_link is None:
@@ -266,11 +252,13 @@ def load_description(urdf: str | Path = "paper4dof", ee_link: str | None = None,
         if j.mimic is not None and j.type != "fixed":
             raise RobotConfigError(f"robot.urdf: joint {j.name!r} on the path to {ee_link!r} mimics {j.mimic!r}; "
                                    "mimic joints are not supported on the chain")
-    dofs = [j for j in chain if j.type in DOF_TYPES]
-    if not dofs:
-        raise RobotConfigError(f"robot.urdf: no revolute joint between the root {root!r} and {ee_link!r}")
-    dof_index = {j.name: k for k, j in enumerate(dofs)}
+    return root, children, ee_link, chain
 
+
+def _placements(root: str, children: dict[str, list[UrdfJoint]], dof_index: dict[str, int]
+                ) -> tuple[dict[str, LinkPlacement], list[str]]:
+    """Every link's moving link and fixed transform (joints off the chain held at zero), and
+    the names of those held joints."""
     placements: dict[str, LinkPlacement] = {root: LinkPlacement(-1, np.eye(4))}
     locked: list[str] = []
     stack = [root]
@@ -285,9 +273,12 @@ def load_description(urdf: str | Path = "paper4dof", ee_link: str | None = None,
                     locked.append(j.name)
                 placements[j.child] = LinkPlacement(place.link, place.transform @ j.origin)
             stack.append(j.child)
-    if locked:
-        log.info("robot %s: joints off the chain held at zero and lumped: %s", model.name, locked)
+    return placements, locked
 
+
+def _joint_frames(dofs: list[UrdfJoint], placements: dict[str, LinkPlacement]
+                  ) -> tuple[np.ndarray, list[np.ndarray], list[str]]:
+    """(base (4, 4), each joint's origin in its parent's frame, the moving links' names)."""
     origins, link_names = [], []
     base = np.eye(4)
     for k, j in enumerate(dofs):
@@ -299,9 +290,14 @@ def load_description(urdf: str | Path = "paper4dof", ee_link: str | None = None,
             base, T = T, np.eye(4)
         origins.append(T)
         link_names.append(j.child)
-    tool = placements[ee_link].transform
+    return base, origins, link_names
 
-    n = len(dofs)
+
+def _lumped_links(model: UrdfModel, placements: dict[str, LinkPlacement], link_names: list[str]
+                  ) -> tuple[list[tuple[float, np.ndarray, np.ndarray]], list[list[str]]]:
+    """Each moving link's lumped (mass, COM, inertia) with the fixed links it carries, and the
+    names of those links (its own first)."""
+    n = len(link_names)
     bodies: list[list[tuple[float, np.ndarray, np.ndarray]]] = [[] for _ in range(n)]
     members: list[list[str]] = [[] for _ in range(n)]
     for name, place in placements.items():
@@ -315,8 +311,11 @@ def load_description(urdf: str | Path = "paper4dof", ee_link: str | None = None,
         R = frame[:3, :3]
         bodies[place.link].append((inert.mass, frame[:3, 3].copy(), R @ inert.inertia @ R.T))
     lumped = [_combine(b) if b else (0.0, np.zeros(3), np.zeros((3, 3))) for b in bodies]
-    members = [[link_names[i]] + sorted(m for m in members[i] if m != link_names[i]) for i in range(n)]
+    return lumped, [[link_names[i]] + sorted(m for m in members[i] if m != link_names[i]) for i in range(n)]
 
+
+def _limits(dofs: list[UrdfJoint], continuous_range: tuple[float, float]) -> tuple[list[float], ...]:
+    """(lower, upper, velocity, effort) per joint (inf where the URDF gives none)."""
     lo, hi, vel, eff = [], [], [], []
     for j in dofs:
         if j.type == "continuous":
@@ -330,6 +329,36 @@ def load_description(urdf: str | Path = "paper4dof", ee_link: str | None = None,
         hi.append(b)
         vel.append(j.velocity if j.velocity else math.inf)
         eff.append(j.effort if j.effort else math.inf)
+    return lo, hi, vel, eff
+
+
+def load_description(urdf: str | Path = "paper4dof", ee_link: str | None = None, *,
+                     continuous_range: tuple[float, float] = (-math.pi, math.pi)) -> SerialChainDescription:
+    """Parse a URDF into a :class:`SerialChainDescription`.
+
+    Args:
+        urdf: a packaged robot name (``paper4dof``, ``panda``, ``ur5``) or a path to a ``.urdf``.
+        ee_link: the end-effector link; default: the tree's single leaf link.
+        continuous_range: (lower, upper) rad given to ``continuous`` joints.
+
+    Raises:
+        RobotConfigError: missing file, unparsable XML, a link with two parents or several roots,
+            an unknown end-effector link, a joint type other than revolute, continuous or fixed
+            on the path to the end effector (e.g. prismatic), no revolute joint on it.
+    """
+    path = urdf_path(urdf)
+    model = read_urdf(path)
+    root, children, ee_link, chain = _chain(model, ee_link)
+    dofs = [j for j in chain if j.type in DOF_TYPES]
+    if not dofs:
+        raise RobotConfigError(f"robot.urdf: no revolute joint between the root {root!r} and {ee_link!r}")
+    placements, locked = _placements(root, children, {j.name: k for k, j in enumerate(dofs)})
+    if locked:
+        log.info("robot %s: joints off the chain held at zero and lumped: %s", model.name, locked)
+    base, origins, link_names = _joint_frames(dofs, placements)
+    tool = placements[ee_link].transform
+    lumped, members = _lumped_links(model, placements, link_names)
+    lo, hi, vel, eff = _limits(dofs, continuous_range)
 
     def t(x) -> torch.Tensor:
         return torch.tensor(np.asarray(x), dtype=torch.float64)

@@ -88,7 +88,7 @@ def scenario_time_problems(scenario: Any, T: float | None) -> list[str]:
     """The event times of the scenario config ``scenario`` (``cfg.scenario`` or one robot's draw)
     against the sample grid of period ``T``: one message per bad time."""
     errors: list[str] = []
-    duration = scenario.get("duration") if is_map(scenario) else None
+    duration: Any = scenario.get("duration") if is_map(scenario) else None
     if T is None or not (is_number(duration) and duration > 0):
         return errors  # a bad T or duration is reported by its own rule
     if duration < T - GRID_TOL:

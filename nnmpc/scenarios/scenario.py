@@ -244,10 +244,21 @@ class Scenario:
     def __post_init__(self) -> None:
         _refuse_distributions(self)
         check_fields(self, "scenario.", ScenarioConfigError)
-        theta0 = _seq("scenario.theta0", self.theta0, "a list of finite angles, rad (one per joint)")
-        self.theta0 = tuple(_scenario_float("scenario.theta0", x, "a list of finite angles, rad (one per joint)")
-                            for x in theta0)
-        ref = dict(self.reference)
+        self.theta0 = tuple(float(x) for x in self.theta0)
+        self._reference(dict(self.reference))
+        self._obstacles()
+        self._mass_change()
+        self.plant_mismatch = PlantMismatch.from_config(
+            None if self.mismatch is None else dict(self.mismatch), "scenario.mismatch", len(self.theta0))
+        pickup = self.plant_mismatch.pickup
+        if pickup is not None and not pickup.time < self.duration:
+            raise ScenarioConfigError(f"scenario.mismatch.pickup.time={pickup.time!r} is invalid: allowed "
+                                      f"[0, duration={self.duration}) s")
+        self.fault = self._faults(dict(self.faults or {}))
+        self._rng = generator(int(self.seed), int(self.robot), "measurement_noise")
+
+    def _reference(self, ref: dict[str, object]) -> None:
+        """The desired path (a point, a rectangle) or the target's motion."""
         kind = ref.get("kind")
         if kind not in REFERENCES:
             raise ScenarioConfigError(f"scenario.reference.kind={kind!r} is invalid: allowed one of {list(REFERENCES)}")
@@ -273,10 +284,13 @@ class Scenario:
             self.target_motion: Motion = make_motion(ref["motion"], "scenario.reference.motion")  # type: ignore[arg-type]
         else:
             self.target_motion = PaperTarget()
+
+    def _obstacles(self) -> None:
+        """The static boxes and the (moving) spheres."""
         self.box_list: list[tuple[str, Box]] = []
         for name, b in dict(self.boxes).items():
             side = b.get("side")
-            sides: list[Any] = list(side) if isinstance(side, Sequence) else [side]  # type: ignore[arg-type]
+            sides: list[Any] = list(side) if isinstance(side, Sequence) else [side]
             if not (sides and all(is_number(x) and x > 0 for x in sides)):
                 raise ScenarioConfigError(bad(f"scenario.boxes.{name}.side", side, "> 0 m"))
             try:
@@ -291,6 +305,9 @@ class Scenario:
             motion = sphere_motion(f"scenario.spheres.{name}", s)
             appear = _scenario_float(f"scenario.spheres.{name}.appear_at", s.get("appear_at", 0.0), "a time >= 0 s")
             self.sphere_list.append(MovingSphere(name, radius, motion, appear))
+
+    def _mass_change(self) -> None:
+        """The link mass change (S4), ``mass_delta`` overriding its delta."""
         self.mass_event: MassChange | None = None
         if self.mass_change is not None:
             mc = dict(self.mass_change)
@@ -303,13 +320,10 @@ class Scenario:
                 raise ScenarioConfigError(f"scenario.mass_change.link={link!r} is invalid: allowed an integer in "
                                           f"1..{len(self.theta0)} (the link whose mass changes)")
             self.mass_event = MassChange(t_change, link, delta)
-        self.plant_mismatch = PlantMismatch.from_config(
-            None if self.mismatch is None else dict(self.mismatch), "scenario.mismatch", len(self.theta0))
-        pickup = self.plant_mismatch.pickup
-        if pickup is not None and not pickup.time < self.duration:
-            raise ScenarioConfigError(f"scenario.mismatch.pickup.time={pickup.time!r} is invalid: allowed "
-                                      f"[0, duration={self.duration}) s")
-        f = dict(self.faults or {})
+
+    def _faults(self, f: dict[str, object]) -> Faults:
+        """The measurement and actuator faults (their times are checked on the sample grid,
+        :mod:`nnmpc.scenarios.grid`)."""
         unknown = [k for k in f if k not in Faults.__dataclass_fields__]
         if unknown:
             raise ScenarioConfigError(f"scenario.faults: unknown key(s) {unknown}: allowed "
@@ -318,7 +332,7 @@ class Scenario:
         n = len(self.theta0)
         noise = _scenario_float("scenario.faults.joint_noise_std", f_any.get("joint_noise_std", 0.0) or 0.0, ">= 0 rad")
         times = _seq("scenario.faults.solver_fault_at", f_any.get("solver_fault_at"), "a list of times, s")
-        self.fault = Faults(
+        fault = Faults(
             joint_noise_std=noise,
             joint_dropout=_windows("scenario.faults.joint_dropout", f_any.get("joint_dropout")),
             obstacle_dropout=_windows("scenario.faults.obstacle_dropout", f_any.get("obstacle_dropout")),
@@ -329,11 +343,11 @@ class Scenario:
             solver_fault_at=tuple(_scenario_float(f"scenario.faults.solver_fault_at[{i}]", x, "a time >= 0 s")
                                   for i, x in enumerate(times)),
         )
-        gl = self.fault.motor_gain_loss
+        gl = fault.motor_gain_loss
         if gl is not None and gl["factor"] < 0:
             raise ScenarioConfigError(bad("scenario.faults.motor_gain_loss.factor", gl["factor"],
                                           ">= 0 (a gain factor)"))
-        self._rng = generator(int(self.seed), int(self.robot), "measurement_noise")
+        return fault
 
     # --- the reference -------------------------------------------------------------------------
     @property

@@ -269,18 +269,17 @@ class CasadiNMPC:
                 f"CasadiSolver: the model must be a JointMLPPredictor (the learned joint MLPs), "
                 f"got {type(model).__name__}"
             )
-        kin = objective.rollout.kinematics
         self.n, self.h, self.n_in = model.n_joints, model.hidden, model.n_inputs
         self.n_p, self.n_c = objective.horizon, objective.control_horizon
         self.n_spheres, self.n_boxes = int(n_spheres), int(n_boxes)
         self.uses_previous_input = model.uses_previous_input
         self.increment = model.target == "increment"
-        n, h, n_p, S, K = self.n, self.h, self.n_p, self.n_spheres, self.n_boxes
+        n, n_p, S, K = self.n, self.n_p, self.n_spheres, self.n_boxes
         shapes: dict[str, tuple[int, ...]] = {
             "theta": (n,), "theta_prev": (n,), "u_prev": (n,), "desired": (n_p, 3),
             "sphere_centers": (n_p, S, 3), "sphere_radii": (S,), "box_centers": (K, 3),
-            "box_half_extents": (K, 3), "w_hidden": (n, h, self.n_in), "b_hidden": (n, h),
-            "w_out": (n, h + 1), "output_offset": (n,), "input_offset": (n,),
+            "box_half_extents": (K, 3), "w_hidden": (n, self.h, self.n_in), "b_hidden": (n, self.h),
+            "w_out": (n, self.h + 1), "output_offset": (n,), "input_offset": (n,),
         }
         self.blocks: dict[str, _Block] = {}
         off = 0
@@ -291,21 +290,41 @@ class CasadiNMPC:
         x = ca.SX.sym("x", self.n_c * n)
         p = ca.SX.sym("p", self.n_params)
         self.x, self.p = x, p
+        theta = self._take("theta")
+        thetas = self._rollout(ca, u_max)
+        ees, dists = self._distances(ca, objective.rollout.kinematics, thetas)
+        desired = self._take("desired")
+        self.names = list(objective.cost.terms.keys())
+        columns = []
+        for term in objective.cost.terms.values():
+            col = []
+            for j in range(n_p):
+                prev_theta = theta if j == 0 else thetas[j - 1]
+                col.append(self._term(ca, term, thetas[j], list(prev_theta), ees[j], desired[j],  # type: ignore[arg-type]
+                                      dists[j]))
+            columns.append(ca.vertcat(*col))
+        terms = ca.horzcat(*columns)  # (N_P, n_terms)
+        total = ca.sum1(ca.sum2(terms))
+        self.function = ca.Function("nnmpc_J", [x, p], [total, terms], ["x", "p"], ["J", "terms"])
+        self.gradient = ca.Function("nnmpc_grad_J", [x, p], [ca.gradient(total, x)], ["x", "p"], ["g"])
+        self.total = total
 
-        def take(name: str) -> np.ndarray:  # a parameter block as a row-major object array of SX
-            blk = self.blocks[name]
-            flat = [p[blk.offset + i] for i in range(blk.size)]
-            arr = np.empty(blk.size, dtype=object)
-            arr[:] = flat
-            return arr.reshape(blk.shape)
+    def _take(self, name: str) -> np.ndarray:
+        """A parameter block of p as a row-major object array of SX."""
+        blk = self.blocks[name]
+        arr = np.empty(blk.size, dtype=object)
+        arr[:] = [self.p[blk.offset + i] for i in range(blk.size)]
+        return arr.reshape(blk.shape)
 
-        theta, theta_prev = take("theta"), take("theta_prev")
-        v_off = take("input_offset")
+    def _rollout(self, ca: Any, u_max: np.ndarray) -> list[list[Any]]:
+        """θ(k+1…k+N_P) of the joint MLPs (:meth:`JointMLPPredictor.rollout`), symbolic in x, p."""
+        n, h, n_p, x = self.n, self.h, self.n_p, self.x
+        theta, theta_prev = self._take("theta"), self._take("theta_prev")
+        v_off = self._take("input_offset")
         u = [[u_max[i] * x[min(j, self.n_c - 1) * n + i] + v_off[i] for i in range(n)] for j in range(n_p)]
-        u_prev = [take("u_prev")[i] + v_off[i] for i in range(n)]
-        w_hid, b_hid, w_out, d_out = take("w_hidden"), take("b_hidden"), take("w_out"), take("output_offset")
-
-        # joint MLP rollout (joint_mlp.JointMLPPredictor.rollout)
+        u_prev = [self._take("u_prev")[i] + v_off[i] for i in range(n)]
+        w_hid, b_hid = self._take("w_hidden"), self._take("b_hidden")
+        w_out, d_out = self._take("w_out"), self._take("output_offset")
         thetas: list[list[Any]] = []
         cur, prev = list(theta), list(theta_prev)
         for j in range(n_p):
@@ -324,8 +343,12 @@ class CasadiNMPC:
                 nxt.append(out + (cur[i] + bias) if self.increment else out + bias)
             thetas.append(nxt)
             prev, cur = cur, nxt
+        return thetas
 
-        # kinematics (robot.kinematics.SerialChainKinematics.frames) and link capsules
+    @staticmethod
+    def _frames(ca: Any, kin: Any) -> Any:
+        """q ↦ (joint rotations, joint origins, EE position), symbolic
+        (:meth:`~nnmpc.robot.kinematics.SerialChainKinematics.frames`)."""
         def buf(name: str) -> np.ndarray:
             return getattr(kin, name).detach().to(_F64).cpu().numpy()
 
@@ -336,7 +359,7 @@ class CasadiNMPC:
         def frames(q: list[Any]) -> tuple[list[Any], list[Any], Any]:
             rot, pos = base_rot, base_pos
             rotations, origins = [], []
-            for jj in range(n):
+            for jj in range(len(q)):
                 c, s = ca.cos(q[jj]), ca.sin(q[jj])
                 a = axes[jj]
                 skew = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
@@ -349,16 +372,24 @@ class CasadiNMPC:
             ee = origins[-1] + ca.mtimes(rot, ca.DM(tool))
             return rotations, origins, ee
 
-        caps_r = buf("capsule_radii")  # (C,) m
+        return frames
+
+    def _distances(self, ca: Any, kin: Any, thetas: list[list[Any]]) -> tuple[list[list[Any]], list[list[Any]]]:
+        """(EE positions, capsule–obstacle distances (C·M per step, for each capsule its spheres
+        then its boxes)) at every predicted step, symbolic."""
+        n, S, K = self.n, self.n_spheres, self.n_boxes
+        frames = self._frames(ca, kin)
+        caps_r = kin.capsule_radii.detach().to(_F64).cpu().numpy()  # (C,) m
         # capsule_points (C, 2, 3) m in the frames of links capsule_links (C,); without them, link
         # j's capsule spans joint j's origin to joint j+1's (the end effector for the last link)
-        caps_pts = buf("capsule_points") if hasattr(kin, "capsule_points") else None
-        caps_link = buf("capsule_links").astype(int) if caps_pts is not None else np.arange(n)
+        has_points = hasattr(kin, "capsule_points")
+        caps_pts = kin.capsule_points.detach().to(_F64).cpu().numpy() if has_points else None
+        caps_link = kin.capsule_links.detach().cpu().numpy().astype(int) if has_points else np.arange(n)
         self.n_capsules = len(caps_r)
-        sph_c, sph_r = take("sphere_centers"), take("sphere_radii")
-        box_c, box_h = take("box_centers"), take("box_half_extents")
+        sph_c, sph_r = self._take("sphere_centers"), self._take("sphere_radii")
+        box_c, box_h = self._take("box_centers"), self._take("box_half_extents")
         ees, dists = [], []
-        for j in range(n_p):
+        for j in range(self.n_p):
             rotations, origins, ee = frames(thetas[j])
             ees.append([ee[i] for i in range(3)])
             row = []  # (C, M) row-major: for each capsule, spheres then boxes
@@ -375,22 +406,7 @@ class CasadiNMPC:
                 for bx in range(K):
                     row.append(segment_box_expr(ca, a_pt, b_pt, list(box_c[bx]), list(box_h[bx])) - r_caps)
             dists.append(row)
-
-        desired = take("desired")
-        self.names = list(objective.cost.terms.keys())
-        columns = []
-        for term in objective.cost.terms.values():
-            col = []
-            for j in range(n_p):
-                prev_theta = theta if j == 0 else thetas[j - 1]
-                col.append(self._term(ca, term, thetas[j], list(prev_theta), ees[j], desired[j],  # type: ignore[arg-type]
-                                      dists[j]))
-            columns.append(ca.vertcat(*col))
-        terms = ca.horzcat(*columns)  # (N_P, n_terms)
-        total = ca.sum1(ca.sum2(terms))
-        self.function = ca.Function("nnmpc_J", [x, p], [total, terms], ["x", "p"], ["J", "terms"])
-        self.gradient = ca.Function("nnmpc_grad_J", [x, p], [ca.gradient(total, x)], ["x", "p"], ["g"])
-        self.total = total
+        return ees, dists
 
     @staticmethod
     def _term(ca: Any, term: CostTerm, th: list, th_prev: list, ee: list, desired: np.ndarray, dist: list) -> Any:

@@ -59,10 +59,39 @@ def pretrain_main() -> None:
     entry("nnmpc-pretrain", "train.pretrain:main")
 
 
+def signature_default(*, _node_: Any, _parent_: Any) -> Any:
+    """``${nnmpc.default:}``: the default of the key that holds it, read from the signature (or
+    ``Options`` dataclass) of its node's ``_target_``: a config lists a key (so that
+    ``solver.max_iter=8`` overrides it) without stating its default a second time."""
+    from hydra.utils import get_object
+
+    from nnmpc.params import defaults_of
+
+    key = _node_._key()
+    target = _parent_.get("_target_") if hasattr(_parent_, "get") else None
+    if target is None:
+        raise ValueError(f"{key}: ${{nnmpc.default:}} needs a _target_ beside it")
+    defaults = defaults_of(get_object(str(target)))
+    if key not in defaults:
+        raise ValueError(f"{key}: {target} has no default for it")
+    value = defaults[key]
+    return list(value) if isinstance(value, tuple) else value
+
+
+def install_config_resolvers() -> None:
+    """Install the resolver the config files use (``${nnmpc.default:}``; idempotent)."""
+    from omegaconf import OmegaConf
+
+    if not OmegaConf.has_resolver("nnmpc.default"):
+        OmegaConf.register_new_resolver("nnmpc.default", signature_default, use_cache=False)
+
+
 def conf_dir() -> Path:
     """The config directory: ``nnmpc/conf`` in an installed wheel, the repository's top-level
     ``conf/`` in a source checkout (an editable install). The two are the same files: the wheel
-    carries ``conf/`` as the package data of ``nnmpc.conf``."""
+    carries ``conf/`` as the package data of ``nnmpc.conf``. Installs the resolver the files use
+    (:func:`install_config_resolvers`)."""
+    install_config_resolvers()
     here = Path(__file__).resolve().parent
     for candidate in (here / "conf", here.parent / "conf"):
         if (candidate / "config.yaml").is_file():

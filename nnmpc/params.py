@@ -232,18 +232,25 @@ def rules_of(target: Any) -> dict[str, Rule]:
 
 
 def defaults_of(target: Any) -> dict[str, Any]:
-    """The default of each of a target's parameters (signature and ``Options`` fields)."""
+    """The default of each of a target's parameters (its signature, the first in its bases that
+    names parameters where it only forwards ``*args, **kwargs``, and its ``Options`` fields)."""
     out: dict[str, Any] = {}
     options = getattr(target, "Options", None) if isinstance(target, type) else None
     if options is not None and dataclasses.is_dataclass(options):
         for f in dataclasses.fields(options):
             if f.default is not dataclasses.MISSING:
                 out[f.name] = f.default
-    try:
-        params = inspect.signature(target).parameters
-    except (TypeError, ValueError):
-        return out
-    out.update({k: p.default for k, p in params.items() if p.default is not inspect.Parameter.empty})
+    fns = [cls.__dict__["__init__"] for cls in target.__mro__ if "__init__" in cls.__dict__] \
+        if isinstance(target, type) and not dataclasses.is_dataclass(target) else [target]
+    for fn in fns:
+        try:
+            params = inspect.signature(fn).parameters
+        except (TypeError, ValueError):
+            return out
+        named = {k: p for k, p in params.items() if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)}
+        if len(named) > (1 if fn is not target else 0):
+            out.update({k: p.default for k, p in named.items() if p.default is not inspect.Parameter.empty})
+            return out
     return out
 
 

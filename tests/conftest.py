@@ -7,6 +7,10 @@ import signal
 import pytest
 import torch
 
+from nnmpc.cli import install_config_resolvers
+
+install_config_resolvers()  # the configs' ${nnmpc.default:} (tests compose them directly)
+
 
 def pytest_report_header(config):
     """The machine a run happened on: CPU model and the BLAS torch ships (a failure names it)."""

@@ -1,4 +1,4 @@
 # Baseline: Adam on the one-step loss ½ΣΓ², same loop as the Lyapunov law.
 _target_: torch.optim.Adam
 _partial_: true
-lr: 0.001
+lr: ${nnmpc.default:}

@@ -5,8 +5,8 @@
 _target_: nnmpc.predictors.factory.hybrid_model
 _partial_: true
 kind: hybrid
-hidden: 16               # tanh units per joint's residual net (fixed random features, seeded)
-substeps: 1              # RK4 steps per sample in the nominal prediction (the plant uses 10)
-seed: 0                  # RNG seed of the residual's fixed hidden layer
-velocity_iterations: 3   # Newton iterations of the velocity shooting
-velocity_scale: 0.5      # θ̇ enters the residual scaled by this fraction of the URDF velocity limits
+hidden: ${nnmpc.default:} # tanh units per joint's residual net (fixed random features, seeded)
+substeps: ${nnmpc.default:} # RK4 steps per sample in the nominal prediction (the plant uses 10)
+seed: ${nnmpc.default:}  # RNG seed of the residual's fixed hidden layer
+velocity_iterations: ${nnmpc.default:} # Newton iterations of the velocity shooting
+velocity_scale: ${nnmpc.default:} # θ̇ enters the residual scaled by this fraction of the URDF velocity limits

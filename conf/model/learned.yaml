@@ -2,5 +2,5 @@
 _target_: nnmpc.predictors.factory.learned_model
 _partial_: true        # robot and sample time come at run time
 kind: learned
-checkpoint: null       # path to a checkpoint from nnmpc-pretrain; null: the packaged one
-target: null           # assert the checkpoint's output target (angle | increment); null: any
+checkpoint: ${nnmpc.default:} # path to a checkpoint from nnmpc-pretrain; null: the packaged one
+target: ${nnmpc.default:} # assert the checkpoint's output target (angle | increment); null: any

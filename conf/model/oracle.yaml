@@ -3,4 +3,4 @@
 _target_: nnmpc.predictors.factory.oracle_model
 _partial_: true
 kind: oracle
-substeps: 2            # RK4 steps per sample in the prediction (the plant uses 10)
+substeps: ${nnmpc.default:} # RK4 steps per sample in the prediction (the plant uses 10)

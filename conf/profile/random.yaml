@@ -2,6 +2,6 @@
 # +-amplitude * u_max per joint (u_max: the robot's, filled in at run time; paper4dof: 24 V).
 _target_: nnmpc.scenarios.profiles.RandomInputProfile
 _partial_: true
-amplitude: 1.0      # fraction of u_max, (0, 1]
-hold: 2.0           # s each level is held
-seed: 0
+amplitude: ${nnmpc.default:} # fraction of u_max, (0, 1]
+hold: ${nnmpc.default:} # s each level is held
+seed: ${nnmpc.default:}

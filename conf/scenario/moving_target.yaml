@@ -9,9 +9,9 @@ boxes:
 spheres:
   sphere: {radius: 0.1, motion: paper_sphere, t0: 10.0}
 theta0: [0.0, 0.6, -1.2, 0.6]
-capture_radius: 0.03   # caught: D_P below this ...
-capture_hold: 5.0      # ... for this many seconds in a row
-mass_change: null
-mass_delta: null
+capture_radius: ${nnmpc.default:} # caught: D_P below this ...
+capture_hold: ${nnmpc.default:} # ... for this many seconds in a row
+mass_change: ${nnmpc.default:}
+mass_delta: ${nnmpc.default:}
 faults: {}
 seed: ${seed}

@@ -7,7 +7,7 @@ reference: {kind: point, point: [0.45, 0.2, 0.45]}
 boxes: {}
 spheres: {}
 theta0: ${robot.theta0}
-mass_change: null
-mass_delta: null
+mass_change: ${nnmpc.default:}
+mass_delta: ${nnmpc.default:}
 faults: {}
 seed: ${seed}

@@ -10,9 +10,9 @@ reference:
 boxes: {}
 spheres: {}
 theta0: ${robot.theta0}
-capture_radius: 0.03
+capture_radius: ${nnmpc.default:}
 capture_hold: 2.0
-mass_change: null
-mass_delta: null
+mass_change: ${nnmpc.default:}
+mass_delta: ${nnmpc.default:}
 faults: {}
 seed: ${seed}

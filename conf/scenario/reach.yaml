@@ -6,7 +6,7 @@ reference: {kind: point, point: [0.5, 0.3, 0.4]}
 boxes: {}
 spheres: {}
 theta0: [0.0, 0.6, -1.2, 0.6]
-mass_change: null
-mass_delta: null
+mass_change: ${nnmpc.default:}
+mass_delta: ${nnmpc.default:}
 faults: {}
 seed: ${seed}

@@ -12,7 +12,7 @@ boxes:
   cube_a: {center: [0.30, -0.20, 0.20], side: 0.14}
 spheres: {}
 theta0: [0.0, 0.6, -1.2, 0.6]
-mass_change: null
-mass_delta: null
+mass_change: ${nnmpc.default:}
+mass_delta: ${nnmpc.default:}
 faults: {}
 seed: ${seed}

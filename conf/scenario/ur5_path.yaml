@@ -17,7 +17,7 @@ boxes:
   box: {center: [0.29, 0.14, 0.34], side: 0.10}
 spheres: {}
 theta0: ${robot.theta0}
-mass_change: null
-mass_delta: null
+mass_change: ${nnmpc.default:}
+mass_delta: ${nnmpc.default:}
 faults: {}
 seed: ${seed}

@@ -5,15 +5,15 @@
 # print_level 0, print_time off, capped iterations.
 _target_: nnmpc.mpc.solvers.CasadiSolver
 _partial_: true
-method: ipopt               # ipopt | sqpmethod
-qpsol: qpoases              # sqpmethod's QP solver: qpoases | osqp
-max_iter: 100               # ipopt.max_iter / sqpmethod max_iter
-tol: 1.0e-8                 # ipopt.tol (scaled NLP error); sqpmethod tol_du and tol_pr
-acceptable_tol: 1.0e-6      # ipopt.acceptable_tol ...
-acceptable_iter: 5          # ... met for this many iterations in a row ends the solve early
-multi_start: 1              # 1: the warm start; 2: also zero input, keep the better (as solver=pnewton)
-warm_start_multipliers: true  # ipopt: bound multipliers of the last solve, shifted with the plan
-mu_init: 1.0e-3             # ipopt initial barrier parameter (small: the warm start is near-optimal)
-convexify: eigen-clip       # sqpmethod: convexify_strategy of the exact Hessian (eigen-clip | eigen-reflect | regularize)
-max_line_search: 20         # sqpmethod: max_iter_ls (its default 3 stalls on this problem)
+method: ${nnmpc.default:}   # ipopt | sqpmethod
+qpsol: ${nnmpc.default:}    # sqpmethod's QP solver: qpoases | osqp
+max_iter: ${nnmpc.default:} # ipopt.max_iter / sqpmethod max_iter
+tol: ${nnmpc.default:}      # ipopt.tol (scaled NLP error); sqpmethod tol_du and tol_pr
+acceptable_tol: ${nnmpc.default:} # ipopt.acceptable_tol ...
+acceptable_iter: ${nnmpc.default:} # ... met for this many iterations in a row ends the solve early
+multi_start: ${nnmpc.default:} # 1: the warm start; 2: also zero input, keep the better (as solver=pnewton)
+warm_start_multipliers: ${nnmpc.default:} # ipopt: bound multipliers of the last solve, shifted with the plan
+mu_init: ${nnmpc.default:}  # ipopt initial barrier parameter (small: the warm start is near-optimal)
+convexify: ${nnmpc.default:} # sqpmethod: convexify_strategy of the exact Hessian (eigen-clip | eigen-reflect | regularize)
+max_line_search: ${nnmpc.default:} # sqpmethod: max_iter_ls (its default 3 stalls on this problem)
 options: {}                 # extra nlpsol options, e.g. {ipopt.linear_solver: mumps}

@@ -4,13 +4,13 @@
 # Partial: the caller passes the objective and the robot's u_max.
 _target_: nnmpc.mpc.solvers.ProjectedGaussNewton
 _partial_: true
-max_iter: 4               # iteration cap (real-time iterations from the shifted previous plan)
-extra_iter: 4             # quality check: up to this many more for rows still far from converged ...
-extra_tol: 1.0e-3         # ... whose Newton decrement is above extra_tol (1 + |J|) after max_iter
-tol: 1.0e-7               # relative Newton-decrement tolerance
-gtol: 1.0e-6              # free-gradient tolerance
-initial_damping: 1.0       # μ of the first iteration, relative to the largest curvature
-damping_factors: [0.0, 0.1, 1.0, 10.0, 100.0]   # μ·factor tried per iteration (one batched call)
-curvature_floor: 1.0e-6   # eigenvalue floor of the model (relative)
-multi_start: 2            # starts solved as one batch: the warm start, zero input, then random ones
-seed: 0                   # random starts
+max_iter: ${nnmpc.default:} # iteration cap (real-time iterations from the shifted previous plan)
+extra_iter: ${nnmpc.default:} # quality check: up to this many more for rows still far from converged ...
+extra_tol: ${nnmpc.default:} # ... whose Newton decrement is above extra_tol (1 + |J|) after max_iter
+tol: ${nnmpc.default:}    # relative Newton-decrement tolerance
+gtol: ${nnmpc.default:}   # free-gradient tolerance
+initial_damping: ${nnmpc.default:} # μ of the first iteration, relative to the largest curvature
+damping_factors: ${nnmpc.default:}              # μ·factor tried per iteration (one batched call)
+curvature_floor: ${nnmpc.default:} # eigenvalue floor of the model (relative)
+multi_start: ${nnmpc.default:} # starts solved as one batch: the warm start, zero input, then random ones
+seed: ${nnmpc.default:}   # random starts

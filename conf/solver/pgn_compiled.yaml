@@ -3,13 +3,13 @@
 # .torch_compile_cache/); needs a C++ compiler. Partial: objective and u_max at run time.
 _target_: nnmpc.mpc.solvers.CompiledProjectedGaussNewton
 _partial_: true
-max_iter: 4
-extra_iter: 4
-extra_tol: 1.0e-3
-tol: 1.0e-7
-gtol: 1.0e-6
-initial_damping: 1.0
-damping_factors: [0.0, 0.1, 1.0, 10.0, 100.0]
-curvature_floor: 1.0e-6
-multi_start: 2
-seed: 0
+max_iter: ${nnmpc.default:}
+extra_iter: ${nnmpc.default:}
+extra_tol: ${nnmpc.default:}
+tol: ${nnmpc.default:}
+gtol: ${nnmpc.default:}
+initial_damping: ${nnmpc.default:}
+damping_factors: ${nnmpc.default:}
+curvature_floor: ${nnmpc.default:}
+multi_start: ${nnmpc.default:}
+seed: ${nnmpc.default:}

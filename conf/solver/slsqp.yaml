@@ -2,6 +2,6 @@
 # simple bounds (the paper used SQP). Partial: the caller passes the objective and u_max.
 _target_: nnmpc.mpc.solvers.SLSQP
 _partial_: true
-max_iter: 100
-ftol: 1.0e-6
-multi_start: 1
+max_iter: ${nnmpc.default:}
+ftol: ${nnmpc.default:}
+multi_start: ${nnmpc.default:}

@@ -51,7 +51,16 @@ class RunSpec:
         return cls.of(robot, cfg.sample_time, cfg.mpc.horizon, cfg.mpc.control_horizon)
 
     @staticmethod
+    def sample_time_problems(sample_time: Any) -> list[str]:
+        """``sample_time``'s message when it is bad (none when it is not)."""
+        return problems(RunSpec, {"sample_time": sample_time})
+
+    @staticmethod
+    def horizon_problems(horizon: Any, control_horizon: Any) -> list[str]:
+        """The messages of bad ``mpc.horizon`` (N_P) and ``mpc.control_horizon`` (N_C)."""
+        return problems(RunSpec, {"horizon": horizon, "control_horizon": control_horizon}, "mpc.")
+
+    @staticmethod
     def config_problems(sample_time: Any, horizon: Any, control_horizon: Any) -> list[str]:
         """One message per bad value of the config keys a spec is built from, named as typed."""
-        return (problems(RunSpec, {"sample_time": sample_time})
-                + problems(RunSpec, {"horizon": horizon, "control_horizon": control_horizon}, "mpc."))
+        return RunSpec.sample_time_problems(sample_time) + RunSpec.horizon_problems(horizon, control_horizon)

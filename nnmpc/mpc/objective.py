@@ -37,8 +37,8 @@ class MPCObjective(nn.Module):
         model: joint prediction model (:class:`JointPredictionModel`).
         kinematics: the arm's kinematics.
         cost: the cost (:class:`nnmpc.mpc.costs.MPCCost`, bound to the robot).
-        horizon: N_P (docs/model.md#nmpc: 5).
-        control_horizon: N_C (docs/model.md#nmpc: 2), 1 ≤ N_C ≤ N_P.
+        horizon: N_P (the robot's, :class:`~nnmpc.runspec.RunSpec`; the paper's arm: 5).
+        control_horizon: N_C, 1 ≤ N_C ≤ N_P (the paper's arm: 2).
     """
 
     def __init__(
@@ -46,8 +46,8 @@ class MPCObjective(nn.Module):
         model: JointPredictionModel,
         kinematics: SerialChainKinematics,
         cost: MPCCost,
-        horizon: int = 5,
-        control_horizon: int = 2,
+        horizon: int,
+        control_horizon: int,
     ):
         super().__init__()
         self.rollout = HorizonRollout(model, kinematics, horizon, control_horizon)

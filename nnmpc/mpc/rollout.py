@@ -27,8 +27,10 @@ import torch
 from torch import nn
 
 from nnmpc.geometry import link_obstacle_contacts, link_obstacle_distances
+from nnmpc.params import raise_problems
 from nnmpc.predictors.base import JointPredictionModel
 from nnmpc.robot.kinematics import SerialChainKinematics
+from nnmpc.runspec import RunSpec
 
 __all__ = [
     "HorizonRollout",
@@ -311,16 +313,11 @@ class HorizonRollout(nn.Module):
         self,
         model: JointPredictionModel,
         kinematics: SerialChainKinematics,
-        horizon: int = 5,
-        control_horizon: int = 2,
+        horizon: int,
+        control_horizon: int,
     ):
         super().__init__()
-        if int(horizon) != horizon or horizon < 1:
-            raise ValueError(f"mpc.horizon: N_P must be an integer >= 1, got {horizon}")
-        if int(control_horizon) != control_horizon or not 1 <= control_horizon <= horizon:
-            raise ValueError(
-                f"mpc.control_horizon: N_C must be in 1..N_P={horizon}, got {control_horizon}"
-            )
+        raise_problems(RunSpec.horizon_problems(horizon, control_horizon))
         if not isinstance(model, JointPredictionModel):
             raise TypeError(f"model must be a JointPredictionModel, got {type(model)}")
         self.model = model

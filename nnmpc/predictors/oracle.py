@@ -22,9 +22,11 @@ import copy
 
 import torch
 
+from nnmpc.params import raise_problems
 from nnmpc.predictors.base import JointPredictionModel
 from nnmpc.robot.arm import ActuatedArm
 from nnmpc.robot.plant import Plant, rk4_step
+from nnmpc.runspec import RunSpec
 
 __all__ = ["OraclePredictor"]
 
@@ -43,14 +45,13 @@ class OraclePredictor(JointPredictionModel):
     def __init__(
         self,
         robot: ActuatedArm,
-        sample_time: float = 0.5,
+        sample_time: float,
         substeps: int = 2,
         plant: Plant | None = None,
         dtype: torch.dtype = torch.float64,
     ):
         super().__init__()
-        if not sample_time > 0:
-            raise ValueError(f"oracle.sample_time: must be > 0, got {sample_time}")
+        raise_problems(RunSpec.sample_time_problems(sample_time))
         if int(substeps) != substeps or substeps < 1:
             raise ValueError(f"oracle.substeps: must be an integer >= 1, got {substeps}")
         self.robot = copy.deepcopy(robot).to(dtype=dtype)

@@ -58,6 +58,7 @@ from nnmpc.errors import (
 )
 from nnmpc.io import atomic_write_bytes, write_json_atomic
 from nnmpc.rundir import RunLock, claim_run_dir, default_run_dir, register_resolvers
+from nnmpc.runspec import RunSpec
 from nnmpc.validation import check_targets, snap_event_times, validate_config, validate_world, validate_worlds
 
 log = logging.getLogger(__name__)
@@ -88,6 +89,8 @@ class Prepared:
     draws: list[Any] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    spec: RunSpec | None = None
+    """The run's n, T, N_P, N_C and u_max (built once, here, from the robot and the config)."""
 
     @property
     def scenario(self) -> Any | None:
@@ -108,8 +111,8 @@ def _as_user_error(exc: BaseException) -> BaseException | None:
 
 
 def _build(cfg: DictConfig, node: str, **kwargs: Any) -> Any:
-    try:
-        return instantiate(cfg[node], **kwargs)
+    try:  # plain dicts and lists for the target (nothing below the runner takes a DictConfig)
+        return instantiate(cfg[node], _convert_="all", **kwargs)
     except Exception as exc:
         user = _as_user_error(exc)
         if user is None:
@@ -197,7 +200,7 @@ def _check_profile(cfg: DictConfig, robot: Any) -> None:
     from nnmpc.scenarios.profiles import build_profile
 
     try:
-        profile = build_profile(cfg.profile, robot)
+        profile = build_profile(OmegaConf.to_container(cfg.profile, resolve=True), robot)
     except Exception as exc:
         cause = exc.__cause__ if exc.__cause__ is not None else exc
         if isinstance(cause, ValueError):  # the profiles' constructors name the key they reject
@@ -237,11 +240,12 @@ def prepare(cfg: DictConfig) -> Prepared:
     validate(cfg)
     notes = snap_event_times(cfg)
     robot = _build(cfg, "robot")
+    spec = RunSpec.from_config(cfg, robot)
     if cfg.job == "closed_loop":
         from nnmpc.sim.campaign import draw_scenarios
 
-        draws = draw_scenarios(cfg, n_joints=robot.n_joints)
-        notes += _snapped_notes(draws, float(cfg.sample_time))
+        draws = draw_scenarios(cfg, n_joints=spec.n_joints)
+        notes += _snapped_notes(draws, spec.sample_time)
         warnings = validate_worlds(cfg, robot, [d.scenario for d in draws], [d.robot for d in draws])
         _check_model(cfg, robot)
         _check_controller(cfg, robot, draws)
@@ -250,7 +254,7 @@ def prepare(cfg: DictConfig) -> Prepared:
         warnings = validate_world(cfg, robot, None)
         _check_profile(cfg, robot)
     _check_logger(cfg)
-    return Prepared(robot, draws, notes, warnings)
+    return Prepared(robot, draws, notes, warnings, spec)
 
 
 def _snapped_notes(draws: list[Any], sample_time: float) -> list[str]:

@@ -55,9 +55,11 @@ import numpy as np
 import torch
 from torch import nn
 
+from nnmpc.params import raise_problems
 from nnmpc.predictors.base import OffsetModel
 from nnmpc.robot.arm import ActuatedArm
 from nnmpc.robot.backends.pinocchio_backend import build_pinocchio_model
+from nnmpc.runspec import RunSpec
 
 __all__ = ["HybridPredictor"]
 
@@ -94,8 +96,7 @@ class HybridPredictor(OffsetModel):
                  n_instances: int = 1, seed: int = 0, velocity_iterations: int = 3, velocity_scale: float = 0.5,
                  damping_rate: float = 1.0, dtype: torch.dtype = torch.float64):
         super().__init__()
-        if not (math.isfinite(sample_time) and sample_time > 0):
-            raise ValueError(f"model.sample_time: must be > 0 s, got {sample_time!r}")
+        raise_problems(RunSpec.sample_time_problems(sample_time))
         for key, value in (("hidden", hidden), ("substeps", substeps), ("n_instances", n_instances),
                            ("velocity_iterations", velocity_iterations)):
             if int(value) != value or value < 1:

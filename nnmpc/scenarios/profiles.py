@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Sequence
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 from hydra.utils import instantiate
 
 from nnmpc.errors import ConfigError
+from nnmpc.params import checked, gt, interval
 
 
 class StepVoltageProfile:
@@ -53,11 +54,10 @@ class RandomInputProfile:
         seed: the generator's seed.
     """
 
-    def __init__(self, u_max: Sequence[float], amplitude: float = 1.0, hold: float = 2.0, seed: int = 0):
-        if not 0.0 < amplitude <= 1.0:
-            raise ConfigError(f"profile.amplitude={amplitude!r} is invalid: allowed a fraction of u_max in (0, 1]")
-        if not hold > 0:
-            raise ConfigError(f"profile.hold={hold!r} is invalid: allowed > 0 s")
+    @checked("profile.")
+    def __init__(self, u_max: Sequence[float],
+                 amplitude: Annotated[float, interval(0, 1, "a fraction of u_max in (0, 1]", hi_open=False)] = 1.0,
+                 hold: Annotated[float, gt(0, "s")] = 2.0, seed: int = 0):
         self.bound = float(amplitude) * np.asarray(u_max, dtype=np.float64).reshape(-1)
         self.hold, self.seed = float(hold), int(seed)
         self._levels = np.zeros((0, self.bound.size))

@@ -25,7 +25,9 @@ distributions, and each robot's draw is checked as a plain scenario
 
 from __future__ import annotations
 
-from omegaconf import DictConfig
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
 
 from nnmpc.errors import ConfigError, robot_errors
 from nnmpc.params import is_number
@@ -63,10 +65,10 @@ def validate_config(cfg: DictConfig, n_joints: int | None = None) -> None:
     T = float(T) if is_number(T) and T > 0 else None
     errors += resource_problems(cfg, n, T)
     if cfg.get("job", "closed_loop") == "closed_loop":
-        scenario = value(cfg, "scenario")
+        scenario = _plain(value(cfg, "scenario"))
         if scenario is not None and families.has_distributions(scenario):
             errors += families.check(scenario)  # the draws are checked robot by robot (check_scenario_draw)
-        elif is_map(scenario):
+        elif isinstance(scenario, dict):
             errors += scenario_time_problems(scenario, T)
     else:
         duration = value(cfg, "duration")
@@ -85,8 +87,21 @@ def snap_event_times(cfg: DictConfig) -> list[str]:
     when each event happens. Call after :func:`validate_config`. Returns one note per moved time.
     """
     T = float(cfg.sample_time)
-    scenario = value(cfg, "scenario")
-    if not is_map(scenario):
+    scenario = _plain(value(cfg, "scenario"))
+    if not isinstance(scenario, dict):
         return []
+    moved = snap_scenario_times(scenario, T)
+    if moved:
+        OmegaConf.update(cfg, "scenario", scenario, merge=False)
     return [f"{key}={old:g} s is between samples (T={T:g} s): moved to the next sample, {new:g} s"
-            for key, old, new in snap_scenario_times(scenario, T)]
+            for key, old, new in moved]
+
+
+def _plain(node: Any) -> Any:
+    """A config node as plain containers (what the layers below the runner take)."""
+    if is_map(node) or OmegaConf.is_list(node):
+        try:
+            return OmegaConf.to_container(node, resolve=True)
+        except Exception:  # an interpolation that resolves only inside Hydra: what is literal
+            return OmegaConf.to_container(node, resolve=False)
+    return node

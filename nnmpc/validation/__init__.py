@@ -60,11 +60,12 @@ def validate_config(cfg: DictConfig, n_joints: int | None = None) -> None:
     (``robot.urdf``), which raises the robot's own error for a bad URDF or end-effector link.
     """
     n = n_joints if n_joints is not None else _robot_joints(cfg)
-    errors = run_key_problems(cfg, n) + target_problems(cfg, n)
+    closed = cfg.get("job", "closed_loop") == "closed_loop"
+    errors = run_key_problems(cfg, n) + target_problems(cfg, n, ("profile",) if closed else ("scenario",))
     T = value(cfg, "sample_time")
     T = float(T) if is_number(T) and T > 0 else None
     errors += resource_problems(cfg, n, T)
-    if cfg.get("job", "closed_loop") == "closed_loop":
+    if closed:
         scenario = _plain(value(cfg, "scenario"))
         if scenario is not None and families.has_distributions(scenario):
             errors += families.check(scenario)  # the draws are checked robot by robot (check_scenario_draw)

@@ -133,13 +133,16 @@ def check_targets(cfg: DictConfig) -> None:
         raise ConfigError("invalid config:\n  " + "\n  ".join(errors))
 
 
-def target_problems(cfg: DictConfig, n_joints: int | None) -> list[str]:
+def target_problems(cfg: DictConfig, n_joints: int | None, unused: tuple[str, ...] = ()) -> list[str]:
     """Every value of every ``_target_`` node against the rule its target states for that
     parameter (:func:`nnmpc.params.rules_of`), named by its key path; ``n_joints``: the robot's
-    joint count for per-joint values (None where unknown). Values that are distributions (a
-    scenario family) are left to :func:`nnmpc.scenarios.families.check` and each draw's check."""
+    joint count for per-joint values (None where unknown); ``unused``: top-level nodes the job
+    does not build (an open loop's scenario). Values that are distributions (a scenario family)
+    are left to :func:`nnmpc.scenarios.families.check` and each draw's check."""
     errors: list[str] = []
     for path, node in _target_nodes(cfg):
+        if path.split(".", 1)[0] in unused:
+            continue
         target = _target_of(node)
         if target is None:
             continue

@@ -57,7 +57,7 @@ def test_errors_are_user_errors_raised_before_anything_is_written(tmp_path, monk
 
 
 @pytest.mark.parametrize(("overrides", "needle"), [
-    (["solver.damping_factors=[-1,nan]"], "solver.damping_factors[1]=nan is invalid: allowed a finite number"),
+    (["solver.damping_factors=[-1,nan]"], "solver.damping_factors=[-1, nan] is invalid: allowed finite factors >= 0"),
     (["solver.extra_iter=-3"], "solver.extra_iter=-3 is invalid"),
     (["seed=18446744073709551617"], "seed=18446744073709551617 is invalid: allowed an integer in 0.."),
     (["+model.inputs=all+prev"], "model.inputs='all+prev' is invalid: unexpected keyword argument 'inputs'"),

@@ -7,9 +7,9 @@ a value can come from:
 - the constructor checks its arguments (:func:`checked` on ``__init__``, :func:`check_fields`
   in a dataclass's ``__post_init__``): one :class:`ValueError` listing every bad argument;
 - the runner checks a config before anything is built or written
-  (:func:`config_problems`: every key of a ``_target_`` node against its target's rules, the
-  message naming the key path as the user typed it, ``solver.max_iter=-1 is invalid: allowed an
-  integer >= 0``).
+  (:func:`nnmpc.validation.targets.target_problems`: every key of a ``_target_`` node against
+  its target's rules, the message naming the key path as the user typed it,
+  ``solver.max_iter=-1 is invalid: allowed an integer >= 0``).
 
 A rule skips ``None`` (null selects a parameter's documented fallback). A target's rules are
 those of its signature and, where it has one, of its ``Options`` dataclass (the keyword
@@ -28,8 +28,8 @@ from dataclasses import dataclass
 from typing import Annotated, Any, TypeVar
 
 __all__ = ["ANGLES", "MAX_MAGNITUDE", "Annotated", "Rule", "above", "bad", "block", "check_fields", "checked",
-           "finite", "ge", "gt", "int_ge", "interval", "is_number", "number_note", "one_of", "options_from", "pair",
-           "per_joint", "problems", "raise_problems", "rules_of"]
+           "defaults_of", "finite", "ge", "gt", "int_ge", "interval", "is_int", "is_number", "number_note", "one_of",
+           "options_from", "pair", "per_joint", "plain", "problems", "raise_problems", "rules_of"]
 
 MAX_MAGNITUDE = 1.0e100
 """The largest magnitude of a number in a config: a larger one overflows float64 in the

@@ -51,9 +51,10 @@ class RunSpec:
         return cls.of(robot, cfg.sample_time, cfg.mpc.horizon, cfg.mpc.control_horizon)
 
     @staticmethod
-    def sample_time_problems(sample_time: Any) -> list[str]:
-        """``sample_time``'s message when it is bad (none when it is not)."""
-        return problems(RunSpec, {"sample_time": sample_time})
+    def sample_time_problems(sample_time: Any, prefix: str = "") -> list[str]:
+        """``sample_time``'s message when it is bad (none when it is not); ``prefix``: the node
+        it is given in (``plant.``)."""
+        return problems(RunSpec, {"sample_time": sample_time}, prefix)
 
     @staticmethod
     def horizon_problems(horizon: Any, control_horizon: Any) -> list[str]:

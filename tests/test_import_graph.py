@@ -20,7 +20,8 @@ PACKAGE = Path(__file__).resolve().parents[1] / "nnmpc"
 #: strictly lower layers (never from its own layer's other members, nor from above).
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("errors", "io", "linalg", "params"),       # user errors, atomic files, row-invariant products, key rules
-    ("robot", "geometry", "runspec"),           # the arm and its plant, distances, the run's shape
+    ("runspec",),                               # the run's shape: n, T, N_P, N_C, u_max
+    ("robot", "geometry"),                      # the arm and its plant, distances
     ("scenarios",),                             # what the world does (plant mismatch included)
     ("predictors", "adaptation"),               # prediction models, online laws
     ("estimation",),                            # disturbance estimates (on a predictor)

@@ -96,7 +96,7 @@ class HybridPredictor(OffsetModel):
                  n_instances: int = 1, seed: int = 0, velocity_iterations: int = 3, velocity_scale: float = 0.5,
                  damping_rate: float = 1.0, dtype: torch.dtype = torch.float64):
         super().__init__()
-        raise_problems(RunSpec.sample_time_problems(sample_time))
+        raise_problems(RunSpec.sample_time_problems(sample_time, "model."))
         for key, value in (("hidden", hidden), ("substeps", substeps), ("n_instances", n_instances),
                            ("velocity_iterations", velocity_iterations)):
             if int(value) != value or value < 1:

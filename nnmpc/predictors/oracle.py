@@ -51,7 +51,7 @@ class OraclePredictor(JointPredictionModel):
         dtype: torch.dtype = torch.float64,
     ):
         super().__init__()
-        raise_problems(RunSpec.sample_time_problems(sample_time))
+        raise_problems(RunSpec.sample_time_problems(sample_time, "model."))
         if int(substeps) != substeps or substeps < 1:
             raise ValueError(f"oracle.substeps: must be an integer >= 1, got {substeps}")
         self.robot = copy.deepcopy(robot).to(dtype=dtype)

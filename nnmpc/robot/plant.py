@@ -15,14 +15,16 @@ import logging
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any
 
 import torch
 
+from nnmpc.params import int_ge, problems, raise_problems
 from nnmpc.robot.arm import ActuatedArm
 from nnmpc.robot.backends import JointStops, PlantBackend, PlantParameters, pinocchio_available
 from nnmpc.robot.backends.torch_backend import COMPILE_CACHE, TorchBackend, rk4_step
 from nnmpc.robot.errors import RobotConfigError
+from nnmpc.runspec import RunSpec
 
 __all__ = ["AUTO_PINOCCHIO_MAX_BATCH", "COMPILE_CACHE", "MISMATCH_KEYS", "Payload", "Plant", "PlantMismatch",
            "rk4_step"]
@@ -151,7 +153,8 @@ class Plant:
     ``viscous_scale``, ``coulomb`` (N m), ``armature_scale`` (B, n).
     """
 
-    def __init__(self, robot: ActuatedArm, sample_time: float | None = None, substeps: int = 10,
+    def __init__(self, robot: ActuatedArm, sample_time: float | None = None,
+                 substeps: Annotated[int, int_ge(1, "(RK4 steps per sample)")] = 10,
                  batch_size: int = 1, dtype: torch.dtype = torch.float64,
                  device: torch.device | str | None = None, theta0: torch.Tensor | None = None,
                  compile: bool = False, backend: str = "auto", joint_stops: bool = True,
@@ -160,10 +163,8 @@ class Plant:
             if "sample_time" not in robot.run_defaults:
                 raise RobotConfigError("plant.sample_time: not given and the robot config has none")
             sample_time = float(robot.run_defaults["sample_time"])
-        if not sample_time > 0:
-            raise RobotConfigError(f"plant.sample_time: must be > 0, got {sample_time}")
-        if int(substeps) != substeps or substeps < 1:
-            raise RobotConfigError(f"plant.substeps: must be an integer >= 1, got {substeps}")
+        raise_problems(RunSpec.sample_time_problems(sample_time, "plant.")
+                       + problems(Plant, {"substeps": substeps}, "plant."), RobotConfigError)
         if int(batch_size) != batch_size or batch_size < 1:
             raise RobotConfigError(f"plant.batch_size: must be an integer >= 1, got {batch_size}")
         if backend not in BACKENDS:

@@ -11,7 +11,8 @@ from typing import Any
 import torch
 from omegaconf import DictConfig
 
-from nnmpc.params import ANGLES, Rule, bad, gt, int_ge, is_int
+from nnmpc.params import ANGLES, Rule, bad, gt, int_ge, is_int, rules_of
+from nnmpc.robot import Plant
 from nnmpc.runspec import RunSpec
 from nnmpc.validation.keys import select, value
 from nnmpc.validation.resources import max_threads
@@ -31,7 +32,7 @@ def threads_rule() -> Rule:
 RUN_KEYS: dict[str, Rule] = {
     "duration": gt(0, "s"),
     "seed": SEED,
-    "plant.substeps": int_ge(1),
+    "plant.substeps": rules_of(Plant)["substeps"],
     "snapshot_every": int_ge(1, "(samples)"),
     "snapshot_seconds": gt(0, "s"),
     "logger.trace_length": int_ge(2),

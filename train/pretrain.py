@@ -10,7 +10,7 @@ checkpoints, about 2–3 min each on one thread). Steps:
 
 1. Data: B parallel trajectories of the nominal plant (seeded), random initial angles within
    the joint limits and random initial speeds, sampled at T (the robot's ``sample_time``), under a
-   mix of input patterns (``data.kinds``, see :func:`collect_trajectories`): docs/model.md#pretraining's random
+   mix of input patterns (``data.kinds``, :mod:`train.data`): docs/model.md#pretraining's random
    piecewise-constant inputs, and patterns that change every sample as the NMPC's plans do
    (per-sample random inputs, random walks, bang-bang, dithered levels), all within ±u_max per
    joint. ``data.excitation``: ``open_loop`` (the DC-motor arm: the patterns are the voltages, a
@@ -18,13 +18,15 @@ checkpoints, about 2–3 min each on one thread). Steps:
    gravity and speed up without bound under open-loop torques: a data-collection PD with gravity
    feed-forward tracks random joint references, the patterns are added to its torque);
    ``auto`` picks by the actuator.
-2. Fit all weights (hidden and output layer) with Adam and L-BFGS on the one-step squared error
-   of the output target (angle or increment), then with Adam on the one-step plus the N-step
-   rollout error (the NMPC uses 5-step rollouts), with input scaling from the training data and
+2. Fit all weights (hidden and output layer, :mod:`train.fit`) with Adam and L-BFGS on the
+   one-step squared error of the output target (angle or increment), then with Adam on the
+   one-step plus the N-step rollout error (N_P: the robot's horizon), with input scaling from the training data and
    a held-out validation split (whole trajectories, every kind).
 3. Report one-step and N-step RMSE per joint (rad) on the validation trajectories, overall and
    per excitation kind (logged and saved as JSON), and write the checkpoint atomically
    (:mod:`nnmpc.predictors.checkpoint`).
+
+The config's keys and their ranges: :mod:`train.config`.
 """
 
 from __future__ import annotations

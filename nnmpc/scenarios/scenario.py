@@ -311,7 +311,7 @@ class Scenario:
         self.mass_event: MassChange | None = None
         if self.mass_change is not None:
             mc = dict(self.mass_change)
-            delta = (_scenario_float("scenario.mass_change.delta", mc.get("delta", 2.0), "a finite number of kg")
+            delta = (_scenario_float("scenario.mass_change.delta", mc.get("delta"), "a finite number of kg")
                      if self.mass_delta is None else _scenario_float("scenario.mass_delta", self.mass_delta,
                                                               "a finite number of kg"))
             t_change = _scenario_float("scenario.mass_change.time", mc.get("time"), "a time >= 0 s")

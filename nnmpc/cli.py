@@ -62,19 +62,20 @@ def pretrain_main() -> None:
 def signature_default(*, _node_: Any, _parent_: Any) -> Any:
     """``${nnmpc.default:}``: the default of the key that holds it, read from the signature (or
     ``Options`` dataclass) of its node's ``_target_``: a config lists a key (so that
-    ``solver.max_iter=8`` overrides it) without stating its default a second time."""
+    ``solver.max_iter=8`` overrides it) without stating its default a second time.
+
+    None where there is none to read: a target that cannot be located (its instantiation reports
+    it) or a key it has no default for (the target check refuses a key it does not take)."""
     from hydra.utils import get_object
 
     from nnmpc.params import defaults_of
 
-    key = _node_._key()
     target = _parent_.get("_target_") if hasattr(_parent_, "get") else None
-    if target is None:
-        raise ValueError(f"{key}: ${{nnmpc.default:}} needs a _target_ beside it")
-    defaults = defaults_of(get_object(str(target)))
-    if key not in defaults:
-        raise ValueError(f"{key}: {target} has no default for it")
-    value = defaults[key]
+    try:
+        defaults = defaults_of(get_object(str(target)))
+    except Exception:  # not locatable: Hydra's instantiation names it
+        return None
+    value = defaults.get(_node_._key())
     return list(value) if isinstance(value, tuple) else value
 
 

@@ -134,6 +134,9 @@ def test_the_default_resolver_reads_the_signature():
     assert cfg.solver.max_iter == 7 and cfg.solver.tol == GaussNewtonOptions().tol
     assert list(cfg.solver.damping_factors) == list(GaussNewtonOptions().damping_factors)
     assert cfg.cost.terms.tracking.d_max == defaults_of(TrackingCost)["d_max"]
-    bad = OmegaConf.create({"_target_": "nnmpc.mpc.costs.TrackingCost", "nope": "${nnmpc.default:}"})
-    with pytest.raises(Exception, match="nope: nnmpc.mpc.costs.TrackingCost has no default for it"):
-        OmegaConf.to_container(bad, resolve=True)
+    unknown = OmegaConf.create({"_target_": "nnmpc.mpc.costs.TrackingCost", "nope": "${nnmpc.default:}",
+                                "weight": "${nnmpc.default:}"})
+    assert OmegaConf.to_container(unknown, resolve=True) == {"_target_": "nnmpc.mpc.costs.TrackingCost",
+                                                            "nope": None, "weight": 10.0}
+    lost = OmegaConf.create({"_target_": "nnmpc.no_such.Thing", "weight": "${nnmpc.default:}"})
+    assert lost.weight is None  # its instantiation names the target

@@ -27,8 +27,8 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("estimation",),                            # disturbance estimates (on a predictor)
     ("mpc",),                                   # the NMPC problem and its solvers
     ("controller",),                            # the adaptive NMPC controller
-    ("viz",),                                   # the recording (below sim while the loop logs to it)
-    ("sim",),                                   # the world of B robots, the loops, campaigns
+    ("sim",),                                   # the world of B robots, the loops, campaigns, observers
+    ("viz",),                                   # the recording: an observer of the loop (sim imports no viz)
     ("cli", "rundir", "validation"),            # command-line plumbing, run directories, config checks
     ("runner",),                                # nnmpc-run
     ("api", "aggregate"),                       # nnmpc.run, nnmpc-aggregate
@@ -149,6 +149,13 @@ def test_imports_only_go_down_the_layers():
     upward = sorted(f"{a} -> {b}" for a, targets in _top_graph(_graph()).items() for b in targets
                     if layer[b] >= layer[a])
     assert upward == []
+
+
+def test_the_loop_imports_no_recording():
+    """The simulation layer knows nothing of Rerun: the recording is an observer the runner attaches."""
+    edges = sorted(f"{a} -> {b}" for a, targets in _graph().items() for b in targets
+                   if _top(a) == "sim" and _top(b) == "viz")
+    assert edges == []
 
 
 def test_the_checks_can_fail():

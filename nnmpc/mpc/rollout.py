@@ -28,7 +28,7 @@ from torch import nn
 
 from nnmpc.geometry import link_obstacle_contacts, link_obstacle_distances
 from nnmpc.params import raise_problems
-from nnmpc.predictors.base import JointPredictionModel
+from nnmpc.predictors.base import JointPredictionModel, offset_kwargs
 from nnmpc.robot.kinematics import SerialChainKinematics
 from nnmpc.runspec import RunSpec
 
@@ -127,6 +127,9 @@ class MPCProblem:
         obstacles: forecast obstacle positions (:class:`Obstacles`).
         u_prev: u(k−1) (B, n), the input applied over the last period, for models that take it
             (``model.uses_previous_input``); None otherwise.
+        output_offset, input_offset: the disturbance offsets d(k) (B, n) that every one-step
+            prediction over the horizon carries (offset-free MPC, docs/model.md#disturbance):
+            added to the output in target units, or to u(k) and u(k−1) in input units; None: none.
     """
 
     theta: torch.Tensor
@@ -134,6 +137,8 @@ class MPCProblem:
     desired: torch.Tensor
     obstacles: Obstacles = field(default_factory=Obstacles)
     u_prev: torch.Tensor | None = None
+    output_offset: torch.Tensor | None = None
+    input_offset: torch.Tensor | None = None
 
     @property
     def batch_size(self) -> int:
@@ -149,7 +154,8 @@ class MPCProblem:
             if self.desired.shape[0] == 1
             else self.desired.repeat_interleave(times, 0),
             self.obstacles.repeat_interleave(times),
-            None if self.u_prev is None else self.u_prev.repeat_interleave(times, 0),
+            *(None if x is None else x.repeat_interleave(times, 0)
+              for x in (self.u_prev, self.output_offset, self.input_offset)),
         )
 
     def select(self, index: int | slice | torch.Tensor) -> MPCProblem:
@@ -158,7 +164,7 @@ class MPCProblem:
         desired = self.desired if self.desired.shape[0] == 1 else self.desired[sl]
         return MPCProblem(
             self.theta[sl], self.theta_prev[sl], desired, self.obstacles.select(index),
-            None if self.u_prev is None else self.u_prev[sl],
+            *(None if x is None else x[sl] for x in (self.u_prev, self.output_offset, self.input_offset)),
         )
 
     def to(
@@ -169,7 +175,8 @@ class MPCProblem:
             self.theta_prev.to(device=device, dtype=dtype),
             self.desired.to(device=device, dtype=dtype),
             self.obstacles.to(dtype, device),
-            None if self.u_prev is None else self.u_prev.to(device=device, dtype=dtype),
+            *(None if x is None else x.to(device=device, dtype=dtype)
+              for x in (self.u_prev, self.output_offset, self.input_offset)),
         )
 
 
@@ -234,22 +241,25 @@ class TangentRolloutModel(Protocol):
     :meth:`~nnmpc.predictors.joint_mlp.JointMLPPredictor.rollout_jet`)."""
 
     def rollout_jet(self, theta: torch.Tensor, theta_prev: torch.Tensor, inputs: torch.Tensor,
-                    d_inputs: torch.Tensor, u_prev: torch.Tensor | None = None
-                    ) -> tuple[torch.Tensor, torch.Tensor]: ...
+                    d_inputs: torch.Tensor, u_prev: torch.Tensor | None = None, offset: torch.Tensor | None = None,
+                    input_offset: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]: ...
 
 
 def rollout_tangents(model: JointPredictionModel, theta: torch.Tensor, theta_prev: torch.Tensor,
                      inputs: torch.Tensor, d_inputs: torch.Tensor, u_prev: torch.Tensor | None = None,
-                     step: float | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                     step: float | None = None, output_offset: torch.Tensor | None = None,
+                     input_offset: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """θ̂ (B, N_P, n) = ``model.rollout(...)`` and ∂θ̂ (B, N_P, n, d) along ``d_inputs``
-    (B or 1, N_P, n, d), without autograd.
+    (B or 1, N_P, n, d), without autograd, with the disturbance offsets (B, n) of the problem
+    (None: none; :func:`~nnmpc.predictors.base.offset_kwargs`).
 
     A :class:`TangentRolloutModel` gives them itself; any other model by central differences,
     all 2d + 1 rollouts in one batched call (the model contract: batches that are multiples of
     B, problem-major), with the step ``step`` along each tangent (default 1e-5 in float64,
     1e-2 in float32; truncation error O(step²))."""
     if isinstance(model, TangentRolloutModel):
-        return model.rollout_jet(theta, theta_prev, inputs, d_inputs, u_prev=u_prev)
+        return model.rollout_jet(theta, theta_prev, inputs, d_inputs, u_prev=u_prev,
+                                 **offset_kwargs(output_offset, input_offset))
     batch, horizon, n = inputs.shape
     n_dir = d_inputs.shape[-1]
     h = step if step is not None else (1e-5 if inputs.dtype == torch.float64 else 1e-2)
@@ -261,7 +271,9 @@ def rollout_tangents(model: JointPredictionModel, theta: torch.Tensor, theta_pre
         rows = (inputs.unsqueeze(1) + h * pert).reshape(batch * (2 * n_dir + 1), horizon, n)
         rep = 2 * n_dir + 1
         out = model.rollout(theta.repeat_interleave(rep, 0), theta_prev.repeat_interleave(rep, 0), rows,
-                            u_prev=None if u_prev is None else u_prev.repeat_interleave(rep, 0))
+                            u_prev=None if u_prev is None else u_prev.repeat_interleave(rep, 0),
+                            **offset_kwargs(*(None if x is None else x.repeat_interleave(rep, 0)
+                                              for x in (output_offset, input_offset))))
         out = out.view(batch, rep, horizon, n)
         tangent = (out[:, 1 : n_dir + 1] - out[:, n_dir + 1 :]) / (2 * h)  # (B, d, N_P, n)
         return out[:, 0], tangent.permute(0, 2, 3, 1)
@@ -339,7 +351,8 @@ class HorizonRollout(nn.Module):
         inputs = hold_plan(plan, n_p)
         if self.model.uses_previous_input and problem.u_prev is None:
             raise ValueError("problem.u_prev: the model takes u(k-1); give the last applied input")
-        theta = self.model.rollout(problem.theta, problem.theta_prev, inputs, u_prev=problem.u_prev)  # (B, N_P, n)
+        theta = self.model.rollout(problem.theta, problem.theta_prev, inputs, u_prev=problem.u_prev,
+                                   **offset_kwargs(problem.output_offset, problem.input_offset))  # (B, N_P, n)
         q = theta.reshape(B * n_p, n)
         kin = self.kinematics
         frames = kin.frames(q)
@@ -401,7 +414,8 @@ class HorizonRollout(nn.Module):
             d_inputs = plan_tangent if n_c == n_p else torch.cat(
                 [plan_tangent, plan_tangent[:, -1:].expand(-1, n_p - n_c, -1, -1)], 1)
             theta, d_theta = rollout_tangents(self.model, problem.theta, problem.theta_prev, inputs, d_inputs,
-                                              problem.u_prev)
+                                              problem.u_prev, output_offset=problem.output_offset,
+                                              input_offset=problem.input_offset)
             q = theta.reshape(B * n_p, n)
             dq = d_theta.reshape(B * n_p, n, d)
             kin = self.kinematics

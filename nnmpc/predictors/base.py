@@ -10,8 +10,8 @@ Optional abilities are declared, not probed:
 - :attr:`JointPredictionModel.uses_previous_input`: the model needs u(k−1) (``u_prev``);
 - :meth:`JointPredictionModel.adaptable_parameters`: the parameters online adaptation updates
   (none: the model is not adapted), with :meth:`JointPredictionModel.one_step_loss`;
-- :class:`OffsetModel`: the model holds a disturbance offset (offset-free MPC, see
-  :mod:`nnmpc.estimation.disturbance`).
+- :class:`OffsetModel`: the model's predictions take a disturbance offset (offset-free MPC, see
+  :mod:`nnmpc.estimation.disturbance`), passed per call (:func:`offset_kwargs`).
 
 Batches: a model with per-instance parameters (B robots, each adapted on its own) reads a batch
 of r·B rows problem-major (rows b·r … b·r + r − 1 use instance b), as multi-start solvers repeat
@@ -21,11 +21,24 @@ them; a single-instance model broadcasts over any batch.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from dataclasses import dataclass
 
 import torch
 from torch import nn
 
-__all__ = ["JointPredictionModel", "OffsetModel"]
+__all__ = ["InputResponse", "JointPredictionModel", "OffsetModel", "offset_kwargs"]
+
+
+def offset_kwargs(output_offset: torch.Tensor | None, input_offset: torch.Tensor | None) -> dict[str, torch.Tensor]:
+    """The keyword arguments that pass disturbance offsets (B, n) to an :class:`OffsetModel`'s
+    ``step``, ``rollout`` and ``rollout_jet`` (``offset=``, ``input_offset=``); none for an offset
+    that is None, so that any model takes the call when there is no offset."""
+    out = {}
+    if output_offset is not None:
+        out["offset"] = output_offset
+    if input_offset is not None:
+        out["input_offset"] = input_offset
+    return out
 
 
 class JointPredictionModel(nn.Module, ABC):
@@ -61,16 +74,25 @@ class JointPredictionModel(nn.Module, ABC):
         raise NotImplementedError(f"{type(self).__name__} is not adaptable")
 
 
+@dataclass
+class InputResponse:
+    """A model's raw one-step output x̂(v) (B, n) in target units under an input offset v (B, n),
+    and its derivative ∂x̂/∂v: (B, n), the diagonal, when joint i's output depends on v_i only,
+    else the Jacobian (B, n, n) [b, i, j] = ∂x̂_i/∂v_j, which ``may_be_singular`` (an input that no
+    output sees) or not."""
+
+    value: torch.Tensor
+    jacobian: torch.Tensor
+    may_be_singular: bool = False
+
+
 class OffsetModel(JointPredictionModel):
     """A model that carries a disturbance offset over the horizon (offset-free MPC).
 
-    ``input_offset`` (B, n) in input units is added to u(k) and u(k−1) of every one-step
-    prediction; ``output_offset`` (B, n) in target units to every one-step output; None: none.
-    The controller's disturbance estimator sets them once per sample (the NMPC rollout passes no
-    offset itself)."""
-
-    input_offset: torch.Tensor | None
-    output_offset: torch.Tensor | None
+    Its ``step``, ``rollout`` (and ``rollout_jet``) take ``input_offset=`` (B, n) in input units,
+    added to u(k) and u(k−1) of every one-step prediction, and ``offset=`` (B, n) in target units,
+    added to every one-step output; None: none. The NMPC problem carries the disturbance
+    estimate's offsets (:class:`~nnmpc.mpc.rollout.MPCProblem`), the model holds none."""
 
     @abstractmethod
     def output(self, theta: torch.Tensor, theta_prev: torch.Tensor, u: torch.Tensor,
@@ -81,9 +103,13 @@ class OffsetModel(JointPredictionModel):
     def target_of(self, theta_next: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
         """The output's target (B, n) for a measured transition θ(k) → θ(k+1)."""
 
+    #: Newton steps the input-offset estimate takes with this model
+    #: (:func:`nnmpc.estimation.input_offset.solve_input_offset`)
+    newton_iterations: int = 4
+
     @abstractmethod
-    def input_offset_for(self, theta_next: torch.Tensor, theta: torch.Tensor, theta_prev: torch.Tensor,
-                         u: torch.Tensor, u_prev: torch.Tensor | None = None, start: torch.Tensor | None = None,
-                         bound: float | torch.Tensor = 1.0) -> torch.Tensor:
-        """The constant input offset (B, n) that makes the model reproduce the transition,
-        within ±``bound``."""
+    def input_response(self, theta: torch.Tensor, theta_prev: torch.Tensor, u: torch.Tensor,
+                       u_prev: torch.Tensor | None, v: torch.Tensor) -> InputResponse:
+        """The raw one-step output (B, n) with the input offset v (B, n) added to u(k) and u(k−1),
+        and its derivative in v (for the input-disturbance estimate,
+        :mod:`nnmpc.estimation.input_offset`). No gradient flows."""

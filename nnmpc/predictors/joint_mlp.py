@@ -33,11 +33,10 @@ Offsets (offset-free MPC, :class:`~nnmpc.predictors.base.OffsetModel`): :meth:`s
 :meth:`rollout` add an optional per-row output offset d (B, n), in target units, to every
 one-step output, x̂_i(k+1) = w_i φ_i(k) + d_i, and an input offset (B, n) to u(k) and u(k−1),
 inside the fed-back loop (so each corrected prediction is the next step's input). They are given
-per call (``offset=``, ``input_offset=``) or held as model state (:attr:`output_offset`,
-:attr:`input_offset`, set by the controller's disturbance estimator once per sample, since the
-NMPC's rollout does not pass them); None means no offset and the exact previous arithmetic. The
-raw output :meth:`output` and :meth:`one_step_loss` (what the adaptation law sees) never include
-them.
+per call (``offset=``, ``input_offset=``; the NMPC problem carries the disturbance estimate's,
+:class:`~nnmpc.mpc.rollout.MPCProblem`), one row per batch row (or 1, or rows dividing the batch,
+problem-major); None means no offset and the exact previous arithmetic. The raw output
+:meth:`output` and :meth:`one_step_loss` (what the adaptation law sees) never include them.
 
 Why every joint's input (``all``, ``all+prev``): a torque-driven arm's joints are coupled through
 M(θ)⁻¹ (joint i accelerates under every joint's torque), which the paper's per-joint inputs cannot
@@ -60,7 +59,7 @@ import torch
 from torch import nn
 
 from nnmpc.linalg import batched_matmul, rowwise_matmul
-from nnmpc.predictors.base import OffsetModel
+from nnmpc.predictors.base import InputResponse, OffsetModel
 
 Target = Literal["angle", "increment"]
 _TARGETS = ("angle", "increment")
@@ -141,11 +140,6 @@ class JointMLPPredictor(OffsetModel):
         self.w_out = nn.Parameter((wo * bound2).to(dtype).repeat(n_instances, 1, 1))
         self._rows: torch.Tensor | None = None  # see instance_rows
         self._cache: tuple | None = None
-        # output offset d (rows, n) in target units, added to every one-step output of step() and
-        # rollout() when set (see the module docstring); plain state, not saved with the weights
-        self.output_offset: torch.Tensor | None = None
-        # input offset v (rows, n), input units, added to u(k) and u(k−1) in step() and rollout()
-        self.input_offset: torch.Tensor | None = None
         self.register_buffer("in_offset", self._scaling(in_offset, 0.0, dtype))
         self.register_buffer("in_scale", self._scaling(in_scale, 1.0, dtype))
         if not bool((self.in_scale > 0).all()):
@@ -295,7 +289,7 @@ class JointMLPPredictor(OffsetModel):
     @contextlib.contextmanager
     def instance_rows(self, index: torch.Tensor) -> Iterator[None]:
         """Within the block, a batch of R rows takes instance ``index[r]`` (R,) long for row r:
-        its output layer and its rows of the offsets. Lets a solver evaluate any subset or block
+        its output layer (offsets are given per row). Lets a solver evaluate any subset or block
         of a campaign's rows (each robot's rows keep their robot's weights), instead of batches
         of r·n_instances problem-major rows only."""
         before = self._rows
@@ -331,21 +325,15 @@ class JointMLPPredictor(OffsetModel):
             w = w.repeat_interleave(batch // inst, 0)
         return w[..., : self.hidden], w[..., self.hidden]
 
-    def _offset_rows(self, offset: torch.Tensor | None, batch: int, state: str = "output_offset"
-                     ) -> torch.Tensor | None:
-        """An offset for a batch: ``offset`` if given, else the attribute ``state``
-        (:attr:`output_offset` or :attr:`input_offset`); rows R ∈ {1, batch}, or R dividing
-        batch (problem-major, like the output layers: rows b·r … b·r + r − 1 take row b).
-        None: no offset."""
-        if offset is None:
-            offset = getattr(self, state)
+    def _offset_rows(self, offset: torch.Tensor | None, batch: int) -> torch.Tensor | None:
+        """An offset (R, n) for a batch: rows R ∈ {1, batch}, or R dividing batch (problem-major,
+        like the output layers: rows b·r … b·r + r − 1 take row b); within :meth:`instance_rows`
+        it is one row per batch row, as the problem's rows are selected. None: no offset."""
         if offset is None:
             return None
         if offset.dim() != 2 or offset.shape[-1] != self.n_joints:
             raise ValueError(f"offset must be (B, {self.n_joints}), got {tuple(offset.shape)}")
         rows = offset.shape[0]
-        if self._rows is not None and rows == self.n_instances and rows != 1:
-            return offset[self._rows]
         if rows in (1, batch):
             return offset
         if batch % rows != 0:
@@ -442,64 +430,33 @@ class JointMLPPredictor(OffsetModel):
         state = torch.cat([theta, theta - theta_prev], dim=-1)
         return self._out(self._hidden(state, u, u_prev, self._effective_hidden()))
 
-    def input_offset_for(
-        self,
-        theta_next: torch.Tensor,
-        theta: torch.Tensor,
-        theta_prev: torch.Tensor,
-        u: torch.Tensor,
-        u_prev: torch.Tensor | None = None,
-        start: torch.Tensor | None = None,
-        bound: float | torch.Tensor = 24.0,
-        iterations: int = 4,
-    ) -> torch.Tensor:
-        """The constant input offset v (B, n) that makes the model reproduce a measured
-        transition: w_i φ_i(θ, Δθ, u + v[, u(k−1) + v]) = x_i(θ_next) for every joint (v enters
-        both inputs, as :meth:`rollout` applies it), solved by Newton's method from ``start``
-        (default 0), each iterate clipped to ±``bound`` (one value or (n,)). A load torque enters
-        the motor equation exactly as a voltage does (docs/model.md#eq-12), so this is offset-free MPC's
-        input-disturbance estimate. No gradient flows.
-
-        With the paper's per-joint inputs joint i's net sees only v_i: n scalar equations (a
-        joint whose output is flat in v keeps its iterate). With every joint's input (``all``,
-        ``all+prev``) they are coupled: each iterate solves the n × n Newton system J Δv = r,
-        J_ij = ∂x̂_i/∂v_j, batched, in the damped least-squares form
-        (JᵀJ + μ diag(JᵀJ) + δ I) Δv = Jᵀ r (μ = 1e-9, δ tiny), so a singular J (an input that no
-        output sees) gives the minimum-norm step instead of a blow-up.
-
-        (Giving u(k−1) the previous sample's estimate instead, so that only u(k) carries the new
-        one, makes the recursion unstable with the packaged checkpoint: its estimates alternate
-        in sign and grow.)"""
+    def input_response(self, theta: torch.Tensor, theta_prev: torch.Tensor, u: torch.Tensor,
+                       u_prev: torch.Tensor | None, v: torch.Tensor) -> InputResponse:
+        """x̂(v) = w φ(θ, Δθ, u + v[, u(k−1) + v]) (B, n) in target units (v enters both inputs,
+        as :meth:`rollout` applies it) and ∂x̂/∂v: with the paper's per-joint inputs the diagonal
+        (B, n) (joint i's net sees only v_i), with every joint's input (``all``, ``all+prev``)
+        the Jacobian (B, n, n), J_ij = Σ_k w_ik (1 − tanh²) ∂pre_ik/∂v_j, which may be singular.
+        No gradient flows."""
         self._check(theta, theta_prev, u, u_prev)
         with torch.no_grad():
             a, wv, wp, b = self._effective_hidden()
             state = torch.cat([theta, theta - theta_prev], dim=-1)
             w_h, bias = self._instance_weights(theta.shape[0])
-            target = self.target_of(theta_next, theta)
-            v = torch.zeros_like(theta) if start is None else start.to(theta.dtype).clone()
-            lim = torch.as_tensor(bound, dtype=theta.dtype, device=theta.device)
             if self.couples_inputs:
-                v = self._coupled_offset(state, u, u_prev, (a, wv, wp, b), w_h, bias, target, v, lim, iterations)
-                return torch.nan_to_num(v, nan=0.0)
+                return self._coupled_response(state, u, u_prev, (a, wv, wp, b), w_h, bias, v)
             pre0 = rowwise_matmul(state, a).view(theta.shape[0], self.n_joints, self.hidden) + u.unsqueeze(-1) * wv + b
             gain = wv
             if wp is not None:
                 assert u_prev is not None  # _check enforces it
                 pre0 = pre0 + u_prev.unsqueeze(-1) * wp
                 gain = wv + wp
-            for _ in range(iterations):
-                act = torch.tanh(pre0 + v.unsqueeze(-1) * gain)
-                r = target - (torch.linalg.vecdot(act, w_h) + bias)
-                slope = torch.linalg.vecdot((1 - act * act) * gain, w_h)  # ∂x/∂v (B, n)
-                ok = slope.abs() > 1e-9
-                v = torch.where(ok, v + r / torch.where(ok, slope, torch.ones_like(slope)), v)
-                v = torch.maximum(torch.minimum(v, lim), -lim)
-            return torch.nan_to_num(v, nan=0.0)
+            act = torch.tanh(pre0 + v.unsqueeze(-1) * gain)
+            value = torch.linalg.vecdot(act, w_h) + bias
+            return InputResponse(value, torch.linalg.vecdot((1 - act * act) * gain, w_h))  # ∂x_i/∂v_i (B, n)
 
-    def _coupled_offset(self, state: torch.Tensor, u: torch.Tensor, u_prev: torch.Tensor | None, eff: _Hidden,
-                        w_h: torch.Tensor, bias: torch.Tensor, target: torch.Tensor, v: torch.Tensor,
-                        lim: torch.Tensor, iterations: int) -> torch.Tensor:
-        """Batched damped Newton on the n × n Jacobian for "all" inputs (see :meth:`input_offset_for`)."""
+    def _coupled_response(self, state: torch.Tensor, u: torch.Tensor, u_prev: torch.Tensor | None, eff: _Hidden,
+                          w_h: torch.Tensor, bias: torch.Tensor, v: torch.Tensor) -> InputResponse:
+        """:meth:`input_response` for "all" inputs: the n × n Jacobian, batched."""
         a, wv, wp, b = eff
         batch, n, h = state.shape[0], self.n_joints, self.hidden
         pre0 = rowwise_matmul(state, a) + rowwise_matmul(u, wv) + b.reshape(-1)  # (B, n·h)
@@ -507,21 +464,11 @@ class JointMLPPredictor(OffsetModel):
         if wp is not None:
             assert u_prev is not None  # _check enforces it
             pre0 = pre0 + rowwise_matmul(u_prev, wp)
-        gain3 = gain.view(n, n, h)  # [input j, joint i, unit k]
-        eye = torch.eye(n, dtype=v.dtype, device=v.device)
-        for _ in range(iterations):
-            act = torch.tanh(pre0 + rowwise_matmul(v, gain)).view(batch, n, h)
-            r = target - (torch.linalg.vecdot(act, w_h) + bias)  # (B, n)
-            # J[b, i, j] = Σ_k w_ik (1 − act_ik²) gain[j, i, k]
-            jac = torch.einsum("bik,jik->bij", (1 - act * act) * w_h, gain3)
-            jtj = jac.transpose(1, 2) @ jac
-            diag = torch.diagonal(jtj, dim1=1, dim2=2)
-            scale = diag.amax(-1, keepdim=True).clamp_min(1e-300)[..., None]
-            lhs = jtj + 1e-9 * torch.diag_embed(diag) + 1e-14 * scale * eye
-            step = torch.linalg.solve(lhs, (jac.transpose(1, 2) @ r.unsqueeze(-1)))[..., 0]
-            v = torch.where(torch.isfinite(step), v + step, v)
-            v = torch.maximum(torch.minimum(v, lim), -lim)
-        return v
+        act = torch.tanh(pre0 + rowwise_matmul(v, gain)).view(batch, n, h)
+        value = torch.linalg.vecdot(act, w_h) + bias  # (B, n)
+        # J[b, i, j] = Σ_k w_ik (1 − act_ik²) gain[j, i, k]
+        jac = torch.einsum("bik,jik->bij", (1 - act * act) * w_h, gain.view(n, n, h))
+        return InputResponse(value, jac, may_be_singular=True)
 
     def target_of(self, theta_next: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
         """The output layer's target x (B, n): θ(k+1) (angle) or θ(k+1) − θ(k) (increment)."""
@@ -557,9 +504,8 @@ class JointMLPPredictor(OffsetModel):
     ) -> torch.Tensor:
         """θ̂(k+1) (B, n) rad from θ(k), θ(k−1) (B, n) rad, u(k) (B, n) and, for
         prev-input models, u(k−1) (B, n); ``offset`` (B, n) in target units is added to the
-        output (None: :attr:`output_offset`, which None leaves out); ``input_offset`` (B, n) to
-        u(k) and u(k−1) (None: :attr:`input_offset`)."""
-        v = self._offset_rows(input_offset, theta.shape[0], "input_offset")
+        output, ``input_offset`` (B, n) to u(k) and u(k−1) (None: none)."""
+        v = self._offset_rows(input_offset, theta.shape[0])
         if v is not None:
             u = u + v
             u_prev = None if u_prev is None else u_prev + v
@@ -581,10 +527,9 @@ class JointMLPPredictor(OffsetModel):
         """θ̂(k+1..k+H) (B, H, n) rad, feeding predictions back; inputs u(k..k+H−1) (B, H, n)
         ; u_prev u(k−1) (B, n)  (prev-input models; step j > 0 uses
         inputs[:, j−1] as its previous input); ``offset`` (B, n) in target units is added to
-        every step's output (None: :attr:`output_offset`, which None leaves out). The offset is
-        folded into the output bias once per call, so it costs nothing per step.
-        ``input_offset`` (B, n) is added to every input, u(k−1) included (None:
-        :attr:`input_offset`): two adds per call.
+        every step's output (None: none). The offset is folded into the output bias once per
+        call, so it costs nothing per step. ``input_offset`` (B, n) is added to every input,
+        u(k−1) included (None: none): two adds per call.
 
         Differentiable in ``inputs`` (and ``u_prev``, ``w_out``). This is the NMPC's hot
         path, so it is written for few, fused ops (tensors are tiny and per-op overhead
@@ -604,7 +549,7 @@ class JointMLPPredictor(OffsetModel):
         self._check(theta, theta_prev, inputs[:, 0] if horizon else theta, u_prev)
         if horizon == 0:
             return theta.new_zeros(batch, 0, n)
-        v_off = self._offset_rows(input_offset, batch, "input_offset")
+        v_off = self._offset_rows(input_offset, batch)
         if v_off is not None:
             inputs = inputs + v_off.unsqueeze(1)
             u_prev = None if u_prev is None else u_prev + v_off
@@ -685,7 +630,7 @@ class JointMLPPredictor(OffsetModel):
         if horizon == 0:
             return theta.new_zeros(batch, 0, n), theta.new_zeros(batch, 0, n, n_dir)
         with torch.no_grad():
-            v_off = self._offset_rows(input_offset, batch, "input_offset")
+            v_off = self._offset_rows(input_offset, batch)
             if v_off is not None:
                 inputs = inputs + v_off.unsqueeze(1)
                 u_prev = None if u_prev is None else u_prev + v_off

@@ -21,10 +21,6 @@ TREES = ("nnmpc", "train", "benchmarks")
 MAX_LINES = 80
 MAX_PARAMETERS = 12
 
-#: functions the loop rework of issue 21 (items 1 and 2) splits: the record-emitting loop and the
-#: controller's gate → estimate → adapt → forecast → solve step
-PENDING = {("nnmpc/sim/closed_loop.py", "run_closed_loop"), ("nnmpc/controller.py", "step")}
-
 #: literal values a config keeps although its target's default is the same: the code reads them
 #: from the file without composing it (the packaged robot's name, the model's kind)
 LITERAL = {("robot", "urdf"), ("model", "kind")}
@@ -51,7 +47,7 @@ def _parameters(fn: ast.FunctionDef | ast.AsyncFunctionDef) -> int:
 
 def test_no_function_is_longer_than_80_lines():
     long = [f"{rel}:{fn.lineno} {fn.name} ({fn.end_lineno - fn.lineno + 1} lines)" for rel, fn in _functions()
-            if fn.end_lineno - fn.lineno + 1 > MAX_LINES and (rel, fn.name) not in PENDING]
+            if fn.end_lineno - fn.lineno + 1 > MAX_LINES]
     assert long == [], long
 
 

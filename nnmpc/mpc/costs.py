@@ -684,7 +684,7 @@ def build_cost(cfg: Mapping[str, Any], context: CostContext) -> MPCCost:
         if term_cfg is None:
             continue
         try:
-            term = instantiate(term_cfg)
+            term = instantiate(term_cfg, _convert_="all")
             if not isinstance(term, CostTerm):
                 raise TypeError(f"{type(term).__name__} is not a CostTerm")
             term.bind(context)

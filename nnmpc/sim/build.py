@@ -7,7 +7,7 @@ from collections.abc import Sequence
 
 import torch
 from hydra.utils import instantiate
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from nnmpc.controller import NeuroPredictiveController
 from nnmpc.mpc.costs import CostContext, build_cost
@@ -29,7 +29,7 @@ def build_controller(cfg: DictConfig, robot: ActuatedArm, scenarios: Sequence[Sc
     sample_time = float(cfg.sample_time)
     batch = len(scenarios)
     device = torch.device(device)
-    model = instantiate(cfg.model)(robot=robot, sample_time=sample_time, plant=plant)
+    model = instantiate(cfg.model, _convert_="all")(robot=robot, sample_time=sample_time, plant=plant)
     if batch > 1 and hasattr(model, "expand"):
         model = model.expand(batch)
     kinematics = robot.kinematics
@@ -37,13 +37,14 @@ def build_controller(cfg: DictConfig, robot: ActuatedArm, scenarios: Sequence[Sc
         model = model.to(device)
         kinematics = copy.deepcopy(kinematics).to(device)
     params = model.adaptable_parameters()
-    adaptation = instantiate(cfg.adaptation)(params=params) if params else None
-    forecaster = instantiate(cfg.object_predictor) if scenarios[0].n_objects else None
-    cost = build_cost(cfg.cost, CostContext.of(robot, sample_time)).to(device)
+    adaptation = instantiate(cfg.adaptation, _convert_="all")(params=params) if params else None
+    forecaster = instantiate(cfg.object_predictor, _convert_="all") if scenarios[0].n_objects else None
+    cost_cfg = {str(k): v for k, v in OmegaConf.to_container(cfg.cost, resolve=True).items()}  # type: ignore[union-attr]
+    cost = build_cost(cost_cfg, CostContext.of(robot, sample_time)).to(device)
     objective = MPCObjective(model, kinematics, cost, int(cfg.mpc.horizon), int(cfg.mpc.control_horizon))
-    solver = instantiate(cfg.solver)(objective, u_max=robot.u_max.to(device))
+    solver = instantiate(cfg.solver, _convert_="all")(objective, u_max=robot.u_max.to(device))
     if isinstance(solver, torch.nn.Module) and device.type != "cpu":
         solver = solver.to(device)  # its own buffers (trust-radius factors, bounds)
     ctrl = dict(cfg.get("controller") or {})
     return NeuroPredictiveController(solver, control_task(scenarios, sample_time, device=device), adaptation,
-                                     forecaster, instantiate(cfg.disturbance), **ctrl)
+                                     forecaster, instantiate(cfg.disturbance, _convert_="all"), **ctrl)

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from hydra.utils import get_object, instantiate
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from nnmpc.errors import ConfigError, _is_signature_error, describe, find_user_error, robot_errors
 from nnmpc.scenarios import Scenario, families
@@ -115,7 +115,7 @@ def draw_scenarios(cfg: DictConfig, robots: Sequence[int] | None = None, n_joint
     robots = list(Campaign.of(cfg).indices if robots is None else robots)
     seed = _seed(cfg)
     T = float(cfg.sample_time)
-    base = families.plain(cfg.scenario)  # resolved once
+    base = families.plain(OmegaConf.to_container(cfg.scenario, resolve=True))  # plain and resolved, once
     drawn_any = families.has_distributions(base)
     draws: list[Draw] = []
     messages: list[tuple[int, str]] = []

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import torch
 from hydra.utils import instantiate
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from nnmpc.io import write_json_atomic
 from nnmpc.robot import Plant, check_actuators
@@ -32,7 +32,7 @@ def run_open_loop(cfg: DictConfig, run_dir: Path, robot: Any | None = None) -> d
     metrics (``robot`` may be given already built)."""
     robot = instantiate(cfg.robot) if robot is None else robot
     report = check_actuators(robot)
-    profile = build_profile(cfg.profile, robot)
+    profile = build_profile(OmegaConf.to_container(cfg.profile, resolve=True), robot)
     plant = Plant(robot, sample_time=cfg.sample_time, substeps=cfg.plant.substeps,
                   theta0=torch.tensor(list(cfg.plant.theta0), dtype=torch.float64),
                   backend=str(cfg.plant.get("backend", "auto")), joint_stops=cfg.plant.get("joint_stops", True),

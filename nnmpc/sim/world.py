@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from omegaconf import OmegaConf
 
 from nnmpc.controller import Measurement
 from nnmpc.errors import ConfigError
@@ -83,6 +84,7 @@ def plant_options(plant: Mapping[str, Any], seed: int, robots: Sequence[int],
     node = plant.get("mujoco") if str(plant.get("backend", "auto")) == "mujoco" else None
     if node is None:
         return None
+    node = OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
     errors = families.check(node, "plant.mujoco")
     if errors:
         raise ConfigError("; ".join(errors))

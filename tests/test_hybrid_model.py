@@ -220,3 +220,30 @@ def test_output_offset_carries_a_constant_extra_acceleration(panda):
     plain = (model.rollout(th[2], th[1], u[2:8].transpose(0, 1), u[1]) - future).abs().max()
     held = (model.rollout(th[2], th[1], u[2:8].transpose(0, 1), u[1], offset=y) - future).abs().max()
     assert held < plain / 20
+
+
+def test_state_only_residual_keeps_the_nominal_input_gain(panda):
+    """``residual_inputs="state"``: from the same state (θ, θ̇), with any output layer, how the
+    one-step prediction moves with u(k) is the nominal model's, to rounding (the residual does not
+    read u), while the default residual's moves differently; the features do not change with u."""
+    th, vel, u = _trajectory(panda, steps=3)
+    nominal = HybridPredictor(panda, 0.1)
+    state = HybridPredictor(panda, 0.1, residual_inputs="state")
+    both = HybridPredictor(panda, 0.1)
+    _random_weights(state, 3, scale=0.05)
+    _random_weights(both, 3, scale=0.05)
+    du = 0.05 * panda.u_max.to(f64) * torch.linspace(-1, 1, 7, dtype=f64)
+
+    def response(m):
+        q0, _ = m.predict_from_state(th[1], vel[1], u[1][:, None])
+        q1, _ = m.predict_from_state(th[1], vel[1], (u[1] + du)[:, None])
+        return q1 - q0
+
+    ref = response(nominal)
+    assert torch.allclose(response(state), ref, atol=1e-12, rtol=0)
+    assert not torch.allclose(response(both), ref, atol=1e-6, rtol=0)
+    f1 = state.features(th[1], th[0], u[1], u[0])
+    f2 = state.features(th[1], th[0], u[1] + du, u[0])
+    assert torch.equal(f1, f2)
+    with pytest.raises(ValueError, match="model.residual_inputs='torque' is invalid"):
+        HybridPredictor(panda, 0.1, residual_inputs="torque")

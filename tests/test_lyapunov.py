@@ -379,3 +379,28 @@ def test_the_law_does_not_import_torch_dynamo(tmp_path):
                          env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip().splitlines()[-1] == "False"
+
+
+def test_own_error_ignores_the_context_and_contracts():
+    """``error="own"``: the law uses Γ, its own layer's a-priori error, whatever e the controller
+    passes (an offset-corrected prediction's error); every row's a-posteriori error is then within
+    (1 − λ)|Γ| ≤ |ε| < λ|Γ| of the target, a contraction, where the context's e can make the gain
+    1 − λ|e|/(η + |Γ|) negative (|e| > |Γ|/λ) and move the layer away from the target."""
+    g = torch.Generator().manual_seed(5)
+    model, th, tp, v, x = _model_and_data(g)
+    w0 = model.w_out.detach().clone()
+    phi = model.features(th, tp, v)
+    big_e = 10.0 * (x - (w0 * phi).sum(-1))  # |e| = 10 |Γ|: the context's gain is negative
+    expected, info = lyapunov_update(w0, phi, x, None, lam=0.9, eta=1e-9)
+    opt = LyapunovOptimizer(model.adaptable_parameters(), eta=1e-9, error="own")
+    model.one_step_loss(x, th, tp, v).backward()
+    opt.set_context(e=big_e)
+    opt.step()
+    torch.testing.assert_close(model.w_out.detach(), expected, rtol=1e-10, atol=1e-12)
+    gamma, eps = info["gamma"].abs(), info["eps"].abs()
+    assert bool((eps < 0.9 * gamma).all()) and bool((eps > 0.1 * gamma * (1 - 1e-6)).all())
+    ctx_w, _ = lyapunov_update(w0, phi, x, x - big_e, lam=0.9, eta=1e-9)
+    ctx_eps = (x - (ctx_w * phi).sum(-1)).abs()
+    assert bool((ctx_eps > gamma).any())  # what "own" avoids
+    with pytest.raises(ValueError, match="adaptation.error='mine' is invalid"):
+        LyapunovOptimizer(model.adaptable_parameters(), error="mine")

@@ -46,13 +46,14 @@ from typing import Annotated, Any
 import torch
 from torch.optim import Optimizer
 
-from nnmpc.params import gt, interval, per_joint, problems, raise_problems
+from nnmpc.params import gt, interval, one_of, per_joint, problems, raise_problems
 
 log = logging.getLogger(__name__)
 
 LAMBDA_DEFAULT = 0.9  # docs/model.md#gap-eta (the paper's "η_i = 0.01λ_i = 0.9" read as two constants)
 ETA_DEFAULT = 0.01
 MAX_ERROR_DEFAULT = 1.0e3
+ERRORS = ("context", "own")
 
 ScalarOrSeq = float | Sequence[float] | torch.Tensor
 
@@ -151,6 +152,12 @@ class LyapunovOptimizer(Optimizer):
         eta: η_i > 0, same broadcasting.
         max_error: rows with |Γ| or |e| above this, or non-finite, are skipped and counted.
         grad_scale: the factor c in g = −c Γ φ (1 for a summed ½Γ² loss).
+        error: which identification error e the law's gain [49] and bound use. ``"context"``: the
+            e given by :meth:`set_context` (the prediction error of the model as the controller
+            ran it, offsets included), else Γ. ``"own"``: always Γ, the error of the adapted
+            layer's own prediction, as in the paper (where no offset exists the two agree). With
+            a disturbance estimate, ``"own"`` keeps the law a slow learner of the model's error
+            while the estimate follows what is left (docs/model.md#adaptation).
 
     State per parameter: ``step`` (updates done), ``skipped`` (rows skipped, total),
     ``last_e``, ``last_eps`` (rows' identification and a-posteriori errors at the last step),
@@ -166,7 +173,10 @@ class LyapunovOptimizer(Optimizer):
         eta: Annotated[ScalarOrSeq, ETA] = ETA_DEFAULT,
         max_error: Annotated[float, gt(0)] = MAX_ERROR_DEFAULT,
         grad_scale: Annotated[float, gt(0)] = 1.0,
+        error: Annotated[str, one_of(*ERRORS)] = "context",
     ) -> None:
+        raise_problems(problems(LyapunovOptimizer, {"error": error}, "adaptation."))
+        self.error = error
         defaults = {"lam": lam, "eta": eta, "max_error": max_error, "grad_scale": grad_scale}
         self._validate_group(defaults)
         super().__init__(params, defaults)
@@ -267,7 +277,7 @@ class LyapunovOptimizer(Optimizer):
                     gamma = -(g * phi).sum(-1) / torch.where(phi2 > 0, phi2, torch.ones_like(phi2))
                 # Γ = x − wφ, so x = Γ + wφ (the law only needs x through Γ).
                 target = gamma + (p * phi).sum(-1)
-                e = ctx.get("e")
+                e = ctx.get("e") if self.error == "context" else None
                 prediction = None if e is None else target - e
                 w_new, info = lyapunov_update(
                     p, phi, target, prediction, group["lam"], group["eta"], group["max_error"]

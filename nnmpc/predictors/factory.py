@@ -37,9 +37,11 @@ def oracle_model(robot: ActuatedArm, sample_time: float, plant: Plant | None = N
 
 def hybrid_model(robot: ActuatedArm, sample_time: float, plant: Plant | None = None, hidden: int = 16,
                  substeps: int = 1, seed: int = 0, velocity_iterations: int = 3, velocity_scale: float = 0.5,
-                 n_instances: int = 1, dtype: torch.dtype = torch.float64, kind: str = "hybrid") -> HybridPredictor:
+                 n_instances: int = 1, dtype: torch.dtype = torch.float64, kind: str = "hybrid",
+                 residual_inputs: str = "state_input") -> HybridPredictor:
     """``model=hybrid``: the nominal arm from its URDF (RK4) plus a residual MLP per joint whose
     output layers start at zero (:mod:`nnmpc.predictors.hybrid`); the plant is not used (the
     velocity is estimated from the measured angles and the last input)."""
     return HybridPredictor(robot, sample_time, hidden=hidden, substeps=substeps, n_instances=n_instances, seed=seed,
-                           velocity_iterations=velocity_iterations, velocity_scale=velocity_scale, dtype=dtype)
+                           velocity_iterations=velocity_iterations, velocity_scale=velocity_scale,
+                           residual_inputs=residual_inputs, dtype=dtype)

@@ -64,6 +64,7 @@ from nnmpc.runspec import RunSpec
 __all__ = ["HybridPredictor"]
 
 _CACHE_ROWS = 65536
+RESIDUAL_INPUTS = ("state_input", "state")
 
 
 class HybridPredictor(OffsetModel):
@@ -79,6 +80,9 @@ class HybridPredictor(OffsetModel):
         velocity_iterations: Newton iterations of the velocity shooting (≥ 1).
         velocity_scale: θ̇ in the residual's inputs is divided by this fraction of the URDF
             velocity limits.
+        residual_inputs: ``"state_input"``: the residual nets read z = (θ, θ̇, u); ``"state"``:
+            (θ, θ̇) only, so that adapting them never changes the model's input gain ∂θ̂/∂u, which
+            stays the URDF's (the solver's Newton steps keep their nominal curvature).
         damping_rate: factor on Λ, the damping rate the Lawson RK4 integrates exactly (0: the
             kinematic part only; 1: the joints' b + D_v over M(θ0) + armature).
         dtype: dtype of the parameters (the computation is float64).
@@ -97,9 +101,12 @@ class HybridPredictor(OffsetModel):
 
     def __init__(self, robot: ActuatedArm, sample_time: float, hidden: int = 16, substeps: int = 1,
                  n_instances: int = 1, seed: int = 0, velocity_iterations: int = 3, velocity_scale: float = 0.5,
-                 damping_rate: float = 1.0, dtype: torch.dtype = torch.float64):
+                 damping_rate: float = 1.0, residual_inputs: str = "state_input", dtype: torch.dtype = torch.float64):
         super().__init__()
         raise_problems(RunSpec.sample_time_problems(sample_time, "model."))
+        if residual_inputs not in RESIDUAL_INPUTS:
+            raise ValueError(f"model.residual_inputs={residual_inputs!r} is invalid: allowed one of "
+                             f"{list(RESIDUAL_INPUTS)}")
         for key, value in (("hidden", hidden), ("substeps", substeps), ("n_instances", n_instances),
                            ("velocity_iterations", velocity_iterations)):
             if int(value) != value or value < 1:
@@ -141,6 +148,8 @@ class HybridPredictor(OffsetModel):
         n_in = 3 * n
         self.register_buffer("W1", ((torch.rand(n, h, n_in, generator=g, dtype=torch.float64) * 2 - 1)
                                     * (3.0 / n_in) ** 0.5).to(dtype))
+        if residual_inputs == "state":  # the residual does not see u: the input gain stays the URDF's
+            self.W1[..., 2 * n:] = 0.0
         self.register_buffer("b1", (torch.rand(n, h, generator=g, dtype=torch.float64) * 2 - 1).to(dtype))
         self.register_buffer("in_offset", offset.to(dtype))
         self.register_buffer("in_scale", scale.to(dtype))

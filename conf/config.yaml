@@ -7,6 +7,7 @@ defaults:
   - object_predictor: nn
   - solver: pgn
   - disturbance: input
+  - guard: none
   - cost: paper
   - logger: rerun
   - campaign: single

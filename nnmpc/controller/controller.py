@@ -58,6 +58,7 @@ class _Gate:
     refused: dict[str, torch.Tensor]
     transition: Transition | None
     events: list[tuple[int, str]] = field(default_factory=list)
+    frozen: torch.Tensor | None = None  # (B,) rows refused only because the guard froze them
 
 
 class NeuroPredictiveController:
@@ -167,11 +168,13 @@ class NeuroPredictiveController:
                                else torch.ones_like(s.u_ok_1))
             refused["input clipped by the plant"] = rows & ~u_ok
             rows = rows & u_ok
-            if s.frozen is not None:
-                refused["frozen by the guard"] = rows & s.frozen
-                rows = rows & ~s.frozen
+            frozen = rows & s.frozen if s.frozen is not None else torch.zeros_like(rows)
+            refused["frozen by the guard"] = frozen
             u_2 = s.u_2 if s.u_2 is not None else torch.zeros_like(s.u_1)
+            # a frozen robot's transition is sound: its error is still measured (the guard
+            # watches it) and the disturbance estimate still follows it
             transition = Transition(theta, s.theta_1, s.theta_2, s.u_1, u_2, rows)
+            return _Gate(theta, valid, reject, rows & ~frozen, refused, transition, events, frozen)
         return _Gate(theta, valid, reject, rows, refused, transition, events)
 
     def _adapt(self, g: _Gate) -> Adaptation:
@@ -194,6 +197,10 @@ class NeuroPredictiveController:
                     a.skipped[b] = n
                     s.adapt_skipped_total += n
                     g.events.append((b, f"adaptation skipped {n} rows ({why})"))
+        if g.frozen is not None and bool(g.frozen.any()) and s.prediction is not None:
+            e = theta - s.prediction
+            a.error = torch.where(g.frozen[:, None], e, a.error)
+            a.ete = torch.where(g.frozen, (e * e).sum(-1), a.ete)
         a.time = time.perf_counter() - t0
         return a
 
@@ -208,7 +215,10 @@ class NeuroPredictiveController:
             s.measurement_holds += int(held.sum())
             for b in rows_of(held & ~g.reject):
                 g.events.append((b, "joint measurement missing: holding the model's estimate"))
-        self.disturbance.adapted(g.transition, g.valid & (a.skipped == 0))
+        learned = a.skipped == 0
+        if g.frozen is not None:
+            learned = learned | g.frozen
+        self.disturbance.adapted(g.transition, g.valid & learned)
         return theta, s.remember_measurement(theta, g.valid), held
 
     def _forecast(self, meas: Measurement) -> tuple[torch.Tensor | None, float]:
@@ -257,7 +267,7 @@ class NeuroPredictiveController:
         self.disturbance.observe(g.transition)
         a = self._adapt(g)
         theta, theta_prev, held = self._estimate(g, a)
-        ctx = GuardContext(self.state.k, theta, a.error, held, self.state, g.events)
+        ctx = GuardContext(self.state.k, theta, a.error, held, self.state, g.events, self.solver.u_max)
         self.guard.check(ctx)
         forecast, forecast_time = self._forecast(meas)
         u, desired, prediction, result = self._solve(meas, theta, theta_prev, forecast, inject_solver_fault, ctx)

@@ -29,6 +29,7 @@ class GuardContext:
         state: the controller's memory: ``state.plan`` is the warm start (the last plan), and a
             guard sets ``state.frozen`` (B,) bool to skip those robots' next adaptation updates.
         events: (robot row, text) to log with the sample's other events.
+        u_max: the input bounds (n,) (V or N m).
     """
 
     k: int
@@ -37,6 +38,7 @@ class GuardContext:
     held: torch.Tensor
     state: ControllerState
     events: list[tuple[int, str]] = field(default_factory=list)
+    u_max: torch.Tensor | None = None
 
 
 class StepGuard:

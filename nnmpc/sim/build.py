@@ -46,5 +46,6 @@ def build_controller(cfg: DictConfig, robot: ActuatedArm, scenarios: Sequence[Sc
     if isinstance(solver, torch.nn.Module) and device.type != "cpu":
         solver = solver.to(device)  # its own buffers (trust-radius factors, bounds)
     ctrl = dict(cfg.get("controller") or {})
+    guard = instantiate(cfg.guard, _convert_="all") if cfg.get("guard") is not None else None
     return NeuroPredictiveController(solver, control_task(scenarios, sample_time, device=device), adaptation,
-                                     forecaster, instantiate(cfg.disturbance, _convert_="all"), **ctrl)
+                                     forecaster, instantiate(cfg.disturbance, _convert_="all"), guard=guard, **ctrl)

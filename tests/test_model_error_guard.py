@@ -98,7 +98,8 @@ def test_in_the_loop_a_wrong_model_trips_the_guard_and_its_estimate_keeps_runnin
                                            "guard.bound=0.005", "guard.window=2"])
     robot = instantiate(cfg.robot)
     scenario = instantiate(cfg.scenario)
-    plant = Plant(robot, sample_time=cfg.sample_time, batch_size=1, theta0=torch.tensor(list(scenario.theta0), dtype=F64))
+    plant = Plant(robot, sample_time=cfg.sample_time, batch_size=1,
+                  theta0=torch.tensor(list(scenario.theta0), dtype=F64))
     ctrl = build_controller(cfg, robot, [scenario], plant)
     assert isinstance(ctrl.guard, ModelErrorGuard)
     with torch.no_grad():

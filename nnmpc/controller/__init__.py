@@ -18,4 +18,5 @@ from nnmpc.controller.model_error_guard import ModelErrorGuard
 from nnmpc.controller.state import ControllerState
 from nnmpc.controller.types import ControlStep, Measurement
 
-__all__ = ["ControlStep", "ControllerState", "GuardContext", "Measurement", "ModelErrorGuard", "NeuroPredictiveController", "StepGuard"]
+__all__ = ["ControlStep", "ControllerState", "GuardContext", "Measurement", "ModelErrorGuard",
+           "NeuroPredictiveController", "StepGuard"]

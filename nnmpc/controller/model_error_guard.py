@@ -105,7 +105,9 @@ class ModelErrorGuard(StepGuard):
     def limit(self, ctx: GuardContext, result: SolveResult) -> SolveResult:
         """Project the tripped robots' plans onto the trust region around the shifted last plan."""
         last = ctx.state.plan
-        if self.tripped is None or last is None or ctx.u_max is None or not bool(self.tripped.any()) or last.shape != result.plan.shape:
+        if self.tripped is None or last is None or ctx.u_max is None or not bool(self.tripped.any()):
+            return result
+        if last.shape != result.plan.shape:
             return result
         centre = torch.cat([last[:, 1:], last[:, -1:]], 1)  # the last plan shifted by one sample
         if ctx.u_max is None:

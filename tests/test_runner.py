@@ -26,7 +26,9 @@ GROUPS = {
                  *(f"{arm}_{name}" for arm in ("panda", "ur5") for name in ("path", "dynamic", "target")),
                  "panda_reach", "ur5_reach"],
     "model": ["learned", "hybrid", "oracle"],
-    "adaptation": ["lyapunov", "sgd", "adam", "none"],
+    "adaptation": ["lyapunov", "lyapunov_residual", "sgd", "adam", "none"],
+    "disturbance": ["input", "input_posterior", "residual", "none"],
+    "guard": ["none", "model_error"],
     "object_predictor": ["nn", "const_velocity", "const_accel"],
     "solver": ["pgn", "pgn_compiled", "pnewton", "pnewton_compiled", "newton", "bfgs", "lbfgs", "adam", "slsqp",
                "casadi", "mppi"],
@@ -53,7 +55,7 @@ def test_every_group_option_composes_and_instantiates(group, option):
                   *([f"robot={arm}"] if arm else []))
     robot = instantiate(cfg.robot)
     assert isinstance(robot, ActuatedArm)
-    if group in ("scenario", "model", "adaptation", "object_predictor", "solver"):
+    if group in ("scenario", "model", "adaptation", "object_predictor", "solver", "disturbance", "guard"):
         scenario = instantiate(cfg.scenario)
         plant = Plant(robot, sample_time=cfg.sample_time)
         controller = build_controller(cfg, robot, [scenario], plant)

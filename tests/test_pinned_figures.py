@@ -53,7 +53,8 @@ PINNED: dict[str, tuple[list[str], dict[str, list]]] = {
                [0.09232806325345722, -22.372182180330842, 6.948805783795308, 4.508857499936699],
                [24.0, -24.0, 6.290251906662372, 4.674216159012828]]}),
     "panda_dynamic": (
-        ["experiment=panda_dynamic", "scenario.duration=2", "scenario.reference.hold=0.5"],
+        ["experiment=panda_dynamic", "scenario.duration=2", "scenario.reference.hold=0.5",
+         "adaptation=lyapunov", "disturbance=input"],  # the law and estimate the pins were recorded with
         {"rmse": [0.002197118435478553], "clearance": [0.03358180107275548],
          "theta": [[0.723290165641869, -0.683893202037827, -0.948140583248877, -2.089791136380821,
                     0.4721209511152041, 1.836883975707729, 0.6225700185967298]],

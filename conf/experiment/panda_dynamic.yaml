@@ -14,3 +14,5 @@ defaults:
   - override /robot: panda
   - override /scenario: panda_dynamic
   - override /model: hybrid
+  - override /adaptation: lyapunov_residual   # docs/model.md#law-with-an-estimate
+  - override /disturbance: input_posterior

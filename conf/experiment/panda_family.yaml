@@ -7,5 +7,7 @@ defaults:
   - override /robot: panda
   - override /scenario: panda_family
   - override /model: hybrid
+  - override /adaptation: lyapunov_residual   # docs/model.md#law-with-an-estimate
+  - override /disturbance: input_posterior
 campaign:
   robots: 16

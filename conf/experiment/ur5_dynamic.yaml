@@ -14,6 +14,8 @@ defaults:
   - override /robot: ur5
   - override /scenario: ur5_dynamic
   - override /model: hybrid
+  - override /adaptation: lyapunov_residual   # docs/model.md#law-with-an-estimate
+  - override /disturbance: input_posterior
 # A 3 cm clearance margin beyond the UR5's capsules (they already envelope its links): with the default
 # 5 cm the forearm rests on that boundary for 1.5 s beside the box (a local minimum of the penalty at a
 # 1 s horizon; more starts or N_P = 20 do not leave it): 4.5 cm tracking error, ur5_path RMSE 1.18 cm;

@@ -8,6 +8,8 @@ defaults:
   - override /robot: ur5
   - override /scenario: ur5_family
   - override /model: hybrid
+  - override /adaptation: lyapunov_residual   # docs/model.md#law-with-an-estimate
+  - override /disturbance: input_posterior
 campaign:
   robots: 16
 cost:

@@ -78,7 +78,7 @@ def test_limit_projects_only_the_tripped_robots_plans_onto_the_trust_region():
                                      ({"release": 0.0}, "release"), ({"release": 1.5}, "release"),
                                      ({"radius": -1.0}, "radius")])
 def test_bad_settings_are_refused_with_the_key(kw, key):
-    with pytest.raises(ValueError, match=f"controller.guard.{key}="):
+    with pytest.raises(ValueError, match=f"guard.{key}="):
         ModelErrorGuard(**kw)
 
 

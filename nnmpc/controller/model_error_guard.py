@@ -24,11 +24,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from typing import Annotated
 
 import torch
 
 from nnmpc.controller.guard import GuardContext, StepGuard
 from nnmpc.mpc.objective import SolveResult
+from nnmpc.params import checked, gt, int_ge, interval
 
 __all__ = ["ModelErrorGuard"]
 
@@ -45,16 +47,10 @@ class ModelErrorGuard(StepGuard):
         freeze: freeze the adaptation while tripped.
     """
 
-    def __init__(self, bound: float = 0.02, window: int = 5, release: float = 0.5, radius: float = 0.1,
-                 freeze: bool = True):
-        if not (math.isfinite(bound) and bound > 0):
-            raise ValueError(f"controller.guard.bound={bound!r} is invalid: allowed > 0 rad")
-        if int(window) != window or window < 1:
-            raise ValueError(f"controller.guard.window={window!r} is invalid: allowed an integer >= 1")
-        if not (0 < release <= 1):
-            raise ValueError(f"controller.guard.release={release!r} is invalid: allowed 0 < release <= 1")
-        if not (math.isfinite(radius) and radius > 0):
-            raise ValueError(f"controller.guard.radius={radius!r} is invalid: allowed > 0 (a fraction of u_max)")
+    @checked("guard.")
+    def __init__(self, bound: Annotated[float, gt(0, "rad")] = 0.02, window: Annotated[int, int_ge(1)] = 5,
+                 release: Annotated[float, interval(0, 1, "0 < release <= 1", hi_open=False)] = 0.5,
+                 radius: Annotated[float, gt(0, "(a fraction of u_max)")] = 0.1, freeze: bool = True):
         self.bound = float(bound)
         self.window = int(window)
         self.release = float(release)

@@ -3,7 +3,8 @@
     .venv/bin/python benchmarks/paired.py RUN_A RUN_B [RUN_C ...] [--metric tracking_rmse_m]
         [--json benchmarks/results/paired.json]
 
-Each RUN is a campaign's run directory (its ``metrics.json``); RUN_A is the baseline. For every
+Each RUN is a campaign's run directory (its ``metrics.json``), or several joined by ``+`` (the
+shards of one campaign, ``campaign.shard``); RUN_A is the baseline. For every
 other run the robots present in both are paired by index and the script prints, per run: the
 median, p95 and worst of the metric (cm for the ``_m`` metrics), the robots where it is lower than
 the baseline's, the median paired difference, the two-sided Wilcoxon signed-rank p-value of the
@@ -26,7 +27,14 @@ COUNTS = ("collisions", "joint_limit_hits", "joint_limit_violations", "solver_fa
 
 
 def load_robots(run: Path) -> dict[int, dict[str, Any]]:
-    """The per-robot metrics of a completed campaign run directory, by robot index."""
+    """The per-robot metrics of a completed campaign run directory (or of ``+``-joined shards),
+    by robot index."""
+    parts = str(run).split("+")
+    if len(parts) > 1:
+        merged: dict[int, dict[str, Any]] = {}
+        for part in parts:
+            merged.update(load_robots(Path(part)))
+        return merged
     path = run / "metrics.json" if run.is_dir() else run
     try:
         metrics = json.loads(path.read_text())
@@ -87,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     head = ("run", "n", "median", "p95", "worst", "lower", "med diff", "Wilcoxon p", "diverged", *COUNTS)
     print(" | ".join(head))
     for name, r in rows.items():
-        print(" | ".join([Path(name).name, str(r["robots"]), f"{r['median']:.3g}", f"{r['p95']:.3g}",
+        print(" | ".join([Path(name.split("+")[0]).name, str(r["robots"]), f"{r['median']:.3g}", f"{r['p95']:.3g}",
                           f"{r['worst']:.3g}", str(r["lower_than_base"]), f"{r['median_difference']:+.3g}",
                           f"{r['wilcoxon_p']:.2g}", str(r["diverged"]), *(str(r[k]) for k in COUNTS)]))
     if args.json is not None:

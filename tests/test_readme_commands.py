@@ -64,6 +64,11 @@ PLANS: dict[str, Plan] = {
         skip="needs a SLURM cluster (hydra/launcher=submitit_local runs the same path: tests/test_runner.py)"),
     ".venv/bin/nnmpc-run experiment=panda_dynamic": Plan(SHORT, slow=True),
     ".venv/bin/nnmpc-run experiment=campaign_s2 campaign.robots=256": Plan(SHORT, replace={"=256": "=2"}),
+    ".venv/bin/python benchmarks/paired.py multirun/DATE/TIME/1 multirun/DATE/TIME/0": Plan(
+        skip="needs the paired campaign above (40 min on 2 cores); tests/test_paired.py runs it on two runs"),
+    ".venv/bin/nnmpc-run -m experiment=campaign_s4 campaign.robots=64 seed=1 disturbance=none adaptation=lyapunov,none":
+        Plan([*SHORT, "scenario.mass_change.time=0.5", "hydra.sweep.dir={tmp}/sweep"],
+             replace={"=64": "=2"}, slow=True),
     ".venv/bin/nnmpc-run experiment=campaign_s4 campaign.robots=256 adaptation=none": Plan(
         [*SHORT, "scenario.mass_change.time=0.5"], replace={"=256": "=2"}, slow=True),
     ".venv/bin/nnmpc-run -m experiment=campaign_s2 campaign.robots=1024 campaign.shards=4 campaign.shard=0,1,2,3 "
@@ -100,7 +105,7 @@ PLANS: dict[str, Plan] = {
     ".venv/bin/python benchmarks/experiments.py": Plan(skip="a benchmark (an hour)"),
     ".venv/bin/python benchmarks/memory.py": Plan(skip="a benchmark (25 min)"),
     ".venv/bin/rerun outputs/DATE/TIME/run.rrd": Plan(skip="opens the viewer (a GUI); `rerun rrd verify` runs instead"),
-    ".venv/bin/nnmpc-run -m experiment=panda_path campaign.robots=64 seed=1 adaptation=lyapunov,none "
+    ".venv/bin/nnmpc-run -m experiment=panda_path campaign.robots=64 seed=1 adaptation=lyapunov_residual,none "
     "'+scenario.mismatch={payload:{uniform:[0,2]},viscous_scale:{uniform:[0.5,2]},armature_scale:{uniform:[0.7,1.3]},"
     "coulomb:{uniform:[0,0.3]},pickup:{time:{uniform:[8,16]},mass:{uniform:[0,1]}}}'": Plan(
         [*SHORT, "campaign.robots=2", "hydra.sweep.dir={tmp}/sweep"],

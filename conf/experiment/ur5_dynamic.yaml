@@ -2,7 +2,8 @@
 # The UR5 on its path with the static box and a moving sphere (conf/scenario/ur5_dynamic.yaml).
 # The prediction model is the hybrid (conf/model/hybrid.yaml: the nominal arm from its URDF plus
 # residual MLPs adapted online), with the Lyapunov law and the input disturbance estimate on (the
-# global defaults). On the nominal plant its prediction errors are 1e-5 rad (1 step) and 1e-4 rad
+# lyapunov_residual and input_posterior: README "Adaptation over a mismatch family"). On the
+# nominal plant its prediction errors are 1e-5 rad (1 step) and 1e-4 rad
 # (10 steps) against 0.005 / 0.06 rad for the learned joint MLPs (benchmarks/arm_models.py --hybrid);
 # on a mismatched plant (+scenario.mismatch={payload:1.0,viscous_scale:1.5,armature_scale:1.2}) the
 # law and the input estimate keep panda_path at 0.42 cm and ur5_path at 0.38 cm (hybrid with neither:

@@ -2,7 +2,7 @@
 # The UR5 over its scene family (conf/scenario/ur5_family.yaml; README "Scene families"): every
 # robot of the campaign its own rectangle, box, sphere (appearing mid-run) and plant mismatch,
 # drawn from (seed, robot). The hybrid model with the Lyapunov law and the input disturbance
-# estimate on (the global defaults); the 3 cm clearance margin of ur5_path (conf/experiment/ur5_path.yaml
+# estimate on (lyapunov_residual, input_posterior); the 3 cm clearance margin of ur5_path (conf/experiment/ur5_path.yaml
 # says why). campaign.robots=128 for issue 20's bars.
 defaults:
   - override /robot: ur5

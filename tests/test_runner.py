@@ -24,7 +24,7 @@ ROOT = Path(CONF_DIR).parent
 GROUPS = {
     "scenario": ["reach", "rectangle_static", "rectangle_dynamic", "moving_target", "mass_change",
                  *(f"{arm}_{name}" for arm in ("panda", "ur5") for name in ("path", "dynamic", "target")),
-                 "panda_reach", "ur5_reach"],
+                 "panda_reach", "ur5_reach", "panda_family", "ur5_family"],
     "model": ["learned", "hybrid", "oracle"],
     "adaptation": ["lyapunov", "lyapunov_residual", "sgd", "adam", "none"],
     "disturbance": ["input", "input_posterior", "residual", "none"],
@@ -56,7 +56,12 @@ def test_every_group_option_composes_and_instantiates(group, option):
     robot = instantiate(cfg.robot)
     assert isinstance(robot, ActuatedArm)
     if group in ("scenario", "model", "adaptation", "object_predictor", "solver", "disturbance", "guard"):
-        scenario = instantiate(cfg.scenario)
+        from nnmpc.scenarios import families
+
+        node = cfg.scenario
+        if families.has_distributions(families.plain(node)):  # a family: robot 0's draw, as the runner does
+            node, _ = families.draw(node, int(cfg.seed), 0)
+        scenario = instantiate(node)
         plant = Plant(robot, sample_time=cfg.sample_time)
         controller = build_controller(cfg, robot, [scenario], plant)
         assert isinstance(controller, NeuroPredictiveController)

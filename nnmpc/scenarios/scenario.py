@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from nnmpc.errors import ConfigError
-from nnmpc.params import ANGLES, Annotated, bad, block, check_fields, finite, ge, gt, is_number
+from nnmpc.params import ANGLES, Annotated, bad, block, check_fields, finite, ge, gt, is_number, plain
 from nnmpc.robot.plant import PlantMismatch
 from nnmpc.scenarios.families import generator, is_distribution
 from nnmpc.scenarios.motions import Motion, PaperSphere, PaperTarget, Static, make_motion
@@ -39,7 +39,7 @@ class ScenarioConfigError(ConfigError):
     """A scenario value is out of range; the message names the key."""
 
 
-def _scenario_float(key: str, value: object, allowed: str = "a finite number") -> float:
+def scenario_float(key: str, value: object, allowed: str = "a finite number") -> float:
     """``value`` as a finite float; else a ScenarioConfigError naming ``key`` and what is ``allowed``."""
     try:
         x = float(value)  # type: ignore[arg-type]
@@ -58,23 +58,14 @@ def _seq(key: str, value: object, allowed: str) -> Sequence[object]:
     return value
 
 
-def _plain(value: object) -> object:
-    """A config container as plain Python, for messages."""
-    if isinstance(value, Mapping):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, Sequence) and not isinstance(value, (str, bytes)):
-        return [_plain(v) for v in value]
-    return value
-
-
 def _windows(key: str, value: object) -> tuple[tuple[float, float], ...]:
     allowed = "[start, end) with 0 <= start < end, s"
     out = []
     for i, w in enumerate(_seq(key, value, "a list of [start, end) windows, s")):
         pair = _seq(f"{key}[{i}]", w, allowed)
         if len(pair) != 2:
-            raise ScenarioConfigError(f"{key}[{i}]={_plain(w)!r} is invalid: allowed {allowed}")
-        a, b = (_scenario_float(f"{key}[{i}]", x, allowed) for x in pair)
+            raise ScenarioConfigError(f"{key}[{i}]={plain(w)!r} is invalid: allowed {allowed}")
+        a, b = (scenario_float(f"{key}[{i}]", x, allowed) for x in pair)
         if not 0 <= a < b:
             raise ScenarioConfigError(f"{key}[{i}]={[a, b]!r} is invalid: allowed {allowed}")
         out.append((a, b))
@@ -92,13 +83,13 @@ def _joint_event(key: str, value: object, n_joints: int, extra: str, extra_defau
     unknown = [k for k in value if k not in ("time", "joint", extra)]
     if unknown:
         raise ScenarioConfigError(f"{key}: unknown key(s) {unknown}: allowed {['time', 'joint', extra]}")
-    t = _scenario_float(f"{key}.time", value.get("time"), "a time >= 0 s")
+    t = scenario_float(f"{key}.time", value.get("time"), "a time >= 0 s")
     if t < 0:
         raise ScenarioConfigError(f"{key}.time={t!r} is invalid: allowed a time >= 0 s")
     joint = value.get("joint", 1)
     if isinstance(joint, bool) or not isinstance(joint, int) or not 1 <= joint <= n_joints:
         raise ScenarioConfigError(f"{key}.joint={joint!r} is invalid: allowed an integer in 1..{n_joints}")
-    amount = _scenario_float(f"{key}.{extra}", value.get(extra, extra_default), extra_allowed)
+    amount = scenario_float(f"{key}.{extra}", value.get(extra, extra_default), extra_allowed)
     return {"time": t, "joint": joint, extra: amount}
 
 
@@ -124,7 +115,7 @@ def sphere_motion(key: str, s: Mapping[str, object]) -> Motion:
     if isinstance(spec, Mapping):
         return make_motion(spec, f"{key}.motion")
     if spec == "paper_sphere":
-        return PaperSphere(_scenario_float(f"{key}.t0", s.get("t0", 10.0)), key=key)
+        return PaperSphere(scenario_float(f"{key}.t0", s.get("t0", 10.0)), key=key)
     if spec == "static":
         return Static(s.get("center", (0.0, 0.0, 0.0)), key=key)  # type: ignore[arg-type]
     return make_motion(str(spec), f"{key}.motion")
@@ -167,10 +158,10 @@ def _offset(ref: Mapping[str, object]) -> np.ndarray:
     value = ref.get("offset")
     if value is None:
         return np.zeros(3)
-    out = np.asarray([_scenario_float("scenario.reference.offset", x, allowed)
+    out = np.asarray([scenario_float("scenario.reference.offset", x, allowed)
                       for x in _seq("scenario.reference.offset", value, allowed)], dtype=np.float64)
     if out.shape != (3,):
-        raise ScenarioConfigError(f"scenario.reference.offset={_plain(value)!r} is invalid: allowed {allowed}")
+        raise ScenarioConfigError(f"scenario.reference.offset={plain(value)!r} is invalid: allowed {allowed}")
     return out
 
 
@@ -179,7 +170,7 @@ def _refuse_distributions(scenario: Scenario) -> None:
 
     def walk(value: object, key: str) -> None:
         if is_distribution(value):
-            raise ScenarioConfigError(f"{key}={_plain(value)!r} is a distribution: a scenario family is drawn "
+            raise ScenarioConfigError(f"{key}={plain(value)!r} is a distribution: a scenario family is drawn "
                                       "per robot first (nnmpc.scenarios.families.draw; the runner does it)")
         if isinstance(value, Mapping):
             for k, v in value.items():
@@ -265,7 +256,7 @@ class Scenario:
         self.reference_kind = str(kind)
         if kind == "point":
             point = _seq("scenario.reference.point", ref.get("point"), "3 numbers [x, y, z], m")
-            self.point = np.asarray([_scenario_float("scenario.reference.point", x, "3 numbers [x, y, z], m")
+            self.point = np.asarray([scenario_float("scenario.reference.point", x, "3 numbers [x, y, z], m")
                                      for x in point], dtype=np.float64)
             if self.point.shape != (3,):
                 raise ScenarioConfigError(f"scenario.reference.point={ref.get('point')!r}: expected 3 numbers, m")
@@ -299,11 +290,11 @@ class Scenario:
                 raise ScenarioConfigError(f"scenario.boxes.{name}: {exc}") from exc
         self.sphere_list: list[MovingSphere] = []
         for name, s in dict(self.spheres).items():
-            radius = _scenario_float(f"scenario.spheres.{name}.radius", s.get("radius", 0.1), "> 0 m")
+            radius = scenario_float(f"scenario.spheres.{name}.radius", s.get("radius", 0.1), "> 0 m")
             if not radius > 0:
                 raise ScenarioConfigError(f"scenario.spheres.{name}.radius={radius!r} is invalid: allowed > 0 m")
             motion = sphere_motion(f"scenario.spheres.{name}", s)
-            appear = _scenario_float(f"scenario.spheres.{name}.appear_at", s.get("appear_at", 0.0), "a time >= 0 s")
+            appear = scenario_float(f"scenario.spheres.{name}.appear_at", s.get("appear_at", 0.0), "a time >= 0 s")
             self.sphere_list.append(MovingSphere(name, radius, motion, appear))
 
     def _mass_change(self) -> None:
@@ -311,10 +302,10 @@ class Scenario:
         self.mass_event: MassChange | None = None
         if self.mass_change is not None:
             mc = dict(self.mass_change)
-            delta = (_scenario_float("scenario.mass_change.delta", mc.get("delta"), "a finite number of kg")
-                     if self.mass_delta is None else _scenario_float("scenario.mass_delta", self.mass_delta,
+            delta = (scenario_float("scenario.mass_change.delta", mc.get("delta"), "a finite number of kg")
+                     if self.mass_delta is None else scenario_float("scenario.mass_delta", self.mass_delta,
                                                               "a finite number of kg"))
-            t_change = _scenario_float("scenario.mass_change.time", mc.get("time"), "a time >= 0 s")
+            t_change = scenario_float("scenario.mass_change.time", mc.get("time"), "a time >= 0 s")
             link = mc.get("link")
             if isinstance(link, bool) or not isinstance(link, int) or not 1 <= link <= len(self.theta0):
                 raise ScenarioConfigError(f"scenario.mass_change.link={link!r} is invalid: allowed an integer in "
@@ -330,7 +321,7 @@ class Scenario:
                                       f"{list(Faults.__dataclass_fields__)}")
         f_any: dict[str, Any] = f
         n = len(self.theta0)
-        noise = _scenario_float("scenario.faults.joint_noise_std", f_any.get("joint_noise_std", 0.0) or 0.0, ">= 0 rad")
+        noise = scenario_float("scenario.faults.joint_noise_std", f_any.get("joint_noise_std", 0.0) or 0.0, ">= 0 rad")
         times = _seq("scenario.faults.solver_fault_at", f_any.get("solver_fault_at"), "a list of times, s")
         fault = Faults(
             joint_noise_std=noise,
@@ -340,7 +331,7 @@ class Scenario:
                                          "factor", 0.5, ">= 0 (a gain factor)"),
             joint_spike=_joint_event("scenario.faults.joint_spike", f_any.get("joint_spike"), n, "value", 1.0e3,
                                      "a finite number of rad"),
-            solver_fault_at=tuple(_scenario_float(f"scenario.faults.solver_fault_at[{i}]", x, "a time >= 0 s")
+            solver_fault_at=tuple(scenario_float(f"scenario.faults.solver_fault_at[{i}]", x, "a time >= 0 s")
                                   for i, x in enumerate(times)),
         )
         gl = fault.motor_gain_loss

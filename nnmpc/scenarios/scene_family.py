@@ -50,7 +50,7 @@ import torch
 
 from nnmpc.geometry import link_obstacle_distances
 from nnmpc.scenarios.families import generator, plain
-from nnmpc.scenarios.scenario import Scenario, ScenarioConfigError
+from nnmpc.scenarios.scenario import Scenario, ScenarioConfigError, scenario_float
 from nnmpc.scenarios.trajectories import polygon_perimeter, rectangle_path
 
 __all__ = ["FamilyChecks", "FreeMotion", "SceneFamily", "free_motion", "scene_family"]
@@ -64,16 +64,6 @@ _BOX_PAIRS = {"side": "m", "depth": "m", "path_fraction": "of the motion"}
 _SPHERE_PAIRS = {"radius": "m", "speed": "m/s", "cross_fraction": "of the motion", "lead": "s"}
 
 
-def _float(key: str, value: object, allowed: str) -> float:
-    try:
-        x = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        x = math.nan
-    if isinstance(value, bool) or not math.isfinite(x):
-        raise ScenarioConfigError(f"{key}={value!r} is invalid: allowed {allowed}")
-    return x
-
-
 def _pair(key: str, value: object, unit: str, lo: float = 0.0, strict: bool = False,
           hi: float = math.inf) -> tuple[float, float]:
     """A range [a, b] with lo <= a <= b <= hi (lo < a with ``strict``)."""
@@ -81,7 +71,7 @@ def _pair(key: str, value: object, unit: str, lo: float = 0.0, strict: bool = Fa
     allowed += f" ({unit})"
     if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) or len(value) != 2:
         raise ScenarioConfigError(f"{key}={plain(value)!r} is invalid: allowed {allowed}")
-    a, b = (_float(key, v, allowed) for v in value)
+    a, b = (scenario_float(key, v, allowed) for v in value)
     if not ((a > lo if strict else a >= lo) and a <= b <= hi):
         raise ScenarioConfigError(f"{key}={[a, b]!r} is invalid: allowed {allowed}")
     return a, b
@@ -91,7 +81,7 @@ def _vec3(key: str, value: object) -> np.ndarray:
     allowed = "3 numbers [x, y, z], m"
     if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) or len(value) != 3:
         raise ScenarioConfigError(f"{key}={plain(value)!r} is invalid: allowed {allowed}")
-    return np.array([_float(key, v, allowed) for v in value])
+    return np.array([scenario_float(key, v, allowed) for v in value])
 
 
 def _known(key: str, node: Mapping[str, object], known: Sequence[str]) -> None:
@@ -289,20 +279,20 @@ class SceneFamily:
                                       f"{key}.center_high={self.center_high.tolist()!r} per axis")
         self.side = _pair(f"{key}.side", node.get("side", [0.15, 0.30]), "m", strict=True)
         self.speed = _pair(f"{key}.speed", node.get("speed", [0.03, 0.08]), "m/s", strict=True)
-        self.hold = _float(f"{key}.hold", node.get("hold", 3.0), "a time >= 0 s")
+        self.hold = scenario_float(f"{key}.hold", node.get("hold", 3.0), "a time >= 0 s")
         if not 0.0 <= self.hold < duration:
             raise ScenarioConfigError(f"{key}.hold={self.hold!r} is invalid: allowed [0, duration={duration:g}) s")
         self.duration = float(duration)
-        self.z_min = _float(f"{key}.z_min", node.get("z_min", 0.1), "a height, m")
+        self.z_min = scenario_float(f"{key}.z_min", node.get("z_min", 0.1), "a height, m")
         link = node.get("link")
         if isinstance(link, bool) or not isinstance(link, int) or not 0 <= link < n_capsules:
             raise ScenarioConfigError(f"{key}.link={link!r} is invalid: allowed a capsule index in 0..{n_capsules - 1} "
                                       "(the arm's collision capsules, 0-based: the link the obstacles are put on)")
         self.link = link
-        self.posture_gain = _float(f"{key}.posture_gain", node.get("posture_gain", 0.0), ">= 0 (1/step)")
-        self.limit_margin = _float(f"{key}.limit_margin", node.get("limit_margin", 0.05), ">= 0 rad")
-        self.ik_tolerance = _float(f"{key}.ik_tolerance", node.get("ik_tolerance", 0.002), "> 0 m")
-        self.tool_margin = _float(f"{key}.tool_margin", node.get("tool_margin", 0.12), ">= 0 m")
+        self.posture_gain = scenario_float(f"{key}.posture_gain", node.get("posture_gain", 0.0), ">= 0 (1/step)")
+        self.limit_margin = scenario_float(f"{key}.limit_margin", node.get("limit_margin", 0.05), ">= 0 rad")
+        self.ik_tolerance = scenario_float(f"{key}.ik_tolerance", node.get("ik_tolerance", 0.002), "> 0 m")
+        self.tool_margin = scenario_float(f"{key}.tool_margin", node.get("tool_margin", 0.12), ">= 0 m")
         for name in ("posture_gain", "limit_margin", "tool_margin"):
             if getattr(self, name) < 0:
                 raise ScenarioConfigError(f"{key}.{name}={getattr(self, name)!r} is invalid: allowed >= 0")
@@ -310,7 +300,7 @@ class SceneFamily:
             raise ScenarioConfigError(f"{key}.ik_tolerance={self.ik_tolerance!r} is invalid: allowed > 0 m")
         self.tries = self._count(f"{key}.tries", node.get("tries", 20))
         self.placement_tries = self._count(f"{key}.placement_tries", node.get("placement_tries", 20))
-        self.sample_time = _float(f"{key}.sample_time", node.get("sample_time", 0.1), "> 0 s")
+        self.sample_time = scenario_float(f"{key}.sample_time", node.get("sample_time", 0.1), "> 0 s")
         if not self.sample_time > 0:
             raise ScenarioConfigError(f"{key}.sample_time={self.sample_time!r} is invalid: allowed > 0 s")
         box: Mapping[str, Any] = node.get("box") or {}  # type: ignore[assignment]
@@ -328,9 +318,10 @@ class SceneFamily:
         self.sphere_fraction = _pair(f"{key}.sphere.cross_fraction", sphere.get("cross_fraction", [0.3, 0.9]),
                                      "of the motion", hi=1.0)
         self.sphere_lead = _pair(f"{key}.sphere.lead", sphere.get("lead", [2.0, 4.0]), "s")
-        self.box_start_margin = _float(f"{key}.box.start_margin", box.get("start_margin", 0.02), ">= 0 m")
-        self.sphere_window = _float(f"{key}.sphere.window", sphere.get("window", 1.0), ">= 0 s")
-        self.sphere_appear_margin = _float(f"{key}.sphere.appear_margin", sphere.get("appear_margin", 0.10), ">= 0 m")
+        self.box_start_margin = scenario_float(f"{key}.box.start_margin", box.get("start_margin", 0.02), ">= 0 m")
+        self.sphere_window = scenario_float(f"{key}.sphere.window", sphere.get("window", 1.0), ">= 0 s")
+        self.sphere_appear_margin = scenario_float(f"{key}.sphere.appear_margin", sphere.get("appear_margin", 0.10),
+                                                   ">= 0 m")
         for name, value in (("box.start_margin", self.box_start_margin), ("sphere.window", self.sphere_window),
                             ("sphere.appear_margin", self.sphere_appear_margin)):
             if value < 0:

@@ -115,3 +115,5 @@ def test_in_the_loop_a_wrong_model_trips_the_guard_and_its_estimate_keeps_runnin
     assert on, events
     assert bool(ctrl.guard.tripped[0]) and torch.equal(weights[-1], weights[-2])
     assert math.isfinite(float(ctrl.guard.errors[0, -1]))
+    ctrl.reset()  # a new run: the guard forgets its trip with the controller's state
+    assert ctrl.guard.tripped is None and ctrl.state.frozen is None

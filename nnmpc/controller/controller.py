@@ -116,6 +116,7 @@ class NeuroPredictiveController:
     def reset(self) -> None:
         """Forget the history (not the model's weights)."""
         self.state = ControllerState()
+        self.guard.reset()
         self.disturbance.reset()
         if self.forecaster is not None:
             self.forecaster.reset()

@@ -42,11 +42,16 @@ class GuardContext:
 
 
 class StepGuard:
-    """The default guard: it changes nothing. Subclass and override either method."""
+    """The default guard: it changes nothing. Subclass and override any method."""
+
+    def reset(self) -> None:
+        """Forget what was watched (the controller's :meth:`reset` calls it)."""
 
     def check(self, ctx: GuardContext) -> None:
         """Before the solve of sample ``ctx.k``."""
 
     def limit(self, ctx: GuardContext, result: SolveResult) -> SolveResult:
-        """The solver's result to apply (its ``plan`` and ``u``), e.g. with a limited change."""
+        """The solver's result to apply (its ``plan`` and ``u``), e.g. with a limited change. A
+        guard that changes the plan leaves ``result.prediction`` and ``cost`` those of the
+        solver's plan (the controller predicts x̂(k+1) from the ``u`` returned)."""
         return result

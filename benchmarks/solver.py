@@ -5,6 +5,7 @@
     .venv/bin/python benchmarks/solver.py --quick          # 20 problems, B = 256, no sweep
     .venv/bin/python benchmarks/solver.py --no-compile     # skip the compiled solver
     .venv/bin/python benchmarks/solver.py --quick --mppi   # MPPI against pgn (benchmarks/_mppi_rows.py)
+    .venv/bin/python benchmarks/solver.py --codegen-tune   # pgn_codegen's settings, on other problems
 
 Problems: states along scenario S2 (rectangle path, static cube A, the moving sphere of docs/model.md#scenarios
 [50]-[51] with τ = t − 10), recorded from a closed loop in which the oracle model drives the
@@ -18,12 +19,13 @@ Figures (all in one run; SLSQP in the same process as the shooting solvers):
 1. every problem solved alone (B = 1) by each solver from the same warm start: median and p95
    time, median cost, the median-cost ratio and the speed-up against SLSQP, the share of
    problems within 1e-4 of SLSQP's cost;
-2. the cold compile time of the compiled solver: its first solve in a fresh process whose
-   ``TORCHINDUCTOR_CACHE_DIR`` is an empty temporary directory (wall clock: inductor compiles in
-   worker processes);
-3. one batched solve of B distinct problems (default 1024): the recorded states with perturbed
-   angles, velocities, sphere phases, previous inputs and warm starts, each problem its own;
-   problems per second, and the batched costs against the same problems solved one by one;
+2. the cold compile time of the compiled solvers: the first solve in a fresh process whose
+   ``TORCHINDUCTOR_CACHE_DIR`` (``pgn_compiled``) or ``NNMPC_CODEGEN_CACHE`` (``pgn_codegen``) is
+   an empty temporary directory (wall clock: both compile in worker processes);
+3. one batched solve of B distinct problems (default 1024) by pgn and by pgn_codegen: the
+   recorded states with perturbed angles, velocities, sphere phases, previous inputs and warm
+   starts, each problem its own; problems per second, and the batched costs against the same
+   problems solved one by one;
 4. solve time against N_P (N_C = 2);
 5. a profile of one solve of the default solver: where the time goes.
 
@@ -52,6 +54,7 @@ from nnmpc.mpc.objective import MPCObjective
 from nnmpc.mpc.rollout import MPCProblem, Obstacles, hold_plan
 from nnmpc.mpc.solvers import (
     SLSQP,
+    CodegenGaussNewton,
     CompiledProjectedGaussNewton,
     CompiledProjectedNewton,
     ProjectedGaussNewton,
@@ -67,6 +70,7 @@ T = 0.5
 STATES = RESULTS / "solver_s2_states.pt"
 DEFAULT = "pgn"
 COMPILED = "pgn_compiled"
+CODEGEN = "pgn_codegen"
 SLSQP_NAME = "slsqp"
 
 #: the solvers compared: name → constructor (objective, u_max) → Solver
@@ -74,10 +78,11 @@ SOLVERS: dict[str, Callable[[MPCObjective, torch.Tensor], Solver]] = {
     SLSQP_NAME: lambda obj, u: SLSQP(obj, u),
     DEFAULT: lambda obj, u: ProjectedGaussNewton(obj, u),
     COMPILED: lambda obj, u: CompiledProjectedGaussNewton(obj, u),
+    CODEGEN: lambda obj, u: CodegenGaussNewton(obj, u),
     "pnewton": lambda obj, u: ProjectedNewton(obj, u),
     "pnewton_compiled": lambda obj, u: CompiledProjectedNewton(obj, u),
 }
-COMPILED_SOLVERS = {COMPILED, "pnewton_compiled"}
+COMPILED_SOLVERS = {COMPILED, "pnewton_compiled", CODEGEN}
 MPPI_SOLVERS = {"mppi": "torch", "mppi_package": "pytorch_mppi"}  # conf/solver/mppi.yaml, per engine
 
 
@@ -236,7 +241,7 @@ def compile_probe(args: argparse.Namespace) -> None:
 
 def cold_compile(name: str) -> dict[str, object]:
     with tempfile.TemporaryDirectory() as cache:
-        env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": cache}
+        env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": cache, "NNMPC_CODEGEN_CACHE": cache}
         out = subprocess.run([sys.executable, __file__, "--compile-probe", name], env=env, capture_output=True,
                              text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -356,7 +361,7 @@ def mppi_figures(args: argparse.Namespace, obj: MPCObjective, u_max: torch.Tenso
 def parse_args() -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--problems", type=int, default=100, help="problems at N_P = 5, N_C = 2")
-    ap.add_argument("--solvers", nargs="+", default=[SLSQP_NAME, DEFAULT, COMPILED, "pnewton"],
+    ap.add_argument("--solvers", nargs="+", default=[SLSQP_NAME, DEFAULT, COMPILED, CODEGEN, "pnewton"],
                     choices=sorted(SOLVERS), help="solvers of figure 1 (SLSQP is always the reference)")
     ap.add_argument("--batch", type=int, default=1024, help="distinct problems in the batched solve")
     ap.add_argument("--batch-check", type=int, default=32, help="of them, solved one by one to compare")
@@ -371,14 +376,17 @@ def parse_args() -> argparse.Namespace:
     ap.add_argument("--casadi", action="store_true",
                     help="also the CasADi IPOPT/SQP rows (benchmarks/_casadi_rows.py; pip install -e '.[bench]')")
     ap.add_argument("--casadi-only", action="store_true", help="only the CasADi rows")
+    ap.add_argument("--codegen-tune", action="store_true",
+                    help="pgn_codegen's iteration settings on 30 perturbed problems (not the reported ones)")
     add_mppi_arguments(ap)
     return ap.parse_args()
 
 
-def batched_row(states: dict, obj, u_max, b: int, batch_check: int, clock) -> dict[str, object]:
+def batched_row(states: dict, obj, u_max, b: int, batch_check: int, clock, name: str = DEFAULT
+                ) -> dict[str, object]:
     """B distinct problems in one call, and the first ``batch_check`` of them one by one."""
     problem, warm = distinct_problems(states, b)
-    solver = SOLVERS[DEFAULT](obj, u_max)
+    solver = SOLVERS[name](obj, u_max)
     small, small_warm = problem.select(slice(0, 8)), warm[:8]
     solver.solve(small, small_warm)
     t0 = clock()
@@ -387,7 +395,7 @@ def batched_row(states: dict, obj, u_max, b: int, batch_check: int, clock) -> di
     n_check = min(batch_check, b)
     looped = torch.cat([solver.solve(problem.select(i), warm[i : i + 1]).cost for i in range(n_check)])
     return {
-        "solver": f"{DEFAULT} batched", "B": b, "batch_call_s": t_batch, "problems_per_s": b / t_batch,
+        "solver": f"{name} batched", "B": b, "batch_call_s": t_batch, "problems_per_s": b / t_batch,
         "median_cost": float(res.cost.median()), "evaluations": res.evaluations,
         "looped_max_rel_diff": float(((res.cost[:n_check] - looped).abs() / looped).max()),
         "fallbacks": int(res.fallback.sum()),
@@ -410,7 +418,7 @@ def sweep(robot, probs: Problems, n_states: int, args: argparse.Namespace, u_max
     return rows
 
 
-def bars_of(rows: list[dict], compile_rows: list[dict], batch_row: dict[str, object]) -> dict[str, object]:
+def bars_of(rows: list[dict], compile_rows: list[dict], batch_rows: list[dict[str, object]]) -> dict[str, object]:
     """The issue's bars, true or false."""
     by = {r["solver"]: r for r in rows}
     bars: dict[str, object] = {}
@@ -424,22 +432,30 @@ def bars_of(rows: list[dict], compile_rows: list[dict], batch_row: dict[str, obj
         bars.update({"compiled_median_ms_le_2": c["median_ms"] <= 2.0,
                      "compiled_speedup_ge_40": c["speedup_vs_slsqp"] >= 40.0,  # type: ignore[operator]
                      "compiled_cost_le_slsqp": c["cost_ratio_vs_slsqp"] <= 1.0 + 1e-6})  # type: ignore[operator]
+    if CODEGEN in by:
+        c = by[CODEGEN]
+        bars.update({"codegen_median_ms_le_1": c["median_ms"] <= 1.0,
+                     "codegen_speedup_ge_50": c["speedup_vs_slsqp"] >= 50.0,  # type: ignore[operator]
+                     "codegen_cost_ratio_le_1.001": c["cost_ratio_vs_slsqp"] <= 1.001})  # type: ignore[operator]
     for cr in compile_rows:
         if cr["solver"] == COMPILED:
             bars["cold_compile_le_30_s"] = cr["compile_s"] <= 30.0  # type: ignore[operator]
-    bars[f"batched_B{batch_row['B']}_ge_1000_per_s"] = batch_row["problems_per_s"] >= 1000.0  # type: ignore[operator]
+        if cr["solver"] == CODEGEN:
+            bars["codegen_cold_compile_le_10_s"] = cr["compile_s"] <= 10.0  # type: ignore[operator]
+    for row in batch_rows:
+        bars[f"{row['solver']}_B{row['B']}_ge_2000_per_s"] = row["problems_per_s"] >= 2000.0  # type: ignore[operator]
     return bars
 
 
-def report(rows: list[dict], compile_rows: list[dict], batch_row: dict[str, object], sweep_rows: list[dict],
+def report(rows: list[dict], compile_rows: list[dict], batch_rows: list[dict[str, object]], sweep_rows: list[dict],
            prof: dict) -> None:
     print_table(rows, ["solver", "n", "median_ms", "p95_ms", "median_cost", "cost_ratio_vs_slsqp",
                        "speedup_vs_slsqp", "share_within_1e-4", "worst_rel_cost", "mean_evals"])
     if compile_rows:
-        print("\ncold compile (fresh process, empty TORCHINDUCTOR_CACHE_DIR, wall clock):")
+        print("\ncold compile (fresh process, empty compile caches, wall clock):")
         print_table(compile_rows, ["solver", "compile_s", "second_solve_s"])
     print()
-    print_table([batch_row], list(batch_row))
+    print_table(batch_rows, list(batch_rows[0]))
     if sweep_rows:
         print("\nsolve time against N_P (N_C = 2):")
         print_table(sweep_rows, ["solver", "N_P", "median_ms", "p95_ms", "time_vs_np5", "linear_would_be"])
@@ -474,6 +490,11 @@ def main() -> None:
                     command="python benchmarks/solver.py " + " ".join(sys.argv[1:]))
         if args.casadi_only:
             return
+    if args.codegen_tune:
+        from _codegen_rows import codegen_tune
+
+        codegen_tune(states, obj, u_max, clock, command="python benchmarks/solver.py " + " ".join(sys.argv[1:]))
+        return
     if mppi_figures(args, obj, u_max, probs, idx, n_states, clock):
         return
     print(f"{n_main} S2 problems, N_P = 5, N_C = 2, learned model; clock: "
@@ -486,19 +507,20 @@ def main() -> None:
     compile_rows = [cold_compile(name) for name in names
                     if name in COMPILED_SOLVERS and not args.no_compile and not args.quick]
     # 3. B distinct problems in one call; 4. N_P growth (N_C = 2)
-    batch_row = batched_row(states, obj, u_max, 256 if args.quick else args.batch, args.batch_check, clock)
+    batch_rows = [batched_row(states, obj, u_max, 256 if args.quick else args.batch, args.batch_check, clock, name)
+                  for name in (DEFAULT, CODEGEN) if name == DEFAULT or name in names]
     sweep_rows = [] if args.quick else sweep(robot, probs, n_states, args, u_max, clock)
     # 5. profile of one default solve
     mid = idx[len(idx) // 2]
     default = SOLVERS[DEFAULT](obj, u_max)
     assert isinstance(default, ProjectedGaussNewton)
     prof = profile_solve(default, probs.problem(mid, 5), probs.warm(mid, 2), clock)
-    report(rows, compile_rows, batch_row, sweep_rows, prof)
-    bars = bars_of(rows, compile_rows, batch_row)
+    report(rows, compile_rows, batch_rows, sweep_rows, prof)
+    bars = bars_of(rows, compile_rows, batch_rows)
     print("\nbars:", bars)
     path = write_json("solver", {
         "clock": "thread_time" if args.cpu_time else "wall", "model": "learned", "rows": rows,
-        "cold_compile": compile_rows, "batched": batch_row, "sweep": sweep_rows, "profile": prof, "bars": bars,
+        "cold_compile": compile_rows, "batched": batch_rows, "sweep": sweep_rows, "profile": prof, "bars": bars,
         "command": "python benchmarks/solver.py " + " ".join(sys.argv[1:]),
     })
     print(f"\nJSON: {path}")

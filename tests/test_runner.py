@@ -31,7 +31,7 @@ GROUPS = {
     "guard": ["none", "model_error"],
     "object_predictor": ["nn", "const_velocity", "const_accel"],
     "solver": ["pgn", "pgn_compiled", "pnewton", "pnewton_compiled", "newton", "bfgs", "lbfgs", "adam", "slsqp",
-               "casadi", "mppi"],
+               "casadi", "mppi", "pgn_codegen"],
     "profile": ["steps", "random"],
 }
 EXPERIMENTS = ["paper_fig6", "paper_fig15", "paper_fig22", "paper_fig28"]

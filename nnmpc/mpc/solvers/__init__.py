@@ -4,6 +4,7 @@ each with its own ``conf/solver/<name>.yaml``."""
 from nnmpc.mpc.solvers.base import Optimum, Solver, SquashedSolver
 from nnmpc.mpc.solvers.bfgs import BFGS
 from nnmpc.mpc.solvers.casadi_nlp import CasadiSolver
+from nnmpc.mpc.solvers.codegen import CodegenGaussNewton
 from nnmpc.mpc.solvers.compiled import CompiledProjectedNewton
 from nnmpc.mpc.solvers.compiled_gauss_newton import CompiledProjectedGaussNewton
 from nnmpc.mpc.solvers.first_order import LBFGS, Adam
@@ -20,6 +21,7 @@ __all__ = [
     "SLSQP",
     "Adam",
     "CasadiSolver",
+    "CodegenGaussNewton",
     "CompiledProjectedGaussNewton",
     "CompiledProjectedNewton",
     "Optimum",

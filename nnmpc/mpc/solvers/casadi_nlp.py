@@ -17,9 +17,10 @@ with qpOASES or OSQP as its QP solver).
   controller's input and output offsets. Online adaptation therefore needs no rebuild: the
   function is built once per layout (model shape, N_P, N_C, number of spheres and boxes, cost
   constants, kinematics and capsules, u_max) and cached (:attr:`CasadiSolver.build_time`).
-- The model is :class:`~nnmpc.predictors.joint_mlp.JointMLPPredictor` (both input sets, both
-  targets); the cost terms are those of :mod:`nnmpc.mpc.costs`, read with their weights and
-  constants; anything else raises ``TypeError``.
+- The model is :class:`~nnmpc.predictors.joint_mlp.JointMLPPredictor` (every input set: a
+  joint's own input or all of them, with or without the previous one; both targets); the cost
+  terms are those of :mod:`nnmpc.mpc.costs`, read with their weights and constants; anything else
+  raises ``TypeError``.
 - Distances reproduce :mod:`nnmpc.geometry` (tested to 1e-9): capsule–sphere by the clamped
   projection, capsule–box by the same exact algorithm as the torch code (the root of the
   piecewise-linear F' between sorted knots when the segment misses the box, the 17-candidate
@@ -128,7 +129,7 @@ def _box_frame_sdf(ca: Any, x: list, h: list) -> Any:
     return outside + inside
 
 
-def segment_box_expr(ca: Any, a: list, b: list, center: list, half: list) -> Any:
+def segment_box_expr(ca: Any, a: list, b: list, center: list, half: list, t: Any = None) -> Any:
     """min_{t∈[0,1]} sdf_box(a + t (b − a)) (m) as an expression: the algorithm of
     :func:`nnmpc.geometry.segment_box_sdf`, step for step, with a fixed number of operations.
 
@@ -136,7 +137,19 @@ def segment_box_expr(ca: Any, a: list, b: list, center: list, half: list) -> Any
     whose knots are where x_i(t) = ±h_i; the root of F' is interpolated between the largest knot
     with F' < 0 and the smallest with F' ≥ 0. Meets the box: the minimum of the upper envelope
     of six lines, over t = 0, t = 1 and the 15 pairwise crossings (the first minimal candidate,
-    as torch's ``min``). a, b, center, half: 3 SX scalars each."""
+    as torch's ``min``). a, b, center, half: 3 SX scalars each. ``t``: the segment parameter to
+    use instead of the minimiser (:func:`segment_box_t`), e.g. a symbol held fixed while
+    differentiating, as the torch code detaches it (the same first derivatives by the envelope
+    theorem, from a much smaller derivative graph)."""
+    if t is None:
+        t = segment_box_t(ca, a, b, center, half)
+    u = [a[i] - center[i] for i in range(3)]
+    d = [b[i] - a[i] for i in range(3)]
+    return _box_frame_sdf(ca, [u[i] + t * d[i] for i in range(3)], list(half))
+
+
+def segment_box_t(ca: Any, a: list, b: list, center: list, half: list) -> Any:
+    """The minimising segment parameter t ∈ [0, 1] of :func:`segment_box_expr`."""
     u = [a[i] - center[i] for i in range(3)]
     d = [b[i] - a[i] for i in range(3)]
     h = list(half)
@@ -197,8 +210,7 @@ def segment_box_expr(ca: Any, a: list, b: list, center: list, half: list) -> Any
         better = env < best_v  # strict: the first minimal candidate wins, as torch's min
         best_v = ca.if_else(better, env, best_v)
         best_t = ca.if_else(better, t, best_t)
-    t_fin = ca.if_else(ca.logic_and(maybe, best_v <= 0), best_t, t_out)
-    return _box_frame_sdf(ca, [u[i] + t_fin * d[i] for i in range(3)], h)
+    return ca.if_else(ca.logic_and(maybe, best_v <= 0), best_t, t_out)
 
 
 # ----------------------------------------------------------------------------- the problem
@@ -209,7 +221,7 @@ class _Block:
 
     @property
     def size(self) -> int:
-        return int(np.prod(self.shape)) if self.shape else 1
+        return math.prod(self.shape)
 
 
 def _term_signature(name: str, term: CostTerm) -> tuple:
@@ -254,14 +266,23 @@ class CasadiNMPC:
         objective: the NMPC objective whose model, kinematics, cost and horizons are posed.
         u_max: (n,) input bounds (x = u / u_max).
         n_spheres, n_boxes: obstacle layout S, K.
+        detach_segment: the capsule–box distances read their segment parameters from the
+            symbols ``segment_t`` (whose values are ``segment_t_expr``, the minimisers) instead
+            of the minimisers' expressions: differentiate with them held, then substitute
+            (first derivatives unchanged; for first-order models of the problem, not for the
+            exact Hessian IPOPT uses). ``function``, ``gradient`` and ``total`` are substituted.
 
     Attributes:
         function: ``J(x, p) -> (J, terms (N_P, n_terms))``, SX.
         x, p: the symbols; ``names``: the cost terms' names, the columns of ``terms``.
         blocks: name → position of each parameter block in p.
+        thetas, ees, dists: the predicted fields per step (N_P lists of n joint angles, of 3 EE
+            coordinates and of C·M distances), SX.
+        terms: the (N_P, n_terms) SX matrix of weighted term values.
     """
 
-    def __init__(self, objective: MPCObjective, u_max: np.ndarray, n_spheres: int, n_boxes: int):
+    def __init__(self, objective: MPCObjective, u_max: np.ndarray, n_spheres: int, n_boxes: int,
+                 detach_segment: bool = False):
         ca = import_casadi()
         model = objective.model
         if not isinstance(model, JointMLPPredictor):
@@ -273,6 +294,10 @@ class CasadiNMPC:
         self.n_p, self.n_c = objective.horizon, objective.control_horizon
         self.n_spheres, self.n_boxes = int(n_spheres), int(n_boxes)
         self.uses_previous_input = model.uses_previous_input
+        self.couples_inputs = model.couples_inputs  # "all" inputs: every net reads every u
+        self.detach_segment = bool(detach_segment)
+        self._segment_t: list[Any] = []
+        self._segment_t_expr: list[Any] = []
         self.increment = model.target == "increment"
         n, n_p, S, K = self.n, self.n_p, self.n_spheres, self.n_boxes
         shapes: dict[str, tuple[int, ...]] = {
@@ -304,8 +329,9 @@ class CasadiNMPC:
                                       dists[j]))
             columns.append(ca.vertcat(*col))
         terms = ca.horzcat(*columns)  # (N_P, n_terms)
-        total = ca.sum1(ca.sum2(terms))
-        self.function = ca.Function("nnmpc_J", [x, p], [total, terms], ["x", "p"], ["J", "terms"])
+        self.thetas, self.ees, self.dists, self.terms = thetas, ees, dists, terms
+        total = self.substitute(ca.sum1(ca.sum2(terms)))
+        self.function = ca.Function("nnmpc_J", [x, p], [total, self.substitute(terms)], ["x", "p"], ["J", "terms"])
         self.gradient = ca.Function("nnmpc_grad_J", [x, p], [ca.gradient(total, x)], ["x", "p"], ["g"])
         self.total = total
 
@@ -330,9 +356,11 @@ class CasadiNMPC:
         for j in range(n_p):
             nxt = []
             for i in range(n):
-                z = cur + [cur[k] - prev[k] for k in range(n)] + [u[j][i]]
+                last = u[j - 1] if j > 0 else u_prev
+                z = cur + [cur[k] - prev[k] for k in range(n)]
+                z += list(u[j]) if self.couples_inputs else [u[j][i]]
                 if self.uses_previous_input:
-                    z.append(u[j - 1][i] if j > 0 else u_prev[i])
+                    z += list(last) if self.couples_inputs else [last[i]]
                 out = 0
                 for m in range(h):
                     pre = b_hid[i, m]
@@ -404,9 +432,26 @@ class CasadiNMPC:
                 for sp in range(S):
                     row.append(capsule_sphere_expr(ca, a_pt, b_pt, list(sph_c[j, sp]), sph_r[sp]) - r_caps)
                 for bx in range(K):
-                    row.append(segment_box_expr(ca, a_pt, b_pt, list(box_c[bx]), list(box_h[bx])) - r_caps)
+                    row.append(self._segment_box(ca, a_pt, b_pt, list(box_c[bx]), list(box_h[bx])) - r_caps)
             dists.append(row)
         return ees, dists
+
+    def _segment_box(self, ca: Any, a: list, b: list, center: list, half: list) -> Any:
+        """A capsule axis–box distance; with ``detach_segment`` at a held symbol t."""
+        if not self.detach_segment:
+            return segment_box_expr(ca, a, b, center, half)
+        t = ca.SX.sym(f"t{len(self._segment_t)}")
+        self._segment_t.append(t)
+        self._segment_t_expr.append(segment_box_t(ca, a, b, center, half))
+        return segment_box_expr(ca, a, b, center, half, t)
+
+    def substitute(self, expr: Any) -> Any:
+        """``expr`` with the held segment parameters replaced by their minimisers (a no-op
+        without ``detach_segment``)."""
+        if not self._segment_t:
+            return expr
+        ca = import_casadi()
+        return ca.substitute(expr, ca.vertcat(*self._segment_t), ca.vertcat(*self._segment_t_expr))
 
     @staticmethod
     def _term(ca: Any, term: CostTerm, th: list, th_prev: list, ee: list, desired: np.ndarray, dist: list) -> Any:

@@ -1,0 +1,376 @@
+"""Projected Gauss–Newton in generated C (``solver=pgn_codegen``; docs/model.md#codegen).
+
+The solve of :mod:`~nnmpc.mpc.solvers.gauss_newton` is bound by the number of torch ops, not by
+arithmetic: a few hundred thousand floating-point operations, spent as thousands of dispatches of a
+few µs each. Here the cost, its gradient and its Gauss–Newton Hessian are CasADi expressions
+(:class:`~nnmpc.mpc.solvers.codegen_problem.GaussNewtonFunctions`) generated as C, compiled once per
+problem layout with the machine's C compiler, and the whole iteration runs in C
+(``pgn_loop.c``): one call per solve, the rows one after another.
+
+- Online adaptation needs no rebuild: the model's weights, its adapted output layers, the
+  disturbance offsets and the problem data are the parameter vector p, packed at every solve.
+- The iteration is the projected Levenberg–Marquardt of ``pgn_loop.c``: the free set and the
+  Newton-decrement stop test of ``pgn``, one damped candidate per iteration evaluated with its
+  derivatives (in C a candidate costs as much as its arithmetic, so one good step beats K
+  parallel ones), the same ratio test and damping rules. Same options as ``pgn``
+  (:class:`CodegenOptions`: ``damping_factors`` is not used).
+- Libraries are cached on disk by the hash of their source (``NNMPC_CODEGEN_CACHE``, default
+  ``~/.cache/nnmpc/codegen``), so a layout compiles once per machine.
+- Without a C compiler, without casadi, for a model or cost term CasADi does not pose (only
+  :class:`~nnmpc.predictors.joint_mlp.JointMLPPredictor` and the terms of
+  :mod:`nnmpc.mpc.costs` but the tool-orientation term), or for a layout too large to compile
+  quickly (``max_instructions``: the paper's arm at N_P = 5, N_C = 2 is 75k instructions and
+  compiles in about 15 s; the Panda's N_P = 10, N_C = 3 is millions), the solver logs a warning
+  once and solves with the torch ``pgn`` it derives from.
+
+Shapes: R rows (problems × starts), d = N_C·n decision variables x = u / u_max ∈ [−1, 1]^d.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import hashlib
+import json
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import torch
+
+from nnmpc.mpc.objective import Evaluation
+from nnmpc.mpc.rollout import MPCProblem, Prediction, hold_plan
+from nnmpc.mpc.solvers.base import Optimum
+from nnmpc.mpc.solvers.gauss_newton import GaussNewtonOptions, ProjectedGaussNewton
+from nnmpc.params import gt, int_ge
+
+__all__ = ["CodegenGaussNewton", "CodegenLayout", "CodegenLibrary", "CodegenOptions", "codegen_cache"]
+
+log = logging.getLogger(__name__)
+
+_F64 = torch.float64
+_LOOP = "pgn_loop.c"
+_FUNCTIONS = ("nnmpc_der", "nnmpc_fields")
+_DMAX = 64  # pgn_loop.c's bound on d
+#: position-independent code whose internal calls may be inlined (no interposition), and libm
+#: calls without errno (the generated code never reads it)
+_CFLAGS = ("-fPIC", "-fno-semantic-interposition", "-fno-math-errno")
+#: s, the longest a compile may take before the solver gives up on the layout
+COMPILE_TIMEOUT_S = 300
+
+
+def codegen_cache() -> Path:
+    """Where compiled libraries are kept: ``$NNMPC_CODEGEN_CACHE`` or ``~/.cache/nnmpc/codegen``."""
+    env = os.environ.get("NNMPC_CODEGEN_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "nnmpc" / "codegen"
+
+
+@dataclass(frozen=True)
+class CodegenOptions(GaussNewtonOptions):
+    """:class:`~nnmpc.mpc.solvers.gauss_newton.GaussNewtonOptions` with the defaults of the C loop
+    (one candidate per iteration: more, cheaper iterations, and a lighter first damping; chosen on
+    30 perturbed S2 problems, ``benchmarks/solver.py --codegen-tune``, not on the reported ones)."""
+
+    max_iter: Annotated[int, int_ge(0)] = 8
+    extra_iter: Annotated[int, int_ge(0)] = 8
+    initial_damping: Annotated[float, gt(0)] = 1e-2
+
+
+@dataclass(frozen=True)
+class CodegenLayout:
+    """What the Python side needs of a compiled layout (kept beside the library as JSON).
+
+    d, n_params: the sizes of x and p; offsets: each parameter block's offset in p; names: the
+    cost terms (the rows of the terms output); n_capsules, n_pairs: C and C·M; sizes: the four
+    field outputs' sizes; sz_w, sz_iw: the generated functions' work sizes."""
+
+    d: int
+    n_params: int
+    offsets: dict[str, int]
+    names: list[str]
+    n_capsules: int
+    n_pairs: int
+    sizes: list[int]
+    sz_w: int
+    sz_iw: int
+
+
+def _layout_digest(objective: Any, u_max: np.ndarray, n_spheres: int, n_boxes: int, compiler: str,
+                   opt_level: str) -> str:
+    """The cache key of a layout: what the generated code depends on (the model's shape, N_P,
+    N_C, the obstacle layout, the cost constants, the kinematics, u_max), the generator's own
+    source, casadi's version and the compiler flags; not the weights, offsets or problem data."""
+    from nnmpc.mpc.solvers.casadi_nlp import import_casadi, layout_key
+
+    digest = hashlib.sha256(repr(layout_key(objective, n_spheres, n_boxes)).encode())
+    digest.update(np.asarray(u_max, dtype=np.float64).tobytes())
+    package = resources.files("nnmpc.mpc.solvers")
+    for name in ("casadi_nlp.py", "codegen_problem.py", _LOOP):
+        digest.update(package.joinpath(name).read_bytes())
+    digest.update(f"{import_casadi().__version__} {compiler} {opt_level}".encode())
+    return digest.hexdigest()[:24]
+
+
+class CodegenLibrary:
+    """The compiled functions of one layout, called through ctypes; built, generated and compiled
+    only when the cache does not hold them.
+
+    Args:
+        objective: the NMPC objective.
+        u_max: (n,) input bounds.
+        n_spheres, n_boxes: the obstacle layout.
+        compiler: the C compiler (``cc``; looked up on PATH).
+        opt_level: its optimisation flag (``-O1``: half of ``-O2``'s compile time for most of its
+            speed).
+        max_instructions: the largest derivative function compiled (CasADi instructions; the
+            compile time grows faster than its size: 75k take 14 s at -O1, the Panda's N_P = 10,
+            N_C = 3 layout has millions). Larger layouts raise ``RuntimeError`` (remembered in the
+            cache, so that the next run does not pose them again).
+
+    Attributes: ``layout`` (:class:`CodegenLayout`), ``path`` (the library), ``compiled`` (this
+    call compiled it). Raises ``RuntimeError`` when the compiler is missing or fails, ``TypeError``
+    for a model or cost term CasADi does not pose.
+    """
+
+    def __init__(self, objective: Any, u_max: np.ndarray, n_spheres: int, n_boxes: int, compiler: str = "cc",
+                 opt_level: str = "-O1", max_instructions: int = 300_000):
+        d = objective.control_horizon * objective.n_joints
+        if d > _DMAX:
+            raise RuntimeError(f"pgn_codegen: d = {d} decision variables, at most {_DMAX}")
+        cc = shutil.which(compiler)
+        if cc is None:
+            raise RuntimeError(f"pgn_codegen: no C compiler {compiler!r} on PATH")
+        digest = _layout_digest(objective, u_max, n_spheres, n_boxes, compiler, opt_level)
+        self.path = codegen_cache() / f"nnmpc_pgn_{digest}.so"
+        meta = self.path.with_suffix(".json")
+        too_large = self.path.with_suffix(".too_large")
+        size = int(too_large.read_text()) if too_large.exists() else 0
+        self.compiled = False
+        if size <= max_instructions and not (self.path.exists() and meta.exists()):
+            size = self._build(objective, u_max, n_spheres, n_boxes, cc, opt_level, meta, max_instructions)
+            self.compiled = not size
+        if size > max_instructions:
+            raise RuntimeError(f"pgn_codegen: this layout's derivative function has {size} instructions, "
+                               f"more than solver.max_instructions={max_instructions} (too slow to compile)")
+        self.layout = CodegenLayout(**json.loads(meta.read_text()))
+        self.sizes = np.asarray(self.layout.sizes, dtype=np.int64)
+        lib = ctypes.CDLL(str(self.path))
+        self._solve = lib.nnmpc_solve
+        self._solve.restype = ctypes.c_int
+        self._w = np.zeros(max(self.layout.sz_w, 1))
+        self._iw = np.zeros(max(self.layout.sz_iw, 1), dtype=np.int64)
+
+    def _build(self, objective: Any, u_max: np.ndarray, n_spheres: int, n_boxes: int, cc: str, opt_level: str,
+               meta: Path, max_instructions: int) -> int:
+        """Pose, generate and compile the layout; write the library and its layout JSON. Returns 0,
+        or the size of a derivative function beyond ``max_instructions`` (not compiled; noted
+        in the cache)."""
+        from nnmpc.mpc.solvers.codegen_problem import GaussNewtonFunctions
+
+        functions = GaussNewtonFunctions(objective, u_max, n_spheres, n_boxes)
+        ca_functions = functions.functions
+        size = int(ca_functions[0].n_instructions())
+        if size > max_instructions:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self.path.with_suffix(".too_large").write_text(str(size))
+            return size
+        sources = {name + ".c": _generate(f, name) for name, f in zip(_FUNCTIONS, ca_functions, strict=True)}
+        sources[_LOOP] = resources.files("nnmpc.mpc.solvers").joinpath(_LOOP).read_text()
+        nmpc = functions.nmpc
+        layout = CodegenLayout(functions.n_decision, functions.n_params,
+                               {k: b.offset for k, b in nmpc.blocks.items()}, list(nmpc.names), nmpc.n_capsules,
+                               functions.n_pairs, list(functions.n_fields),
+                               max(int(f.sz_w()) for f in ca_functions), max(int(f.sz_iw()) for f in ca_functions))
+        _compile(cc, sources, opt_level, self.path)
+        tmp = meta.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(dataclasses.asdict(layout)))
+        os.replace(tmp, meta)
+        return 0
+
+    def solve(self, x: np.ndarray, p: np.ndarray, options: np.ndarray) -> dict[str, np.ndarray]:
+        """Solve R rows from x (R, d) with parameters p (R, n_params); returns x, f, iterations,
+        converged, evaluations (R,) and the fields at the solutions (R, size each)."""
+        rows = x.shape[0]
+        x = np.ascontiguousarray(x, dtype=np.float64).copy()
+        p = np.ascontiguousarray(p, dtype=np.float64)
+        out: dict[str, np.ndarray] = {"f": np.empty(rows), "iterations": np.empty(rows, dtype=np.int64),
+               "converged": np.empty(rows, dtype=np.int32), "evaluations": np.empty(rows, dtype=np.int64)}
+        fields = [np.empty((rows, int(s))) for s in self.sizes]
+        ptr = ctypes.c_void_p
+        args = [ctypes.c_int(rows), ctypes.c_int(self.layout.d), ctypes.c_int(self.layout.n_params),
+                options.ctypes.data_as(ptr),
+                x.ctypes.data_as(ptr), p.ctypes.data_as(ptr), out["f"].ctypes.data_as(ptr),
+                out["iterations"].ctypes.data_as(ptr), out["converged"].ctypes.data_as(ptr),
+                out["evaluations"].ctypes.data_as(ptr), *(a.ctypes.data_as(ptr) for a in fields),
+                self.sizes.ctypes.data_as(ptr), self._iw.ctypes.data_as(ptr), self._w.ctypes.data_as(ptr)]
+        code = self._solve(*args)
+        if code != 0:
+            raise RuntimeError(f"pgn_codegen: the compiled solve returned {code}")
+        out["x"] = x
+        out["theta"], out["ee"], out["distances"], out["terms"] = fields
+        return out
+
+
+def _generate(function: Any, name: str) -> str:
+    """The C source of one CasADi function (its internal symbols prefixed by ``name``)."""
+    from nnmpc.mpc.solvers.casadi_nlp import import_casadi
+
+    ca = import_casadi()
+    with tempfile.TemporaryDirectory() as tmp:
+        gen = ca.CodeGenerator(name + ".c", {"with_header": False})
+        gen.add(function)
+        gen.generate(tmp + os.sep)
+        return (Path(tmp) / (name + ".c")).read_text()
+
+
+def _compile(cc: str, sources: dict[str, str], opt_level: str, target: Path) -> None:
+    """Compile the sources in parallel and link them into ``target`` (written atomically)."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
+        objects, procs = [], []
+        for name, text in sources.items():
+            src = Path(tmp) / name
+            src.write_text(text)
+            obj = src.with_suffix(".o")
+            objects.append(str(obj))
+            procs.append(subprocess.Popen([cc, opt_level, *_CFLAGS, "-c", str(src), "-o", str(obj)],
+                                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+        errors = []
+        for proc in procs:
+            try:
+                _, err = proc.communicate(timeout=COMPILE_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                for other in procs:
+                    other.kill()
+                raise RuntimeError(f"pgn_codegen: compiling took more than {COMPILE_TIMEOUT_S} s") from None
+            if proc.returncode != 0:
+                errors.append(err)
+        if errors:
+            raise RuntimeError("pgn_codegen: compiling failed: " + errors[0][-2000:])
+        lib = Path(tmp) / target.name
+        done = subprocess.run([cc, "-shared", "-o", str(lib), *objects, "-lm"], capture_output=True, text=True)
+        if done.returncode != 0:
+            raise RuntimeError("pgn_codegen: linking failed: " + done.stderr[-2000:])
+        os.replace(lib, target)
+
+
+class CodegenGaussNewton(ProjectedGaussNewton):
+    """Projected Gauss–Newton in generated C (see the module docstring).
+
+    Args (besides :class:`~nnmpc.mpc.solvers.gauss_newton.ProjectedGaussNewton`'s; options are
+    :class:`CodegenOptions`):
+        compiler: the C compiler.
+        opt_level: its optimisation flag.
+        max_instructions: the largest layout compiled (:class:`CodegenLibrary`); larger ones
+            solve with pgn.
+    """
+
+    name = "pgn_codegen"
+    Options = CodegenOptions
+
+    def __init__(self, objective: Any, u_max: float | torch.Tensor, multi_start: int = 2, seed: int = 0,
+                 dtype: torch.dtype = torch.float64, compiler: str = "cc", opt_level: str = "-O1",
+                 max_instructions: int = 300_000, options: CodegenOptions | None = None, **values: Any):
+        from nnmpc.params import options_from
+
+        opts = options_from(CodegenOptions, options, values, "solver.")
+        super().__init__(objective, u_max, multi_start, seed, dtype, options=opts)
+        self.compiler, self.opt_level, self.max_instructions = str(compiler), str(opt_level), int(max_instructions)
+        self._layouts: dict[tuple[int, int], CodegenLibrary | None] = {}
+        self.build_time = 0.0  # s, the last build (and compile, unless cached) of a layout
+        self._options = np.array([opts.max_iter, opts.extra_iter, opts.tol, opts.gtol, opts.initial_damping,
+                                  opts.curvature_floor, opts.extra_tol], dtype=np.float64)
+
+    def library(self, problem: MPCProblem) -> CodegenLibrary | None:
+        """The compiled library of ``problem``'s obstacle layout, or None (then the torch path;
+        the reason is logged once per layout)."""
+        obs = problem.obstacles
+        key = (0 if obs.sphere_centers is None else obs.sphere_centers.shape[2],
+               0 if obs.box_centers is None else obs.box_centers.shape[1])
+        if key not in self._layouts:
+            import time
+
+            start = time.perf_counter()
+            try:
+                self._layouts[key] = CodegenLibrary(self.objective, self.u_max.detach().cpu().numpy(), *key,
+                                                    compiler=self.compiler, opt_level=self.opt_level,
+                                                    max_instructions=self.max_instructions)
+            except (ImportError, TypeError, RuntimeError, OSError) as exc:
+                log.warning("%s: %s; solving with the torch pgn instead", self.name, exc)
+                self._layouts[key] = None
+            self.build_time = time.perf_counter() - start
+        return self._layouts[key]
+
+    def optimize(self, problem: MPCProblem, z0: torch.Tensor, counter: list[int]) -> Optimum:
+        lib = self.library(problem)
+        if lib is None:
+            return super().optimize(problem, z0, counter)
+        p = self.pack(problem, lib.layout)
+        out = lib.solve(z0.detach().to(_F64).cpu().numpy(), p, self._options)
+        counter[0] += int(out["evaluations"].max(initial=0))
+        return self._optimum(problem, out, lib.layout, z0)
+
+    def pack(self, problem: MPCProblem, layout: Any) -> np.ndarray:
+        """p (R, n_params) of R problems, as :meth:`CasadiNMPC.pack
+        <nnmpc.mpc.solvers.casadi_nlp.CasadiNMPC.pack>` (tested equal) in a few torch ops: the
+        hidden layers (scaling folded in) are recomputed only when the model's tensors change.
+        ``layout``: a :class:`CodegenLayout` (or anything with its ``offsets`` and ``n_params``)."""
+        model: Any = self.objective.model
+        rows = problem.batch_size
+        obs = problem.obstacles
+        version = tuple((id(t), t._version) for t in (model.W1, model.b1, model.in_scale, model.in_offset))
+        if getattr(self, "_hidden_version", None) != version:
+            with torch.no_grad():
+                w_eff = model.W1.to(_F64) / model.in_scale.to(_F64).unsqueeze(1)
+                b_eff = model.b1.to(_F64) - (w_eff * model.in_offset.to(_F64).unsqueeze(1)).sum(-1)
+            self._hidden = torch.cat([w_eff.reshape(1, -1), b_eff.reshape(1, -1)], 1)
+            self._hidden_version = version
+        radii, halves = obs.sphere_radii, obs.box_half_extents
+        parts: dict[str, torch.Tensor | None] = {
+            "theta": problem.theta, "theta_prev": problem.theta_prev, "u_prev": problem.u_prev,
+            "desired": problem.desired, "sphere_centers": obs.sphere_centers,
+            "sphere_radii": None if radii is None else torch.as_tensor(radii).reshape(-1 if radii.dim() == 2 else 1,
+                                                                                    radii.shape[-1]),
+            "box_centers": obs.box_centers,
+            "box_half_extents": None if halves is None else halves.reshape(-1 if halves.dim() == 3 else 1,
+                                                                           *halves.shape[-2:]),
+            "hidden": self._hidden, "w_out": model.w_out.detach(), "output_offset": problem.output_offset,
+            "input_offset": problem.input_offset,
+        }
+        out = np.zeros((rows, layout.n_params))
+        for name, value in parts.items():
+            if value is None:
+                continue
+            first = layout.offsets["w_hidden" if name == "hidden" else name]
+            size = value[0].numel()
+            v = value.detach().to(device="cpu", dtype=_F64).numpy().reshape(value.shape[0], size)
+            if v.shape[0] not in (1, rows):
+                v = np.repeat(v, rows // v.shape[0], axis=0)
+            out[:, first: first + size] = v
+        return out
+
+    def _optimum(self, problem: MPCProblem, out: dict[str, np.ndarray], layout: CodegenLayout, z0: torch.Tensor
+                 ) -> Optimum:
+        """The :class:`Optimum` of the C solve, with the evaluation of its fields."""
+        def tensor(a: np.ndarray | torch.Tensor) -> torch.Tensor:
+            return (torch.from_numpy(a) if isinstance(a, np.ndarray) else a).to(dtype=z0.dtype, device=z0.device)
+
+        r, n_p, n = z0.shape[0], self.objective.horizon, self.objective.n_joints
+        z, f = tensor(out["x"]), tensor(out["f"])
+        dist = tensor(out["distances"]).view(r, n_p, layout.n_capsules, problem.obstacles.count)
+        clearance = dist.flatten(2).amin(-1) if layout.n_pairs else tensor(torch.full((r, n_p), torch.inf))
+        prediction = Prediction(tensor(out["theta"]).view(r, n_p, n), tensor(problem.theta),
+                                hold_plan(self.to_plan(z), n_p), tensor(out["ee"]).view(r, n_p, 3),
+                                tensor(problem.desired).expand(r, -1, -1), dist, clearance)
+        terms_flat = tensor(out["terms"]).view(r, -1, n_p)
+        terms = {name: terms_flat[:, i] for i, name in enumerate(layout.names)}
+        iterations = torch.from_numpy(out["iterations"]).to(device=z0.device)
+        converged = torch.from_numpy(out["converged"].astype(bool)).to(device=z0.device)
+        return Optimum(z, f, iterations, converged, Evaluation(f, terms, prediction))

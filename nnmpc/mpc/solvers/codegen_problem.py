@@ -1,0 +1,117 @@
+"""The NMPC problem as two CasADi functions for generated C: the cost with its Gauss–Newton
+derivatives, and the predicted fields (docs/model.md#nmpc, docs/model.md#codegen).
+
+Built on :class:`~nnmpc.mpc.solvers.casadi_nlp.CasadiNMPC` (the same symbolic rollout, kinematics,
+distances and cost terms, tested against the torch objective), with the decision vector
+x = u / u_max (d = N_C·n, step-major) and the parameter vector p of
+:meth:`CasadiNMPC.pack <nnmpc.mpc.solvers.casadi_nlp.CasadiNMPC.pack>` (the problem data, the
+hidden layers, the adapted output layers and the offsets: adaptation never rebuilds them).
+
+- ``nnmpc_der(x, p) -> (J, g, H)``: the cost J of eq. [4] with its penalties, its exact gradient
+  g (d,) and the generalized Gauss–Newton Hessian H (d, d) of :meth:`MPCObjective.second_order
+  <nnmpc.mpc.objective.MPCObjective.second_order>`:
+  H = J_Fᵀ H_F J_F, F the predicted fields (joint angles, EE positions, capsule–obstacle
+  distances), J_F their Jacobian in x, H_F the cost's Hessian in F (exact for every term but the
+  tracking term, whose curvature is that of its quadratic majorizer, as
+  :meth:`TrackingCost.second_order <nnmpc.mpc.costs.TrackingCost.second_order>`). H is PSD.
+- ``nnmpc_fields(x, p) -> (θ̂ (N_P·n), ee (N_P·3), distances (N_P·C·M), terms (n_terms·N_P))``,
+  step-major; the terms term-major.
+
+The capsule–box distances are differentiated with their minimising segment parameter held
+(``detach_segment``, as the torch code detaches it): the same first derivatives, a smaller graph.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from nnmpc.mpc.costs import TrackingCost
+from nnmpc.mpc.objective import MPCObjective
+from nnmpc.mpc.solvers.casadi_nlp import CasadiNMPC, import_casadi
+
+__all__ = ["GaussNewtonFunctions"]
+
+
+def _tracking_curvature(ca: Any, term: TrackingCost, ee: Any, desired: Any) -> Any:
+    """The 3×3 curvature w₁ I + (w₁/s) e eᵀ of the tracking term in the EE position at one step
+    (w₁ = φ'/s, zero where D_P is clamped; :meth:`TrackingCost.second_order`)."""
+    e = ee - desired
+    s = ca.sqrt(ca.dot(e, e) + term.epsilon**2)
+    dist = s - term.epsilon if term.epsilon else s
+    inside = ca.logic_and(dist >= term.d_min, dist <= term.d_max)
+    k = term.scale * term.offset
+    dc = ca.fmin(ca.fmax(dist, term.d_min), term.d_max)
+    value = k * ca.expm1(dc - term.d_min if term.d_min else dc)
+    s = ca.fmax(s, np.finfo(np.float64).tiny)
+    w1 = ca.if_else(inside, (value + k) / s, 0.0)
+    return w1 * ca.SX.eye(3) + (w1 / s) * ca.mtimes(e, e.T)
+
+
+class GaussNewtonFunctions:
+    """``nnmpc_der`` and ``nnmpc_fields`` (module docstring) for one layout.
+
+    Args:
+        objective: the NMPC objective (a :class:`~nnmpc.predictors.joint_mlp.JointMLPPredictor`
+            model and the cost terms :class:`~nnmpc.mpc.solvers.casadi_nlp.CasadiNMPC` poses;
+            anything else raises ``TypeError``).
+        u_max: (n,) input bounds.
+        n_spheres, n_boxes: the obstacle layout S, K.
+
+    Attributes:
+        nmpc: the symbolic problem (its :meth:`~CasadiNMPC.pack` gives p).
+        functions: the two CasADi functions, in that order.
+        n_decision, n_params: d and the length of p.
+        n_fields: sizes of the four outputs of ``nnmpc_fields``.
+    """
+
+    def __init__(self, objective: MPCObjective, u_max: np.ndarray, n_spheres: int, n_boxes: int):
+        ca = import_casadi()
+        nmpc = CasadiNMPC(objective, u_max, n_spheres, n_boxes, detach_segment=True)
+        self.nmpc = nmpc
+        n, n_p = nmpc.n, nmpc.n_p
+        x, p = nmpc.x, nmpc.p
+        fields = [v for step in nmpc.thetas for v in step] + [v for step in nmpc.ees for v in step]
+        fields += [v for step in nmpc.dists for v in step]
+        field_vec = ca.vertcat(*fields)
+        sym = ca.SX.sym("F", field_vec.shape[0])
+        n_cm = len(nmpc.dists[0]) if nmpc.dists else 0
+        th = [[sym[j * n + i] for i in range(n)] for j in range(n_p)]
+        ee_off, d_off = n_p * n, n_p * (n + 3)
+        ee = [[sym[ee_off + 3 * j + i] for i in range(3)] for j in range(n_p)]
+        dist = [[sym[d_off + n_cm * j + c] for c in range(n_cm)] for j in range(n_p)]
+        theta_now = list(nmpc._take("theta"))
+        desired = nmpc._take("desired")
+        cost, other = ca.SX(0), ca.SX(0)
+        curv = ca.SX(field_vec.shape[0], field_vec.shape[0])
+        for term in objective.cost.terms.values():
+            for j in range(n_p):
+                prev = theta_now if j == 0 else th[j - 1]
+                c = nmpc._term(ca, term, th[j], prev, ee[j], desired[j], dist[j])  # type: ignore[arg-type]
+                cost = cost + c
+                if isinstance(term, TrackingCost):
+                    block = _tracking_curvature(ca, term, ca.vertcat(*ee[j]), ca.vertcat(*desired[j]))
+                    curv[ee_off + 3 * j: ee_off + 3 * j + 3, ee_off + 3 * j: ee_off + 3 * j + 3] += block
+                else:
+                    other = other + c
+        curv = curv + ca.hessian(other, sym)[0]
+        in_fields = ca.Function("nnmpc_field_cost", [sym, p], [cost, ca.gradient(cost, sym), curv])
+        c_val, c_grad, c_curv = in_fields(field_vec, p)
+        jac = ca.jacobian(field_vec, x)
+        grad = ca.mtimes(jac.T, c_grad)
+        hess = ca.mtimes(ca.mtimes(jac.T, c_curv), jac)
+        hess = 0.5 * (hess + hess.T)
+        sub = nmpc.substitute
+        terms = ca.vec(nmpc.terms)  # column-major (N_P, n_terms): term-major
+        self.functions = [
+            ca.Function("nnmpc_der", [x, p], [sub(c_val), sub(grad), sub(ca.densify(hess))]),
+            ca.Function("nnmpc_fields", [x, p], [ca.vertcat(*fields[: n_p * n]),
+                                                 ca.vertcat(*fields[n_p * n: n_p * (n + 3)]),
+                                                 sub(ca.vertcat(*fields[n_p * (n + 3):])) if n_cm else ca.SX(0, 1),
+                                                 sub(ca.densify(terms))]),
+        ]
+        self.n_decision = nmpc.n_c * n
+        self.n_params = nmpc.n_params
+        self.n_fields = (n_p * n, n_p * 3, n_p * n_cm, n_p * len(nmpc.names))
+        self.n_pairs = n_cm

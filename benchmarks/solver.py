@@ -363,7 +363,8 @@ def parse_args() -> argparse.Namespace:
     ap.add_argument("--problems", type=int, default=100, help="problems at N_P = 5, N_C = 2")
     ap.add_argument("--solvers", nargs="+", default=[SLSQP_NAME, DEFAULT, COMPILED, CODEGEN, "pnewton"],
                     choices=sorted(SOLVERS), help="solvers of figure 1 (SLSQP is always the reference)")
-    ap.add_argument("--batch", type=int, default=1024, help="distinct problems in the batched solve")
+    ap.add_argument("--batch", type=int, default=None,
+                    help="distinct problems in the batched solve (default 1024, 256 with --quick)")
     ap.add_argument("--batch-check", type=int, default=32, help="of them, solved one by one to compare")
     ap.add_argument("--horizons", type=int, nargs="+", default=[5, 10, 20, 50])
     ap.add_argument("--sweep-problems", type=int, default=20)
@@ -507,7 +508,8 @@ def main() -> None:
     compile_rows = [cold_compile(name) for name in names
                     if name in COMPILED_SOLVERS and not args.no_compile and not args.quick]
     # 3. B distinct problems in one call; 4. N_P growth (N_C = 2)
-    batch_rows = [batched_row(states, obj, u_max, 256 if args.quick else args.batch, args.batch_check, clock, name)
+    batch = args.batch or (256 if args.quick else 1024)
+    batch_rows = [batched_row(states, obj, u_max, batch, args.batch_check, clock, name)
                   for name in (DEFAULT, CODEGEN) if name == DEFAULT or name in names]
     sweep_rows = [] if args.quick else sweep(robot, probs, n_states, args, u_max, clock)
     # 5. profile of one default solve

@@ -1,6 +1,7 @@
 """solver=pgn_codegen (issue 23): the generated Gauss–Newton model equals the torch one, the C loop
 solves to pgn's cost, adaptation needs no rebuild, and it falls back without a compiler."""
 
+import ctypes
 import dataclasses
 import logging
 import shutil
@@ -12,8 +13,9 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
+from nnmpc.geometry import segment_box_sdf
 from nnmpc.mpc.costs import CostContext, paper_cost
-from nnmpc.mpc.objective import MPCObjective
+from nnmpc.mpc.objective import MPCObjective, fallback_plan
 from nnmpc.mpc.rollout import MPCProblem, Obstacles
 from nnmpc.mpc.solvers import CodegenGaussNewton, ProjectedGaussNewton
 from nnmpc.predictors.checkpoint import load_default_predictor
@@ -87,14 +89,15 @@ def test_generated_model_equals_torch_second_order(robot, objective, spheres, bo
     np.testing.assert_array_equal(p, functions.nmpc.pack(problem, model))
     z = 2 * torch.rand(b, 8, generator=g, dtype=F64) - 1
     ev, grad, hess = obj.second_order(problem, solver.to_plan(z), solver.plan_tangent())
-    der, fields = functions.functions
+    der, fields, _ = functions.functions
     for i in range(b):
-        j, gi, hi = (np.asarray(v) for v in der(z[i].numpy(), p[i]))
+        held = functions.segment_parameters(z[i].numpy(), p[i])
+        j, gi, hi = (np.asarray(v) for v in der(z[i].numpy(), p[i], held))
         np.testing.assert_allclose(float(j.item()), float(ev.total[i]), rtol=1e-12, atol=1e-10)
         np.testing.assert_allclose(gi.ravel(), grad[i].numpy(), rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(hi, hess[i].numpy(), rtol=1e-8, atol=1e-8)
         assert np.linalg.eigvalsh(hi).min() > -1e-9 * max(1.0, np.abs(hi).max())  # PSD
-        th, ee, dist, terms = (np.asarray(v).ravel() for v in fields(z[i].numpy(), p[i]))
+        th, ee, dist, terms = (np.asarray(v).ravel() for v in fields(z[i].numpy(), p[i], held))
         np.testing.assert_allclose(th, ev.prediction.theta[i].reshape(-1).numpy(), rtol=0, atol=1e-12)
         np.testing.assert_allclose(ee, ev.prediction.ee[i].reshape(-1).numpy(), rtol=0, atol=1e-12)
         np.testing.assert_allclose(dist, ev.prediction.distances[i].reshape(-1).numpy(), rtol=0, atol=1e-12)
@@ -124,7 +127,7 @@ def test_solves_to_pgn_cost_and_its_evaluation_is_exact(robot, objective, compil
     warm = torch.zeros(8, 2, 4, dtype=F64)
     res = solver.solve(problem, warm)
     assert res.method == "pgn_codegen" and not bool(res.fallback.any())
-    ref = pgn.solve(problem, warm)
+    ref = pgn.solve(problem, warm)  # two starts against the C loop's one
     ratio = (res.cost / ref.cost).numpy()
     assert np.median(ratio) < 1 + 1e-4 and ratio.max() < 1.01
     ev = pgn.evaluate(problem, res.plan)
@@ -137,6 +140,37 @@ def test_solves_to_pgn_cost_and_its_evaluation_is_exact(robot, objective, compil
     for i in (0, 5):
         one = solver.solve(problem.select(i), warm[i: i + 1])
         assert torch.equal(one.plan, res.plan[i: i + 1])
+
+
+@needs_cc
+def test_compiled_segment_parameter_gives_the_geometry_modules_distance(compiled):
+    """The C loop's segment–box minimiser: the distance at its t equals nnmpc.geometry's exact
+    segment–box distance (3000 segments: axis-parallel, points, inside, touching a face)."""
+    solver, problem = compiled
+    lib = solver.library(problem)
+    assert lib is not None
+    fn = ctypes.CDLL(str(lib.path)).nnmpc_segment_box_t
+    fn.restype = ctypes.c_double
+    fn.argtypes = [ctypes.c_void_p] * 4
+    g = torch.Generator().manual_seed(1)
+    n = 3000
+    a = 0.3 * torch.randn(n, 3, generator=g, dtype=F64)
+    b = a + 0.3 * torch.randn(n, 3, generator=g, dtype=F64)
+    b[:300, 1:] = a[:300, 1:]
+    b[300:400] = a[300:400]
+    a[400:800] *= 0.1
+    b[400:800] *= 0.1
+    h = 0.05 + 0.15 * torch.rand(n, 3, generator=g, dtype=F64)
+    a[800:900, 0] = h[800:900, 0]
+    b[800:900, 0] = h[800:900, 0]
+    c = 0.02 * torch.randn(n, 3, generator=g, dtype=F64)
+    ref = segment_box_sdf(torch.stack([a, b], 1), c, h).numpy()
+    an, bn, cn, hn = (np.ascontiguousarray(v.numpy()) for v in (a, b, c, h))
+    t = np.array([fn(an[i].ctypes.data, bn[i].ctypes.data, cn[i].ctypes.data, hn[i].ctypes.data) for i in range(n)])
+    q = np.abs(an + t[:, None] * (bn - an) - cn) - hn
+    sdf = np.linalg.norm(np.maximum(q, 0.0), axis=1) + np.minimum(q.max(1), 0.0)
+    assert int((ref < 0).sum()) > 200 and ((t >= 0) & (t <= 1)).all()
+    np.testing.assert_allclose(sdf, ref, rtol=0, atol=1e-12)
 
 
 @needs_cc
@@ -166,6 +200,19 @@ def test_adapted_weights_need_no_rebuild(robot, objective, compiled):
     assert lib is not None and not lib.compiled
 
 
+@pytest.mark.parametrize("starts", [1, 2, 3])
+def test_starts_are_the_base_solvers(robot, objective, starts):
+    """The numpy starts equal Solver.starts of the sanitised shifted plan: NaN, ±inf and values
+    beyond the bound in the previous plan, no previous plan, and one of another shape."""
+    solver = CodegenGaussNewton(objective, robot.u_max, multi_start=starts)
+    g = torch.Generator().manual_seed(starts)
+    prev = 40 * torch.randn(3, 2, 4, generator=g, dtype=F64)
+    prev[0, 1, 2], prev[1, 0, 0], prev[2, 1, 3] = float("nan"), float("inf"), -float("inf")
+    for plan in (prev, None, prev[:, :1]):
+        warm = fallback_plan(plan, (3, 2, 4), robot.u_max, F64)
+        np.testing.assert_array_equal(solver._starts(plan, 3), solver.starts(warm).numpy())
+
+
 def test_without_a_compiler_it_warns_and_solves_with_pgn(robot, objective, caplog):
     """A missing compiler: one warning, then the torch pgn with the same options (same result)."""
     g = torch.Generator().manual_seed(3)
@@ -176,7 +223,8 @@ def test_without_a_compiler_it_warns_and_solves_with_pgn(robot, objective, caplo
         solver.solve(problem, None)
     warnings = [r for r in caplog.records if "torch pgn" in r.getMessage()]
     assert len(warnings) == 1 and "no-such-cc-nnmpc" in warnings[0].getMessage()
-    ref = ProjectedGaussNewton(objective, robot.u_max, options=solver.options).solve(problem, None)
+    ref = ProjectedGaussNewton(objective, robot.u_max, multi_start=solver.multi_start,
+                               options=solver.options).solve(problem, None)
     torch.testing.assert_close(res.plan, ref.plan, rtol=0, atol=0)
 
 
@@ -234,7 +282,8 @@ def test_panda_generated_model_equals_torch(robot, inputs):
     z = 2 * torch.rand(2, 2 * n, generator=g, dtype=F64) - 1
     ev, grad, hess = obj.second_order(problem, solver.to_plan(z), solver.plan_tangent())
     for i in range(2):
-        j, gi, hi = (np.asarray(v) for v in functions.functions[0](z[i].numpy(), p[i]))
+        held = functions.segment_parameters(z[i].numpy(), p[i])
+        j, gi, hi = (np.asarray(v) for v in functions.functions[0](z[i].numpy(), p[i], held))
         np.testing.assert_allclose(float(j.item()), float(ev.total[i]), rtol=1e-12, atol=1e-10)
         np.testing.assert_allclose(gi.ravel(), grad[i].numpy(), rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(hi, hess[i].numpy(), rtol=1e-8, atol=1e-8)

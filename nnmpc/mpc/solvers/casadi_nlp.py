@@ -298,6 +298,7 @@ class CasadiNMPC:
         self.detach_segment = bool(detach_segment)
         self._segment_t: list[Any] = []
         self._segment_t_expr: list[Any] = []
+        self.segment_ends: list[list[Any]] = []  # per step and capsule: a then b (6 SX), for held t
         self.increment = model.target == "increment"
         n, n_p, S, K = self.n, self.n_p, self.n_spheres, self.n_boxes
         shapes: dict[str, tuple[int, ...]] = {
@@ -428,6 +429,7 @@ class CasadiNMPC:
                 else:
                     ends = [origins[link], origins[link + 1] if link + 1 < n else ee]
                 a_pt, b_pt = ([e[i] for i in range(3)] for e in ends)
+                self.segment_ends.append(a_pt + b_pt)
                 r_caps = float(caps_r[c_i])
                 for sp in range(S):
                     row.append(capsule_sphere_expr(ca, a_pt, b_pt, list(sph_c[j, sp]), sph_r[sp]) - r_caps)
@@ -444,6 +446,12 @@ class CasadiNMPC:
         self._segment_t.append(t)
         self._segment_t_expr.append(segment_box_t(ca, a, b, center, half))
         return segment_box_expr(ca, a, b, center, half, t)
+
+    @property
+    def segment_t(self) -> list[Any]:
+        """The held segment parameters (``detach_segment``), one per step, capsule and box in
+        that order (empty without boxes or without ``detach_segment``)."""
+        return list(self._segment_t)
 
     def substitute(self, expr: Any) -> Any:
         """``expr`` with the held segment parameters replaced by their minimisers (a no-op

@@ -37,6 +37,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import time
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -45,9 +46,8 @@ from typing import Annotated, Any
 import numpy as np
 import torch
 
-from nnmpc.mpc.objective import Evaluation
+from nnmpc.mpc.objective import Evaluation, SolveResult, fallback_plan
 from nnmpc.mpc.rollout import MPCProblem, Prediction, hold_plan
-from nnmpc.mpc.solvers.base import Optimum
 from nnmpc.mpc.solvers.gauss_newton import GaussNewtonOptions, ProjectedGaussNewton
 from nnmpc.params import gt, int_ge
 
@@ -57,7 +57,7 @@ log = logging.getLogger(__name__)
 
 _F64 = torch.float64
 _LOOP = "pgn_loop.c"
-_FUNCTIONS = ("nnmpc_der", "nnmpc_fields")
+_FUNCTIONS = ("nnmpc_der", "nnmpc_fields", "nnmpc_segments")
 _DMAX = 64  # pgn_loop.c's bound on d
 #: position-independent code whose internal calls may be inlined (no interposition), and libm
 #: calls without errno (the generated code never reads it)
@@ -89,7 +89,8 @@ class CodegenLayout:
 
     d, n_params: the sizes of x and p; offsets: each parameter block's offset in p; names: the
     cost terms (the rows of the terms output); n_capsules, n_pairs: C and C·M; sizes: the four
-    field outputs' sizes; sz_w, sz_iw: the generated functions' work sizes."""
+    field outputs' sizes; sz_w, sz_iw: the generated functions' work sizes; geometry: N_P, C, K
+    and the offsets of the box centres and half extents in p (the C loop's segment parameters)."""
 
     d: int
     n_params: int
@@ -100,6 +101,7 @@ class CodegenLayout:
     sizes: list[int]
     sz_w: int
     sz_iw: int
+    geometry: list[int]
 
 
 def _layout_digest(objective: Any, u_max: np.ndarray, n_spheres: int, n_boxes: int, compiler: str,
@@ -127,8 +129,8 @@ class CodegenLibrary:
         u_max: (n,) input bounds.
         n_spheres, n_boxes: the obstacle layout.
         compiler: the C compiler (``cc``; looked up on PATH).
-        opt_level: its optimisation flag (``-O1``: half of ``-O2``'s compile time for most of its
-            speed).
+        opt_level: its optimisation flag (``-Og``: two thirds of ``-O1``'s compile time at its
+            speed, and a third of ``-O2``'s for 85 % of its speed, on the paper's arm).
         max_instructions: the largest derivative function compiled (CasADi instructions; the
             compile time grows faster than its size: 75k take 14 s at -O1, the Panda's N_P = 10,
             N_C = 3 layout has millions). Larger layouts raise ``RuntimeError`` (remembered in the
@@ -140,7 +142,7 @@ class CodegenLibrary:
     """
 
     def __init__(self, objective: Any, u_max: np.ndarray, n_spheres: int, n_boxes: int, compiler: str = "cc",
-                 opt_level: str = "-O1", max_instructions: int = 300_000):
+                 opt_level: str = "-Og", max_instructions: int = 300_000):
         d = objective.control_horizon * objective.n_joints
         if d > _DMAX:
             raise RuntimeError(f"pgn_codegen: d = {d} decision variables, at most {_DMAX}")
@@ -164,8 +166,15 @@ class CodegenLibrary:
         lib = ctypes.CDLL(str(self.path))
         self._solve = lib.nnmpc_solve
         self._solve.restype = ctypes.c_int
+        self._solve.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 17
         self._w = np.zeros(max(self.layout.sz_w, 1))
         self._iw = np.zeros(max(self.layout.sz_iw, 1), dtype=np.int64)
+        self._geometry = np.asarray(self.layout.geometry, dtype=np.int64)
+        steps_caps = self.layout.geometry[0] * self.layout.geometry[1]
+        self._ends = np.zeros(max(6 * steps_caps, 1))
+        self._held = np.zeros(max(steps_caps * self.layout.geometry[2], 1))
+        # the addresses of the buffers that live as long as the library
+        self._fixed = [a.ctypes.data for a in (self.sizes, self._geometry, self._ends, self._held, self._iw, self._w)]
 
     def _build(self, objective: Any, u_max: np.ndarray, n_spheres: int, n_boxes: int, cc: str, opt_level: str,
                meta: Path, max_instructions: int) -> int:
@@ -187,35 +196,45 @@ class CodegenLibrary:
         layout = CodegenLayout(functions.n_decision, functions.n_params,
                                {k: b.offset for k, b in nmpc.blocks.items()}, list(nmpc.names), nmpc.n_capsules,
                                functions.n_pairs, list(functions.n_fields),
-                               max(int(f.sz_w()) for f in ca_functions), max(int(f.sz_iw()) for f in ca_functions))
+                               max(int(f.sz_w()) for f in ca_functions), max(int(f.sz_iw()) for f in ca_functions),
+                               [nmpc.n_p, nmpc.n_capsules, functions.n_boxes, nmpc.blocks["box_centers"].offset,
+                                nmpc.blocks["box_half_extents"].offset])
         _compile(cc, sources, opt_level, self.path)
         tmp = meta.with_suffix(f".{os.getpid()}.tmp")
         tmp.write_text(json.dumps(dataclasses.asdict(layout)))
         os.replace(tmp, meta)
         return 0
 
-    def solve(self, x: np.ndarray, p: np.ndarray, options: np.ndarray) -> dict[str, np.ndarray]:
-        """Solve R rows from x (R, d) with parameters p (R, n_params); returns x, f, iterations,
-        converged, evaluations (R,) and the fields at the solutions (R, size each)."""
-        rows = x.shape[0]
+    def solve(self, x: np.ndarray, p: np.ndarray, starts: int, options: np.ndarray) -> dict[str, np.ndarray]:
+        """Solve B problems from S starts each: x (B·S, d) problem-major, p (B, n_params). Returns
+        x, f, iterations, converged, evaluations (B·S,), best (B,) (each problem's best start) and
+        the fields at the best starts (B, size each)."""
+        problems = p.shape[0]
+        rows = problems * starts
         x = np.ascontiguousarray(x, dtype=np.float64).copy()
         p = np.ascontiguousarray(p, dtype=np.float64)
         out: dict[str, np.ndarray] = {"f": np.empty(rows), "iterations": np.empty(rows, dtype=np.int64),
-               "converged": np.empty(rows, dtype=np.int32), "evaluations": np.empty(rows, dtype=np.int64)}
-        fields = [np.empty((rows, int(s))) for s in self.sizes]
-        ptr = ctypes.c_void_p
-        args = [ctypes.c_int(rows), ctypes.c_int(self.layout.d), ctypes.c_int(self.layout.n_params),
-                options.ctypes.data_as(ptr),
-                x.ctypes.data_as(ptr), p.ctypes.data_as(ptr), out["f"].ctypes.data_as(ptr),
-                out["iterations"].ctypes.data_as(ptr), out["converged"].ctypes.data_as(ptr),
-                out["evaluations"].ctypes.data_as(ptr), *(a.ctypes.data_as(ptr) for a in fields),
-                self.sizes.ctypes.data_as(ptr), self._iw.ctypes.data_as(ptr), self._w.ctypes.data_as(ptr)]
+                                      "converged": np.empty(rows, dtype=np.int32),
+                                      "evaluations": np.empty(rows, dtype=np.int64),
+                                      "best": np.empty(problems, dtype=np.int64)}
+        fields = [np.empty((problems, int(s))) for s in self.sizes]
+        args = [problems, starts, self.layout.d, self.layout.n_params, options.ctypes.data, x.ctypes.data,
+                p.ctypes.data, *(out[k].ctypes.data for k in ("f", "iterations", "converged", "evaluations", "best")),
+                *(a.ctypes.data for a in fields), *self._fixed]
         code = self._solve(*args)
         if code != 0:
             raise RuntimeError(f"pgn_codegen: the compiled solve returned {code}")
         out["x"] = x
         out["theta"], out["ee"], out["distances"], out["terms"] = fields
         return out
+
+
+def _numpy(t: torch.Tensor) -> np.ndarray:
+    """A float64 numpy view (or copy) of a tensor."""
+    t = t.detach()
+    if t.dtype != _F64 or t.device.type != "cpu":
+        t = t.to(device="cpu", dtype=_F64)
+    return t.numpy()
 
 
 def _generate(function: Any, name: str) -> str:
@@ -265,7 +284,8 @@ class CodegenGaussNewton(ProjectedGaussNewton):
     """Projected Gauss–Newton in generated C (see the module docstring).
 
     Args (besides :class:`~nnmpc.mpc.solvers.gauss_newton.ProjectedGaussNewton`'s; options are
-    :class:`CodegenOptions`):
+    :class:`CodegenOptions`; ``multi_start`` defaults to 1, the warm start: one start of the C loop
+    reaches pgn's cost from two on the tuning problems, ``benchmarks/solver.py --codegen-tune``):
         compiler: the C compiler.
         opt_level: its optimisation flag.
         max_instructions: the largest layout compiled (:class:`CodegenLibrary`); larger ones
@@ -275,8 +295,8 @@ class CodegenGaussNewton(ProjectedGaussNewton):
     name = "pgn_codegen"
     Options = CodegenOptions
 
-    def __init__(self, objective: Any, u_max: float | torch.Tensor, multi_start: int = 2, seed: int = 0,
-                 dtype: torch.dtype = torch.float64, compiler: str = "cc", opt_level: str = "-O1",
+    def __init__(self, objective: Any, u_max: float | torch.Tensor, multi_start: int = 1, seed: int = 0,
+                 dtype: torch.dtype = torch.float64, compiler: str = "cc", opt_level: str = "-Og",
                  max_instructions: int = 300_000, options: CodegenOptions | None = None, **values: Any):
         from nnmpc.params import options_from
 
@@ -284,6 +304,7 @@ class CodegenGaussNewton(ProjectedGaussNewton):
         super().__init__(objective, u_max, multi_start, seed, dtype, options=opts)
         self.compiler, self.opt_level, self.max_instructions = str(compiler), str(opt_level), int(max_instructions)
         self._layouts: dict[tuple[int, int], CodegenLibrary | None] = {}
+        self._u_max_np = self.u_max.detach().to(_F64).cpu().numpy()
         self.build_time = 0.0  # s, the last build (and compile, unless cached) of a layout
         self._options = np.array([opts.max_iter, opts.extra_iter, opts.tol, opts.gtol, opts.initial_damping,
                                   opts.curvature_floor, opts.extra_tol], dtype=np.float64)
@@ -295,8 +316,6 @@ class CodegenGaussNewton(ProjectedGaussNewton):
         key = (0 if obs.sphere_centers is None else obs.sphere_centers.shape[2],
                0 if obs.box_centers is None else obs.box_centers.shape[1])
         if key not in self._layouts:
-            import time
-
             start = time.perf_counter()
             try:
                 self._layouts[key] = CodegenLibrary(self.objective, self.u_max.detach().cpu().numpy(), *key,
@@ -308,14 +327,57 @@ class CodegenGaussNewton(ProjectedGaussNewton):
             self.build_time = time.perf_counter() - start
         return self._layouts[key]
 
-    def optimize(self, problem: MPCProblem, z0: torch.Tensor, counter: list[int]) -> Optimum:
+    def solve(self, problem: MPCProblem, previous_plan: torch.Tensor | None = None) -> SolveResult:
+        """:meth:`Solver.solve <nnmpc.mpc.solvers.base.Solver.solve>`: in C where the layout is
+        compiled (no torch ops but packing and the result), else pgn's solve."""
+        if self.library(problem) is None:
+            return super().solve(problem, previous_plan)
+        with torch.no_grad():
+            return self._solve(problem, previous_plan)
+
+    def _solve(self, problem: MPCProblem, previous_plan: torch.Tensor | None) -> SolveResult:
         lib = self.library(problem)
         if lib is None:
-            return super().optimize(problem, z0, counter)
-        p = self.pack(problem, lib.layout)
-        out = lib.solve(z0.detach().to(_F64).cpu().numpy(), p, self._options)
-        counter[0] += int(out["evaluations"].max(initial=0))
-        return self._optimum(problem, out, lib.layout, z0)
+            return super()._solve(problem, previous_plan)
+        start = time.perf_counter()
+        problem = problem.to(dtype=self.dtype)
+        batch, starts = problem.batch_size, self.multi_start
+        out = lib.solve(self._starts(previous_plan, batch), self.pack(problem, lib.layout), starts, self._options)
+        best = np.arange(batch) * starts + out["best"]
+        z = torch.from_numpy(out["x"][best]).to(dtype=self.dtype, device=problem.theta.device)
+        plan = self.to_plan(z)
+        evaluation = self._evaluation(problem, out, lib.layout, plan)
+        device = z.device
+        iterations = torch.from_numpy(out["iterations"].reshape(batch, starts).sum(1)).to(device)
+        converged = torch.from_numpy(out["converged"][best].astype(bool)).to(device)
+        evaluations = int(out["evaluations"].reshape(batch, starts).sum(1).max(initial=0))
+        if not np.isfinite(out["f"][best]).all():  # the base class's fallback
+            return self._result(problem, plan, previous_plan, iterations, converged, evaluations, start, evaluation)
+        # every row is finite and inside the box (the C loop clips every iterate)
+        return SolveResult(u=plan[:, 0].clone(), plan=plan, prediction=evaluation.prediction, cost=evaluation.total,
+                           terms=evaluation.terms, iterations=iterations, evaluations=evaluations,
+                           solve_time=time.perf_counter() - start, converged=converged,
+                           fallback=torch.zeros(batch, dtype=torch.bool, device=device),
+                           status="ok" if bool(converged.all()) else "max_iter", method=self.name)
+
+    def _starts(self, previous_plan: torch.Tensor | None, batch: int) -> np.ndarray:
+        """The starts x (B·S, d) of :meth:`Solver.starts <nnmpc.mpc.solvers.base.Solver.starts>`
+        (the shifted previous plan made safe, zero input, then random starts), in numpy for S ≤ 2."""
+        n_c, n = self.objective.control_horizon, self.objective.n_joints
+        if self.multi_start > 2 or (previous_plan is not None and previous_plan.device.type != "cpu"):
+            warm = fallback_plan(previous_plan, self.plan_shape(batch), self.u_max, self.dtype)
+            return self.starts(warm).detach().to(_F64).cpu().numpy()
+        u_max = self._u_max_np
+        if previous_plan is None or tuple(previous_plan.shape) != (batch, n_c, n):
+            z0 = np.zeros((batch, n_c * n))
+        else:
+            plan = previous_plan.detach().to(_F64).numpy()
+            shifted = np.concatenate([plan[:, 1:], plan[:, -1:]], 1) if n_c > 1 else plan
+            z0 = np.clip(np.nan_to_num(shifted / u_max, nan=0.0, posinf=1.0, neginf=-1.0), -1.0, 1.0)
+            z0 = z0.reshape(batch, n_c * n)
+        if self.multi_start == 1:
+            return np.ascontiguousarray(z0)
+        return np.stack([z0, np.zeros_like(z0)], 1).reshape(batch * 2, n_c * n)
 
     def pack(self, problem: MPCProblem, layout: Any) -> np.ndarray:
         """p (R, n_params) of R problems, as :meth:`CasadiNMPC.pack
@@ -349,28 +411,28 @@ class CodegenGaussNewton(ProjectedGaussNewton):
             if value is None:
                 continue
             first = layout.offsets["w_hidden" if name == "hidden" else name]
-            size = value[0].numel()
-            v = value.detach().to(device="cpu", dtype=_F64).numpy().reshape(value.shape[0], size)
+            v = _numpy(value)
+            size = v[0].size
+            v = v.reshape(v.shape[0], size)
             if v.shape[0] not in (1, rows):
                 v = np.repeat(v, rows // v.shape[0], axis=0)
             out[:, first: first + size] = v
         return out
 
-    def _optimum(self, problem: MPCProblem, out: dict[str, np.ndarray], layout: CodegenLayout, z0: torch.Tensor
-                 ) -> Optimum:
-        """The :class:`Optimum` of the C solve, with the evaluation of its fields."""
+    def _evaluation(self, problem: MPCProblem, out: dict[str, np.ndarray], layout: CodegenLayout, plan: torch.Tensor
+                    ) -> Evaluation:
+        """The :class:`Evaluation` of ``plan`` (B, N_C, n), the best starts, from the fields the C
+        solve returned."""
         def tensor(a: np.ndarray | torch.Tensor) -> torch.Tensor:
-            return (torch.from_numpy(a) if isinstance(a, np.ndarray) else a).to(dtype=z0.dtype, device=z0.device)
+            t = torch.from_numpy(a) if isinstance(a, np.ndarray) else a
+            return t if t.dtype == plan.dtype and t.device == plan.device else t.to(dtype=plan.dtype, device=plan.device)
 
-        r, n_p, n = z0.shape[0], self.objective.horizon, self.objective.n_joints
-        z, f = tensor(out["x"]), tensor(out["f"])
-        dist = tensor(out["distances"]).view(r, n_p, layout.n_capsules, problem.obstacles.count)
-        clearance = dist.flatten(2).amin(-1) if layout.n_pairs else tensor(torch.full((r, n_p), torch.inf))
-        prediction = Prediction(tensor(out["theta"]).view(r, n_p, n), tensor(problem.theta),
-                                hold_plan(self.to_plan(z), n_p), tensor(out["ee"]).view(r, n_p, 3),
-                                tensor(problem.desired).expand(r, -1, -1), dist, clearance)
-        terms_flat = tensor(out["terms"]).view(r, -1, n_p)
-        terms = {name: terms_flat[:, i] for i, name in enumerate(layout.names)}
-        iterations = torch.from_numpy(out["iterations"]).to(device=z0.device)
-        converged = torch.from_numpy(out["converged"].astype(bool)).to(device=z0.device)
-        return Optimum(z, f, iterations, converged, Evaluation(f, terms, prediction))
+        b, n_p, n = plan.shape[0], self.objective.horizon, self.objective.n_joints
+        f = tensor(out["f"][np.arange(b) * self.multi_start + out["best"]])
+        dist = tensor(out["distances"]).view(b, n_p, layout.n_capsules, problem.obstacles.count)
+        clearance = dist.flatten(2).amin(-1) if layout.n_pairs else tensor(torch.full((b, n_p), torch.inf))
+        prediction = Prediction(tensor(out["theta"]).view(b, n_p, n), tensor(problem.theta),
+                                hold_plan(plan, n_p), tensor(out["ee"]).view(b, n_p, 3),
+                                tensor(problem.desired).expand(b, -1, -1), dist, clearance)
+        terms_flat = tensor(out["terms"]).view(b, -1, n_p)
+        return Evaluation(f, {name: terms_flat[:, i] for i, name in enumerate(layout.names)}, prediction)

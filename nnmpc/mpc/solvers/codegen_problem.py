@@ -1,5 +1,5 @@
-"""The NMPC problem as two CasADi functions for generated C: the cost with its Gauss–Newton
-derivatives, and the predicted fields (docs/model.md#nmpc, docs/model.md#codegen).
+"""The NMPC problem as CasADi functions for generated C: the cost with its Gauss–Newton
+derivatives, the predicted fields, and the capsule axes (docs/model.md#nmpc, docs/model.md#codegen).
 
 Built on :class:`~nnmpc.mpc.solvers.casadi_nlp.CasadiNMPC` (the same symbolic rollout, kinematics,
 distances and cost terms, tested against the torch objective), with the decision vector
@@ -7,18 +7,22 @@ x = u / u_max (d = N_C·n, step-major) and the parameter vector p of
 :meth:`CasadiNMPC.pack <nnmpc.mpc.solvers.casadi_nlp.CasadiNMPC.pack>` (the problem data, the
 hidden layers, the adapted output layers and the offsets: adaptation never rebuilds them).
 
-- ``nnmpc_der(x, p) -> (J, g, H)``: the cost J of eq. [4] with its penalties, its exact gradient
+- ``nnmpc_der(x, p, t) -> (J, g, H)``: the cost J of eq. [4] with its penalties, its exact gradient
   g (d,) and the generalized Gauss–Newton Hessian H (d, d) of :meth:`MPCObjective.second_order
   <nnmpc.mpc.objective.MPCObjective.second_order>`:
   H = J_Fᵀ H_F J_F, F the predicted fields (joint angles, EE positions, capsule–obstacle
   distances), J_F their Jacobian in x, H_F the cost's Hessian in F (exact for every term but the
   tracking term, whose curvature is that of its quadratic majorizer, as
   :meth:`TrackingCost.second_order <nnmpc.mpc.costs.TrackingCost.second_order>`). H is PSD.
-- ``nnmpc_fields(x, p) -> (θ̂ (N_P·n), ee (N_P·3), distances (N_P·C·M), terms (n_terms·N_P))``,
+- ``nnmpc_fields(x, p, t) -> (θ̂ (N_P·n), ee (N_P·3), distances (N_P·C·M), terms (n_terms·N_P))``,
   step-major; the terms term-major.
+- ``nnmpc_segments(x, p) -> (N_P·C·6)``: the capsule axes' end points a, b per step and capsule.
 
-The capsule–box distances are differentiated with their minimising segment parameter held
-(``detach_segment``, as the torch code detaches it): the same first derivatives, a smaller graph.
+The capsule–box distances read their segment parameter from the input t (N_P·C·K, step, capsule,
+box), the minimiser of :func:`~nnmpc.mpc.solvers.casadi_nlp.segment_box_t` that the C loop
+computes from ``nnmpc_segments`` (``pgn_loop.c``, with branches: the penetrating case's 17
+candidates only where a segment meets the box). The derivatives are taken with t held, as the
+torch code detaches it: by the envelope theorem the same first derivatives, from a smaller graph.
 """
 
 from __future__ import annotations
@@ -50,7 +54,7 @@ def _tracking_curvature(ca: Any, term: TrackingCost, ee: Any, desired: Any) -> A
 
 
 class GaussNewtonFunctions:
-    """``nnmpc_der`` and ``nnmpc_fields`` (module docstring) for one layout.
+    """``nnmpc_der``, ``nnmpc_fields`` and ``nnmpc_segments`` (module docstring) for one layout.
 
     Args:
         objective: the NMPC objective (a :class:`~nnmpc.predictors.joint_mlp.JointMLPPredictor`
@@ -61,7 +65,7 @@ class GaussNewtonFunctions:
 
     Attributes:
         nmpc: the symbolic problem (its :meth:`~CasadiNMPC.pack` gives p).
-        functions: the two CasADi functions, in that order.
+        functions: the three CasADi functions, in that order.
         n_decision, n_params: d and the length of p.
         n_fields: sizes of the four outputs of ``nnmpc_fields``.
     """
@@ -102,15 +106,21 @@ class GaussNewtonFunctions:
         grad = ca.mtimes(jac.T, c_grad)
         hess = ca.mtimes(ca.mtimes(jac.T, c_curv), jac)
         hess = 0.5 * (hess + hess.T)
-        sub = nmpc.substitute
         terms = ca.vec(nmpc.terms)  # column-major (N_P, n_terms): term-major
+        held = ca.vertcat(*nmpc.segment_t) if nmpc.segment_t else ca.SX(0, 1)
         self.functions = [
-            ca.Function("nnmpc_der", [x, p], [sub(c_val), sub(grad), sub(ca.densify(hess))]),
-            ca.Function("nnmpc_fields", [x, p], [ca.vertcat(*fields[: n_p * n]),
-                                                 ca.vertcat(*fields[n_p * n: n_p * (n + 3)]),
-                                                 sub(ca.vertcat(*fields[n_p * (n + 3):])) if n_cm else ca.SX(0, 1),
-                                                 sub(ca.densify(terms))]),
+            ca.Function("nnmpc_der", [x, p, held], [c_val, grad, ca.densify(hess)]),
+            ca.Function("nnmpc_fields", [x, p, held], [ca.vertcat(*fields[: n_p * n]),
+                                                       ca.vertcat(*fields[n_p * n: n_p * (n + 3)]),
+                                                       ca.vertcat(*fields[n_p * (n + 3):]) if n_cm else ca.SX(0, 1),
+                                                       ca.densify(terms)]),
+            ca.Function("nnmpc_segments", [x, p], [ca.vertcat(*[v for ends in nmpc.segment_ends for v in ends])]),
         ]
+        #: t(x, p): the minimisers the C loop computes, symbolic (a reference for tests)
+        self.segment_parameters = ca.Function("nnmpc_t", [x, p], [ca.vertcat(*nmpc._segment_t_expr)
+                                                                 if nmpc.segment_t else ca.SX(0, 1)])
+        self.n_boxes = int(n_boxes)
+        self.n_held = len(nmpc.segment_t)
         self.n_decision = nmpc.n_c * n
         self.n_params = nmpc.n_params
         self.n_fields = (n_p * n, n_p * 3, n_p * n_cm, n_p * len(nmpc.names))

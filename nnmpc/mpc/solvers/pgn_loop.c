@@ -1,5 +1,10 @@
 /* Projected Levenberg–Marquardt on the box [-1, 1]^d, one row at a time, over the generated
- * functions nnmpc_der and nnmpc_fields (nnmpc/mpc/solvers/codegen.py, docs/model.md#codegen).
+ * functions nnmpc_der, nnmpc_fields and nnmpc_segments (nnmpc/mpc/solvers/codegen.py,
+ * docs/model.md#codegen).
+ *
+ * Before each evaluation the capsule-box distances' segment parameters t are computed here from the
+ * capsule axes (segment_box_t: the algorithm of nnmpc.geometry.segment_box_sdf, with branches) and
+ * passed to the generated functions, which differentiate with t held.
  *
  * Per row: the free set (a coordinate at a bound whose gradient points outward is fixed), the
  * damped Gauss-Newton step (H_f + (floor + mu) I) s = g_f by Cholesky (H is PSD), the candidate
@@ -16,6 +21,7 @@ typedef long long int casadi_int;
 
 int nnmpc_der(const double** arg, double** res, casadi_int* iw, double* w, int mem);
 int nnmpc_fields(const double** arg, double** res, casadi_int* iw, double* w, int mem);
+int nnmpc_segments(const double** arg, double** res, casadi_int* iw, double* w, int mem);
 
 #define EDGE (1.0 - 1e-12)
 #define MU_MAX 1e12
@@ -25,8 +31,107 @@ enum { O_MAX_ITER, O_EXTRA_ITER, O_TOL, O_GTOL, O_INITIAL_DAMPING, O_FLOOR, O_EX
 
 static casadi_int* IW; /* integer work of the generated functions (set per call of nnmpc_solve) */
 
-static int der(const double* x, const double* p, double* f, double* g, double* h, double* w) {
+/* The layout of the segment parameters (set per call of nnmpc_solve): steps N_P, capsules C, boxes
+ * K, the offsets of the box centres and half extents (K, 3) in p, and scratch for the axes and t. */
+static long long N_STEPS, N_CAPS, N_BOXES, OFF_BOX_C, OFF_BOX_H;
+static double *ENDS, *HELD;
+
+static double clip(double x, double lo, double hi) { return fmin(fmax(x, lo), hi); }
+
+/* F'(t)/2 of F(t) = sum relu(|u + t d| - h)^2 (the squared distance of the segment point to the box). */
+static double half_slope(const double* u, const double* d, const double* h, double t) {
+    double out = 0.0;
+    for (int i = 0; i < 3; ++i) {
+        double x = u[i] + t * d[i];
+        out += (x - clip(x, -h[i], h[i])) * d[i];
+    }
+    return out;
+}
+
+/* The segment parameter t in [0, 1] of min_t sdf_box(a + t (b - a)) (box centre c, half extents h):
+ * the root of F' between its knots when the segment misses the box, else the minimum of the upper
+ * envelope of six lines over t = 0, 1 and their 15 crossings (first minimal candidate). */
+static double segment_box_t(const double* a, const double* b, const double* c, const double* h) {
+    double u[3], d[3], knots[8], x[3];
+    for (int i = 0; i < 3; ++i) {
+        u[i] = a[i] - c[i];
+        d[i] = b[i] - a[i];
+    }
+    knots[0] = 0.0;
+    knots[1] = 1.0;
+    for (int sg = 0; sg < 2; ++sg)
+        for (int i = 0; i < 3; ++i) {
+            double sign = sg ? -1.0 : 1.0;
+            knots[2 + 3 * sg + i] = clip(d[i] != 0.0 ? (sign * h[i] - u[i]) / d[i] : 0.0, 0.0, 1.0);
+        }
+    double t_lo = 0.0, t_hi = 1.0;
+    for (int k = 0; k < 8; ++k) {
+        int neg = half_slope(u, d, h, knots[k]) < 0.0;
+        t_lo = fmax(t_lo, neg ? knots[k] : 0.0);
+        t_hi = fmin(t_hi, neg ? 1.0 : knots[k]);
+    }
+    double g_lo = half_slope(u, d, h, t_lo), g_hi = half_slope(u, d, h, t_hi), denom = g_hi - g_lo;
+    double t_out = t_lo + clip(denom > 0.0 ? -g_lo / denom : 0.0, 0.0, 1.0) * (t_hi - t_lo);
+    double gap2 = 0.0;
+    for (int i = 0; i < 3; ++i) {
+        x[i] = u[i] + t_out * d[i];
+        double e = x[i] - clip(x[i], -h[i], h[i]);
+        gap2 += e * e;
+    }
+    double su = fmax(fmax(fabs(u[0]), fabs(u[1])), fabs(u[2]));
+    double sd = fmax(fmax(fabs(d[0]), fabs(d[1])), fabs(d[2]));
+    double tol = 64.0 * 2.220446049250313e-16 * (su + sd + fmax(fmax(h[0], h[1]), h[2]));
+    if (!(gap2 <= tol * tol)) return t_out;
+    double sl[6], cl[6];
+    for (int i = 0; i < 3; ++i) {
+        sl[i] = d[i];
+        sl[3 + i] = -d[i];
+        cl[i] = u[i] - h[i];
+        cl[3 + i] = -u[i] - h[i];
+    }
+    double best_v = INFINITY, best_t = 0.0;
+    for (int q = -2; q < 15; ++q) { /* t = 0, t = 1, then the 15 pairs in itertools.combinations order */
+        double t;
+        if (q < 0) {
+            t = q == -2 ? 0.0 : 1.0;
+        } else {
+            int i = 0, j = 1, r = q;
+            while (r >= 5 - i) { r -= 5 - i; ++i; }
+            j = i + 1 + r;
+            double ds = sl[i] - sl[j];
+            t = clip(ds != 0.0 ? (cl[j] - cl[i]) / ds : 0.0, 0.0, 1.0);
+        }
+        double env = sl[0] * t + cl[0];
+        for (int k = 1; k < 6; ++k) env = fmax(env, sl[k] * t + cl[k]);
+        if (q == -2 || env < best_v) {
+            best_v = env;
+            best_t = t;
+        }
+    }
+    return best_v <= 0.0 ? best_t : t_out;
+}
+
+/* segment_box_t for callers of the library (tests). */
+double nnmpc_segment_box_t(const double* a, const double* b, const double* c, const double* h) {
+    return segment_box_t(a, b, c, h);
+}
+
+/* The held segment parameters at x into HELD (nothing without boxes). */
+static int held(const double* x, const double* p, double* w) {
+    if (N_BOXES == 0) return 0;
     const double* arg[2] = {x, p};
+    double* res[1] = {ENDS};
+    if (nnmpc_segments(arg, res, IW, w, 0)) return 1;
+    for (long long jc = 0; jc < N_STEPS * N_CAPS; ++jc)
+        for (long long k = 0; k < N_BOXES; ++k)
+            HELD[jc * N_BOXES + k] = segment_box_t(ENDS + 6 * jc, ENDS + 6 * jc + 3, p + OFF_BOX_C + 3 * k,
+                                                   p + OFF_BOX_H + 3 * k);
+    return 0;
+}
+
+static int der(const double* x, const double* p, double* f, double* g, double* h, double* w) {
+    if (held(x, p, w)) return 1;
+    const double* arg[3] = {x, p, HELD};
     double* res[3] = {f, g, h};
     return nnmpc_der(arg, res, IW, w, 0);
 }
@@ -172,19 +277,43 @@ static int solve_row(double* x, const double* p, const double* opt, int d, doubl
     return evals;
 }
 
-/* Solve `rows` rows: x (rows, d) in place, p (rows, n_p); the fields at the solutions into
- * theta, ee, dist, terms (rows, each size); evals (rows,) derivative evaluations. */
-int nnmpc_solve(int rows, int d, int n_p, const double* opt, double* x, const double* p, double* f,
-                long long* iters, int* converged, long long* evals, double* theta, double* ee, double* dist,
-                double* terms, const long long* sizes, casadi_int* iw, double* w) {
+/* Solve the S starts of each of B problems: x (B*S, d) in place (problem-major), p (B, n_p) one row
+ * per problem; f, iters, converged, evals (B*S,); best (B,) each problem's best start (the first
+ * within 1e-11 (1 + |min|) of the lowest finite cost, as nnmpc.mpc.solvers.base.first_best; 0 if
+ * none is finite) and the fields at it into theta, ee, dist, terms (B, each size). */
+int nnmpc_solve(int problems, int starts, int d, int n_p, const double* opt, double* x, const double* p, double* f,
+                long long* iters, int* converged, long long* evals, long long* best, double* theta, double* ee,
+                double* dist, double* terms, const long long* sizes, const long long* geometry, double* ends,
+                double* held_t, casadi_int* iw, double* w) {
     if (d > DMAX) return -1;
     IW = iw;
-    for (int r = 0; r < rows; ++r) {
-        double* xr = x + (long long)r * d;
-        const double* pr = p + (long long)r * n_p;
-        evals[r] = solve_row(xr, pr, opt, d, f + r, iters + r, converged + r, w);
-        const double* arg[2] = {xr, pr};
-        double* res[4] = {theta + r * sizes[0], ee + r * sizes[1], dist + r * sizes[2], terms + r * sizes[3]};
+    N_STEPS = geometry[0];
+    N_CAPS = geometry[1];
+    N_BOXES = geometry[2];
+    OFF_BOX_C = geometry[3];
+    OFF_BOX_H = geometry[4];
+    ENDS = ends;
+    HELD = held_t;
+    for (int b = 0; b < problems; ++b) {
+        const double* pr = p + (long long)b * n_p;
+        double low = INFINITY;
+        for (int s = 0; s < starts; ++s) {
+            long long r = (long long)b * starts + s;
+            evals[r] = solve_row(x + r * d, pr, opt, d, f + r, iters + r, converged + r, w);
+            if (f[r] < low) low = f[r];
+        }
+        int pick = 0;
+        if (isfinite(low))
+            for (int s = 0; s < starts; ++s)
+                if (f[(long long)b * starts + s] <= low + 1e-11 * (1.0 + fabs(low))) {
+                    pick = s;
+                    break;
+                }
+        best[b] = pick;
+        const double* xb = x + ((long long)b * starts + pick) * d;
+        if (held(xb, pr, w)) return -2;
+        const double* arg[3] = {xb, pr, held_t};
+        double* res[4] = {theta + b * sizes[0], ee + b * sizes[1], dist + b * sizes[2], terms + b * sizes[3]};
         if (nnmpc_fields(arg, res, iw, w, 0)) return -2;
     }
     return 0;

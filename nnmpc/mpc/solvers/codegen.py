@@ -425,7 +425,8 @@ class CodegenGaussNewton(ProjectedGaussNewton):
         solve returned."""
         def tensor(a: np.ndarray | torch.Tensor) -> torch.Tensor:
             t = torch.from_numpy(a) if isinstance(a, np.ndarray) else a
-            return t if t.dtype == plan.dtype and t.device == plan.device else t.to(dtype=plan.dtype, device=plan.device)
+            same = t.dtype == plan.dtype and t.device == plan.device
+            return t if same else t.to(dtype=plan.dtype, device=plan.device)
 
         b, n_p, n = plan.shape[0], self.objective.horizon, self.objective.n_joints
         f = tensor(out["f"][np.arange(b) * self.multi_start + out["best"]])

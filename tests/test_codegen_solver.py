@@ -89,22 +89,25 @@ def test_generated_model_equals_torch_second_order(robot, objective, spheres, bo
     np.testing.assert_array_equal(p, functions.nmpc.pack(problem, model))
     z = 2 * torch.rand(b, 8, generator=g, dtype=F64) - 1
     ev, grad, hess = obj.second_order(problem, solver.to_plan(z), solver.plan_tangent())
-    der, fields, _ = functions.functions
+    _, fields, _ = functions.functions
+    compared = 0
     for i in range(b):
         held = functions.segment_parameters(z[i].numpy(), p[i])
-        j, gi, hi = (np.asarray(v) for v in der(z[i].numpy(), p[i], held))
-        np.testing.assert_allclose(float(j.item()), float(ev.total[i]), rtol=1e-12, atol=1e-10)
+        j, gi, hi = functions.gauss_newton(z[i].numpy(), p[i])
+        np.testing.assert_allclose(j, float(ev.total[i]), rtol=1e-12, atol=1e-10)
+        assert np.linalg.eigvalsh(hi).min() > -1e-9 * max(1.0, np.abs(hi).max())  # PSD
+        if boxes and bool((ev.prediction.distances[i, :, :, spheres:] < 0).any()):
+            continue  # a vertex of the penetrating case: its held lines come from the C loop (compiled test)
+        compared += 1
         np.testing.assert_allclose(gi.ravel(), grad[i].numpy(), rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(hi, hess[i].numpy(), rtol=1e-8, atol=1e-8)
-        assert np.linalg.eigvalsh(hi).min() > -1e-9 * max(1.0, np.abs(hi).max())  # PSD
         th, ee, dist, terms = (np.asarray(v).ravel() for v in fields(z[i].numpy(), p[i], held))
         np.testing.assert_allclose(th, ev.prediction.theta[i].reshape(-1).numpy(), rtol=0, atol=1e-12)
         np.testing.assert_allclose(ee, ev.prediction.ee[i].reshape(-1).numpy(), rtol=0, atol=1e-12)
         np.testing.assert_allclose(dist, ev.prediction.distances[i].reshape(-1).numpy(), rtol=0, atol=1e-12)
         for k, name in enumerate(functions.nmpc.names):
             np.testing.assert_allclose(terms[5 * k: 5 * k + 5], ev.terms[name][i].numpy(), rtol=1e-12, atol=1e-10)
-    if boxes:
-        assert bool((ev.prediction.distances < 0).any() | (ev.prediction.distances < 0.05).any())
+    assert compared >= 2
 
 
 needs_cc = pytest.mark.skipif(not HAS_CC, reason="no C compiler")
@@ -140,6 +143,26 @@ def test_solves_to_pgn_cost_and_its_evaluation_is_exact(robot, objective, compil
     for i in (0, 5):
         one = solver.solve(problem.select(i), warm[i: i + 1])
         assert torch.equal(one.plan, res.plan[i: i + 1])
+
+
+@needs_cc
+def test_compiled_derivatives_equal_torch(robot, objective, compiled):
+    """What each C iteration evaluates (held segment parameters from the C minimiser, the generated
+    derivative function, the run-time sparse product J_Fᵀ H_F J_F) equals MPCObjective.second_order,
+    penetrated boxes included (the vertex of two envelope lines moves with the segment)."""
+    solver, problem = compiled
+    lib = solver.library(problem)
+    assert lib is not None
+    g = torch.Generator().manual_seed(21)
+    z = 2 * torch.rand(8, 8, generator=g, dtype=F64) - 1
+    ev, grad, hess = objective.second_order(problem, solver.to_plan(z), solver.plan_tangent())
+    p = solver.pack(problem, lib.layout)
+    assert int((ev.prediction.distances[..., 1:] < -0.03).flatten(1).any(1).sum()) >= 3  # deep in the box
+    for i in range(8):
+        j, gi, hi = lib.gauss_newton(z[i].numpy(), p[i])
+        np.testing.assert_allclose(j, float(ev.total[i]), rtol=1e-12, atol=1e-10)
+        np.testing.assert_allclose(gi, grad[i].numpy(), rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(hi, hess[i].numpy(), rtol=1e-8, atol=1e-8)
 
 
 @needs_cc
@@ -282,9 +305,8 @@ def test_panda_generated_model_equals_torch(robot, inputs):
     z = 2 * torch.rand(2, 2 * n, generator=g, dtype=F64) - 1
     ev, grad, hess = obj.second_order(problem, solver.to_plan(z), solver.plan_tangent())
     for i in range(2):
-        held = functions.segment_parameters(z[i].numpy(), p[i])
-        j, gi, hi = (np.asarray(v) for v in functions.functions[0](z[i].numpy(), p[i], held))
-        np.testing.assert_allclose(float(j.item()), float(ev.total[i]), rtol=1e-12, atol=1e-10)
+        j, gi, hi = functions.gauss_newton(z[i].numpy(), p[i])
+        np.testing.assert_allclose(j, float(ev.total[i]), rtol=1e-12, atol=1e-10)
         np.testing.assert_allclose(gi.ravel(), grad[i].numpy(), rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(hi, hess[i].numpy(), rtol=1e-8, atol=1e-8)
 

@@ -266,11 +266,12 @@ class CasadiNMPC:
         objective: the NMPC objective whose model, kinematics, cost and horizons are posed.
         u_max: (n,) input bounds (x = u / u_max).
         n_spheres, n_boxes: obstacle layout S, K.
-        detach_segment: the capsule–box distances read their segment parameters from the
-            symbols ``segment_t`` (whose values are ``segment_t_expr``, the minimisers) instead
-            of the minimisers' expressions: differentiate with them held, then substitute
-            (first derivatives unchanged; for first-order models of the problem, not for the
-            exact Hessian IPOPT uses). ``function``, ``gradient`` and ``total`` are substituted.
+        detach_segment: the capsule–box distances read their segment parameters from held
+            symbols (``segment_t``: t, or the two envelope lines whose crossing it is, see
+            :meth:`_segment_box`) instead of the minimisers' expressions: differentiate with
+            them held (the same first derivatives; for first-order models of the problem, not
+            for the exact Hessian IPOPT uses). ``function``, ``gradient`` and ``total`` have
+            them substituted by the minimiser.
 
     Attributes:
         function: ``J(x, p) -> (J, terms (N_P, n_terms))``, SX.
@@ -438,19 +439,38 @@ class CasadiNMPC:
             dists.append(row)
         return ees, dists
 
+    #: held parameters per capsule–box pair with ``detach_segment``: t, the vertex flag, and the
+    #: one-hot choices of the two envelope lines that cross there (6 each)
+    HELD_PER_PAIR = 14
+
     def _segment_box(self, ca: Any, a: list, b: list, center: list, half: list) -> Any:
-        """A capsule axis–box distance; with ``detach_segment`` at a held symbol t."""
+        """A capsule axis–box distance; with ``detach_segment`` at held parameters: the segment
+        parameter t, or, where the penetrating case's optimum is the crossing of two envelope
+        lines i, j (flag 1, their one-hot choices w_i, w_j), that crossing
+        t = (c_j − c_i) / (s_i − s_j) recomputed from the segment, so that the derivative is the
+        moving vertex's (as :func:`nnmpc.geometry.segment_box_sdf` does)."""
         if not self.detach_segment:
             return segment_box_expr(ca, a, b, center, half)
-        t = ca.SX.sym(f"t{len(self._segment_t)}")
-        self._segment_t.append(t)
-        self._segment_t_expr.append(segment_box_t(ca, a, b, center, half))
-        return segment_box_expr(ca, a, b, center, half, t)
+        k = len(self._segment_t) // self.HELD_PER_PAIR
+        held = [ca.SX.sym(f"t{k}_{i}") for i in range(self.HELD_PER_PAIR)]
+        self._segment_t.extend(held)
+        self._segment_t_expr.extend([segment_box_t(ca, a, b, center, half)] + [ca.SX(0.0)] * 13)
+        u = [a[i] - center[i] for i in range(3)]
+        d = [b[i] - a[i] for i in range(3)]
+        slopes = d + [-di for di in d]
+        offsets = [u[i] - half[i] for i in range(3)] + [-u[i] - half[i] for i in range(3)]
+        s_i = sum(held[2 + q] * slopes[q] for q in range(6))
+        s_j = sum(held[8 + q] * slopes[q] for q in range(6))
+        c_i = sum(held[2 + q] * offsets[q] for q in range(6))
+        c_j = sum(held[8 + q] * offsets[q] for q in range(6))
+        use = ca.logic_and(held[1] > 0.5, s_i != s_j)
+        vertex = _clip(ca, (c_j - c_i) / ca.if_else(use, s_i - s_j, 1.0), 0.0, 1.0)
+        return segment_box_expr(ca, a, b, center, half, ca.if_else(use, vertex, held[0]))
 
     @property
     def segment_t(self) -> list[Any]:
-        """The held segment parameters (``detach_segment``), one per step, capsule and box in
-        that order (empty without boxes or without ``detach_segment``)."""
+        """The held segment parameters (``detach_segment``), :attr:`HELD_PER_PAIR` per step,
+        capsule and box in that order (empty without boxes or without ``detach_segment``)."""
         return list(self._segment_t)
 
     def substitute(self, expr: Any) -> Any:

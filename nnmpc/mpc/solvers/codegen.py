@@ -48,6 +48,7 @@ import torch
 
 from nnmpc.mpc.objective import Evaluation, SolveResult, fallback_plan
 from nnmpc.mpc.rollout import MPCProblem, Prediction, hold_plan
+from nnmpc.mpc.solvers.casadi_nlp import CasadiNMPC
 from nnmpc.mpc.solvers.gauss_newton import GaussNewtonOptions, ProjectedGaussNewton
 from nnmpc.params import gt, int_ge
 
@@ -89,8 +90,10 @@ class CodegenLayout:
 
     d, n_params: the sizes of x and p; offsets: each parameter block's offset in p; names: the
     cost terms (the rows of the terms output); n_capsules, n_pairs: C and C·M; sizes: the four
-    field outputs' sizes; sz_w, sz_iw: the generated functions' work sizes; geometry: N_P, C, K
-    and the offsets of the box centres and half extents in p (the C loop's segment parameters)."""
+    field outputs' sizes; sz_w, sz_iw: the generated functions' work sizes; geometry: N_P, C, K,
+    the offsets of the box centres and half extents in p (the C loop's segment parameters), the
+    number of field values N_F and of H_F's structural nonzeros; pattern: H_F's CCS column starts
+    (N_F + 1) and rows."""
 
     d: int
     n_params: int
@@ -102,6 +105,7 @@ class CodegenLayout:
     sz_w: int
     sz_iw: int
     geometry: list[int]
+    pattern: list[int]
 
 
 def _layout_digest(objective: Any, u_max: np.ndarray, n_spheres: int, n_boxes: int, compiler: str,
@@ -166,15 +170,35 @@ class CodegenLibrary:
         lib = ctypes.CDLL(str(self.path))
         self._solve = lib.nnmpc_solve
         self._solve.restype = ctypes.c_int
-        self._solve.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 17
+        self._solve.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 20
+        self._lib = lib
         self._w = np.zeros(max(self.layout.sz_w, 1))
         self._iw = np.zeros(max(self.layout.sz_iw, 1), dtype=np.int64)
         self._geometry = np.asarray(self.layout.geometry, dtype=np.int64)
         steps_caps = self.layout.geometry[0] * self.layout.geometry[1]
         self._ends = np.zeros(max(6 * steps_caps, 1))
-        self._held = np.zeros(max(steps_caps * self.layout.geometry[2], 1))
+        self._held = np.zeros(max(steps_caps * self.layout.geometry[2] * CasadiNMPC.HELD_PER_PAIR, 1))
+        n_f, nnz = self.layout.geometry[5], self.layout.geometry[6]
+        self._pattern = np.asarray(self.layout.pattern, dtype=np.int64)
+        self._scratch = np.zeros(n_f + 2 * n_f * self.layout.d + nnz)
+        self._row_used = np.zeros(max(n_f, 1), dtype=np.uint8)
         # the addresses of the buffers that live as long as the library
-        self._fixed = [a.ctypes.data for a in (self.sizes, self._geometry, self._ends, self._held, self._iw, self._w)]
+        self._fixed = [a.ctypes.data for a in (self.sizes, self._geometry, self._ends, self._held, self._pattern,
+                                               self._scratch, self._row_used, self._iw, self._w)]
+
+    def gauss_newton(self, x: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        """J, g (d,) and H (d, d) of the compiled loop at x (d,) for parameters p (n_params,)
+        (what each iteration evaluates; for tests)."""
+        d = self.layout.d
+        x, p = (np.ascontiguousarray(a, dtype=np.float64) for a in (x, p))
+        f, g, h = np.zeros(1), np.zeros(d), np.zeros((d, d))
+        setup, call = self._lib.nnmpc_setup, self._lib.nnmpc_gauss_newton
+        setup.argtypes = [ctypes.c_int] + [ctypes.c_void_p] * 8
+        call.argtypes = [ctypes.c_void_p] * 5
+        if setup(d, *self._fixed[1:]) or call(x.ctypes.data, p.ctypes.data, f.ctypes.data, g.ctypes.data,
+                                              h.ctypes.data):
+            raise RuntimeError("pgn_codegen: the compiled evaluation failed")
+        return float(f[0]), g, h
 
     def _build(self, objective: Any, u_max: np.ndarray, n_spheres: int, n_boxes: int, cc: str, opt_level: str,
                meta: Path, max_instructions: int) -> int:
@@ -198,7 +222,9 @@ class CodegenLibrary:
                                functions.n_pairs, list(functions.n_fields),
                                max(int(f.sz_w()) for f in ca_functions), max(int(f.sz_iw()) for f in ca_functions),
                                [nmpc.n_p, nmpc.n_capsules, functions.n_boxes, nmpc.blocks["box_centers"].offset,
-                                nmpc.blocks["box_half_extents"].offset])
+                                nmpc.blocks["box_half_extents"].offset, functions.n_field_values,
+                                len(functions.curvature_pattern[1])],
+                               [*functions.curvature_pattern[0], *functions.curvature_pattern[1]])
         _compile(cc, sources, opt_level, self.path)
         tmp = meta.with_suffix(f".{os.getpid()}.tmp")
         tmp.write_text(json.dumps(dataclasses.asdict(layout)))
@@ -367,14 +393,17 @@ class CodegenGaussNewton(ProjectedGaussNewton):
         if self.multi_start > 2 or (previous_plan is not None and previous_plan.device.type != "cpu"):
             warm = fallback_plan(previous_plan, self.plan_shape(batch), self.u_max, self.dtype)
             return self.starts(warm).detach().to(_F64).cpu().numpy()
-        u_max = self._u_max_np
         if previous_plan is None or tuple(previous_plan.shape) != (batch, n_c, n):
             z0 = np.zeros((batch, n_c * n))
         else:
-            plan = previous_plan.detach().to(_F64).numpy()
-            shifted = np.concatenate([plan[:, 1:], plan[:, -1:]], 1) if n_c > 1 else plan
-            z0 = np.clip(np.nan_to_num(shifted / u_max, nan=0.0, posinf=1.0, neginf=-1.0), -1.0, 1.0)
-            z0 = z0.reshape(batch, n_c * n)
+            plan = _numpy(previous_plan)
+            z = np.empty((batch, n_c, n))
+            z[:, :-1] = plan[:, 1:]
+            z[:, -1] = plan[:, -1]
+            z /= self._u_max_np
+            np.clip(z, -1.0, 1.0, out=z)  # ±inf → ±1
+            z[np.isnan(z)] = 0.0
+            z0 = z.reshape(batch, n_c * n)
         if self.multi_start == 1:
             return np.ascontiguousarray(z0)
         return np.stack([z0, np.zeros_like(z0)], 1).reshape(batch * 2, n_c * n)

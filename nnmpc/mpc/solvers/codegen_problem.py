@@ -7,13 +7,15 @@ x = u / u_max (d = N_C·n, step-major) and the parameter vector p of
 :meth:`CasadiNMPC.pack <nnmpc.mpc.solvers.casadi_nlp.CasadiNMPC.pack>` (the problem data, the
 hidden layers, the adapted output layers and the offsets: adaptation never rebuilds them).
 
-- ``nnmpc_der(x, p, t) -> (J, g, H)``: the cost J of eq. [4] with its penalties, its exact gradient
-  g (d,) and the generalized Gauss–Newton Hessian H (d, d) of :meth:`MPCObjective.second_order
-  <nnmpc.mpc.objective.MPCObjective.second_order>`:
-  H = J_Fᵀ H_F J_F, F the predicted fields (joint angles, EE positions, capsule–obstacle
-  distances), J_F their Jacobian in x, H_F the cost's Hessian in F (exact for every term but the
-  tracking term, whose curvature is that of its quadratic majorizer, as
-  :meth:`TrackingCost.second_order <nnmpc.mpc.costs.TrackingCost.second_order>`). H is PSD.
+- ``nnmpc_der(x, p, t) -> (J, ∇_F J, J_F, H_F)``: the cost J of eq. [4] with its penalties, its
+  gradient in the predicted fields F (joint angles, EE positions, capsule–obstacle distances), their
+  Jacobian J_F (F, d) in x (dense, column-major) and the cost's Hessian H_F in F (the nonzeros of
+  :attr:`GaussNewtonFunctions.curvature_pattern`; exact for every term but the tracking term,
+  whose curvature is that of its quadratic majorizer, as :meth:`TrackingCost.second_order
+  <nnmpc.mpc.costs.TrackingCost.second_order>`). The C loop forms the exact gradient
+  g = J_Fᵀ ∇_F J and the generalized Gauss–Newton Hessian H = J_Fᵀ H_F J_F of
+  :meth:`MPCObjective.second_order <nnmpc.mpc.objective.MPCObjective.second_order>` (PSD),
+  skipping the entries of H_F that are zero at run time (inactive penalties).
 - ``nnmpc_fields(x, p, t) -> (θ̂ (N_P·n), ee (N_P·3), distances (N_P·C·M), terms (n_terms·N_P))``,
   step-major; the terms term-major.
 - ``nnmpc_segments(x, p) -> (N_P·C·6)``: the capsule axes' end points a, b per step and capsule.
@@ -103,13 +105,14 @@ class GaussNewtonFunctions:
         in_fields = ca.Function("nnmpc_field_cost", [sym, p], [cost, ca.gradient(cost, sym), curv])
         c_val, c_grad, c_curv = in_fields(field_vec, p)
         jac = ca.jacobian(field_vec, x)
-        grad = ca.mtimes(jac.T, c_grad)
-        hess = ca.mtimes(ca.mtimes(jac.T, c_curv), jac)
-        hess = 0.5 * (hess + hess.T)
+        #: the structure of H_F (CCS column starts and rows), for the C loop's product J_Fᵀ H_F J_F
+        pattern = c_curv.sparsity()
+        self.curvature_pattern = ([int(i) for i in pattern.colind()], [int(i) for i in pattern.row()])
+        self.n_field_values = int(field_vec.shape[0])
         terms = ca.vec(nmpc.terms)  # column-major (N_P, n_terms): term-major
         held = ca.vertcat(*nmpc.segment_t) if nmpc.segment_t else ca.SX(0, 1)
         self.functions = [
-            ca.Function("nnmpc_der", [x, p, held], [c_val, grad, ca.densify(hess)]),
+            ca.Function("nnmpc_der", [x, p, held], [c_val, ca.densify(c_grad), ca.densify(jac), c_curv]),
             ca.Function("nnmpc_fields", [x, p, held], [ca.vertcat(*fields[: n_p * n]),
                                                        ca.vertcat(*fields[n_p * n: n_p * (n + 3)]),
                                                        ca.vertcat(*fields[n_p * (n + 3):]) if n_cm else ca.SX(0, 1),
@@ -125,3 +128,13 @@ class GaussNewtonFunctions:
         self.n_params = nmpc.n_params
         self.n_fields = (n_p * n, n_p * 3, n_p * n_cm, n_p * len(nmpc.names))
         self.n_pairs = n_cm
+
+    def gauss_newton(self, x: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        """J, g (d,) and H (d, d) at x (d,) for parameters p, through CasADi's own evaluation (a
+        reference for the compiled loop)."""
+        held = self.segment_parameters(x, p)
+        j, c_grad, jac, c_curv = self.functions[0](x, p, held)
+        jac, c_grad, c_curv = np.asarray(jac), np.asarray(c_grad).ravel(), np.asarray(c_curv)
+        hess = jac.T @ c_curv @ jac
+        return float(j), jac.T @ c_grad, 0.5 * (hess + hess.T)
+

@@ -35,6 +35,13 @@ static casadi_int* IW; /* integer work of the generated functions (set per call 
  * K, the offsets of the box centres and half extents (K, 3) in p, and scratch for the axes and t. */
 static long long N_STEPS, N_CAPS, N_BOXES, OFF_BOX_C, OFF_BOX_H;
 static double *ENDS, *HELD;
+/* The fields F and the cost's curvature in them: nnmpc_der gives dJ/dF (N_F), J_F (N_F x d,
+ * column-major) and the nonzeros of H_F (CCS pattern COLIND, ROW); W is scratch (N_F x d). */
+static long long N_F, DIM;
+static char* ROW_USED;
+static double* WORK;
+static const long long *COLIND, *ROW;
+static double *GRAD_F, *JAC_F, *CURV_F, *W_F;
 
 static double clip(double x, double lo, double hi) { return fmin(fmax(x, lo), hi); }
 
@@ -48,10 +55,16 @@ static double half_slope(const double* u, const double* d, const double* h, doub
     return out;
 }
 
+#define HELD_PER_PAIR 14
+
 /* The segment parameter t in [0, 1] of min_t sdf_box(a + t (b - a)) (box centre c, half extents h):
  * the root of F' between its knots when the segment misses the box, else the minimum of the upper
- * envelope of six lines over t = 0, 1 and their 15 crossings (first minimal candidate). */
-static double segment_box_t(const double* a, const double* b, const double* c, const double* h) {
+ * envelope of six lines over t = 0, 1 and their 15 crossings (first minimal candidate). held (14):
+ * t, then where that minimum is a vertex (the two highest lines at t tie within rounding, with
+ * slopes of opposite sign, 0 < t < 1) the flag 1 and the one-hot choices of those two lines, else
+ * zeros (nnmpc.geometry's jet: the derivative is then that of the moving vertex). */
+static double segment_box_t(const double* a, const double* b, const double* c, const double* h, double* held) {
+    memset(held, 0, sizeof(double) * HELD_PER_PAIR);
     double u[3], d[3], knots[8], x[3];
     for (int i = 0; i < 3; ++i) {
         u[i] = a[i] - c[i];
@@ -81,6 +94,7 @@ static double segment_box_t(const double* a, const double* b, const double* c, c
     double su = fmax(fmax(fabs(u[0]), fabs(u[1])), fabs(u[2]));
     double sd = fmax(fmax(fabs(d[0]), fabs(d[1])), fabs(d[2]));
     double tol = 64.0 * 2.220446049250313e-16 * (su + sd + fmax(fmax(h[0], h[1]), h[2]));
+    held[0] = t_out;
     if (!(gap2 <= tol * tol)) return t_out;
     double sl[6], cl[6];
     for (int i = 0; i < 3; ++i) {
@@ -108,12 +122,28 @@ static double segment_box_t(const double* a, const double* b, const double* c, c
             best_t = t;
         }
     }
-    return best_v <= 0.0 ? best_t : t_out;
+    if (!(best_v <= 0.0)) return t_out;
+    held[0] = best_t;
+    int i0 = 0, i1 = -1;
+    double v[6];
+    for (int k = 0; k < 6; ++k) {
+        v[k] = sl[k] * best_t + cl[k];
+        if (v[k] > v[i0]) i0 = k;
+    }
+    for (int k = 0; k < 6; ++k)
+        if (k != i0 && (i1 < 0 || v[k] > v[i1])) i1 = k;
+    if (v[i0] - v[i1] <= tol && sl[i0] * sl[i1] < 0.0 && best_t > 0.0 && best_t < 1.0) {
+        held[1] = 1.0;
+        held[2 + i0] = 1.0;
+        held[8 + i1] = 1.0;
+    }
+    return best_t;
 }
 
 /* segment_box_t for callers of the library (tests). */
 double nnmpc_segment_box_t(const double* a, const double* b, const double* c, const double* h) {
-    return segment_box_t(a, b, c, h);
+    double held[HELD_PER_PAIR];
+    return segment_box_t(a, b, c, h, held);
 }
 
 /* The held segment parameters at x into HELD (nothing without boxes). */
@@ -124,16 +154,57 @@ static int held(const double* x, const double* p, double* w) {
     if (nnmpc_segments(arg, res, IW, w, 0)) return 1;
     for (long long jc = 0; jc < N_STEPS * N_CAPS; ++jc)
         for (long long k = 0; k < N_BOXES; ++k)
-            HELD[jc * N_BOXES + k] = segment_box_t(ENDS + 6 * jc, ENDS + 6 * jc + 3, p + OFF_BOX_C + 3 * k,
-                                                   p + OFF_BOX_H + 3 * k);
+            segment_box_t(ENDS + 6 * jc, ENDS + 6 * jc + 3, p + OFF_BOX_C + 3 * k, p + OFF_BOX_H + 3 * k,
+                          HELD + (jc * N_BOXES + k) * HELD_PER_PAIR);
     return 0;
 }
 
+/* J, its gradient g = J_F' dJ/dF and the Gauss-Newton Hessian H = J_F' H_F J_F at x (H_F's entries
+ * that are zero at run time are skipped: W = H_F J_F only over them, H over W's nonzero rows). */
 static int der(const double* x, const double* p, double* f, double* g, double* h, double* w) {
     if (held(x, p, w)) return 1;
     const double* arg[3] = {x, p, HELD};
-    double* res[3] = {f, g, h};
-    return nnmpc_der(arg, res, IW, w, 0);
+    double* res[4] = {f, GRAD_F, JAC_F, CURV_F};
+    if (nnmpc_der(arg, res, IW, w, 0)) return 1;
+    int d = (int)DIM;
+    for (int k = 0; k < d; ++k) {
+        double s = 0.0;
+        const double* col = JAC_F + N_F * k;
+        for (long long r = 0; r < N_F; ++r) s += col[r] * GRAD_F[r];
+        g[k] = s;
+    }
+    memset(W_F, 0, sizeof(double) * N_F * d);
+    memset(ROW_USED, 0, sizeof(char) * N_F);
+    for (long long c = 0; c < N_F; ++c)
+        for (long long nz = COLIND[c]; nz < COLIND[c + 1]; ++nz) {
+            double v = CURV_F[nz];
+            if (v == 0.0) continue;
+            long long r = ROW[nz];
+            ROW_USED[r] = 1;
+            for (int l = 0; l < d; ++l) W_F[r + N_F * l] += v * JAC_F[c + N_F * l];
+        }
+    for (int k = 0; k < d; ++k)
+        for (int l = 0; l < d; ++l) h[k * d + l] = 0.0;
+    for (long long r = 0; r < N_F; ++r) {
+        if (!ROW_USED[r]) continue;
+        for (int k = 0; k < d; ++k) {
+            double a = JAC_F[r + N_F * k];
+            if (a == 0.0) continue;
+            for (int l = 0; l < d; ++l) h[k * d + l] += a * W_F[r + N_F * l];
+        }
+    }
+    for (int k = 0; k < d; ++k)
+        for (int l = 0; l < k; ++l) {
+            double m = 0.5 * (h[k * d + l] + h[l * d + k]);
+            h[k * d + l] = m;
+            h[l * d + k] = m;
+        }
+    return 0;
+}
+
+/* der() for callers of the library (tests): J, g (d,), H (d, d) at x. */
+int nnmpc_gauss_newton(const double* x, const double* p, double* f, double* g, double* h) {
+    return der(x, p, f, g, h, WORK);
 }
 
 static int finite_all(const double* v, int n) {
@@ -277,6 +348,33 @@ static int solve_row(double* x, const double* p, const double* opt, int d, doubl
     return evals;
 }
 
+/* Set the layout and the scratch buffers (also before nnmpc_gauss_newton): geometry = (N_P, C, K,
+ * offsets of the box centres and half extents in p, N_F, nnz of H_F); pattern = H_F's CCS column
+ * starts (N_F + 1) then rows (nnz); scratch: dJ/dF (N_F), J_F (N_F d), H_F (nnz), W (N_F d). */
+int nnmpc_setup(int d, const long long* geometry, double* ends, double* held_t, const long long* pattern,
+                double* scratch, char* row_used, casadi_int* iw, double* w) {
+    if (d > DMAX) return -1;
+    DIM = d;
+    IW = iw;
+    WORK = w;
+    N_STEPS = geometry[0];
+    N_CAPS = geometry[1];
+    N_BOXES = geometry[2];
+    OFF_BOX_C = geometry[3];
+    OFF_BOX_H = geometry[4];
+    N_F = geometry[5];
+    ENDS = ends;
+    HELD = held_t;
+    COLIND = pattern;
+    ROW = pattern + N_F + 1;
+    GRAD_F = scratch;
+    JAC_F = GRAD_F + N_F;
+    CURV_F = JAC_F + N_F * d;
+    W_F = CURV_F + geometry[6];
+    ROW_USED = row_used;
+    return 0;
+}
+
 /* Solve the S starts of each of B problems: x (B*S, d) in place (problem-major), p (B, n_p) one row
  * per problem; f, iters, converged, evals (B*S,); best (B,) each problem's best start (the first
  * within 1e-11 (1 + |min|) of the lowest finite cost, as nnmpc.mpc.solvers.base.first_best; 0 if
@@ -284,16 +382,10 @@ static int solve_row(double* x, const double* p, const double* opt, int d, doubl
 int nnmpc_solve(int problems, int starts, int d, int n_p, const double* opt, double* x, const double* p, double* f,
                 long long* iters, int* converged, long long* evals, long long* best, double* theta, double* ee,
                 double* dist, double* terms, const long long* sizes, const long long* geometry, double* ends,
-                double* held_t, casadi_int* iw, double* w) {
-    if (d > DMAX) return -1;
-    IW = iw;
-    N_STEPS = geometry[0];
-    N_CAPS = geometry[1];
-    N_BOXES = geometry[2];
-    OFF_BOX_C = geometry[3];
-    OFF_BOX_H = geometry[4];
-    ENDS = ends;
-    HELD = held_t;
+                double* held_t, const long long* pattern, double* scratch, char* row_used, casadi_int* iw,
+                double* w) {
+    if (nnmpc_setup(d, geometry, ends, held_t, pattern, scratch, row_used, iw, w)) return -1;
+
     for (int b = 0; b < problems; ++b) {
         const double* pr = p + (long long)b * n_p;
         double low = INFINITY;

@@ -29,6 +29,18 @@ def pytest_report_header(config):
 
 
 @pytest.fixture(autouse=True, scope="session")
+def _codegen_cache_in_tmp(tmp_path_factory):
+    """solver=pgn_codegen compiles into a temporary cache, not the user's ~/.cache."""
+    old = os.environ.get("NNMPC_CODEGEN_CACHE")
+    os.environ["NNMPC_CODEGEN_CACHE"] = str(tmp_path_factory.mktemp("codegen"))
+    yield
+    if old is None:
+        os.environ.pop("NNMPC_CODEGEN_CACHE", None)
+    else:
+        os.environ["NNMPC_CODEGEN_CACHE"] = old
+
+
+@pytest.fixture(autouse=True, scope="session")
 def _one_torch_thread():
     torch.set_num_threads(1)
     yield

@@ -43,12 +43,6 @@ def objective(robot):
     return MPCObjective(model, robot.kinematics, paper_cost(CostContext.of(robot, T)), 5, 2)
 
 
-@pytest.fixture(autouse=True)
-def cache(tmp_path_factory, monkeypatch):
-    """Compiled libraries in one temporary cache for the module (not the user's)."""
-    monkeypatch.setenv("NNMPC_CODEGEN_CACHE", str(tmp_path_factory.getbasetemp() / "codegen"))
-
-
 def _problem(robot, b: int, g: torch.Generator, n_p: int = 5, spheres: int = 1, boxes: int = 1,
              offsets: bool = False) -> MPCProblem:
     """Random states near the paper's arm's home, desired points around its hand, spheres drifting

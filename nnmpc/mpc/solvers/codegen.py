@@ -160,6 +160,8 @@ class CodegenLibrary:
         size = int(too_large.read_text()) if too_large.exists() else 0
         self.compiled = False
         if size <= max_instructions and not (self.path.exists() and meta.exists()):
+            log.info("pgn_codegen: generating and compiling the solver for %d sphere(s) and %d box(es) "
+                     "(once per layout and machine, cached in %s)", n_spheres, n_boxes, self.path.parent)
             size = self._build(objective, u_max, n_spheres, n_boxes, cc, opt_level, meta, max_instructions)
             self.compiled = not size
         if size > max_instructions:

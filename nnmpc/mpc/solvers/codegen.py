@@ -47,7 +47,7 @@ import numpy as np
 import torch
 
 from nnmpc.mpc.objective import Evaluation, SolveResult, fallback_plan
-from nnmpc.mpc.rollout import MPCProblem, Prediction, hold_plan
+from nnmpc.mpc.rollout import MPCProblem, Prediction
 from nnmpc.mpc.solvers.casadi_nlp import CasadiNMPC
 from nnmpc.mpc.solvers.gauss_newton import GaussNewtonOptions, ProjectedGaussNewton
 from nnmpc.params import gt, int_ge
@@ -368,19 +368,21 @@ class CodegenGaussNewton(ProjectedGaussNewton):
         if lib is None:
             return super()._solve(problem, previous_plan)
         start = time.perf_counter()
-        problem = problem.to(dtype=self.dtype)
         batch, starts = problem.batch_size, self.multi_start
         out = lib.solve(self._starts(previous_plan, batch), self.pack(problem, lib.layout), starts, self._options)
         best = np.arange(batch) * starts + out["best"]
-        z = torch.from_numpy(out["x"][best]).to(dtype=self.dtype, device=problem.theta.device)
-        plan = self.to_plan(z)
-        evaluation = self._evaluation(problem, out, lib.layout, plan)
-        device = z.device
+        device = problem.theta.device
+        # u = u_max x (the C loop keeps x in [-1, 1]), and the inputs held over the horizon
+        plan_np = out["x"][best].reshape(batch, self.objective.control_horizon, -1) * self._u_max_np
+        held = plan_np[:, np.minimum(np.arange(self.objective.horizon), plan_np.shape[1] - 1)]
+        plan, inputs = (torch.from_numpy(a).to(dtype=self.dtype, device=device) for a in (plan_np, held))
+        evaluation = self._evaluation(problem, out, lib.layout, plan, inputs)
         iterations = torch.from_numpy(out["iterations"].reshape(batch, starts).sum(1)).to(device)
         converged = torch.from_numpy(out["converged"][best].astype(bool)).to(device)
         evaluations = int(out["evaluations"].reshape(batch, starts).sum(1).max(initial=0))
         if not np.isfinite(out["f"][best]).all():  # the base class's fallback
-            return self._result(problem, plan, previous_plan, iterations, converged, evaluations, start, evaluation)
+            return self._result(problem.to(dtype=self.dtype), plan, previous_plan, iterations, converged, evaluations,
+                                start, evaluation)
         # every row is finite and inside the box (the C loop clips every iterate)
         return SolveResult(u=plan[:, 0].clone(), plan=plan, prediction=evaluation.prediction, cost=evaluation.total,
                            terms=evaluation.terms, iterations=iterations, evaluations=evaluations,
@@ -450,10 +452,10 @@ class CodegenGaussNewton(ProjectedGaussNewton):
             out[:, first: first + size] = v
         return out
 
-    def _evaluation(self, problem: MPCProblem, out: dict[str, np.ndarray], layout: CodegenLayout, plan: torch.Tensor
-                    ) -> Evaluation:
-        """The :class:`Evaluation` of ``plan`` (B, N_C, n), the best starts, from the fields the C
-        solve returned."""
+    def _evaluation(self, problem: MPCProblem, out: dict[str, np.ndarray], layout: CodegenLayout, plan: torch.Tensor,
+                    inputs: torch.Tensor) -> Evaluation:
+        """The :class:`Evaluation` of ``plan`` (B, N_C, n), the best starts (``inputs``: held over
+        the horizon, (B, N_P, n)), from the fields the C solve returned."""
         def tensor(a: np.ndarray | torch.Tensor) -> torch.Tensor:
             t = torch.from_numpy(a) if isinstance(a, np.ndarray) else a
             same = t.dtype == plan.dtype and t.device == plan.device
@@ -464,7 +466,7 @@ class CodegenGaussNewton(ProjectedGaussNewton):
         dist = tensor(out["distances"]).view(b, n_p, layout.n_capsules, problem.obstacles.count)
         clearance = dist.flatten(2).amin(-1) if layout.n_pairs else tensor(torch.full((b, n_p), torch.inf))
         prediction = Prediction(tensor(out["theta"]).view(b, n_p, n), tensor(problem.theta),
-                                hold_plan(plan, n_p), tensor(out["ee"]).view(b, n_p, 3),
+                                inputs, tensor(out["ee"]).view(b, n_p, 3),
                                 tensor(problem.desired).expand(b, -1, -1), dist, clearance)
         terms_flat = tensor(out["terms"]).view(b, -1, n_p)
         return Evaluation(f, {name: terms_flat[:, i] for i, name in enumerate(layout.names)}, prediction)

@@ -98,3 +98,28 @@ def test_a_scenario_with_declared_motions():
                                                            "angular_speed": 1}}})
     with pytest.raises(ConfigError, match="needs a motion"):
         Scenario("bad", 5.0, {"kind": "target"}, THETA0)
+
+
+def test_spheres_of_many_robots_in_one_call_equal_each_robots_own():
+    """world.sphere_centers batches the robots' motions of one class (the paper's sphere with B
+    clocks in one evaluation): the centres equal each robot's own, appearances masked alike, and
+    robots whose motions differ in class fall back to one call each."""
+    from nnmpc.scenarios.motions import PaperSphere, Static
+    from nnmpc.scenarios.scenario import MovingSphere
+    from nnmpc.sim.world import sphere_centers
+
+    class Robot:
+        def __init__(self, motion, appear):
+            self.sphere_list = [MovingSphere("s", 0.1, motion, appear)]
+
+    times = np.linspace(0.0, 30.0, 17)
+    paper = [Robot(PaperSphere(t0), appear) for t0, appear in ((10.0, 0.0), (3.5, 12.0), (17.25, 29.0))]
+    mixed = [*paper, Robot(Static((0.1, 0.2, 0.3)), 5.0)]
+    for robots in (paper, mixed):
+        got = sphere_centers(robots, times)
+        one = np.stack([sphere_centers([r], times)[0] for r in robots])
+        assert np.array_equal(np.isnan(got), np.isnan(one))
+        np.testing.assert_allclose(got, one, rtol=0, atol=1e-14)
+        assert np.isnan(got[1, times < 12.0]).all() and not np.isnan(got[1, times >= 12.0]).any()
+    np.testing.assert_allclose(PaperSphere.positions([r.sphere_list[0].motion for r in paper], times)[2],
+                               paper_sphere_center(torch.as_tensor(times), t0=17.25).numpy(), rtol=0, atol=1e-14)

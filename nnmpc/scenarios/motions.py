@@ -68,6 +68,12 @@ class Motion(ABC):
     def position(self, t: float | np.ndarray) -> np.ndarray:
         """Positions (*t.shape, 3) m at times t s."""
 
+    @classmethod
+    def positions(cls, motions: Sequence[Motion], t: np.ndarray) -> np.ndarray:
+        """Positions (M, *t.shape, 3) m of M motions of this class at the same times t s (one
+        call per motion; a class whose motions differ only in parameters may batch them)."""
+        return np.stack([m.position(t) for m in motions])
+
 
 class Static(Motion):
     """Fixed at ``center`` (3,) m."""
@@ -164,6 +170,13 @@ class PaperSphere(Motion):
 
     def position(self, t: float | np.ndarray) -> np.ndarray:
         return paper_sphere_center(torch.as_tensor(_times(t)), t0=self.t0).numpy()
+
+    @classmethod
+    def positions(cls, motions: Sequence[Motion], t: np.ndarray) -> np.ndarray:
+        """All M spheres' clocks in one evaluation of eqs. [50]–[51] (M, *t.shape, 3)."""
+        t0 = torch.tensor([m.t0 for m in motions], dtype=torch.float64)  # type: ignore[attr-defined]
+        times = torch.as_tensor(_times(t), dtype=torch.float64)
+        return paper_sphere_center(times.unsqueeze(0), t0=t0.view(-1, *([1] * times.dim()))).numpy()
 
 
 class PaperTarget(Motion):

@@ -215,7 +215,7 @@ def rectangle_path(
 
 
 def paper_sphere_center(
-    t: float | torch.Tensor, t0: float = 10.0, dtype: torch.dtype | None = None
+    t: float | torch.Tensor, t0: float | torch.Tensor = 10.0, dtype: torch.dtype | None = None
 ) -> torch.Tensor:
     """Centre of the paper's moving sphere obstacle, eqs. [50]–[51] with τ = t − t0 (docs/model.md#eq-50).
 
@@ -225,7 +225,8 @@ def paper_sphere_center(
 
     Args:
         t: time(s), s, float or tensor of any shape.
-        t0: start of the sphere's clock, s (the end of the 10 s hold).
+        t0: start of the sphere's clock, s (the end of the 10 s hold); a tensor broadcast against
+            t gives several clocks at once.
         dtype: output dtype (default: float64, or t's floating dtype).
 
     Returns:

@@ -63,8 +63,16 @@ def sphere_centers(scenarios: Sequence[Scenario], times: np.ndarray) -> np.ndarr
     times = np.asarray(times, dtype=np.float64).reshape(-1)
     n_s = len(scenarios[0].sphere_list)
     out = np.full((len(scenarios), times.size, n_s, 3), np.nan)
-    for b, s in enumerate(scenarios):
-        for i, sph in enumerate(s.sphere_list):
+    for i in range(n_s):
+        spheres = [s.sphere_list[i] for s in scenarios]
+        kind = type(spheres[0].motion)
+        if len(spheres) > 1 and all(type(sph.motion) is kind for sph in spheres):
+            # one batched call for the B robots' motions of one class (their times are the same)
+            pos = kind.positions([sph.motion for sph in spheres], times)  # (B, P, 3)
+            appear = np.array([sph.appear_at for sph in spheres])
+            out[:, :, i] = np.where((times[None, :] >= appear[:, None])[..., None], pos, np.nan)
+            continue
+        for b, sph in enumerate(spheres):
             here = times >= sph.appear_at
             if here.any():
                 out[b, here, i] = sph.position(times[here])

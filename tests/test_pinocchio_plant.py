@@ -78,3 +78,37 @@ def test_plant_defaults_come_from_the_robot_config():
     assert plant.sample_time == 0.1
     assert plant.theta[0].tolist() == panda.run_defaults["theta0"]
     assert Plant(build_robot()).sample_time == 0.5
+
+
+def test_pinocchio_instances_integrated_together_equal_each_alone():
+    """The backend integrates B instances' RK4 stages as (B, n) arrays on per-instance models:
+    each instance (its own masses, payload, armature, viscous and Coulomb friction, some without
+    Coulomb friction) equals the same instance integrated alone, and instance 0's model is left
+    with its own parameters."""
+    import numpy as np
+
+    from nnmpc.robot.backends import PlantParameters
+    from nnmpc.robot.backends.pinocchio_backend import PinocchioBackend
+
+    robot = build_robot("panda")
+    n, b = robot.n_joints, 4
+    gen = torch.Generator().manual_seed(3)
+    q = torch.tensor(robot.run_defaults["theta0"], dtype=F64) + 0.1 * torch.randn(b, n, generator=gen, dtype=F64)
+    qd = 0.3 * torch.randn(b, n, generator=gen, dtype=F64)
+    u = 0.3 * robot.u_max * (2 * torch.rand(b, n, generator=gen, dtype=F64) - 1)
+    coulomb = 0.2 * torch.rand(b, n, generator=gen, dtype=F64)
+    coulomb[1] = 0.0
+    params = PlantParameters(
+        masses=robot.link_masses.to(F64).expand(b, n) * (1 + 0.2 * torch.rand(b, n, generator=gen, dtype=F64)),
+        gain=torch.ones(b, n, dtype=F64), viscous_scale=0.5 + 1.5 * torch.rand(b, n, generator=gen, dtype=F64),
+        coulomb=coulomb, armature_scale=0.7 + 0.6 * torch.rand(b, n, generator=gen, dtype=F64),
+        payload=2.0 * torch.rand(b, generator=gen, dtype=F64))
+    together = PinocchioBackend(robot).advance(q, qd, u, params, 0.01, 10)
+    for i in range(b):
+        one = PlantParameters(*(None if v is None else v[i: i + 1] for v in
+                                (params.masses, params.gain, params.viscous_scale, params.coulomb,
+                                 params.armature_scale, params.payload)))
+        alone = PinocchioBackend(robot).advance(q[i: i + 1], qd[i: i + 1], u[i: i + 1], one, 0.01, 10)
+        for x, y in zip(together, alone, strict=True):
+            np.testing.assert_allclose(x[i: i + 1].numpy(), y.numpy(), rtol=1e-13, atol=1e-13)
+    assert not torch.equal(together[0][0], together[0][1])

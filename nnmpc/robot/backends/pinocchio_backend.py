@@ -1,4 +1,4 @@
-"""RK4 of pinocchio's forward dynamics (articulated-body algorithm), one instance at a time.
+"""RK4 of pinocchio's forward dynamics (articulated-body algorithm), one model per instance.
 
 The pinocchio model is built from the robot's :class:`~nnmpc.robot.description.SerialChainDescription`
 (the same lumped links, joint placements and axes as the torch dynamics; no second URDF parse),
@@ -60,7 +60,8 @@ def _inertia(robot: ActuatedArm, j: int, mass: float) -> np.ndarray:
 
 
 class PinocchioBackend:
-    """RK4 under zero-order hold with ``pin.aba``, float64, looping over instances (CPU)."""
+    """RK4 under zero-order hold with ``pin.aba``, float64 on the CPU: the instances' RK4 stages
+    as (B, n) arrays, one ``pin.aba`` per instance and stage on that instance's own model."""
 
     name = "pinocchio"
 
@@ -84,6 +85,7 @@ class PinocchioBackend:
         self.smoothing = float(f.smoothing)
         self.tool_point = np64(robot.description.tool[:3, 3]).copy()
         self._body = (np64(robot.link_masses).copy(), 0.0)
+        self._others: list[list] = []  # instances 1, 2, ...: [model, data, (masses, payload)]
         # the robot's own gravity compensation uses the nominal masses (a separate, unchanged model)
         self.compensation = bool(getattr(a, "gravity_compensation", False))
         self.nominal = build_pinocchio_model(robot) if self.compensation else None
@@ -96,21 +98,49 @@ class PinocchioBackend:
     def set_masses(self, masses: np.ndarray, payload: float = 0.0) -> None:
         """Put per-link masses (n,) kg into the model (inertias scale with them) and a point mass
         ``payload`` kg at the end effector (added to the last body's inertia)."""
-        old_masses, old_payload = self._body
+        self._body = self._put_masses(self.model, self._body, masses, payload)
+
+    def _put_masses(self, model, body: tuple[np.ndarray, float], masses: np.ndarray,
+                    payload: float) -> tuple[np.ndarray, float]:
+        """:meth:`set_masses` on ``model``, whose current masses and payload are ``body``;
+        returns the new ``body``."""
+        old_masses, old_payload = body
         n = masses.shape[0]
         for j in np.flatnonzero(masses != old_masses):
             if int(j) != n - 1:
-                self.model.inertias[int(j) + 1] = self._link_inertia(int(j), float(masses[j]))
+                model.inertias[int(j) + 1] = self._link_inertia(int(j), float(masses[j]))
         if masses[n - 1] != old_masses[n - 1] or payload != old_payload:
             last = self._link_inertia(n - 1, float(masses[n - 1]))
             if payload != 0.0:
                 last = last + self._pin.Inertia(float(payload), self.tool_point.copy(), np.zeros((3, 3)))
-            self.model.inertias[n] = last
-        self._body = (masses.copy(), float(payload))
+            model.inertias[n] = last
+        return masses.copy(), float(payload)
+
+    def _instances(self, batch: int, mass: np.ndarray, payload: np.ndarray, arm: np.ndarray) -> list:
+        """One (model, data) per instance, with its masses, payload and armature: instance 0 is
+        :attr:`model`, the others copies kept between calls (so that a robot's model changes
+        only when its own parameters do)."""
+        while len(self._others) < batch - 1:
+            model = self._pin.Model(self.model)
+            self._others.append([model, model.createData(), (self._body[0].copy(), self._body[1])])
+        out = []
+        for b in range(batch):
+            if b == 0:
+                self.set_masses(mass[0], float(payload[0]))
+                model, data = self.model, self.data
+            else:
+                entry = self._others[b - 1]
+                entry[2] = self._put_masses(entry[0], entry[2], mass[b], float(payload[b]))
+                model, data = entry[0], entry[1]
+            model.armature = arm[b].copy()
+            out.append((model, data))
+        return out
 
     def advance(self, q: torch.Tensor, qd: torch.Tensor, u: torch.Tensor, params: PlantParameters,
                 h: float, substeps: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        aba, model, data = self._pin.aba, self.model, self.data
+        """RK4 of every instance over one period: the instances' states and torques as (B, n)
+        arrays (elementwise the same arithmetic as one instance alone), ``pin.aba`` per instance."""
+        aba = self._pin.aba
 
         def np64(t: torch.Tensor) -> np.ndarray:
             return t.detach().cpu().numpy().astype(np.float64)
@@ -131,41 +161,42 @@ class PinocchioBackend:
         s = self.smoothing
         compensation, nominal, nominal_data = self.compensation, self.nominal, self.nominal_data
         gravity = self._pin.computeGeneralizedGravity
+        instances = self._instances(B, mass, payload, arm)
+        coulomb_rows = np.flatnonzero(np.any(coul != 0, axis=1))
+        all_coulomb = coulomb_rows.size == B
+
+        def acc(x: np.ndarray, v: np.ndarray) -> np.ndarray:
+            tau = drive - lin * v
+            if all_coulomb:
+                tau = tau - coul * np.tanh(v / s)
+            elif coulomb_rows.size:
+                tau[coulomb_rows] = tau[coulomb_rows] - coul[coulomb_rows] * np.tanh(v[coulomb_rows] / s)
+            out = np.empty((B, n))
+            for b, (model, data) in enumerate(instances):
+                tb = tau[b] + gravity(nominal, nominal_data, x[b]) if compensation else tau[b]
+                out[b] = aba(model, data, x[b], v[b], tb)
+            return out
+
         nodes = np.empty((B, substeps + 1, n))
         h2, h6 = 0.5 * h, h / 6.0
-        q_out, v_out = np.empty_like(Q), np.empty_like(V)
-        for b in range(B):
-            self.set_masses(mass[b], float(payload[b]))
-            model.armature = arm[b].copy()
-            tau0, lin_b, coul_b = drive[b], lin[b], coul[b]
-            use_coulomb = bool(np.any(coul_b != 0))
-
-            def acc(x, v, tau0=tau0, lin_b=lin_b, coul_b=coul_b, use_coulomb=use_coulomb):
-                tau = tau0 - lin_b * v
-                if use_coulomb:
-                    tau = tau - coul_b * np.tanh(v / s)
-                if compensation:
-                    tau = tau + gravity(nominal, nominal_data, x)
-                return aba(model, data, x, v, tau).copy()
-
-            x, v = Q[b].copy(), V[b].copy()
-            nodes[b, 0] = x
-            for k in range(substeps):
-                a1 = acc(x, v)
-                v2 = v + h2 * a1
-                a2 = acc(x + h2 * v, v2)
-                v3 = v + h2 * a2
-                a3 = acc(x + h2 * v2, v3)
-                v4 = v + h * a3
-                a4 = acc(x + h * v3, v4)
-                x = x + h6 * (v + 2.0 * v2 + 2.0 * v3 + v4)
-                v = v + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-                if lo is not None and hi is not None:  # JointStops.apply
-                    over, under = x > hi, x < lo
-                    x = np.where(over, hi, np.where(under, lo, x))
-                    v = np.where((over & (v > 0)) | (under & (v < 0)), 0.0, v)
-                nodes[b, k + 1] = x
-            q_out[b], v_out[b] = x, v
+        x, v = Q.copy(), V.copy()
+        nodes[:, 0] = x
+        for k in range(substeps):
+            a1 = acc(x, v)
+            v2 = v + h2 * a1
+            a2 = acc(x + h2 * v, v2)
+            v3 = v + h2 * a2
+            a3 = acc(x + h2 * v2, v3)
+            v4 = v + h * a3
+            a4 = acc(x + h * v3, v4)
+            x = x + h6 * (v + 2.0 * v2 + 2.0 * v3 + v4)
+            v = v + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+            if lo is not None and hi is not None:  # JointStops.apply
+                over, under = x > hi, x < lo
+                x = np.where(over, hi, np.where(under, lo, x))
+                v = np.where((over & (v > 0)) | (under & (v < 0)), 0.0, v)
+            nodes[:, k + 1] = x
+        q_out, v_out = x, v
 
         def back(x: np.ndarray) -> torch.Tensor:
             return torch.from_numpy(x).to(dtype=q.dtype, device=q.device)

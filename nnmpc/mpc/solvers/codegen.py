@@ -169,7 +169,8 @@ class CodegenLibrary:
                                f"more than solver.max_instructions={max_instructions} (too slow to compile)")
         self.layout = CodegenLayout(**json.loads(meta.read_text()))
         self.sizes = np.asarray(self.layout.sizes, dtype=np.int64)
-        lib = ctypes.CDLL(str(self.path))
+        # PyDLL: calls hold the GIL (the C loop keeps its layout in static variables: one solve at a time)
+        lib = ctypes.PyDLL(str(self.path))
         self._solve = lib.nnmpc_solve
         self._solve.restype = ctypes.c_int
         self._solve.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 20

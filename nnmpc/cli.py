@@ -11,13 +11,18 @@ status 2 (:func:`exit_user_error`); ``debug=true`` or ``HYDRA_FULL_ERROR=1`` rai
 The console scripts' entry points are here (:func:`run_main`, ``report_main``, ...): this module
 imports nothing heavy, and each entry imports its script's module (torch, Hydra) inside a
 handler, so a Ctrl-C during start-up exits with status 130 and one line instead of a traceback
-from ``import torch``.
+from ``import torch``. A script that finished (status 0, or the status it chose) leaves through
+:func:`exit_now`: the exit handlers run and the standard streams are flushed, and the interpreter's
+teardown of torch's modules (about 0.4 s, nothing of the run's in it) is skipped.
 """
 
 from __future__ import annotations
 
+import atexit
 import importlib
+import os
 import sys
+import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
@@ -25,18 +30,48 @@ from typing import Any, NoReturn
 from nnmpc.errors import EXIT_INTERRUPTED, EXIT_USER_ERROR, debug_requested, find_user_error, format_user_error
 
 
-def entry(prog: str, target: str) -> None:
-    """Import ``target`` (``module:function``) and call it, as the console script ``prog``; a
-    KeyboardInterrupt that reaches here (Ctrl-C while torch or Hydra is still being imported, or
-    before the script installs its own handler) exits with status 130 and one line."""
+def entry(prog: str, target: str) -> NoReturn:
+    """Import ``target`` (``module:function``) and call it, as the console script ``prog``, then
+    exit (:func:`exit_now`) with status 0 or the status it exits with; a KeyboardInterrupt that
+    reaches here (Ctrl-C while torch or Hydra is still being imported, or before the script
+    installs its own handler) exits with status 130 and one line."""
     try:
         module, _, name = target.partition(":")
         main = getattr(importlib.import_module(module), name)
-        main()
+        try:
+            main()
+        except SystemExit as exc:
+            if exc.code is not None and not isinstance(exc.code, int):
+                raise  # a message: the interpreter prints it (status 1)
+            exit_now(exc.code or 0)
+        exit_now(0)
     except KeyboardInterrupt:
         sys.stderr.write(f"\n{prog}: interrupted during start-up; nothing was run\n")
         sys.stderr.flush()
         raise SystemExit(EXIT_INTERRUPTED) from None
+
+
+def exit_now(status: int) -> NoReturn:
+    """End a console script's process with ``status`` as the interpreter would, less its teardown.
+
+    The exit handlers run (:mod:`atexit`: logging's flush and close of ``runner.log``, the Rerun
+    SDK's shutdown, multiprocessing's joins) and stdout and stderr are flushed; then the process
+    ends (:func:`os._exit`) without the interpreter freeing every module and object one by one,
+    which for torch's thousands of modules takes about 0.4 s and writes nothing. Everything a
+    script writes is closed by then (atomic writes, ``numpy.savez``, the recording's file sink).
+    Falls back to ``SystemExit`` (the interpreter's own exit) while a non-daemon thread still runs
+    (the interpreter would wait for it) or where the streams cannot be flushed (a closed pipe: the
+    interpreter reports it and exits with status 120)."""
+    main = threading.main_thread()
+    if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not main):
+        raise SystemExit(status)
+    atexit._run_exitfuncs()
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        raise SystemExit(status) from None
+    os._exit(status)
 
 
 def run_main() -> None:

@@ -27,7 +27,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from scipy.interpolate import CubicSpline
 
 from nnmpc.errors import ConfigError
 from nnmpc.scenarios.trajectories import paper_sphere_center, paper_target
@@ -151,6 +150,8 @@ class Waypoints(Motion):
             raise ConfigError(f"{key}.interpolation={interpolation!r} is invalid: allowed linear or cubic")
         self.times, self.points, self.interpolation = ts, pts, interpolation
         if interpolation == "cubic":
+            from scipy.interpolate import CubicSpline  # ~0.35 s to import: only cubic waypoints load it
+
             self._spline = CubicSpline(ts, pts, axis=0, bc_type="natural")
 
     def position(self, t: float | np.ndarray) -> np.ndarray:

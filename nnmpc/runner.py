@@ -380,7 +380,7 @@ def run(cfg: DictConfig, prepared: Prepared | None = None) -> dict[str, Any]:
                     assert prepared.draws  # prepare() draws them for closed loops
                     metrics = run_closed_loop(cfg, run_dir, progress=bool(cfg.get("progress", True)),
                                               robot=prepared.robot, scenarios=prepared.draws,
-                                              observers=[recording_observer(cfg, run_dir)])
+                                              observers=recording_observers(cfg, run_dir))
             except OSError as exc:  # the loop could not write its results (a full disk, ...)
                 wrote_results = (run_dir / "metrics.json").exists()
                 if exc.errno not in WRITE_ERRNOS:
@@ -413,6 +413,16 @@ def run(cfg: DictConfig, prepared: Prepared | None = None) -> dict[str, Any]:
         raise
     finally:
         lock.release()
+
+
+def recording_observers(cfg: DictConfig, run_dir: Path) -> list[Observer]:
+    """The closed loop's recording observer (:func:`recording_observer`), none with
+    ``logger.enabled=false``: a disabled logger records nothing, so the loop neither lays out its
+    scene each sample nor loads the Rerun SDK (about 0.4 s)."""
+    lg = cfg.get("logger")
+    if lg is not None and not lg.get("enabled", True):
+        return []
+    return [recording_observer(cfg, run_dir)]
 
 
 def recording_observer(cfg: DictConfig, run_dir: Path) -> Observer:
@@ -486,13 +496,91 @@ _CLAIMED: list[RunLock] = []
 """The console script's claim on its run directory, made before Hydra starts (see :func:`main`)."""
 
 
+@dataclass
+class _Prechecked:
+    """What :func:`_precheck` prepared, kept for the run Hydra then starts with the same config."""
+
+    config: Any
+    """The task config as composed, before :func:`prepare` moved event times (unresolved plain
+    containers: what Hydra's composition of the same command line must equal)."""
+    prepared: Prepared
+    records: list[logging.LogRecord]
+    """What :func:`prepare` logged, held back until Hydra has set up the run's logging."""
+
+
+_PRECHECKED: list[_Prechecked] = []
+"""At most one: the single run's preparation, made before Hydra starts and taken by :func:`_task`."""
+
+
+class _Holder(logging.Handler):
+    """A handler that keeps the records it is handed."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.DEBUG)
+        self.records: list[logging.LogRecord] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.records.append(record)
+
+
+@contextmanager
+def _held_logs() -> Iterator[list[logging.LogRecord]]:
+    """The log records of the block, every level, kept instead of shown by the root logger's
+    handlers (before Hydra has set up logging, Python would only print the warnings on stderr);
+    replayed (:func:`_replay`) when the block raises."""
+    holder, root = _Holder(), logging.getLogger()
+    level, handlers = root.level, root.handlers[:]
+    root.handlers = [holder]
+    root.setLevel(logging.DEBUG)
+    failed = False
+    try:
+        yield holder.records
+    except BaseException:
+        failed = True
+        raise
+    finally:
+        root.handlers = handlers
+        root.setLevel(level)
+        if failed:
+            _replay(holder.records)
+
+
+def _replay(records: list[logging.LogRecord]) -> None:
+    """Hand held records to their loggers' handlers as configured now (levels included)."""
+    for record in records:
+        logger = logging.getLogger(record.name)
+        if logger.isEnabledFor(record.levelno):
+            logger.handle(record)
+
+
 def _precheck(cfg: DictConfig) -> None:
     """Before Hydra starts (single runs): everything :func:`prepare` checks, then claim the run
-    directory so that Hydra's own files never land in another live run's directory."""
+    directory so that Hydra's own files never land in another live run's directory. What was
+    prepared is kept for :func:`_task` (:func:`_take_prechecked`), so the run does not build the
+    robot, draw the scenario and build the controller a second time."""
     run_dir = Path(cfg.run_dir) if cfg.get("run_dir") else Path(cfg.hydra.run.dir)
     task_cfg = without_hydra(cfg)
-    prepare(task_cfg)
+    composed = OmegaConf.to_container(task_cfg, resolve=False)
+    _PRECHECKED.clear()
+    with _held_logs() as records:
+        prepared = prepare(task_cfg)
+    _PRECHECKED.append(_Prechecked(composed, prepared, records))
     _CLAIMED.append(claim_run_dir(run_dir, overwrite=bool(task_cfg.get("overwrite", False))))
+
+
+def _take_prechecked(cfg: DictConfig) -> Prepared | None:
+    """The preparation :func:`_precheck` made, if it was made from ``cfg`` (the config Hydra
+    composed for the run, unresolved, equals the precheck's), else None (:func:`run` prepares).
+    Moves ``cfg``'s event times onto the sample grid as :func:`prepare` would, and logs what
+    preparing logged, now that Hydra has set up the run's logging. Taken once."""
+    if not _PRECHECKED:
+        return None
+    pre = _PRECHECKED.pop()
+    if OmegaConf.to_container(cfg, resolve=False) != pre.config:
+        return None
+    snap_event_times(cfg)
+    _replay(pre.records)
+    return pre.prepared
 
 
 def _task(cfg: DictConfig) -> None:
@@ -501,7 +589,7 @@ def _task(cfg: DictConfig) -> None:
 
     multirun = HydraConfig.get().mode == RunMode.MULTIRUN
     try:
-        metrics = run(cfg)
+        metrics = run(cfg, _take_prechecked(cfg))
     except KeyboardInterrupt:
         if multirun:
             raise
@@ -532,6 +620,7 @@ def main() -> None:
 
     register_resolvers()
     _SIGNALS.install()
+    _PRECHECKED.clear()
     try:
         precheck(PROG, "config", _precheck)
         hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")(_task)()

@@ -563,9 +563,20 @@ def _precheck(cfg: DictConfig) -> None:
     composed = OmegaConf.to_container(task_cfg, resolve=False)
     _PRECHECKED.clear()
     with _held_logs() as records:
+        task_cfg = _resolved(task_cfg)
         prepared = prepare(task_cfg)
     _PRECHECKED.append(_Prechecked(composed, prepared, records))
     _CLAIMED.append(claim_run_dir(run_dir, overwrite=bool(task_cfg.get("overwrite", False))))
+
+
+def _resolved(cfg: DictConfig) -> DictConfig:
+    """A copy of ``cfg`` with every interpolation replaced by its value (struct flag kept). The
+    checks, the builds and ``config.yaml`` read each key several times, and OmegaConf parses an
+    interpolation anew at each read (``${nnmpc.default:}`` alone stands for ~200 keys): resolving
+    once takes about 0.15 s off a run's start."""
+    out = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
+    OmegaConf.set_struct(out, OmegaConf.is_struct(cfg))
+    return out
 
 
 def _take_prechecked(cfg: DictConfig) -> Prepared | None:
@@ -589,7 +600,8 @@ def _task(cfg: DictConfig) -> None:
 
     multirun = HydraConfig.get().mode == RunMode.MULTIRUN
     try:
-        metrics = run(cfg, _take_prechecked(cfg))
+        prepared = _take_prechecked(cfg)
+        metrics = run(_resolved(cfg), prepared)
     except KeyboardInterrupt:
         if multirun:
             raise

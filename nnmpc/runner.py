@@ -575,6 +575,7 @@ def _resolved(cfg: DictConfig) -> DictConfig:
     interpolation anew at each read (``${nnmpc.default:}`` alone stands for ~200 keys): resolving
     once takes about 0.15 s off a run's start."""
     out = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
+    assert isinstance(out, DictConfig)
     OmegaConf.set_struct(out, OmegaConf.is_struct(cfg))
     return out
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
 from nnmpc import runner
 from nnmpc.cli import precheck, without_hydra
@@ -140,3 +141,14 @@ def test_held_logs_are_shown_when_preparing_fails(caplog):
     assert caplog.text.count("said before failing") == 1
     assert logging.getLogger().handlers and not any(isinstance(h, runner._Holder)
                                                     for h in logging.getLogger().handlers)
+
+
+def test_resolved_config_holds_the_values_and_no_interpolation():
+    register_resolvers()
+    cfg = _task_config(["experiment=paper_fig6"])
+    out = runner._resolved(cfg)
+    values = OmegaConf.to_container(cfg, resolve=True)
+    assert OmegaConf.to_container(out, resolve=False) == values  # every ${...} replaced by its value
+    assert isinstance(values["solver"]["damping_factors"], list)  # a signature default's tuple, as a list
+    assert OmegaConf.is_struct(out) == OmegaConf.is_struct(cfg)
+    assert OmegaConf.to_container(cfg, resolve=False)["sample_time"] == "${robot.sample_time}"  # cfg untouched

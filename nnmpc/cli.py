@@ -60,10 +60,13 @@ def exit_now(status: int) -> NoReturn:
     which for torch's thousands of modules takes about 0.4 s and writes nothing. Everything a
     script writes is closed by then (atomic writes, ``numpy.savez``, the recording's file sink).
     Falls back to ``SystemExit`` (the interpreter's own exit) while a non-daemon thread still runs
-    (the interpreter would wait for it) or where the streams cannot be flushed (a closed pipe: the
-    interpreter reports it and exits with status 120)."""
+    (the interpreter would wait for it), under a profiler or tracer (``python -m cProfile``,
+    coverage and debuggers write their results at the interpreter's exit) or where the streams
+    cannot be flushed (a closed pipe: the interpreter reports it and exits with status 120)."""
     main = threading.main_thread()
     if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not main):
+        raise SystemExit(status)
+    if sys.getprofile() is not None or sys.gettrace() is not None:
         raise SystemExit(status)
     atexit._run_exitfuncs()
     try:

@@ -84,6 +84,18 @@ def test_console_script_exits_with_the_scripts_status(tmp_path):
     assert proc.stderr.rstrip().splitlines()[-1].startswith("nnmpc-run: nothing was run")
 
 
+def test_a_profiled_console_run_keeps_its_profile(tmp_path):
+    """Under cProfile the script exits through the interpreter (cProfile.run takes its
+    SystemExit), so the profile is written; an os._exit would end the process with the status and
+    no profile."""
+    out = tmp_path / "run.prof"
+    code = ("import cProfile, sys; from nnmpc.cli import run_main; "
+            f"sys.argv = ['nnmpc-run', *sys.argv[1:]]; cProfile.run('run_main()', {str(out)!r})")
+    proc = _python(code, "cost.terms.tracking.weight=-1", "progress=false", cwd=tmp_path)
+    assert "nothing was run" in proc.stderr
+    assert proc.returncode == 0 and out.exists() and out.stat().st_size > 0, proc.stderr[-2000:]
+
+
 def _task_config(overrides: list[str]):
     with initialize_config_dir(config_dir=runner.CONF_DIR, version_base="1.3", job_name="nnmpc-run"):
         return without_hydra(compose("config", overrides=overrides, return_hydra_config=True))

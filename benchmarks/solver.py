@@ -6,6 +6,7 @@
     .venv/bin/python benchmarks/solver.py --no-compile     # skip the compiled solver
     .venv/bin/python benchmarks/solver.py --quick --mppi   # MPPI against pgn (benchmarks/_mppi_rows.py)
     .venv/bin/python benchmarks/solver.py --codegen-tune   # pgn_codegen's settings, on other problems
+    .venv/bin/python benchmarks/solver.py --device cuda    # batched pgn on a GPU, B up to 16,384
 
 Problems: states along scenario S2 (rectangle path, static cube A, the moving sphere of docs/model.md#scenarios
 [50]-[51] with τ = t − 10), recorded from a closed loop in which the oracle model drives the
@@ -377,6 +378,9 @@ def parse_args() -> argparse.Namespace:
     ap.add_argument("--casadi", action="store_true",
                     help="also the CasADi IPOPT/SQP rows (benchmarks/_casadi_rows.py; pip install -e '.[bench]')")
     ap.add_argument("--casadi-only", action="store_true", help="only the CasADi rows")
+    ap.add_argument("--device", default=None,
+                    help="only the batched default solver on this device (cuda, cuda:N, cpu) against --batches")
+    ap.add_argument("--batches", default="256,1024,4096,16384", help="B of --device (comma-separated)")
     ap.add_argument("--codegen-tune", action="store_true",
                     help="pgn_codegen's iteration settings on 30 perturbed problems (not the reported ones)")
     add_mppi_arguments(ap)
@@ -491,6 +495,12 @@ def main() -> None:
                     command="python benchmarks/solver.py " + " ".join(sys.argv[1:]))
         if args.casadi_only:
             return
+    if args.device:
+        from _device_rows import device_rows
+
+        device_rows(states, obj, u_max, args.device, [int(b) for b in args.batches.split(",")],
+                    command="python benchmarks/solver.py " + " ".join(sys.argv[1:]))
+        return
     if args.codegen_tune:
         from _codegen_rows import codegen_tune
 

@@ -2,9 +2,9 @@
 
 The solve of :mod:`~nnmpc.mpc.solvers.gauss_newton` is bound by the number of torch ops, not by
 arithmetic: a few hundred thousand floating-point operations, spent as thousands of dispatches of a
-few µs each. Here the cost, its gradient and its Gauss–Newton Hessian are CasADi expressions
-(:class:`~nnmpc.mpc.solvers.codegen_problem.GaussNewtonFunctions`) generated as C, compiled once per
-problem layout with the machine's C compiler, and the whole iteration runs in C
+few µs each. Here the cost and the pieces of its gradient and Gauss–Newton Hessian are CasADi
+expressions (:class:`~nnmpc.mpc.solvers.codegen_problem.GaussNewtonFunctions`) generated as C,
+compiled once per problem layout with the machine's C compiler, and the whole iteration runs in C
 (``pgn_loop.c``): one call per solve, the rows one after another.
 
 - Online adaptation needs no rebuild: the model's weights, its adapted output layers, the
@@ -19,8 +19,8 @@ problem layout with the machine's C compiler, and the whole iteration runs in C
 - Without a C compiler, without casadi, for a model or cost term CasADi does not pose (only
   :class:`~nnmpc.predictors.joint_mlp.JointMLPPredictor` and the terms of
   :mod:`nnmpc.mpc.costs` but the tool-orientation term), or for a layout too large to compile
-  quickly (``max_instructions``: the paper's arm at N_P = 5, N_C = 2 is 75k instructions and
-  compiles in about 15 s; the Panda's N_P = 10, N_C = 3 is millions), the solver logs a warning
+  quickly (``max_instructions``: the paper's arm at N_P = 5, N_C = 2 is 51k instructions and
+  builds in about 6 s; the Panda's N_P = 10, N_C = 3 is millions), the solver logs a warning
   once and solves with the torch ``pgn`` it derives from.
 
 Shapes: R rows (problems × starts), d = N_C·n decision variables x = u / u_max ∈ [−1, 1]^d.
@@ -136,8 +136,8 @@ class CodegenLibrary:
         opt_level: its optimisation flag (``-Og``: two thirds of ``-O1``'s compile time at its
             speed, and a third of ``-O2``'s for 85 % of its speed, on the paper's arm).
         max_instructions: the largest derivative function compiled (CasADi instructions; the
-            compile time grows faster than its size: 75k take 14 s at -O1, the Panda's N_P = 10,
-            N_C = 3 layout has millions). Larger layouts raise ``RuntimeError`` (remembered in the
+            compile time grows faster than its size: the paper arm's 51k take about 5 s at -Og,
+            the Panda's N_P = 10, N_C = 3 layout has millions). Larger layouts raise ``RuntimeError`` (remembered in the
             cache, so that the next run does not pose them again).
 
     Attributes: ``layout`` (:class:`CodegenLayout`), ``path`` (the library), ``compiled`` (this
@@ -334,7 +334,6 @@ class CodegenGaussNewton(ProjectedGaussNewton):
         self.compiler, self.opt_level, self.max_instructions = str(compiler), str(opt_level), int(max_instructions)
         self._layouts: dict[tuple[int, int], CodegenLibrary | None] = {}
         self._u_max_np = self.u_max.detach().to(_F64).cpu().numpy()
-        self.build_time = 0.0  # s, the last build (and compile, unless cached) of a layout
         self._options = np.array([opts.max_iter, opts.extra_iter, opts.tol, opts.gtol, opts.initial_damping,
                                   opts.curvature_floor, opts.extra_tol], dtype=np.float64)
 
@@ -345,15 +344,15 @@ class CodegenGaussNewton(ProjectedGaussNewton):
         key = (0 if obs.sphere_centers is None else obs.sphere_centers.shape[2],
                0 if obs.box_centers is None else obs.box_centers.shape[1])
         if key not in self._layouts:
-            start = time.perf_counter()
             try:
                 self._layouts[key] = CodegenLibrary(self.objective, self.u_max.detach().cpu().numpy(), *key,
                                                     compiler=self.compiler, opt_level=self.opt_level,
                                                     max_instructions=self.max_instructions)
             except (ImportError, TypeError, RuntimeError, OSError) as exc:
-                log.warning("%s: %s; solving with the torch pgn instead", self.name, exc)
+                reason = str(exc).removeprefix(f"{self.name}: ")
+                log.warning("%s: no compiled solver for %d sphere(s) and %d box(es) (%s); solving with the torch "
+                            "pgn instead", self.name, *key, reason)
                 self._layouts[key] = None
-            self.build_time = time.perf_counter() - start
         return self._layouts[key]
 
     def solve(self, problem: MPCProblem, previous_plan: torch.Tensor | None = None) -> SolveResult:
@@ -415,8 +414,8 @@ class CodegenGaussNewton(ProjectedGaussNewton):
 
     def pack(self, problem: MPCProblem, layout: Any) -> np.ndarray:
         """p (R, n_params) of R problems, as :meth:`CasadiNMPC.pack
-        <nnmpc.mpc.solvers.casadi_nlp.CasadiNMPC.pack>` (tested equal) in a few torch ops: the
-        hidden layers (scaling folded in) are recomputed only when the model's tensors change.
+        <nnmpc.mpc.solvers.casadi_nlp.CasadiNMPC.pack>` (tested equal), filled from numpy views:
+        the hidden layers (scaling folded in) are recomputed only when the model's tensors change.
         ``layout``: a :class:`CodegenLayout` (or anything with its ``offsets`` and ``n_params``)."""
         model: Any = self.objective.model
         rows = problem.batch_size

@@ -20,11 +20,14 @@ hidden layers, the adapted output layers and the offsets: adaptation never rebui
   step-major; the terms term-major.
 - ``nnmpc_segments(x, p) -> (N_P·C·6)``: the capsule axes' end points a, b per step and capsule.
 
-The capsule–box distances read their segment parameter from the input t (N_P·C·K, step, capsule,
-box), the minimiser of :func:`~nnmpc.mpc.solvers.casadi_nlp.segment_box_t` that the C loop
-computes from ``nnmpc_segments`` (``pgn_loop.c``, with branches: the penetrating case's 17
-candidates only where a segment meets the box). The derivatives are taken with t held, as the
-torch code detaches it: by the envelope theorem the same first derivatives, from a smaller graph.
+The capsule–box distances read their segment parameters from the input t (:attr:`CasadiNMPC.HELD_PER_PAIR
+<nnmpc.mpc.solvers.casadi_nlp.CasadiNMPC.HELD_PER_PAIR>` per step, capsule and box: the
+minimiser of :func:`~nnmpc.mpc.solvers.casadi_nlp.segment_box_t`, and where it is the crossing of
+two envelope lines of the penetrating case, those two lines), which the C loop computes from
+``nnmpc_segments`` (``pgn_loop.c``, with branches: the penetrating case's 17 candidates only where a
+segment meets the box). The derivatives are taken with t held, as the torch code detaches it (by
+the envelope theorem the same first derivatives, from a smaller graph), the crossing recomputed
+from the segment where there is one.
 """
 
 from __future__ import annotations
@@ -123,15 +126,15 @@ class GaussNewtonFunctions:
         self.segment_parameters = ca.Function("nnmpc_t", [x, p], [ca.vertcat(*nmpc._segment_t_expr)
                                                                  if nmpc.segment_t else ca.SX(0, 1)])
         self.n_boxes = int(n_boxes)
-        self.n_held = len(nmpc.segment_t)
         self.n_decision = nmpc.n_c * n
         self.n_params = nmpc.n_params
         self.n_fields = (n_p * n, n_p * 3, n_p * n_cm, n_p * len(nmpc.names))
         self.n_pairs = n_cm
 
     def gauss_newton(self, x: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-        """J, g (d,) and H (d, d) at x (d,) for parameters p, through CasADi's own evaluation (a
-        reference for the compiled loop)."""
+        """J, g (d,) and H (d, d) at x (d,) for parameters p, through CasADi's own evaluation with
+        the exact minimisers held (a reference for the compiled loop except at the crossings of the
+        penetrating case, whose lines only the C loop picks)."""
         held = self.segment_parameters(x, p)
         j, c_grad, jac, c_curv = self.functions[0](x, p, held)
         jac, c_grad, c_curv = np.asarray(jac), np.asarray(c_grad).ravel(), np.asarray(c_curv)

@@ -119,28 +119,30 @@ def fake_prepare(monkeypatch):
         runner._CLAIMED.pop().discard()
 
 
-def test_precheck_preparation_is_the_runs_and_its_logs_come_after(tmp_path, monkeypatch, caplog, fake_prepare):
+def _prechecked(tmp_path: Path, monkeypatch, caplog) -> list[str]:
+    """The console precheck of a fast run in tmp_path, logs captured from INFO on; its argv."""
     monkeypatch.chdir(tmp_path)
     register_resolvers()
+    caplog.set_level(logging.INFO)
     argv = [*FAST, f"run_dir={tmp_path / 'run'}"]
-    with caplog.at_level(logging.INFO):
-        precheck("nnmpc-run", "config", runner._precheck, argv=argv)
-        assert len(fake_prepare) == 1 and "from prepare" not in caplog.text  # held, not shown yet
-        prepared = runner._take_prechecked(_task_config(argv))
-        assert prepared is not None and prepared.robot == "robot 1"
-        assert caplog.text.count("warning from prepare") == 1 and caplog.text.count("info from prepare") == 1
-        assert runner._take_prechecked(_task_config(argv)) is None  # taken once
+    precheck("nnmpc-run", "config", runner._precheck, argv=argv)
+    return argv
+
+
+def test_precheck_preparation_is_the_runs_and_its_logs_come_after(tmp_path, monkeypatch, caplog, fake_prepare):
+    argv = _prechecked(tmp_path, monkeypatch, caplog)
+    assert len(fake_prepare) == 1 and "from prepare" not in caplog.text  # held, not shown yet
+    prepared = runner._take_prechecked(_task_config(argv))
+    assert prepared is not None and prepared.robot == "robot 1"
+    assert caplog.text.count("warning from prepare") == 1 and caplog.text.count("info from prepare") == 1
+    assert runner._take_prechecked(_task_config(argv)) is None  # taken once
     assert len(fake_prepare) == 1
 
 
 def test_precheck_preparation_is_not_used_for_another_config(tmp_path, monkeypatch, caplog, fake_prepare):
-    monkeypatch.chdir(tmp_path)
-    register_resolvers()
-    argv = [*FAST, f"run_dir={tmp_path / 'run'}"]
-    with caplog.at_level(logging.INFO):
-        precheck("nnmpc-run", "config", runner._precheck, argv=argv)
-        assert runner._take_prechecked(_task_config([*argv, "seed=1"])) is None
-        assert "from prepare" not in caplog.text  # run() prepares, and logs, itself
+    argv = _prechecked(tmp_path, monkeypatch, caplog)
+    assert runner._take_prechecked(_task_config([*argv, "seed=1"])) is None
+    assert "from prepare" not in caplog.text  # run() prepares, and logs, itself
     assert runner._PRECHECKED == []
 
 
